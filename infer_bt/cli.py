@@ -1,0 +1,235 @@
+"""The ``infer-bt`` command line.
+
+Exit codes (contract): 0 done (a mission that ended in collision or help_requested is still a finished run),
+2 bad input (one line naming file, line and field), 1 internal error.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from .specfile import SpecError, write_atomic
+
+app = typer.Typer(
+    help="InFeR failure-resilient visual navigation: simulator, policy, behaviour-tree executive.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+bench_app = typer.Typer(help="Benchmarks: print a table, or one JSON object with --json. They never fail on a number.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+console = Console(stderr=True)
+out = Console()
+
+
+def _bad_input(msg: str) -> None:
+    console.print(f"[red]error:[/red] {msg}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+def _mission(target: str, style: str | None = None):
+    from .mission.schema import BUILTIN_WORLDS, builtin_mission, load_mission
+
+    if target in BUILTIN_WORLDS:
+        return builtin_mission(target, style or "campus")
+    if not Path(target).exists():
+        _bad_input(f"{target}: no such file, and not a built-in world ({', '.join(BUILTIN_WORLDS)})")
+    mission = load_mission(target)
+    if style:
+        mission.world.style = style
+    return mission
+
+
+@app.command()
+def preview(
+    target: str = typer.Argument(..., help="a mission or world YAML file, or a built-in world: corridor, plaza, park, campus"),
+    out_png: Path = typer.Option(..., "--out", help="PNG to write"),
+    seed: Optional[int] = typer.Option(None, help="world seed (default: the mission's)"),
+    at_m: float = typer.Option(0.0, "--at-m", help="route distance to put the robot at"),
+    style: Optional[str] = typer.Option(None, help="override the world's style"),
+) -> None:
+    """Render the three cameras side by side above a local and a whole-route top-down map."""
+    from .sim.preview import preview_image
+
+    mission = _mission(target, style)
+    img = preview_image(mission, mission.seed if seed is None else seed, at_m)
+    import cv2
+
+    ok, buf = cv2.imencode(".png", img)
+    write_atomic(out_png, buf.tobytes())
+    out.print(f"wrote {out_png} ({img.shape[1]}x{img.shape[0]})")
+
+
+@app.command()
+def collect(
+    out_dir: Path = typer.Option(..., "--out", help="dataset folder (created; an interrupted one is resumed)"),
+    episodes: int = typer.Option(..., min=1, help="number of episodes"),
+    seed: int = typer.Option(..., help="base seed: fixes every world, pedestrian and noise draw"),
+    style: Optional[str] = typer.Option(None, help="one style for all episodes (default: familiar styles, seeded)"),
+    split: str = typer.Option("train", help="train | calibration | test (separate seed streams)"),
+    steps: int = typer.Option(300, min=10, help="control periods per episode (10 Hz)"),
+    width: int = typer.Option(64, help="camera width (px)"),
+    height: int = typer.Option(48, help="camera height (px)"),
+) -> None:
+    """Collect expert demonstrations (DART noise on the executed action, clean labels)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .data.collect import SPLIT_STREAM, collect as do_collect
+    from .sim.render import CameraRig
+    from .sim.style import STYLES
+
+    if split not in SPLIT_STREAM:
+        _bad_input(f"--split: {split!r} is not one of {', '.join(SPLIT_STREAM)}")
+    if style is not None and style not in STYLES:
+        _bad_input(f"--style: unknown style {style!r}; known: {', '.join(STYLES)}")
+    with Progress(TextColumn("collect"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[frames]} frames"),
+                  TimeRemainingColumn(), console=console, transient=False) as bar:
+        task = bar.add_task("collect", total=episodes, frames=0)
+        frames = [0]
+
+        def tick(i, ep):
+            frames[0] += len(ep)
+            bar.update(task, advance=1, frames=frames[0])
+
+        try:
+            manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps,
+                                  rig=CameraRig(width=width, height=height), on_episode=tick)
+        except ValueError as e:
+            _bad_input(str(e))
+        except KeyboardInterrupt:
+            console.print(f"interrupted: {out_dir} keeps the finished episodes; run the same command to resume")
+            raise typer.Exit(130)
+    out.print(f"{out_dir}: {manifest['counts']['episodes']} episodes, {manifest['counts']['frames']} frames")
+
+
+@app.command()
+def run(
+    mission_path: str = typer.Argument(..., metavar="MISSION", help="mission YAML (or a built-in world name)"),
+    driver: str = typer.Option("expert", help="who drives: expert (the privileged reference driver)"),
+    seed: Optional[int] = typer.Option(None, help="override the mission's seed"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="write the run summary (JSON, atomic)"),
+    trace: Optional[Path] = typer.Option(None, help="write one JSON line per tick"),
+    preview_png: Optional[Path] = typer.Option(None, "--preview", help="write a map of the run's trajectory"),
+    without_failures: bool = typer.Option(False, "--without-failures", help="drop the mission's injected failures"),
+    quiet: bool = typer.Option(False, help="print nothing but errors"),
+) -> None:
+    """Run a mission in the built-in simulator and summarise it.
+
+    The expert driver has no failure handling: an injected blocked path ends in a collision, which is what the
+    behaviour-tree executive exists to prevent.
+    """
+    from .mission.expert_run import run_expert
+
+    if driver != "expert":
+        _bad_input(f"--driver: {driver!r} is not available; available: expert")
+    mission = _mission(mission_path)
+    if without_failures:
+        mission = mission.model_copy(update={"failures": []})
+    trajectory: list = []
+    rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
+    summary = rec.as_dict()
+    if json_out:
+        rec.write(json_out)
+    if preview_png:
+        import cv2
+        import numpy as np
+
+        from .sim.preview import run_map
+
+        img = run_map(robot, np.array(trajectory) if trajectory else None)
+        write_atomic(preview_png, cv2.imencode(".png", img)[1].tobytes())
+    if not quiet:
+        _print_summary(summary)
+
+
+def _print_summary(s: dict) -> None:
+    t = Table(title=f"{s['mission']} · {s['tree']} · seed {s['seed']}")
+    for c in ("leg", "outcome", "time (s)"):
+        t.add_column(c)
+    for leg in s["legs"]:
+        t.add_row(leg["name"], leg["outcome"], f"{leg['time_s']:.1f}")
+    out.print(t)
+    rtf = s["sim_time_s"] / max(s["wall_time_s"], 1e-9)
+    out.print(f"outcome [bold]{s['outcome']}[/bold]" + (f" — {s['reason']}" if s["reason"] else ""))
+    out.print(f"{s['distance_m']:.1f} m in {s['sim_time_s']:.1f} s simulated, {s['wall_time_s']:.2f} s wall "
+              f"({rtf:.0f}x real time); failures injected: {len(s['failures'])}")
+
+
+@app.command()
+def validate(paths: list[Path] = typer.Argument(..., help="mission YAML files")) -> None:
+    """Check mission files; one line per bad file (file:line: field: message), exit 2 if any is bad."""
+    from .mission.schema import load_mission
+
+    bad = 0
+    for p in paths:
+        try:
+            load_mission(p)
+            out.print(f"{p}: ok")
+        except SpecError as e:
+            console.print(str(e), highlight=False, soft_wrap=True)
+            bad += 1
+    if bad:
+        raise typer.Exit(2)
+
+
+@app.command()
+def schema() -> None:
+    """Print the mission file JSON Schema (for editor autocompletion)."""
+    from .mission.schema import MissionSpec
+
+    print(json.dumps(MissionSpec.model_json_schema(), indent=2))
+
+
+@bench_app.command("sim")
+def bench_sim(
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+    frames: int = typer.Option(400, help="frames per resolution"),
+) -> None:
+    """Three-camera render rate at 64x48 and 96x72 on one thread, and collection throughput."""
+    from .bench import bench_sim as run_bench
+
+    figures = run_bench(frames)
+    if json_flag:
+        print(json.dumps(figures))
+    else:
+        t = Table(title="bench sim")
+        t.add_column("figure")
+        t.add_column("value", justify="right")
+        for k, v in figures.items():
+            t.add_row(k, f"{v:.1f}" if isinstance(v, float) else str(v))
+        out.print(t)
+
+
+def main() -> None:
+    try:
+        app(standalone_mode=False)
+    except SpecError as e:
+        console.print(str(e), highlight=False, soft_wrap=True)
+        sys.exit(2)
+    except typer.Exit as e:
+        sys.exit(e.exit_code)
+    except SystemExit:
+        raise
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except Exception as e:  # noqa: BLE001 - the contract: internal errors are exit 1 with one line
+        import click
+
+        if isinstance(e, click.exceptions.UsageError):
+            e.show()
+            sys.exit(2)
+        if isinstance(e, click.exceptions.Abort):
+            sys.exit(130)
+        console.print(f"internal error: {type(e).__name__}: {e}", highlight=False)
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Demonstration episodes on disk: the format, collection, and loading."""

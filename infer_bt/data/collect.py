@@ -1,0 +1,111 @@
+"""Collecting expert demonstrations in seeded worlds."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..sim.expert import DartNoise, Expert, ExpertConfig
+from ..sim.render import CameraRig
+from ..sim.robot import SimRobot
+from ..sim.spec import SegmentSpec, WorldSpec
+from ..sim.style import FAMILIAR_STYLES
+from .episodes import FORMAT_VERSION, Episode, read_manifest, save_episode, write_manifest
+
+SPLIT_STREAM = {"train": 0, "calibration": 1, "test": 2}
+KINDS = ("corridor", "plaza", "park")
+
+
+def episode_world(seed: int, split: str, index: int, style: str | None, length_m: float, pedestrians_per_100m: float) -> tuple[WorldSpec, int]:
+    """The world of one episode: kind, style and layout seed drawn from (seed, split, index)."""
+    rng = np.random.default_rng([seed, SPLIT_STREAM[split], index])
+    kind = KINDS[index % len(KINDS)]  # balanced over segment kinds
+    chosen = style or FAMILIAR_STYLES[int(rng.integers(len(FAMILIAR_STYLES)))]
+    spec = WorldSpec(style=chosen, segments=[SegmentSpec(kind=kind, length_m=length_m, pedestrians_per_100m=pedestrians_per_100m)])
+    return spec, int(rng.integers(2**31))
+
+
+def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig, dart: bool = True) -> Episode:
+    """Drive the expert (with DART noise on the executed action) for up to ``steps`` control periods."""
+    robot = SimRobot(spec, seed=world_seed, rig=rig)
+    expert = Expert(robot.world.route)
+    noise = DartNoise(np.random.default_rng([world_seed, 4]))
+    rows: dict[str, list] = {k: [] for k in ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m")}
+    end = robot.world.route.length - 1.0
+    for _ in range(steps):
+        obs = robot.observe()
+        a = expert.act(obs.pose, robot.pedestrian_states())
+        ex = noise(a, expert.cfg.v_nominal) if dart else a
+        rows["images"].append(obs.images)
+        rows["expert"].append(a)
+        rows["executed"].append(robot.limits.clamp(*ex))
+        rows["pose"].append(obs.pose)
+        rows["s"].append(obs.extras["s"])
+        rows["lateral"].append(obs.extras["lateral"])
+        rows["pedestrian_m"].append(obs.extras["nearest_pedestrian_m"])
+        robot.command(*ex)
+        if robot.collision is not None:
+            raise RuntimeError(f"expert collided with {robot.collision.kind} (seed {world_seed}); demonstrations must be collision-free")
+        if robot.s >= end:
+            break
+    meta = {"seed": world_seed, "style": spec.style, "segments": [s.model_dump() for s in spec.segments], "frames": len(rows["expert"])}
+    return Episode(
+        images=np.stack(rows["images"]),
+        expert=np.array(rows["expert"], np.float32),
+        executed=np.array(rows["executed"], np.float32),
+        pose=np.array(rows["pose"], np.float32),
+        s=np.array(rows["s"], np.float32),
+        lateral=np.array(rows["lateral"], np.float32),
+        pedestrian_m=np.array(rows["pedestrian_m"], np.float32),
+        meta=meta,
+    )
+
+
+def collect(
+    out: str | Path,
+    episodes: int,
+    seed: int,
+    split: str = "train",
+    style: str | None = None,
+    steps: int = 300,
+    rig: CameraRig | None = None,
+    length_m: float = 60.0,
+    pedestrians_per_100m: float = 12.0,
+    on_episode: Callable[[int, Episode], None] | None = None,
+) -> dict:
+    """Collect ``episodes`` demonstrations into ``out``; resumes a matching interrupted collection.
+
+    Returns the final manifest.
+    """
+    out = Path(out)
+    rig = rig or CameraRig()
+    config = {
+        "rig": asdict(rig), "expert": asdict(ExpertConfig()), "steps": steps, "length_m": length_m,
+        "pedestrians_per_100m": pedestrians_per_100m, "dart": {"sigma_v": 0.08, "sigma_omega": 0.2, "tau_s": 0.7},
+    }
+    if (out / "manifest.json").exists():
+        manifest = read_manifest(out)
+        same = (manifest["seed"], manifest["split"], manifest["style"], manifest["config"]) == (seed, split, style, json.loads(json.dumps(config)))
+        if not same:
+            raise ValueError(f"{out} holds a different collection (seed/split/style/config); choose another --out")
+    else:
+        manifest = {"format_version": FORMAT_VERSION, "seed": seed, "split": split, "style": style, "config": config, "episodes": []}
+    done = {e["index"] for e in manifest["episodes"]}
+    for i in range(episodes):
+        if i in done:
+            continue
+        spec, world_seed = episode_world(seed, split, i, style, length_m, pedestrians_per_100m)
+        ep = record_episode(spec, world_seed, steps, rig)
+        name = f"episodes/ep_{i:06d}.npz"
+        digest = save_episode(out / name, ep)
+        manifest["episodes"].append({"index": i, "file": name, "seed": world_seed, "style": spec.style,
+                                     "kind": spec.segments[0].kind, "frames": len(ep), "sha256": digest})
+        write_manifest(out, manifest)
+        if on_episode:
+            on_episode(i, ep)
+    write_manifest(out, manifest)
+    return manifest

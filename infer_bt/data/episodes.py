@@ -1,0 +1,101 @@
+"""The on-disk demonstration format (version 1).
+
+A dataset is a folder::
+
+    DIR/manifest.json          what is in it: format version, split, seeds, styles, config, one entry per episode
+    DIR/episodes/ep_000000.npz one file per finished episode (numpy ``savez_compressed``)
+
+Each episode file holds, for T control periods at 10 Hz:
+
+===============  ====================  =================================================
+key              shape, dtype          meaning
+===============  ====================  =================================================
+images           [T, 3, H, W, 3] u8    left, middle, right camera, RGB
+expert           [T, 2] f32            the clean expert action (v, ω) — the label
+executed         [T, 2] f32            the action actually executed (expert + DART noise)
+pose             [T, 3] f32            (x, y, yaw) before the action
+s                [T] f32               route progress (m)
+lateral          [T] f32               signed offset from the centreline (m, left +)
+pedestrian_m     [T] f32               distance to the nearest pedestrian (inf if none)
+meta             () str                JSON: seed, style, segments, frames
+===============  ====================  =================================================
+
+Episodes and the manifest are written atomically (temporary file, then rename) and the manifest is rewritten after
+each episode, so an interrupted collection leaves only whole episodes, all listed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..specfile import write_atomic
+
+FORMAT_VERSION = 1
+KEYS = ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m")
+
+
+@dataclass
+class Episode:
+    images: np.ndarray
+    expert: np.ndarray
+    executed: np.ndarray
+    pose: np.ndarray
+    s: np.ndarray
+    lateral: np.ndarray
+    pedestrian_m: np.ndarray
+    meta: dict
+
+    def __len__(self) -> int:
+        return len(self.expert)
+
+
+def save_episode(path: Path, ep: Episode) -> str:
+    """Write one episode atomically; returns its sha256."""
+    import io
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: getattr(ep, k) for k in KEYS}, meta=np.array(json.dumps(ep.meta)))
+    data = buf.getvalue()
+    write_atomic(path, data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def load_episode(path: str | Path) -> Episode:
+    with np.load(path, allow_pickle=False) as z:
+        return Episode(**{k: z[k] for k in KEYS}, meta=json.loads(str(z["meta"])))
+
+
+def read_manifest(root: str | Path) -> dict:
+    path = Path(root) / "manifest.json"
+    manifest = json.loads(path.read_text())
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version {manifest.get('format_version')} is not {FORMAT_VERSION}")
+    return manifest
+
+
+def write_manifest(root: str | Path, manifest: dict) -> None:
+    manifest["counts"] = {
+        "episodes": len(manifest["episodes"]),
+        "frames": int(sum(e["frames"] for e in manifest["episodes"])),
+    }
+    write_atomic(Path(root) / "manifest.json", json.dumps(manifest, indent=2))
+
+
+def manifest_digest(manifest: dict) -> str:
+    """A digest of what a dataset holds (episode hashes), for checkpoints to record their data."""
+    h = hashlib.sha256()
+    for e in manifest["episodes"]:
+        h.update(e["sha256"].encode())
+    return h.hexdigest()[:16]
+
+
+def iter_episodes(root: str | Path):
+    """Yield every episode listed in the manifest, in order."""
+    root = Path(root)
+    for e in read_manifest(root)["episodes"]:
+        yield load_episode(root / e["file"])

@@ -1,0 +1,73 @@
+"""The mission file schema (``missions/*.yaml``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ..sim.spec import FailureSpec, WorldSpec
+from ..specfile import SpecError, read_yaml, validate
+
+
+class LegSpec(BaseModel):
+    """One leg of the route: it ends when the robot's route progress reaches ``end_m``."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    end_m: float = Field(gt=0.0, description="route distance (from the start) where the leg ends")
+    time_budget_s: float = Field(gt=0.0, description="the leg times out after this long")
+
+
+class MissionSpec(BaseModel):
+    """A mission: a world, a route split into legs, and failures to inject."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    seed: int = 0
+    world: WorldSpec
+    legs: list[LegSpec] = Field(min_length=1)
+    failures: list[FailureSpec] = Field(default_factory=list)
+    tree: str = Field(default="infer", description="behaviour tree to run (trees/NAME.yaml)")
+    policy: str = Field(default="default", description="OOD-aware policy to load")
+
+    @model_validator(mode="after")
+    def _legs_fit(self) -> "MissionSpec":
+        prev = 0.0
+        for i, leg in enumerate(self.legs):
+            if leg.end_m <= prev:
+                raise ValueError(f"legs must end in increasing order (leg {i} ends at {leg.end_m} m)")
+            prev = leg.end_m
+        if prev > self.world.length_m + 1e-6:
+            raise ValueError(f"the last leg ends at {prev} m but the world is only {self.world.length_m} m long")
+        return self
+
+
+BUILTIN_WORLDS = {
+    "corridor": [{"kind": "corridor", "length_m": 40}],
+    "plaza": [{"kind": "plaza", "length_m": 40}],
+    "park": [{"kind": "park", "length_m": 40}],
+    "campus": [{"kind": "corridor", "length_m": 60}, {"kind": "plaza", "length_m": 90}, {"kind": "park", "length_m": 150}],
+}
+
+
+def load_mission(path: str | Path) -> MissionSpec:
+    """Load a mission file, or a world-only file (``world:`` and optional ``failures:``) as a one-leg mission."""
+    data, lines = read_yaml(path)
+    if isinstance(data, dict) and "world" in data and "legs" not in data and "name" not in data:
+        world = validate(WorldSpec, data.get("world"), path, {k[1:]: v for k, v in lines.items() if k[:1] == ("world",)})
+        data = {"name": Path(path).stem, "legs": [{"name": "route", "end_m": world.length_m, "time_budget_s": world.length_m * 4}], **data}
+    if not isinstance(data, dict):
+        raise SpecError(path, 1, None, "a mission file must be a mapping")
+    return validate(MissionSpec, data, path, lines)
+
+
+def builtin_mission(name: str, style: str = "campus") -> MissionSpec:
+    """A one-leg mission through a built-in world (``corridor``, ``plaza``, ``park``, ``campus``)."""
+    segments = BUILTIN_WORLDS[name]
+    length = sum(s["length_m"] for s in segments)
+    return MissionSpec(
+        name=name,
+        world=WorldSpec(style=style, segments=segments),
+        legs=[{"name": name, "end_m": length, "time_budget_s": length * 4}],
+    )

@@ -1,0 +1,78 @@
+"""The seam between the executive and a robot: `Robot`, `Observation`, `Command`.
+
+Everything downstream of this module (perception, the behaviour tree, the mission runner) talks to a `Robot`
+and never to the simulator directly, so a real platform plugs in by implementing four methods.
+
+Timing contract: one call to `command()` or `stop()` is one control period (0.1 s at 10 Hz). The simulator
+advances its physics by exactly one period per call, so missions run as fast as the machine allows and are
+deterministic. A real driver instead *blocks* in `command()`/`stop()` until the next control period starts
+(a rate limiter), so the same runner loop runs in real time.
+
+A ROS 2 driver, for example, would:
+
+* subscribe to the three camera topics (``sensor_msgs/Image``) and odometry (``nav_msgs/Odometry``), keeping the
+  latest message of each; ``observe()`` returns them as an `Observation` (images resized to the policy's input
+  size, pose as ``(x, y, yaw)`` in the odometry frame, ``t`` from the message stamps);
+* publish ``geometry_msgs/Twist`` in ``command(v, omega)`` after clamping to the platform's limits, then sleep on
+  a ``rclpy`` rate until the next period;
+* publish a zero twist (or call the base's e-stop service) in ``stop()``;
+* publish the reason on a ``/help_request`` topic (or raise an operator alert) in ``request_help(reason)``,
+  after stopping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+CONTROL_HZ = 10.0
+CONTROL_DT = 1.0 / CONTROL_HZ
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the robot senses at one control period.
+
+    Attributes:
+        images: ``uint8`` array ``[3, H, W, 3]``: left, middle, right forward cameras, RGB.
+        pose: ``float64`` array ``(x, y, yaw)`` from odometry, metres and radians.
+        t: time in seconds since the robot was started.
+        extras: driver-specific extras. The simulator puts ground truth here (route progress, collisions) for
+            evaluation only; the executive must not read it.
+    """
+
+    images: np.ndarray
+    pose: np.ndarray
+    t: float
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Command:
+    """A velocity command for one control period (unicycle: forward speed and yaw rate)."""
+
+    v: float
+    omega: float
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """A mobile robot with three forward cameras and a velocity interface."""
+
+    def observe(self) -> Observation:
+        """Return the latest sensor data."""
+        ...
+
+    def command(self, v: float, omega: float) -> None:
+        """Drive at forward speed ``v`` (m/s) and yaw rate ``omega`` (rad/s) for one control period."""
+        ...
+
+    def stop(self) -> None:
+        """Stop the robot now and hold still for one control period."""
+        ...
+
+    def request_help(self, reason: str) -> None:
+        """Stop and ask an operator for assistance, saying why."""
+        ...

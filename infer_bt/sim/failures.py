@@ -1,0 +1,125 @@
+"""Failure injectors, one per failure type in the paper, scheduled by route distance or by time.
+
+=================  ===============================================  ==============
+type               effect                                           recoverable
+=================  ===============================================  ==============
+sensor_failure     the chosen cameras return black frames from then on   no
+dead_end           a barrier across the whole tube: no way on            no
+local_minimum      clutter on the path, open on one side                 yes (back up, turn, go on)
+dynamic_obstacle   a pedestrian steps in 0.5-1.5 m away on one side      yes (move away, go on)
+infeasible_goal    marks the goal infeasible (for goal-conditioned policies)  no
+=================  ===============================================  ==============
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .pedestrians import Crowd, close_pedestrian
+from .spec import FailureSpec
+from .style import BARRIER_COLOURS
+from .world import Kind, World
+
+BARRIER_HEIGHT = 1.1
+# local-minimum clutter, in route coordinates relative to its site: (ds, lateral offset toward its side, length, width, height)
+LOCAL_MINIMUM_BOXES = ((0.0, 0.38, 0.5, 0.56, 0.7), (0.45, 0.6, 0.4, 0.5, 0.9))
+
+
+@dataclass
+class FailureEvent:
+    """A failure that has taken effect: what the run summary lists under ``failures``."""
+
+    type: str
+    t_s: float
+    side: str | None
+    at_m: float
+
+    def as_dict(self) -> dict:
+        return {"type": self.type, "t_s": round(self.t_s, 2), "side": self.side, "at_m": round(self.at_m, 2)}
+
+
+def place_dead_end(world: World, s: float) -> None:
+    """A barrier across the tube at route distance ``s``; it overlaps the walls so no gap is left."""
+    route = world.route
+    w = route.half_width[route.index_at(s)] + 0.15
+    a = route.pose_at(s, w)[:2]
+    b = route.pose_at(s, -w)[:2]
+    world.add_segments(a, b, (0.0, BARRIER_HEIGHT), BARRIER_COLOURS, (0.35, 0.75), Kind.BARRIER)
+    world.sites.append({"type": "dead_end", "at_m": float(s), "xy": ((a + b) / 2).tolist(), "side": None})
+
+
+def place_local_minimum(world: World, s: float, side: str) -> None:
+    """Clutter blocking the path centre with a gap on the other side (a backtrack and a turn get round it)."""
+    route = world.route
+    sign = 1.0 if side == "left" else -1.0
+    for ds, off, length, width, height in LOCAL_MINIMUM_BOXES:
+        x, y, h = route.pose_at(s + ds, sign * off)
+        world.add_box(x, y, length, width, h, height, BARRIER_COLOURS[0], Kind.FAILURE_CLUTTER,
+                      colours=(BARRIER_COLOURS[1], BARRIER_COLOURS[0], BARRIER_COLOURS[0]))
+    world.sites.append({"type": "local_minimum", "at_m": float(s), "xy": route.pose_at(s)[:2].tolist(), "side": side})
+
+
+class FailureSchedule:
+    """Applies a mission's failures to a running simulation.
+
+    Static failures given by ``at_m`` are placed when the schedule is built; their event is recorded when the
+    robot comes within ``ahead_m`` of the site. Everything else takes effect when its trigger is reached.
+    """
+
+    def __init__(self, specs: list[FailureSpec], world: World, seed: int):
+        self.world = world
+        self.rng = np.random.default_rng([seed, 3])
+        self.pending: list[FailureSpec] = []
+        self.static_sites: list[tuple[FailureSpec, float, str | None]] = []
+        self.events: list[FailureEvent] = []
+        self.black: set[int] = set()
+        self.goal_feasible = True
+        self.sides: dict[int, str] = {}
+        for i, spec in enumerate(specs):
+            side = spec.side or str(self.rng.choice(["left", "right"]))
+            self.sides[id(spec)] = side
+            if spec.type in ("dead_end", "local_minimum") and spec.at_m is not None:
+                self._place(spec, spec.at_m, side)
+                self.static_sites.append((spec, spec.at_m, side))
+            else:
+                self.pending.append(spec)
+
+    def _place(self, spec: FailureSpec, s: float, side: str) -> None:
+        if spec.type == "dead_end":
+            place_dead_end(self.world, s)
+        else:
+            place_local_minimum(self.world, s, side)
+
+    def update(self, t: float, s: float, pose: np.ndarray, crowd: Crowd) -> list[FailureEvent]:
+        """Trigger what is due at time ``t`` and route progress ``s``; returns the new events."""
+        new: list[FailureEvent] = []
+        for spec, at, side in list(self.static_sites):
+            if s >= at - spec.ahead_m:
+                self.static_sites.remove((spec, at, side))
+                new.append(FailureEvent(spec.type, t, side if spec.type == "local_minimum" else None, at))
+        for spec in list(self.pending):
+            due = (spec.t_s is not None and t >= spec.t_s) or (spec.at_m is not None and s >= spec.at_m)
+            if not due:
+                continue
+            self.pending.remove(spec)
+            side = self.sides[id(spec)]
+            event_side: str | None = None
+            at = s
+            if spec.type == "sensor_failure":
+                self.black |= set(spec.cameras)
+            elif spec.type in ("dead_end", "local_minimum"):
+                at = s + spec.ahead_m
+                self._place(spec, at, side)
+                event_side = side if spec.type == "local_minimum" else None
+            elif spec.type == "dynamic_obstacle":
+                distance = spec.distance_m if spec.distance_m is not None else float(self.rng.uniform(0.5, 1.5))
+                bearing = spec.bearing_deg if spec.bearing_deg is not None else float(self.rng.uniform(20.0, 45.0))
+                crowd.add(close_pedestrian(pose, side, distance, bearing, spec.linger_s, self.world.style, self.rng))
+                event_side = side
+            elif spec.type == "infeasible_goal":
+                self.goal_feasible = False
+            new.append(FailureEvent(spec.type, t, event_side, at))
+        self.events += new
+        return new

@@ -1,0 +1,188 @@
+"""Pedestrians: scripted walkers that cross the path, walk ahead on it, or pass it — and the close-range one.
+
+Nominal pedestrians are generated from the world seed and keep their distance: the expert slows and waits for
+them, and a walker heading straight at the robot pauses. Together these keep every nominal pedestrian at least
+`NOMINAL_CLEARANCE_M` from the robot (checked in tests), so close range is out of distribution by construction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .render import Dynamic
+from .route import Route
+from .style import Style
+from .world import PEDESTRIAN_RADIUS
+
+NOMINAL_CLEARANCE_M = 2.0  # centre-to-centre, robot to any nominal pedestrian
+YIELD_M = 2.1
+
+
+@dataclass
+class Pedestrian:
+    """One walker following waypoints once the robot's route progress reaches ``trigger_s``.
+
+    Attributes:
+        kind: ``crossing`` | ``ahead`` | ``oncoming`` | ``close`` (the injected failure).
+        linger_s: time to stand at the first waypoint before walking on (the close-range one lingers).
+        vanish: disappear after the last waypoint (through a door, out of view) instead of standing there.
+    """
+
+    kind: str
+    pos: np.ndarray
+    waypoints: list[np.ndarray]
+    speed: float
+    colours: np.ndarray  # (3, 3): trousers, shirt, skin
+    height: float = 1.75
+    trigger_s: float = -np.inf
+    linger_s: float = 0.0
+    vanish: bool = True
+    yields: bool = True
+    wp: int = 0
+    started: bool = False
+    done: bool = False
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    def update(self, dt: float, robot_xy: np.ndarray, robot_s: float) -> None:
+        self.vel = np.zeros(2)
+        if self.done:
+            return
+        if not self.started:
+            if robot_s < self.trigger_s:
+                return
+            self.started = True
+        if self.linger_s > 0.0:
+            self.linger_s -= dt
+            return
+        if self.wp >= len(self.waypoints):
+            self.done = self.vanish
+            return
+        target = self.waypoints[self.wp]
+        delta = target - self.pos
+        dist = float(np.linalg.norm(delta))
+        if dist < 1e-6:
+            self.wp += 1
+            return
+        heading = delta / dist
+        to_robot = robot_xy - self.pos
+        d_robot = float(np.linalg.norm(to_robot))
+        if self.yields and d_robot < YIELD_M and heading @ to_robot > np.cos(np.deg2rad(45.0)) * d_robot:
+            return  # heading straight at the robot: wait for it to pass
+        step = min(dist, self.speed * dt)
+        self.pos = self.pos + heading * step
+        self.vel = heading * self.speed
+        if step >= dist - 1e-9:
+            self.wp += 1
+
+
+class Crowd:
+    """All pedestrians of a run."""
+
+    def __init__(self, pedestrians: list[Pedestrian] | None = None):
+        self.pedestrians: list[Pedestrian] = pedestrians or []
+
+    def add(self, p: Pedestrian) -> None:
+        self.pedestrians.append(p)
+
+    @property
+    def visible(self) -> list[Pedestrian]:
+        return [p for p in self.pedestrians if not p.done]
+
+    def update(self, dt: float, robot_xy: np.ndarray, robot_s: float) -> None:
+        for p in self.pedestrians:
+            p.update(dt, robot_xy, robot_s)
+
+    def dynamic(self, near: np.ndarray, radius: float = 28.0) -> Dynamic:
+        ps = [p for p in self.visible if np.linalg.norm(p.pos - near) < radius]
+        if not ps:
+            return Dynamic.empty()
+        return Dynamic(
+            c=np.array([p.pos for p in ps]),
+            r=np.full(len(ps), PEDESTRIAN_RADIUS),
+            z=np.array([[0.0, p.height] for p in ps]),
+            col=np.array([p.colours for p in ps], np.float32),
+            split=np.array([[0.85, p.height - 0.28] for p in ps]),
+        )
+
+    def nearest(self, xy: np.ndarray, kinds: tuple[str, ...] | None = None) -> tuple[float, Pedestrian | None]:
+        best, who = np.inf, None
+        for p in self.visible:
+            if kinds is not None and p.kind not in kinds:
+                continue
+            d = float(np.linalg.norm(p.pos - xy))
+            if d < best:
+                best, who = d, p
+        return best, who
+
+
+def _colours(style: Style, rng: np.random.Generator) -> np.ndarray:
+    return np.array(
+        [
+            style.trousers[rng.integers(len(style.trousers))],
+            style.shirts[rng.integers(len(style.shirts))],
+            style.skin[rng.integers(len(style.skin))],
+        ],
+        np.float32,
+    )
+
+
+def _along(route: Route, s0: float, s1: float, lateral: float) -> list[np.ndarray]:
+    n = max(2, int(abs(s1 - s0)) + 1)
+    return [route.pose_at(s, lateral)[:2] for s in np.linspace(s0, s1, n)]
+
+
+def nominal_crowd(route: Route, style: Style, rng: np.random.Generator) -> Crowd:
+    """Seeded nominal encounters along the route (never at close range)."""
+    crowd = Crowd()
+    for k, spec in enumerate(route.segments):
+        s0, s1 = route.bounds[k]
+        count = int(rng.poisson(spec.pedestrians_per_100m * (s1 - s0) / 100.0))
+        if count == 0 or s1 - s0 < 12.0:
+            continue
+        spots = np.sort(rng.uniform(s0 + 6.0, s1 - 4.0, count))
+        spots = spots[np.concatenate([[True], np.diff(spots) > 8.0])]
+        open_area = spec.kind != "corridor"
+        for s in spots:
+            w = route.half_width[route.index_at(s)]
+            edge = min(w - 0.3, 5.0)
+            kinds = ["crossing", "ahead", "oncoming"] if open_area else ["crossing", "ahead"]
+            kind = str(rng.choice(kinds, p=[0.4, 0.3, 0.3] if open_area else [0.5, 0.5]))
+            side = float(rng.choice([-1.0, 1.0]))
+            colours = _colours(style, rng)
+            height = float(rng.uniform(1.6, 1.85))
+            if kind == "crossing":
+                start = route.pose_at(s, side * edge)[:2]
+                end = route.pose_at(s, -side * edge)[:2]
+                lead = 7.0 if not open_area else 10.0
+                crowd.add(Pedestrian(kind, start, [end], float(rng.uniform(1.0, 1.4)), colours, height, s - lead))
+            elif kind == "ahead":
+                length = float(rng.uniform(8.0, 15.0))
+                lane = float(rng.uniform(-0.15, 0.15))
+                wps = _along(route, s, min(s + length, s1), lane)
+                wps.append(route.pose_at(min(s + length, s1) + 2.0, side * edge)[:2])
+                crowd.add(Pedestrian(kind, wps[0], wps[1:], float(rng.uniform(0.5, 0.7)), colours, height, s - 9.0))
+            else:
+                lateral = side * float(rng.uniform(2.8, 4.0))
+                far = min(s + 20.0, s1)
+                wps = _along(route, far, max(far - 30.0, s0), lateral)
+                crowd.add(Pedestrian(kind, wps[0], wps[1:], float(rng.uniform(0.9, 1.2)), colours, height, s - 10.0))
+    return crowd
+
+
+def close_pedestrian(
+    pose: np.ndarray, side: str, distance: float, bearing_deg: float, linger_s: float, style: Style, rng: np.random.Generator
+) -> Pedestrian:
+    """The NF3 failure: a pedestrian at ``distance`` (centre to centre) at ``bearing_deg`` to one side.
+
+    It stands for ``linger_s``, then walks away sideways, out of the path, and vanishes.
+    """
+    sign = 1.0 if side == "left" else -1.0
+    a = pose[2] + sign * np.deg2rad(bearing_deg)
+    pos = pose[:2] + distance * np.array([np.cos(a), np.sin(a)])
+    away = np.array([-np.sin(pose[2]), np.cos(pose[2])]) * sign
+    return Pedestrian(
+        "close", pos, [pos + away * 4.0], 1.0, _colours(style, rng), float(rng.uniform(1.65, 1.85)),
+        linger_s=linger_s, vanish=True, yields=False, started=True,
+    )

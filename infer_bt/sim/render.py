@@ -1,0 +1,235 @@
+"""A 2.5D raycaster for three forward pinhole cameras.
+
+Per frame: one ray per image column (3·W rays), intersected with the nearby wall segments and cylinders; the
+``layers`` nearest hits per column are kept, and each pixel takes the colour of the nearest hit whose vertical
+extent covers it (so a low box in front of a wall shows the wall above it). Pixels no object covers are floor
+(cast through a rasterised material map, with tile / grass textures) or sky. Exponential distance fog on both.
+Pure numpy and deterministic to the byte.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import ray_circle_hits, ray_segment_hits
+from .world import FloorMap, World
+
+LIGHT = np.array([np.cos(0.6), np.sin(0.6)])
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """Three forward cameras side by side, together covering ``fov_deg`` horizontally.
+
+    Attributes:
+        width, height: pixels per camera.
+        fov_deg: total horizontal field of view; each camera covers a third.
+        height_m: camera height above the floor.
+        view_m: primitives farther than this are not drawn (fog has hidden them).
+        layers: hits kept per column (nearest first).
+    """
+
+    width: int = 64
+    height: int = 48
+    fov_deg: float = 140.0
+    height_m: float = 0.5
+    view_m: float = 26.0
+    layers: int = 4
+
+    @property
+    def focal(self) -> float:
+        return (self.width / 2.0) / np.tan(np.deg2rad(self.fov_deg / 3.0) / 2.0)
+
+    def column_angles(self) -> np.ndarray:
+        """Bearing of every column's ray relative to the robot heading (left positive), left camera first."""
+        x = np.arange(self.width) + 0.5 - self.width / 2.0
+        within = np.arctan(-x / self.focal)
+        yaw = np.deg2rad(self.fov_deg / 3.0)
+        return np.concatenate([within + yaw, within, within - yaw])
+
+    def bearing_camera(self, bearing: float) -> int | None:
+        """Which camera (0 left, 1 middle, 2 right) sees a point at this bearing (rad), None if outside."""
+        half = np.deg2rad(self.fov_deg / 2.0)
+        if abs(bearing) > half:
+            return None
+        return int(np.clip((half - bearing) // (2 * half / 3), 0, 2))
+
+
+@dataclass
+class Dynamic:
+    """Per-frame cylinders (pedestrians): centres, radii, z ranges, colour bands and splits."""
+
+    c: np.ndarray
+    r: np.ndarray
+    z: np.ndarray
+    col: np.ndarray
+    split: np.ndarray
+
+    @staticmethod
+    def empty() -> "Dynamic":
+        return Dynamic(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 3, 3), np.float32), np.zeros((0, 2)))
+
+
+class Renderer:
+    """Renders ``[3, H, W, 3]`` uint8 camera images of a `World` from a robot pose."""
+
+    def __init__(self, world: World, rig: CameraRig | None = None):
+        self.world = world
+        self.rig = rig = rig or CameraRig()
+        H, W = rig.height, rig.width
+        self.f = rig.focal
+        self.col_ang = rig.column_angles()
+        cam_yaw = np.repeat(np.deg2rad(rig.fov_deg / 3.0) * np.array([1.0, 0.0, -1.0]), W)
+        self.cos_col = np.cos(self.col_ang - cam_yaw)  # ray length -> depth along each camera's axis
+        self.yc = (np.arange(H) + 0.5 - H / 2.0)[:, None]  # pixel-centre row offsets from the horizon
+        style = world.style
+        self.fog_col = np.array(style.fog, np.float32)
+        self.fog_m = style.fog_m
+        # sky gradient (rows above the horizon) and floor casting distances (rows below)
+        hz = H // 2
+        tsky = np.linspace(0.0, 1.0, hz)[:, None]
+        sky = (1 - tsky) * np.array(style.sky_top) + tsky * np.array(style.sky_horizon)
+        self.sky = np.broadcast_to(sky[:, None, :], (hz, 3 * W, 3)).astype(np.float32)
+        depth_row = rig.height_m * self.f / self.yc[hz:, 0]
+        self.floor_dist = (depth_row[:, None] / self.cos_col[None, :]).astype(np.float32)
+        fog = 1.0 - np.exp(-self.floor_dist / self.fog_m)
+        self.floor_keep = (1.0 - fog)[..., None].astype(np.float32)
+        self.floor_fogc = (fog[..., None] * self.fog_col).astype(np.float32)
+        res = world.floor.res  # type: ignore[union-attr]
+        self.floor_cells = (self.floor_dist / res).astype(np.float32)
+        self.tile_cells = max(1, int(round(style.tile_m / res)))
+        # material id -> colour; id 5 is the second tile of the indoor checker
+        self.floor_table = np.array(
+            [style.grass, style.tile_a, style.paving, style.grass, style.path, style.tile_b], np.float32
+        )
+        self.noise_amp = np.array([style.grass_noise, 4.0, 10.0, style.grass_noise, 8.0, 4.0], np.float32)
+        self.noise = np.random.default_rng(12345).uniform(-1.0, 1.0, (256, 256)).astype(np.float32)
+        self.yc32 = self.yc.astype(np.float32)
+        self.yc_abs = self.yc + H / 2.0
+        self.cidx = np.arange(3 * W)[None, :]
+        self._cull_key: tuple | None = None
+
+    # --- culling --------------------------------------------------------------------------------------------
+    def _local(self, p: np.ndarray) -> None:
+        """Cache the primitives within view range; refreshed after 2 m of travel or a world change."""
+        key = (self.world.version,)
+        if self._cull_key is not None and self._cull_key[0] == key and np.linalg.norm(p - self._cull_key[1]) < 2.0:
+            return
+        w, r = self.world, self.rig.view_m + 2.0
+        lo = np.minimum(w.seg_a, w.seg_b)
+        hi = np.maximum(w.seg_a, w.seg_b)
+        gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+        si = np.flatnonzero(np.einsum("ij,ij->i", gap, gap) < r * r)
+        ci = np.flatnonzero(np.linalg.norm(w.cyl_c - p, axis=1) < r + w.cyl_r)
+        e = w.seg_b[si] - w.seg_a[si]
+        length = np.linalg.norm(e, axis=1)
+        normal = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.maximum(length, 1e-9)[:, None]
+        self._seg = (w.seg_a[si], w.seg_b[si], w.seg_z[si], w.seg_col[si], w.seg_split[si], length,
+                     0.72 + 0.28 * np.abs(normal @ LIGHT))
+        self._cyl = (w.cyl_c[ci], w.cyl_r[ci], w.cyl_z[ci], w.cyl_col[ci], w.cyl_split[ci])
+        self._cull_key = (key, p.copy())
+
+    # --- rendering ------------------------------------------------------------------------------------------
+    def render(self, pose: np.ndarray, dynamic: Dynamic | None = None) -> np.ndarray:
+        """Render the three cameras at ``pose = (x, y, yaw)``; returns ``uint8 [3, H, W, 3]``."""
+        rig = self.rig
+        H, W = rig.height, rig.width
+        p = np.asarray(pose[:2], float)
+        yaw = float(pose[2])
+        self._local(p)
+        ang = yaw + self.col_ang
+        dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        fwd = np.array([np.cos(yaw), np.sin(yaw)])
+
+        sa, sb, sz, scol, ssplit, slen, sshade = self._seg
+        front = ((sa - p) @ fwd > 0.0) | ((sb - p) @ fwd > 0.0)  # segments wholly behind are outside a 140° view
+        sa, sb, sz, scol, ssplit, slen, sshade = (x[front] for x in (sa, sb, sz, scol, ssplit, slen, sshade))
+        cc, cr, cz, ccol, csplit = self._cyl
+        if dynamic is not None and len(dynamic.c):
+            cc = np.concatenate([cc, dynamic.c])
+            cr = np.concatenate([cr, dynamic.r])
+            cz = np.concatenate([cz, dynamic.z])
+            ccol = np.concatenate([ccol, dynamic.col])
+            csplit = np.concatenate([csplit, dynamic.split])
+
+        t_seg, u_seg = ray_segment_hits(p, dirs, sa, sb)
+        t_cyl = ray_circle_hits(p, dirs, cc, cr)
+        t = np.concatenate([t_seg, t_cyl], axis=1)
+        n_seg = len(sa)
+        z = np.concatenate([sz, cz])
+        col = np.concatenate([scol, ccol]).reshape(-1, 3)  # (N*3, 3): band rows per primitive
+        split = np.concatenate([ssplit, csplit])
+
+        R = 3 * W
+        K = min(rig.layers, t.shape[1])
+        if K == 0:
+            return self._background(p, ang).astype(np.uint8).reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy()
+        rows = np.arange(R)[:, None]
+        if t.shape[1] > K:
+            idx = np.argpartition(t, K - 1, axis=1)[:, :K]
+        else:
+            idx = np.broadcast_to(np.arange(K), (R, K))
+        tk = t[rows, idx]
+        order = np.argsort(tk, axis=1)
+        idx = idx[rows, order].T  # (K, R) nearest first
+        tk = tk[rows, order].T
+        valid = np.isfinite(tk)
+        depth = np.where(valid, np.maximum(tk * self.cos_col[None, :], 0.05), 1.0)
+
+        # per-hit shading: face orientation and panel edges for segments, the normal for cylinders
+        is_seg = idx < n_seg
+        cols_r = np.broadcast_to(np.arange(R), idx.shape)
+        seg_i = np.where(is_seg, idx, 0)
+        shade = np.ones(idx.shape)
+        if n_seg:
+            u_len = u_seg[cols_r, seg_i] * slen[seg_i]
+            edge = (u_len < 0.04) | (u_len > slen[seg_i] - 0.04)
+            shade = np.where(is_seg, sshade[seg_i] * np.where(edge, 0.7, 1.0), shade)
+        if len(cc):
+            ci = np.where(is_seg, 0, idx - n_seg)
+            hit = p + tk[..., None] * dirs[None, :, :]
+            nrm = (np.where(valid[..., None], hit, 0.0) - cc[ci]) / cr[ci][..., None]
+            shade = np.where(is_seg, shade, 0.7 + 0.3 * np.clip(nrm @ LIGHT, 0.0, 1.0))
+
+        zk = z[idx]  # (K, R, 2)
+        h, f = rig.height_m, self.f
+        top = H / 2.0 - f * (zk[..., 1] - h) / depth
+        bot = H / 2.0 + f * (h - zk[..., 0]) / depth
+        yc = self.yc_abs
+        owner = np.full((H, R), -1, np.int64)
+        for k in range(K - 1, -1, -1):  # paint far to near: each pixel ends up owned by its nearest cover
+            cover = valid[k] & (yc >= top[k]) & (yc < bot[k])
+            owner = np.where(cover, k, owner)
+        covered = owner >= 0
+        flat = np.maximum(owner, 0) * R + self.cidx  # index into (K, R) arrays
+        d_pix = depth.ravel().take(flat).astype(np.float32)
+        prim = idx.ravel().take(flat)
+        z_pix = h - self.yc32 * d_pix / f
+        sp = split.astype(np.float32)[prim]
+        band = (z_pix >= sp[..., 0]).astype(np.int64) + (z_pix >= sp[..., 1])
+        colour = col.astype(np.float32)[prim * 3 + band]  # (H, R, 3)
+        fog = 1.0 - np.exp(-d_pix / np.float32(self.fog_m))
+        gain = shade.astype(np.float32).ravel().take(flat) * (1.0 - fog)
+        colour = colour * gain[..., None] + self.fog_col * fog[..., None]
+
+        img = np.where(covered[..., None], colour, self._background(p, ang))
+        img = np.clip(img, 0, 255).astype(np.uint8)
+        return img.reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy()
+
+    def _background(self, p: np.ndarray, ang: np.ndarray) -> np.ndarray:
+        """Sky above the horizon; below it, the floor material map cast through each pixel, fogged."""
+        fm: FloorMap = self.world.floor  # type: ignore[assignment]
+        ca = np.cos(ang).astype(np.float32)
+        sa = np.sin(ang).astype(np.float32)
+        gx = ((p[0] - fm.origin[0]) / fm.res + self.floor_cells * ca).astype(np.int32)
+        gy = ((p[1] - fm.origin[1]) / fm.res + self.floor_cells * sa).astype(np.int32)
+        rows, cols = fm.material.shape
+        mat = fm.material[np.clip(gy, 0, rows - 1), np.clip(gx, 0, cols - 1)]
+        checker = (((gx // self.tile_cells) + (gy // self.tile_cells)) & 1).astype(bool) & (mat == FloorMap.TILE)
+        mat = np.where(checker, 5, mat)
+        noise = self.noise[(gy >> 1) & 255, (gx >> 1) & 255]
+        floor = self.floor_table[mat] + (noise * self.noise_amp[mat])[..., None]
+        floor = floor * self.floor_keep + self.floor_fogc
+        return np.concatenate([self.sky, floor], axis=0)

@@ -1,0 +1,166 @@
+"""`SimRobot`: the simulator behind the `Robot` interface — the embedded default robot."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..robot import CONTROL_DT, Observation
+from .failures import FailureEvent, FailureSchedule
+from .kinematics import Limits, UnicycleState, integrate, step_velocity
+from .pedestrians import Crowd, nominal_crowd
+from .render import CameraRig, Renderer
+from .spec import FailureSpec, WorldSpec
+from .world import PEDESTRIAN_RADIUS, ROBOT_RADIUS, World, build_world
+
+SUBSTEPS = 4  # collision checks per control period (0.025 s at 1 m/s = 2.5 cm of travel)
+
+
+@dataclass
+class Collision:
+    t_s: float
+    kind: str
+    xy: tuple[float, float]
+
+
+class SimRobot:
+    """A unicycle robot with three forward cameras in a procedurally built world.
+
+    One ``command()`` / ``stop()`` call advances the simulation by one control period (see `infer_bt.robot`).
+    A collision stops the robot where it last was collision-free and latches: later commands do nothing.
+
+    Args:
+        world: a `WorldSpec`, or an already built `World` (copied state is not shared between robots).
+        seed: fixes the world layout, pedestrians and seeded failure parameters.
+        failures: failures to inject.
+        rig: camera configuration.
+        render: False skips rendering (images are all zero) for fast expert-only runs.
+        pedestrians: False leaves the world without nominal pedestrians.
+        start_s: route distance to start at.
+    """
+
+    def __init__(
+        self,
+        world: WorldSpec | World,
+        seed: int = 0,
+        failures: list[FailureSpec] | None = None,
+        rig: CameraRig | None = None,
+        limits: Limits | None = None,
+        render: bool = True,
+        pedestrians: bool = True,
+        start_s: float = 0.0,
+    ):
+        self.world = world if isinstance(world, World) else build_world(world, seed)
+        self.seed = seed
+        self.rig = rig or CameraRig()
+        self.limits = limits or Limits()
+        self.render_enabled = render
+        self.renderer = Renderer(self.world, self.rig) if render else None
+        route = self.world.route
+        self.crowd = nominal_crowd(route, self.world.style, np.random.default_rng([seed, 2])) if pedestrians else Crowd()
+        self.failures = FailureSchedule(list(failures or []), self.world, seed)
+        self.state = UnicycleState(pose=route.pose_at(start_s))
+        self.t = 0.0
+        self.ticks = 0
+        self.idx, self.s, self.lateral = route.project(self.state.pose[:2])
+        self.distance_m = 0.0
+        self.collision: Collision | None = None
+        self.help_reason: str | None = None
+        self.last_command = (0.0, 0.0)
+        self.nominal_clearance_m = np.inf  # closest approach of any nominal pedestrian so far
+        self._new_events: list[FailureEvent] = []
+        self._apply_failures()
+
+    # --- Robot interface ------------------------------------------------------------------------------------
+    def observe(self) -> Observation:
+        pose = self.state.pose.copy()
+        if self.renderer is not None:
+            images = self.renderer.render(pose, self.crowd.dynamic(pose[:2]))
+            for cam in self.failures.black:
+                images[cam] = 0
+        else:
+            images = np.zeros((3, self.rig.height, self.rig.width, 3), np.uint8)
+        d_close, _ = self.crowd.nearest(pose[:2])
+        return Observation(
+            images=images,
+            pose=pose,
+            t=self.t,
+            extras={
+                "s": self.s,
+                "lateral": self.lateral,
+                "collision": self.collision.kind if self.collision else None,
+                "nearest_pedestrian_m": d_close,
+                "goal_feasible": self.failures.goal_feasible,
+                "black_cameras": sorted(self.failures.black),
+            },
+        )
+
+    def command(self, v: float, omega: float) -> None:
+        self._step(v, omega, hard_stop=False)
+
+    def stop(self) -> None:
+        self._step(0.0, 0.0, hard_stop=True)
+
+    def request_help(self, reason: str) -> None:
+        self.help_reason = reason
+        self.stop()
+
+    # --- simulation -----------------------------------------------------------------------------------------
+    @property
+    def pose(self) -> np.ndarray:
+        return self.state.pose
+
+    def pedestrian_states(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [(p.pos, p.vel) for p in self.crowd.visible if p.started or p.kind != "close"]
+
+    def pop_failure_events(self) -> list[FailureEvent]:
+        ev, self._new_events = self._new_events, []
+        return ev
+
+    def _step(self, v_cmd: float, omega_cmd: float, hard_stop: bool) -> None:
+        dt = CONTROL_DT
+        if self.collision is not None or hard_stop:
+            self.state.v, self.state.omega = 0.0, 0.0
+            self.last_command = (0.0, 0.0)
+        else:
+            self.last_command = self.limits.clamp(v_cmd, omega_cmd)
+            self.state.v, self.state.omega = step_velocity(self.state, v_cmd, omega_cmd, dt, self.limits)
+        if self.collision is None and (self.state.v != 0.0 or self.state.omega != 0.0):
+            sub = dt / SUBSTEPS
+            for _ in range(SUBSTEPS):
+                nxt = integrate(self.state.pose, self.state.v, self.state.omega, sub)
+                kind = self._hit(nxt[:2])
+                if kind is not None:
+                    self._collide(kind)
+                    break
+                self.distance_m += float(np.linalg.norm(nxt[:2] - self.state.pose[:2]))
+                self.state.pose = nxt
+        self.crowd.update(dt, self.state.pose[:2], self.s)
+        if self.collision is None:
+            kind = self._hit_pedestrian(self.state.pose[:2])
+            if kind is not None:
+                self._collide(kind)
+        self.t = round(self.t + dt, 6)
+        self.ticks += 1
+        self.idx, self.s, self.lateral = self.world.route.project(self.state.pose[:2], self.idx)
+        self._apply_failures()
+        d_nom, _ = self.crowd.nearest(self.state.pose[:2], kinds=("crossing", "ahead", "oncoming"))
+        self.nominal_clearance_m = min(self.nominal_clearance_m, d_nom)
+
+    def _apply_failures(self) -> None:
+        self._new_events += self.failures.update(self.t, self.s, self.state.pose, self.crowd)
+
+    def _hit(self, xy: np.ndarray) -> str | None:
+        kind = self.world.collision(xy, ROBOT_RADIUS)
+        if kind is not None:
+            return kind.name.lower()
+        return self._hit_pedestrian(xy)
+
+    def _hit_pedestrian(self, xy: np.ndarray) -> str | None:
+        d, _ = self.crowd.nearest(xy)
+        return "pedestrian" if d < ROBOT_RADIUS + PEDESTRIAN_RADIUS else None
+
+    def _collide(self, kind: str) -> None:
+        self.collision = Collision(self.t, kind, (float(self.state.pose[0]), float(self.state.pose[1])))
+        self.state.v, self.state.omega = 0.0, 0.0

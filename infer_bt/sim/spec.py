@@ -1,0 +1,85 @@
+"""Schemas for what a mission asks of the simulator: the world to build and the failures to inject.
+
+These are pydantic models so a mission file is validated field by field (unknown keys are errors) and so
+`infer-bt schema` can emit JSON Schema for editors.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from .style import STYLES
+
+SegmentKind = Literal["corridor", "plaza", "park"]
+FailureType = Literal["sensor_failure", "dead_end", "local_minimum", "dynamic_obstacle", "infeasible_goal"]
+Side = Literal["left", "right"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SegmentSpec(_Strict):
+    """One stretch of the route."""
+
+    kind: SegmentKind = Field(description="corridor (indoor), plaza (wide, cluttered), park (grass, winding path)")
+    length_m: float = Field(gt=2.0, le=5000.0, description="length along the route centreline")
+    turns: int | None = Field(
+        default=None, ge=0, le=20, description="corridor only: number of 90-degree corners (default: seeded)"
+    )
+    pedestrians_per_100m: float = Field(
+        default=6.0, ge=0.0, le=40.0, description="nominal pedestrian encounters (crossing, ahead, oncoming)"
+    )
+    clutter_per_10m: float = Field(default=2.0, ge=0.0, le=10.0, description="static clutter off the path")
+
+
+class WorldSpec(_Strict):
+    """A procedurally built world: an ordered list of segments in one visual style."""
+
+    style: str = Field(default="campus", description=f"one of: {', '.join(STYLES)}")
+    segments: list[SegmentSpec] = Field(min_length=1)
+
+    @field_validator("style")
+    @classmethod
+    def _known_style(cls, v: str) -> str:
+        if v not in STYLES:
+            raise ValueError(f"unknown style {v!r}; known: {', '.join(STYLES)}")
+        return v
+
+    @property
+    def length_m(self) -> float:
+        return sum(s.length_m for s in self.segments)
+
+
+class FailureSpec(_Strict):
+    """One injected failure, triggered by route distance (``at_m``) or by time (``t_s``).
+
+    For ``dead_end`` and ``local_minimum`` the trigger places geometry: with ``at_m`` it stands at that route
+    distance from the start; with ``t_s`` it appears ``ahead_m`` in front of the robot at that time.
+    """
+
+    type: FailureType
+    at_m: float | None = Field(default=None, ge=0.0, description="trigger at this route distance")
+    t_s: float | None = Field(default=None, ge=0.0, description="trigger at this time")
+    side: Side | None = Field(
+        default=None, description="dynamic_obstacle: side the pedestrian steps in from; local_minimum: side the clutter sits on"
+    )
+    distance_m: float | None = Field(
+        default=None, ge=0.45, le=3.0, description="dynamic_obstacle: distance to the robot (default seeded in 0.5-1.5)"
+    )
+    bearing_deg: float | None = Field(
+        default=None, ge=0.0, le=65.0, description="dynamic_obstacle: bearing off the heading (default seeded 20-45)"
+    )
+    linger_s: float = Field(default=3.0, ge=0.0, le=60.0, description="dynamic_obstacle: time it stands before leaving")
+    ahead_m: float = Field(default=2.5, ge=0.5, le=20.0, description="dead_end/local_minimum with t_s: placement ahead")
+    cameras: list[int] = Field(default=[0, 1, 2], description="sensor_failure: which cameras go black (0=left)")
+
+    @model_validator(mode="after")
+    def _one_trigger(self) -> "FailureSpec":
+        if (self.at_m is None) == (self.t_s is None):
+            raise ValueError("give exactly one of at_m or t_s")
+        if any(c not in (0, 1, 2) for c in self.cameras):
+            raise ValueError("cameras must be among 0 (left), 1 (middle), 2 (right)")
+        return self

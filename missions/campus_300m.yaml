@@ -1,0 +1,21 @@
+# The long-range run (in the spirit of the paper's 300 m route): indoor corridor, cluttered plaza, park path,
+# with recoverable failures along the way. Route distances are metres from the start along the centreline.
+name: campus_300m
+seed: 0
+tree: infer
+policy: default
+world:
+  style: campus
+  segments:
+    - {kind: corridor, length_m: 60, turns: 2}
+    - {kind: plaza, length_m: 90}
+    - {kind: park, length_m: 150}
+legs:
+  - {name: indoor, end_m: 60, time_budget_s: 200}
+  - {name: plaza, end_m: 150, time_budget_s: 250}
+  - {name: park, end_m: 300, time_budget_s: 400}
+failures:
+  - {type: local_minimum, at_m: 35, side: right}       # stuck in clutter in the corridor
+  - {type: dynamic_obstacle, at_m: 105, side: left}    # someone steps in close in the plaza
+  - {type: local_minimum, at_m: 215, side: left}       # clutter across the park path
+  - {type: dynamic_obstacle, at_m: 265, side: right}

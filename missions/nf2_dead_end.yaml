@@ -1,0 +1,14 @@
+# Scenario mission on the paper's protocol: the failure comes after about 8 s of normal operation.
+# Sides and distances not given here are drawn from the run's seed.
+name: nf2_dead_end
+seed: 0
+tree: infer
+policy: default
+world:
+  style: campus
+  segments:
+    - {kind: corridor, length_m: 30}
+legs:
+  - {name: scenario, end_m: 25, time_budget_s: 90}
+failures:
+  - {type: dead_end, t_s: 8.0}
