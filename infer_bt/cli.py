@@ -209,7 +209,8 @@ def bench_sim(
 
 def main() -> None:
     try:
-        app(standalone_mode=False)
+        rc = app(standalone_mode=False)  # click returns an Exit's code instead of raising it in this mode
+        sys.exit(rc if isinstance(rc, int) else 0)
     except SpecError as e:
         console.print(str(e), highlight=False, soft_wrap=True)
         sys.exit(2)

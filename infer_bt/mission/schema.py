@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from ..sim.spec import FailureSpec, WorldSpec
 from ..specfile import SpecError, read_yaml, validate
@@ -31,16 +31,18 @@ class MissionSpec(BaseModel):
     tree: str = Field(default="infer", description="behaviour tree to run (trees/NAME.yaml)")
     policy: str = Field(default="default", description="OOD-aware policy to load")
 
-    @model_validator(mode="after")
-    def _legs_fit(self) -> "MissionSpec":
+    @field_validator("legs")
+    @classmethod
+    def _legs_fit(cls, legs: list[LegSpec], info: ValidationInfo) -> list[LegSpec]:
         prev = 0.0
-        for i, leg in enumerate(self.legs):
+        for i, leg in enumerate(legs):
             if leg.end_m <= prev:
                 raise ValueError(f"legs must end in increasing order (leg {i} ends at {leg.end_m} m)")
             prev = leg.end_m
-        if prev > self.world.length_m + 1e-6:
-            raise ValueError(f"the last leg ends at {prev} m but the world is only {self.world.length_m} m long")
-        return self
+        world = info.data.get("world")
+        if world is not None and prev > world.length_m + 1e-6:
+            raise ValueError(f"the last leg ends at {prev} m but the world is only {world.length_m} m long")
+        return legs
 
 
 BUILTIN_WORLDS = {

@@ -1,0 +1,101 @@
+"""The command line: contracts for exit codes, error lines, the run summary and the trace."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "infer_bt.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
+GOOD = """name: t
+world:
+  segments:
+    - {kind: corridor, length_m: 20}
+legs:
+  - {name: a, end_m: 15, time_budget_s: 60}
+"""
+
+
+@pytest.mark.parametrize(
+    "text,line,field",
+    [
+        (GOOD.replace("name: t", "name: t\nspeed: 3"), 2, "speed"),                          # unknown key
+        (GOOD.replace("length_m: 20", "length_m: long"), 4, "world.segments.0.length_m"),  # wrong type
+        (GOOD.replace("kind: corridor", "kind: tunnel"), 4, "world.segments.0.kind"),      # bad enum
+        ("name: t\nworld:\n  segments:\n    - {kind: corridor, length_m: 20}\n", None, "legs"),  # missing legs
+        (GOOD.replace("end_m: 15", "end_m: 50"), 5, "legs"),                                # leg beyond the world
+        (GOOD + "failures:\n  - {type: dead_end}\n", 8, "failures.0"),                     # no trigger
+        (GOOD.replace("legs:", "legs: [\n"), None, None),                                  # YAML syntax
+    ],
+)
+def test_bad_mission_is_one_line_with_file_line_field_and_exit_2(tmp_path, text, line, field):
+    p = tmp_path / "m.yaml"
+    p.write_text(text)
+    r = cli("validate", p)
+    assert r.returncode == 2
+    msg = r.stderr.strip()
+    assert len(msg.splitlines()) == 1 and "Traceback" not in msg
+    assert msg.startswith(f"{p}:")
+    if line is not None:
+        assert msg.startswith(f"{p}:{line}:")
+    if field is not None:
+        assert f" {field}:" in msg
+
+
+def test_shipped_missions_validate():
+    r = cli("validate", *sorted((ROOT / "missions").glob("*.yaml")))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count(": ok") == 5
+
+
+def test_schema_is_json_schema():
+    r = cli("schema")
+    s = json.loads(r.stdout)
+    assert s["title"] == "MissionSpec" and "legs" in s["properties"]
+
+
+def test_run_writes_the_summary_contract_and_trace(tmp_path):
+    m = tmp_path / "m.yaml"
+    m.write_text(GOOD + "failures:\n  - {type: dead_end, t_s: 3.0}\n")
+    r = cli("run", m, "--json", tmp_path / "s.json", "--trace", tmp_path / "t.jsonl", "--quiet")
+    assert r.returncode == 0, r.stderr  # a collision is still a finished run
+    s = json.loads((tmp_path / "s.json").read_text())
+    for key in ("mission", "tree", "seed", "policy", "outcome", "reason", "legs", "failures", "events",
+                "first_detection_s", "recovered_s", "help_s", "distance_m", "sim_time_s", "wall_time_s", "ticks"):
+        assert key in s
+    assert s["outcome"] == "collision" and "barrier" in s["reason"]
+    assert s["failures"][0]["type"] == "dead_end" and s["failures"][0]["t_s"] == 3.0
+    rows = [json.loads(x) for x in (tmp_path / "t.jsonl").read_text().splitlines()]
+    assert len(rows) == s["ticks"] and rows[0]["tick"] == 1
+    assert {"tick", "t_s", "pose", "cmd", "kl", "bound", "ood", "bin_scores", "bin_ood", "active"} <= rows[0].keys()
+
+
+def test_same_seed_same_summary(tmp_path):
+    outs = []
+    for i in range(2):
+        cli("run", ROOT / "missions/nf3_dynamic_obstacle.yaml", "--json", tmp_path / f"{i}.json", "--quiet")
+        s = json.loads((tmp_path / f"{i}.json").read_text())
+        s.pop("wall_time_s")
+        outs.append(s)
+    assert outs[0] == outs[1] and outs[0]["outcome"] == "completed"
+
+
+def test_preview_writes_a_png(tmp_path):
+    r = cli("preview", "park", "--out", tmp_path / "p.png", "--at-m", "10")
+    assert r.returncode == 0, r.stderr
+    import cv2
+
+    img = cv2.imread(str(tmp_path / "p.png"))
+    assert img.shape == (576, 768, 3)
+
+
+def test_unknown_builtin_or_missing_file_is_bad_input(tmp_path):
+    r = cli("preview", "nowhere", "--out", tmp_path / "p.png")
+    assert r.returncode == 2 and "nowhere" in r.stderr
