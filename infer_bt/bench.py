@@ -16,7 +16,11 @@ def bench_sim(frames: int = 400) -> dict[str, float]:
     from .sim.world import build_world
 
     figures: dict[str, float] = {}
-    world = build_world(builtin_mission("campus").world, 0)
+    spec = builtin_mission("campus").world
+    t0 = time.perf_counter()
+    for seed in range(5):
+        world = build_world(spec, seed)
+    figures["build_ms_300m"] = (time.perf_counter() - t0) / 5 * 1e3
     route = world.route
     poses = [route.pose_at(s) for s in np.linspace(0.0, route.length, frames)]
     for w, h in ((64, 48), (96, 72)):
