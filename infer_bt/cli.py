@@ -163,6 +163,85 @@ def _print_summary(s: dict) -> None:
 
 
 @app.command()
+def train(
+    data: Path = typer.Option(..., help="training dataset folder (from `infer-bt collect`)"),
+    config: Optional[Path] = typer.Option(None, help="YAML with model: and train: sections (defaults otherwise)"),
+    out_dir: Path = typer.Option(..., "--out", help="folder for policy.pt and train.json"),
+    seed: int = typer.Option(0, help="fixes initialisation and batch order"),
+    beta: Optional[float] = typer.Option(None, help="override the config's VIB beta"),
+    arch: Optional[str] = typer.Option(None, help="override the architecture: dec | inet"),
+    epochs: Optional[int] = typer.Option(None, help="override the number of epochs"),
+) -> None:
+    """Train a VIB policy: behaviour cloning + beta * KL, z sampled in training, z = mu at inference."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from .policy.config import ConfigFile
+    from .policy.train import save_checkpoint, train as do_train
+
+    if not (data / "manifest.json").exists():
+        _bad_input(f"{data}: not a dataset (no manifest.json); make one with `infer-bt collect`")
+    cf = ConfigFile.load(config)
+    if beta is not None:
+        cf.model.beta = beta
+    if arch is not None:
+        if arch not in ("dec", "inet"):
+            _bad_input(f"--arch: {arch!r} is not one of dec, inet")
+        cf.model.arch = arch  # type: ignore[assignment]
+    if epochs is not None:
+        cf.train.epochs = epochs
+    with Progress(TextColumn("epoch {task.fields[epoch]}"), BarColumn(), TextColumn("{task.fields[terms]}"),
+                  TimeElapsedColumn(), console=console) as bar:
+        task = bar.add_task("train", total=None, epoch=0, terms="")
+
+        def on_step(m: dict) -> None:
+            if "epoch_done" in m:
+                console.print(f"epoch {m['epoch']}: loss {m['loss']:.4f} bc {m['bc']:.4f} kl {m['kl']:.1f} "
+                              f"val |v| {m.get('val_v_mae', float('nan')):.3f} m/s |w| {m.get('val_omega_mae', float('nan')):.3f} rad/s")
+                return
+            bar.update(task, total=m["steps"], completed=m["step"] + 1, epoch=m["epoch"],
+                       terms=f"loss {m['loss']:.4f} bc {m['bc']:.4f} kl {m['kl']:.1f}")
+
+        model, metrics = do_train(data, cf.model, cf.train, seed=seed, on_step=on_step)
+    save_checkpoint(out_dir / "policy.pt", model, data, cf.train, seed, metrics)
+    write_atomic(out_dir / "train.json", json.dumps(metrics, indent=2))
+    out.print(f"wrote {out_dir / 'policy.pt'} ({metrics['train_minutes']:.1f} min, {metrics['frames']} frames)")
+
+
+@app.command()
+def calibrate(
+    model: Path = typer.Option(..., help="folder with policy.pt (from `infer-bt train`)"),
+    data: Path = typer.Option(..., help="nominal calibration dataset (collect --split calibration)"),
+    alpha: float = typer.Option(0.05, min=0.001, max=0.5, help="significance level"),
+    chunk: int = typer.Option(100, "--chunk", min=5, help="T: calibration window length in steps"),
+    seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits"),
+) -> None:
+    """Fit the functional conformal band (plain and modulated) and the heatmap bins; writes band.json beside the model."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from .ood.band import FunctionalBand
+    from .ood.bins import HeatmapBins
+    from .ood.calibrate import calibrate as do_calibrate
+    from .ood.policy import OODAwarePolicy
+    from .policy.train import load_checkpoint
+
+    if not (model / "policy.pt").exists():
+        _bad_input(f"{model}: no policy.pt; train one with `infer-bt train`")
+    if not (data / "manifest.json").exists():
+        _bad_input(f"{data}: not a dataset (no manifest.json)")
+    net, _ = load_checkpoint(model / "policy.pt")
+    dummy = FunctionalBand.fit([[0.0], [0.0]], 0.5)  # replaced by the calibrated one below
+    policy = OODAwarePolicy(net, dummy, HeatmapBins())
+    with Progress(TextColumn("calibrate"), BarColumn(), MofNCompleteColumn(), console=console) as bar:
+        task = bar.add_task("calibrate", total=None)
+        result = do_calibrate(policy, data, alpha=alpha, T=chunk, seed=seed,
+                              on_episode=lambda i, n: bar.update(task, total=n, completed=i + 1))
+    write_atomic(model / "band.json", json.dumps(result, indent=1))
+    r = result["report"]
+    out.print(f"wrote {model / 'band.json'}: chosen {r['chosen']} band; held-out false-alarm rate "
+              f"plain {r['plain_false_alarm_rate']:.3f}, modulated {r['modulated_false_alarm_rate']:.3f} (alpha {alpha})")
+
+
+@app.command()
 def validate(paths: list[Path] = typer.Argument(..., help="mission YAML files")) -> None:
     """Check mission files; one line per bad file (file:line: field: message), exit 2 if any is bad."""
     from .mission.schema import load_mission

@@ -1,0 +1,55 @@
+"""Cutting the heatmap into left / middle / right bins and deciding which are OOD.
+
+Raw Grad-CAM mass is not comparable across bins (on nominal frames it favours the side cameras), so each bin's
+share of the heatmap mass is scored against its own nominal distribution: ``score_b = share_b / q_b`` where
+``q_b`` is the ``quantile`` of that bin's share on nominal calibration frames; a bin is OOD when its score
+exceeds 1. A map that is empty, or flat (max and min bin mass within ``flat_tol`` of each other — a blacked-out
+frame gives exactly 1/3 each), localises nothing: no bin is OOD and there is no side.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+BIN_NAMES = ("left", "middle", "right")
+
+
+def bin_masses(heatmap: np.ndarray) -> np.ndarray:
+    """Mean heatmap value in each third of the columns (left, middle, right)."""
+    return np.array([b.mean() for b in np.array_split(np.asarray(heatmap, float), 3, axis=1)])
+
+
+@dataclass
+class HeatmapBins:
+    """Per-bin thresholds on the heatmap's mass share, calibrated on nominal frames."""
+
+    thresholds: np.ndarray = field(default_factory=lambda: np.full(3, 0.5))
+    quantile: float = 0.95
+    flat_tol: float = 0.05
+
+    def classify(self, heatmap: np.ndarray) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """(scores [3], ood [3], side): side is ``left``/``right`` only when exactly that side stands out."""
+        m = bin_masses(heatmap)
+        total = m.sum()
+        if not np.isfinite(total) or total <= 1e-12 or (m.max() - m.min()) <= self.flat_tol * m.max():
+            return np.zeros(3), np.zeros(3, bool), None
+        scores = (m / total) / self.thresholds
+        ood = scores > 1.0
+        side = "left" if ood[0] and not ood[2] else "right" if ood[2] and not ood[0] else None
+        return scores, ood, side
+
+    @staticmethod
+    def fit(nominal_masses: np.ndarray, quantile: float = 0.95, flat_tol: float = 0.05) -> "HeatmapBins":
+        m = np.asarray(nominal_masses, float)
+        total = m.sum(1)
+        share = m[total > 1e-12] / total[total > 1e-12, None]
+        return HeatmapBins(np.quantile(share, quantile, axis=0), quantile, flat_tol)
+
+    def to_dict(self) -> dict:
+        return {"thresholds": self.thresholds.tolist(), "quantile": self.quantile, "flat_tol": self.flat_tol}
+
+    @staticmethod
+    def from_dict(d: dict) -> "HeatmapBins":
+        return HeatmapBins(np.array(d["thresholds"]), d["quantile"], d["flat_tol"])

@@ -1,0 +1,31 @@
+"""Grad-CAM of the KL on the encoder's last conv layer, fused over the three cameras.
+
+The three per-camera feature maps are laid side by side into one ``C × h × 3w`` map; α_k is the spatial mean of
+∂KL/∂A^k over that whole map, the heatmap is ReLU(Σ_k α_k A^k), bilinearly upsampled to the three-camera image
+``H × 3W``. The gradient comes from one ``torch.autograd.grad`` on the feature map kept from the forward pass.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def side_by_side(fm: torch.Tensor) -> torch.Tensor:
+    """``[3, C, h, w]`` per-camera maps → ``[C, h, 3w]``, left camera first."""
+    return torch.cat(list(fm), dim=-1)
+
+
+def cam_from(fm: torch.Tensor, grad: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
+    """Heatmap ``[H, 3W]`` from per-camera activations and their gradients (both ``[3, C, h, w]``)."""
+    a = side_by_side(fm)
+    alpha = side_by_side(grad).mean(dim=(1, 2))  # [C]
+    cam = F.relu((alpha[:, None, None] * a).sum(0))
+    return F.interpolate(cam[None, None], size=(image_hw[0], 3 * image_hw[1]), mode="bilinear", align_corners=False)[0, 0]
+
+
+def fused_gradcam(kl: torch.Tensor, fm: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
+    """Heatmap ``[H, 3W]`` for a scalar ``kl`` and the feature map ``fm [1, 3, C, h, w]`` it was computed from."""
+    (grad,) = torch.autograd.grad(kl, fm)
+    with torch.no_grad():
+        return cam_from(fm.detach()[0], grad[0], image_hw)

@@ -1,0 +1,89 @@
+"""`OODAwarePolicy`: one forward per tick gives the action, the KL, and (one autograd.grad later) the heatmap."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..policy.model import VIBPolicy, kl_divergence, to_input
+from ..policy.train import load_checkpoint
+from ..robot import Observation
+from .band import FunctionalBand
+from .bins import HeatmapBins
+from .gradcam import fused_gradcam
+
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+
+
+@dataclass(frozen=True)
+class Perception:
+    """What the policy makes of one observation.
+
+    Attributes:
+        action: (v, ω) the policy would send.
+        kl: the OOD score; bound: the band's upper bound at this time index; ood: kl > bound.
+        heatmap: ``[H, 3W]`` Grad-CAM of the KL over the three cameras side by side.
+        bin_scores, bin_ood: per bin (left, middle, right); side: the one side that stands out, or None.
+        t_index: steps since the last reset (the band's time index, before clamping).
+    """
+
+    action: tuple[float, float]
+    kl: float
+    bound: float
+    ood: bool
+    heatmap: np.ndarray
+    bin_scores: np.ndarray
+    bin_ood: np.ndarray
+    side: str | None
+    t_index: int
+
+
+class OODAwarePolicy:
+    """A trained VIB policy wrapped with its conformal band and heatmap bins."""
+
+    def __init__(self, model: VIBPolicy, band: FunctionalBand, bins: HeatmapBins, name: str = "custom"):
+        self.model = model.eval()
+        self.band = band
+        self.bins = bins
+        self.name = name
+        self.state: torch.Tensor | None = None
+        self.t = 0
+        for p in self.model.parameters():
+            p.requires_grad_(False)  # only the feature map needs a gradient
+
+    @staticmethod
+    def load(name_or_dir: str | Path = "default") -> "OODAwarePolicy":
+        """Load ``default`` (shipped in package data) or a folder holding ``policy.pt`` and ``band.json``."""
+        folder = ASSETS / str(name_or_dir) if (ASSETS / str(name_or_dir)).is_dir() else Path(name_or_dir)
+        model, _ = load_checkpoint(folder / "policy.pt")
+        cal = json.loads((folder / "band.json").read_text())
+        return OODAwarePolicy(model, FunctionalBand.from_dict(cal["band"]), HeatmapBins.from_dict(cal["bins"]), str(name_or_dir))
+
+    def reset(self) -> None:
+        """Reset the recurrent state and the band's time index (leg start, end of recovery)."""
+        self.state = None
+        self.t = 0
+
+    def step(self, obs: Observation) -> Perception:
+        x = to_input(obs.images)[None]  # [1, 3, 3, H, W]
+        with torch.no_grad():
+            fm = self.model.encoder(x)
+        fm.requires_grad_(True)  # the retained feature map: the KL's gradient stops here
+        with torch.enable_grad():
+            mu, logvar = self.model.bottleneck(fm)
+            kl = kl_divergence(mu, logvar)[0]
+            heatmap = fused_gradcam(kl, fm, self.model.cfg.image).numpy()
+        with torch.no_grad():
+            act, self.state = self.model.decode(mu.detach()[:, None], self.state)
+        v = float(act[0, 0, 0]) * self.model.cfg.v_scale
+        w = float(act[0, 0, 1]) * self.model.cfg.omega_scale
+        klv = float(kl.detach())
+        bound = self.band.bound(self.t)
+        scores, bin_ood, side = self.bins.classify(heatmap)
+        t = self.t
+        self.t += 1
+        return Perception((v, w), klv, bound, bool(klv > bound), heatmap.astype(np.float32), scores, bin_ood, side, t)

@@ -1,0 +1,1 @@
+"""OOD-aware imitation policies: configs, the VIB model, training."""

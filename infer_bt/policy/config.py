@@ -1,0 +1,82 @@
+"""Model configuration, stored inside every checkpoint."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import yaml
+
+
+@dataclass
+class PolicyConfig:
+    """A VIB policy: shared per-camera CNN → bottleneck q(z|o) = N(μ, diag σ²) → (GRU) → MLP → (v, ω).
+
+    Attributes:
+        arch: ``dec`` (temporal: a GRU over the latents, state reset explicitly) or ``inet`` (single frame).
+        image: (height, width) of each camera image.
+        channels: conv channels; the last conv layer is the Grad-CAM target. With three stride-2 convs a 64×48
+            image gives a 6×8 map: 8 columns per camera, so the three heatmap bins mean something.
+        latent: K, the bottleneck size.
+        beta: weight of KL[q(z|o) ‖ N(0, I)] in the loss.
+        hidden: GRU / MLP width.
+        seq_len: training sequence length for ``dec`` (truncated back-propagation through time).
+        v_scale, omega_scale: action normalisation (the platform's limits).
+    """
+
+    arch: Literal["dec", "inet"] = "dec"
+    image: tuple[int, int] = (48, 64)
+    channels: tuple[int, ...] = (16, 32, 32)
+    latent: int = 64
+    beta: float = 1e-4
+    hidden: int = 128
+    seq_len: int = 16
+    v_scale: float = 1.0
+    omega_scale: float = 1.5
+    logvar_min: float = -10.0
+    logvar_max: float = 4.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "PolicyConfig":
+        d = dict(d)
+        d["image"] = tuple(d["image"])
+        d["channels"] = tuple(d["channels"])
+        return PolicyConfig(**d)
+
+
+@dataclass
+class TrainConfig:
+    """How to train (kept separate from what the model is)."""
+
+    epochs: int = 8
+    batch: int = 32  # sequences (dec) or frames / seq_len (inet keeps the same frames per step)
+    lr: float = 1e-3
+    weight_decay: float = 1e-5
+    val_fraction: float = 0.1
+    threads: int = 2
+    max_minutes: float | None = None
+
+
+@dataclass
+class ConfigFile:
+    model: PolicyConfig = field(default_factory=PolicyConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    @staticmethod
+    def load(path: str | Path | None) -> "ConfigFile":
+        """``model:`` and ``train:`` sections of a YAML file; missing keys keep their defaults."""
+        if path is None:
+            return ConfigFile()
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        unknown = set(data) - {"model", "train"}
+        if unknown:
+            from ..specfile import SpecError
+
+            raise SpecError(path, None, sorted(unknown)[0], "unknown section (expected model, train)")
+        base = PolicyConfig().to_dict()
+        base.update(data.get("model") or {})
+        return ConfigFile(PolicyConfig.from_dict(base), TrainConfig(**(data.get("train") or {})))

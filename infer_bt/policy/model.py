@@ -1,0 +1,82 @@
+"""The VIB policy network.
+
+The bottleneck sits between the visual encoder and everything temporal, so the KL — the OOD score — is a
+function of the current frame only, and Grad-CAM of the KL needs gradients through the bottleneck head alone.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .config import PolicyConfig
+
+
+class Encoder(nn.Module):
+    """Shared per-camera CNN; returns the last conv feature map ``[B, 3, C, h, w]`` (the Grad-CAM target)."""
+
+    def __init__(self, cfg: PolicyConfig):
+        super().__init__()
+        layers: list[nn.Module] = []
+        c_in = 3
+        for i, c in enumerate(cfg.channels):
+            k = 5 if i == 0 else 3
+            layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2), nn.ELU()]
+            c_in = c
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        b, cams = images.shape[:2]
+        fm = self.net(images.flatten(0, 1))
+        return fm.view(b, cams, *fm.shape[1:])
+
+
+class VIBPolicy(nn.Module):
+    """``images [B, 3, 3, H, W]`` (float in [0, 1]) → action, μ, logvar; optional GRU state for ``dec``."""
+
+    def __init__(self, cfg: PolicyConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = Encoder(cfg)
+        with torch.no_grad():
+            fm = self.encoder(torch.zeros(1, 3, 3, *cfg.image))
+        self.fm_shape = tuple(fm.shape[2:])  # (C, h, w)
+        flat = fm[0].numel()  # 3 cameras × C × h × w
+        self.head = nn.Sequential(nn.Flatten(1), nn.Linear(flat, 2 * cfg.latent))
+        self.gru = nn.GRU(cfg.latent, cfg.hidden, batch_first=True) if cfg.arch == "dec" else None
+        dec_in = cfg.latent + (cfg.hidden if self.gru is not None else 0)
+        self.decoder = nn.Sequential(nn.Linear(dec_in, cfg.hidden), nn.ELU(), nn.Linear(cfg.hidden, 2))
+
+    def bottleneck(self, fm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Feature map ``[N, 3, C, h, w]`` → (μ, logvar), logvar clamped so exp() stays finite."""
+        stats = self.head(fm)
+        mu, logvar = stats.chunk(2, dim=-1)
+        logvar = logvar.clamp(self.cfg.logvar_min, self.cfg.logvar_max)
+        return mu, logvar
+
+    def decode(self, z: torch.Tensor, state: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``z [B, T, K]`` → normalised actions ``[B, T, 2]`` and the new GRU state."""
+        if self.gru is None:
+            return self.decoder(z), None
+        h, state = self.gru(z, state)
+        return self.decoder(torch.cat([z, h], dim=-1)), state
+
+    def forward(self, images: torch.Tensor, state: torch.Tensor | None = None, sample: bool = False):
+        """``images [B, T, 3, 3, H, W]`` → (actions ``[B, T, 2]``, μ, logvar ``[B, T, K]``, state)."""
+        b, t = images.shape[:2]
+        fm = self.encoder(images.flatten(0, 1))
+        mu, logvar = self.bottleneck(fm)
+        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
+        actions, state = self.decode(z.view(b, t, -1), state)
+        return actions, mu.view(b, t, -1), logvar.view(b, t, -1), state
+
+
+def kl_divergence(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """Closed-form KL[N(μ, diag σ²) ‖ N(0, I)], summed over the latent dimension."""
+    return 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(-1)
+
+
+def to_input(images, device=None) -> torch.Tensor:
+    """uint8 ``[..., 3, H, W, 3]`` (numpy or tensor) → float ``[..., 3, 3, H, W]`` in [0, 1]."""
+    x = torch.as_tensor(images, device=device)
+    return x.movedim(-1, -3).float().div_(255.0)

@@ -1,0 +1,154 @@
+"""Training a VIB policy by behaviour cloning: loss = MSE(action) + β·KL[q(z|o) ‖ N(0, I)]."""
+
+from __future__ import annotations
+
+import io
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .. import __version__
+from ..data.episodes import iter_episodes, manifest_digest, read_manifest
+from ..specfile import write_atomic
+from .config import PolicyConfig, TrainConfig
+from .model import VIBPolicy, kl_divergence, to_input
+
+
+class Frames:
+    """All frames of a dataset in memory, with episode boundaries (for sequence windows)."""
+
+    def __init__(self, root: str | Path):
+        images, actions, starts, lengths = [], [], [], []
+        n = 0
+        for ep in iter_episodes(root):
+            images.append(ep.images)
+            actions.append(ep.expert)
+            starts.append(n)
+            lengths.append(len(ep))
+            n += len(ep)
+        if not images:
+            raise ValueError(f"{root}: the dataset has no episodes")
+        self.images = np.concatenate(images)
+        self.actions = np.concatenate(actions).astype(np.float32)
+        self.starts = np.array(starts)
+        self.lengths = np.array(lengths)
+
+    def windows(self, episodes: np.ndarray, seq_len: int) -> np.ndarray:
+        """Start indices of every full window of ``seq_len`` inside the given episodes."""
+        out = [self.starts[e] + np.arange(max(0, self.lengths[e] - seq_len + 1)) for e in episodes]
+        return np.concatenate(out) if out else np.zeros(0, int)
+
+
+def normalise(actions: np.ndarray, cfg: PolicyConfig) -> np.ndarray:
+    return actions / np.array([cfg.v_scale, cfg.omega_scale], np.float32)
+
+
+def vib_loss(model: VIBPolicy, images: torch.Tensor, target: torch.Tensor, sample: bool = True):
+    """(total, bc, kl) for a batch ``[B, T, ...]``; the KL is summed over K and averaged over frames."""
+    pred, mu, logvar, _ = model(images, sample=sample)
+    bc = (pred - target).pow(2).sum(-1).mean()
+    kl = kl_divergence(mu, logvar).mean()
+    return bc + model.cfg.beta * kl, bc, kl
+
+
+def train(
+    data: str | Path,
+    cfg: PolicyConfig,
+    tcfg: TrainConfig,
+    seed: int = 0,
+    on_step: Callable[[dict], None] | None = None,
+) -> tuple[VIBPolicy, dict]:
+    """Train on the dataset at ``data``; deterministic for a seed on a fixed thread count.
+
+    Returns the model and a metrics dict (per-epoch losses, validation action error in m/s and rad/s).
+    """
+    torch.manual_seed(seed)
+    torch.set_num_threads(tcfg.threads)
+    rng = np.random.default_rng(seed)
+    frames = Frames(data)
+    n_ep = len(frames.lengths)
+    n_val = max(1, int(round(n_ep * tcfg.val_fraction))) if n_ep > 1 else 0
+    val_eps, train_eps = np.arange(n_ep - n_val, n_ep), np.arange(n_ep - n_val)
+    seq = cfg.seq_len if cfg.arch == "dec" else 1
+    batch = tcfg.batch if cfg.arch == "dec" else tcfg.batch * cfg.seq_len
+    starts = frames.windows(train_eps, seq)
+    if len(starts) == 0:
+        raise ValueError(f"{data}: episodes are shorter than seq_len={seq}")
+    targets = torch.from_numpy(normalise(frames.actions, cfg))
+    model = VIBPolicy(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    steps_per_epoch = max(1, len(starts) // batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, tcfg.lr, total_steps=tcfg.epochs * steps_per_epoch, pct_start=0.15)
+    offsets = np.arange(seq)
+    history = []
+    t0 = time.perf_counter()
+    for epoch in range(tcfg.epochs):
+        model.train()
+        order = rng.permutation(starts)
+        sums = np.zeros(3)
+        for i in range(steps_per_epoch):
+            idx = order[i * batch : (i + 1) * batch][:, None] + offsets  # [B, T]
+            x = to_input(frames.images[idx])
+            loss, bc, kl = vib_loss(model, x, targets[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            opt.step()
+            sched.step()
+            sums += [loss.item(), bc.item(), kl.item()]
+            if on_step:
+                on_step({"epoch": epoch, "step": i, "steps": steps_per_epoch, "loss": loss.item(), "bc": bc.item(), "kl": kl.item()})
+        val = evaluate(model, frames, val_eps) if n_val else {}
+        history.append({"epoch": epoch, "loss": sums[0] / steps_per_epoch, "bc": sums[1] / steps_per_epoch,
+                        "kl": sums[2] / steps_per_epoch, **val})
+        if on_step:
+            on_step({"epoch_done": epoch, **history[-1]})
+        if tcfg.max_minutes and (time.perf_counter() - t0) / 60 > tcfg.max_minutes:
+            break
+    metrics = {"history": history, "train_minutes": (time.perf_counter() - t0) / 60, "frames": int(len(frames.actions))}
+    return model, metrics
+
+
+@torch.no_grad()
+def evaluate(model: VIBPolicy, frames: Frames, episodes: np.ndarray) -> dict:
+    """Mean absolute action error on whole episodes (state carried through each), and the mean KL."""
+    model.eval()
+    err, kls, n = np.zeros(2), 0.0, 0
+    scale = np.array([model.cfg.v_scale, model.cfg.omega_scale])
+    for e in episodes:
+        s, L = frames.starts[e], frames.lengths[e]
+        x = to_input(frames.images[s : s + L][None])
+        pred, mu, logvar, _ = model(x)
+        err += np.abs(pred[0].numpy() * scale - frames.actions[s : s + L]).sum(0)
+        kls += kl_divergence(mu, logvar).sum().item()
+        n += L
+    return {"val_v_mae": float(err[0] / n), "val_omega_mae": float(err[1] / n), "val_kl": kls / n}
+
+
+def save_checkpoint(path: str | Path, model: VIBPolicy, data: str | Path, tcfg: TrainConfig, seed: int, metrics: dict) -> None:
+    """A checkpoint carries its model config, what data trained it, the code version and the metrics."""
+    manifest = read_manifest(data)
+    ckpt = {
+        "config": model.cfg.to_dict(),
+        "state_dict": model.state_dict(),
+        "data": {"path": str(data), "digest": manifest_digest(manifest), "counts": manifest["counts"]},
+        "train": asdict(tcfg),
+        "seed": seed,
+        "code_version": __version__,
+        "metrics": metrics,
+    }
+    buf = io.BytesIO()
+    torch.save(ckpt, buf)
+    write_atomic(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | Path) -> tuple[VIBPolicy, dict]:
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    model = VIBPolicy(PolicyConfig.from_dict(ckpt["config"]))
+    model.load_state_dict(ckpt["state_dict"])
+    model.eval()
+    return model, ckpt

@@ -1,0 +1,173 @@
+"""VIB KL, fused Grad-CAM, the conformal band and the heatmap bins."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from infer_bt.ood.band import FunctionalBand, chunk, conformal_rank, conformal_width
+from infer_bt.ood.bins import HeatmapBins, bin_masses
+from infer_bt.ood.policy import OODAwarePolicy
+from infer_bt.policy.config import PolicyConfig
+from infer_bt.policy.model import VIBPolicy, kl_divergence, to_input
+from infer_bt.robot import Observation
+
+CFG = PolicyConfig(image=(48, 64), latent=16, hidden=32, channels=(8, 16, 16))
+
+
+def _policy(seed=0):
+    torch.manual_seed(seed)
+    band = FunctionalBand(np.full(10, 5.0), 1.0, np.ones(10), 0.05, 5, 5)
+    return OODAwarePolicy(VIBPolicy(CFG), band, HeatmapBins())
+
+
+def _obs(rng):
+    return Observation(images=rng.integers(0, 255, (3, 48, 64, 3), dtype=np.uint8), pose=np.zeros(3), t=0.0)
+
+
+def test_closed_form_kl_matches_monte_carlo():
+    torch.manual_seed(0)
+    mu, logvar = torch.randn(4, 8), torch.randn(4, 8) * 0.5
+    z = mu + torch.randn(200000, 4, 8) * torch.exp(0.5 * logvar)
+    q = torch.distributions.Normal(mu, torch.exp(0.5 * logvar))
+    p = torch.distributions.Normal(torch.zeros(8), torch.ones(8))
+    mc = (q.log_prob(z) - p.log_prob(z)).sum(-1).mean(0)
+    torch.testing.assert_close(kl_divergence(mu, logvar), mc, rtol=0.02, atol=0.02)
+
+
+def test_fused_gradcam_equals_a_hooks_reference():
+    policy = _policy()
+    obs = _obs(np.random.default_rng(1))
+    ours = policy.step(obs).heatmap
+    # reference: ordinary autograd from the input, activations and gradients captured with hooks
+    model = VIBPolicy(CFG)
+    model.load_state_dict(policy.model.state_dict())
+    store = {}
+
+    def fwd_hook(module, inp, out):
+        store["a"] = out
+        out.register_hook(lambda g: store.__setitem__("g", g))
+
+    handle = model.encoder.net.register_forward_hook(fwd_hook)
+    x = to_input(obs.images)[None, None]
+    _, mu, logvar, _ = model(x)
+    kl_divergence(mu, logvar).sum().backward()
+    handle.remove()
+    a, g = store["a"], store["g"]  # [3, C, h, w] per camera
+    a_f, g_f = torch.cat(list(a), -1), torch.cat(list(g), -1)
+    cam = F.relu((g_f.mean((1, 2))[:, None, None] * a_f).sum(0))
+    ref = F.interpolate(cam[None, None], size=(48, 192), mode="bilinear", align_corners=False)[0, 0].detach().numpy()
+    assert ours.shape == (48, 192) and ref.max() > 0
+    np.testing.assert_allclose(ours, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_one_forward_per_step_and_no_hooks_left():
+    policy = _policy()
+    calls = []
+    h = policy.model.encoder.register_forward_hook(lambda *a: calls.append(1))
+    p = policy.step(_obs(np.random.default_rng(2)))
+    h.remove()
+    assert len(calls) == 1
+    assert not policy.model.encoder._forward_hooks and not policy.model.encoder.net._forward_hooks
+    assert np.isfinite(p.kl) and p.bound == 6.0 and p.ood == (p.kl > 6.0) and p.t_index == 0
+    assert policy.step(_obs(np.random.default_rng(3))).t_index == 1
+    policy.reset()
+    assert policy.step(_obs(np.random.default_rng(3))).t_index == 0
+
+
+def test_black_frame_gives_finite_kl_and_heatmap_and_no_side():
+    p = _policy().step(Observation(images=np.zeros((3, 48, 64, 3), np.uint8), pose=np.zeros(3), t=0.0))
+    assert np.isfinite(p.kl) and np.all(np.isfinite(p.heatmap))
+    assert p.side is None and not p.bin_ood.any()
+
+
+def test_vib_loss_decreases_on_a_tiny_dataset(tmp_path):
+    from infer_bt.data.collect import collect
+    from infer_bt.policy.config import TrainConfig
+    from infer_bt.policy.train import load_checkpoint, save_checkpoint, train
+    from infer_bt.sim.render import CameraRig
+
+    collect(tmp_path / "d", episodes=3, seed=0, steps=40, rig=CameraRig(width=32, height=24), length_m=20.0)
+    cfg = PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8, beta=1e-3)
+    model, metrics = train(tmp_path / "d", cfg, TrainConfig(epochs=6, batch=8, lr=3e-3, threads=1), seed=0)
+    h = metrics["history"]
+    assert h[-1]["loss"] < 0.7 * h[0]["loss"]
+    save_checkpoint(tmp_path / "m.pt", model, tmp_path / "d", TrainConfig(), 0, metrics)
+    loaded, ckpt = load_checkpoint(tmp_path / "m.pt")
+    assert ckpt["config"]["latent"] == 8 and ckpt["data"]["digest"] and ckpt["code_version"]
+    x = torch.rand(1, 2, 3, 3, 24, 32)
+    torch.testing.assert_close(loaded(x)[0], model.eval()(x)[0])
+    # same seed, same model
+    again, _ = train(tmp_path / "d", cfg, TrainConfig(epochs=1, batch=8, lr=3e-3, threads=1), seed=0)
+    first, _ = train(tmp_path / "d", cfg, TrainConfig(epochs=1, batch=8, lr=3e-3, threads=1), seed=0)
+    for a, b in zip(again.state_dict().values(), first.state_dict().values()):
+        torch.testing.assert_close(a, b)
+
+
+def test_conformal_rank_arithmetic():
+    assert conformal_rank(19, 0.05) == 19
+    assert conformal_rank(39, 0.05) == 38
+    assert conformal_rank(10, 0.05) == 11  # > n
+    assert conformal_width(np.arange(1, 20), 0.05) == 19
+    assert conformal_width(np.arange(1, 40), 0.05) == 38
+    assert conformal_width(np.arange(10), 0.05) == math.inf  # too few: infinite, not clipped
+    band = FunctionalBand.fit(np.zeros((12, 5)), 0.05)
+    assert not band.finite and band.bound(0) == math.inf
+
+
+def test_band_coverage_on_a_known_process():
+    rng = np.random.default_rng(0)
+    T, alpha = 30, 0.1
+    t = np.arange(T)
+
+    def draw(n):  # AR(1) noise around a time-varying mean
+        e = np.zeros((n, T))
+        for i in range(1, T):
+            e[:, i] = 0.7 * e[:, i - 1] + rng.normal(0, 1, n)
+        return 5 + np.sin(t / 5.0) + e
+
+    covered = []
+    for _ in range(200):
+        band = FunctionalBand.fit(draw(60), alpha, rng=rng)
+        test = draw(1)[0]
+        covered.append(bool(np.all(test <= band.bounds())))
+    assert np.mean(covered) >= 1 - alpha - 0.05  # conformal: coverage ≥ 1 − α up to sampling error
+    mod = FunctionalBand.fit(draw(60), alpha, modulated=True, rng=rng)
+    assert mod.kind == "modulated" and np.isfinite(mod.bounds()).all()
+
+
+def test_chunking_restarts_the_time_index():
+    windows = chunk([np.arange(250.0), np.arange(120.0)], 100)
+    assert windows.shape == (3, 100) and windows[1, 0] == 100 and windows[2, 0] == 0
+
+
+@pytest.mark.parametrize(
+    "cols,side,ood",
+    [((0,), "left", [True, False, False]), ((2,), "right", [False, False, True]), ((1,), None, [False, True, False]),
+     ((0, 2), None, [True, False, True])],
+)
+def test_bins_on_synthetic_heatmaps(cols, side, ood):
+    bins = HeatmapBins(thresholds=np.array([0.45, 0.45, 0.45]))
+    h = np.full((12, 90), 0.05)
+    for c in cols:
+        h[:, c * 30 : (c + 1) * 30] = 1.0
+    scores, bin_ood, got_side = bins.classify(h)
+    assert got_side == side and bin_ood.tolist() == ood and scores.shape == (3,)
+
+
+def test_flat_and_empty_heatmaps_localise_nothing():
+    bins = HeatmapBins(thresholds=np.array([0.2, 0.2, 0.2]))  # any bin would pass on share alone
+    for h in (np.ones((12, 90)), np.zeros((12, 90))):
+        scores, ood, side = bins.classify(h)
+        assert side is None and not ood.any()
+
+
+def test_bins_fit_per_bin_quantiles():
+    rng = np.random.default_rng(0)
+    masses = np.abs(rng.normal([1.0, 0.2, 1.2], 0.1, (500, 3)))
+    fit = HeatmapBins.fit(masses, quantile=0.95)
+    share = masses / masses.sum(1, keepdims=True)
+    np.testing.assert_allclose(fit.thresholds, np.quantile(share, 0.95, axis=0))
+    assert np.allclose(bin_masses(np.ones((4, 9))), 1.0)
