@@ -35,3 +35,89 @@ def bench_sim(frames: int = 400) -> dict[str, float]:
         manifest = collect(d, episodes=3, seed=0, steps=200)
         figures["collect_frames_per_s"] = manifest["counts"]["frames"] / (time.perf_counter() - t0)
     return figures
+
+
+def _import_gradcam_library():
+    """Import pytorch-grad-cam for the comparison (benchmark only; not a runtime dependency).
+
+    pytorch-grad-cam imports torchvision at package import, but only its image utilities and detection targets use
+    it. torchvision has no build that imports beside this project's torch 2.13 CPU wheel, so when it is missing a
+    placeholder module stands in for those unused imports; GradCAM itself is the library's own code.
+    """
+    import importlib
+    import sys
+    import types
+
+    try:
+        importlib.import_module("torchvision")
+    except ImportError:
+        tv = types.ModuleType("torchvision")
+        tr = types.ModuleType("torchvision.transforms")
+        for name in ("Compose", "Normalize", "ToTensor", "Resize"):
+            setattr(tr, name, object)
+        tv.transforms = tr
+        tv.ops = types.ModuleType("torchvision.ops")
+        sys.modules.update({"torchvision": tv, "torchvision.transforms": tr, "torchvision.ops": tv.ops})
+    from pytorch_grad_cam import GradCAM
+
+    return GradCAM
+
+
+def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | str | None]:
+    """Per-step latency on one thread: plain forward, the full OOD-aware step, and pytorch-grad-cam's GradCAM."""
+    import torch
+
+    from .ood.policy import OODAwarePolicy
+    from .policy.model import kl_divergence, to_input
+    from .robot import Observation
+
+    torch.set_num_threads(1)
+    policy = OODAwarePolicy.load(model)
+    net = policy.model
+    h, w = net.cfg.image
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (3, h, w, 3), dtype=np.uint8) for _ in range(16)]
+    obs = [Observation(images=f, pose=np.zeros(3), t=0.0) for f in frames]
+
+    def timed(fn) -> float:
+        for i in range(10):
+            fn(i)
+        t0 = time.perf_counter()
+        for i in range(reps):
+            fn(i)
+        return (time.perf_counter() - t0) / reps * 1e3
+
+    state = {"h": None}
+
+    def forward(i):
+        with torch.no_grad():
+            act, _, _, state["h"] = net(to_input(frames[i % 16])[None, None], state["h"])
+
+    figures: dict[str, float | str | None] = {"forward_ms": timed(forward), "step_ms": timed(lambda i: policy.step(obs[i % 16]))}
+
+    class KLModel(torch.nn.Module):
+        """The policy's encoder + bottleneck, returning the KL as the 'logit' pytorch-grad-cam explains."""
+
+        def __init__(self):
+            super().__init__()
+            self.encoder, self.net = net.encoder, net
+
+        def forward(self, x):
+            mu, logvar = self.net.bottleneck(self.encoder(x))
+            return kl_divergence(mu, logvar)[:, None]
+
+    try:
+        GradCAM = _import_gradcam_library()
+        kl_model = KLModel()
+        for p in kl_model.parameters():
+            p.requires_grad_(True)
+        cam = GradCAM(model=kl_model, target_layers=[net.encoder.net])
+        target = [lambda out: out[0]]
+        figures["gradcam_library_ms"] = timed(lambda i: cam(input_tensor=to_input(frames[i % 16])[None], targets=target))
+        cam.activations_and_grads.release()
+        for p in net.parameters():
+            p.requires_grad_(False)
+    except Exception as e:  # noqa: BLE001 - the comparison is optional; say why it is missing
+        figures["gradcam_library_ms"] = None
+        figures["gradcam_library_note"] = f"pytorch-grad-cam unavailable: {type(e).__name__}: {e}"
+    return figures

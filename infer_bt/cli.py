@@ -171,6 +171,7 @@ def train(
     beta: Optional[float] = typer.Option(None, help="override the config's VIB beta"),
     arch: Optional[str] = typer.Option(None, help="override the architecture: dec | inet"),
     epochs: Optional[int] = typer.Option(None, help="override the number of epochs"),
+    threads: Optional[int] = typer.Option(None, help="override the torch thread count"),
 ) -> None:
     """Train a VIB policy: behaviour cloning + beta * KL, z sampled in training, z = mu at inference."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -189,14 +190,17 @@ def train(
         cf.model.arch = arch  # type: ignore[assignment]
     if epochs is not None:
         cf.train.epochs = epochs
+    if threads is not None:
+        cf.train.threads = threads
     with Progress(TextColumn("epoch {task.fields[epoch]}"), BarColumn(), TextColumn("{task.fields[terms]}"),
-                  TimeElapsedColumn(), console=console) as bar:
+                  TimeElapsedColumn(), console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task("train", total=None, epoch=0, terms="")
 
         def on_step(m: dict) -> None:
             if "epoch_done" in m:
-                console.print(f"epoch {m['epoch']}: loss {m['loss']:.4f} bc {m['bc']:.4f} kl {m['kl']:.1f} "
-                              f"val |v| {m.get('val_v_mae', float('nan')):.3f} m/s |w| {m.get('val_omega_mae', float('nan')):.3f} rad/s")
+                print(f"epoch {m['epoch']}: loss {m['loss']:.4f} bc {m['bc']:.4f} kl {m['kl']:.1f} "
+                              f"val |v| {m.get('val_v_mae', float('nan')):.3f} m/s |w| {m.get('val_omega_mae', float('nan')):.3f} rad/s",
+                      file=sys.stderr, flush=True)
                 return
             bar.update(task, total=m["steps"], completed=m["step"] + 1, epoch=m["epoch"],
                        terms=f"loss {m['loss']:.4f} bc {m['bc']:.4f} kl {m['kl']:.1f}")
@@ -241,6 +245,87 @@ def calibrate(
               f"plain {r['plain_false_alarm_rate']:.3f}, modulated {r['modulated_false_alarm_rate']:.3f} (alpha {alpha})")
 
 
+@app.command("ood-report")
+def ood_report(
+    model: str = typer.Option("default", help="`default` (shipped) or a folder with policy.pt and band.json"),
+    out_dir: Path = typer.Option(..., "--out", help="folder for report.json, roc.png, heatmaps.png"),
+    seeds: int = typer.Option(6, min=1, help="held-out worlds per segment kind and style group"),
+    json_flag: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
+) -> None:
+    """Per-frame KL AUROC per failure type (familiar and novel styles), band false alarms, side-bin accuracy."""
+    from rich.progress import Progress, TextColumn, TimeElapsedColumn
+
+    from .ood.policy import OODAwarePolicy
+    from .ood.report import build_report, write_plots
+
+    policy = _load_policy(model)
+    with Progress(TextColumn("ood-report: {task.completed} frames"), TimeElapsedColumn(), console=console) as bar:
+        task = bar.add_task("frames", total=None)
+        report, raw = build_report(policy, seeds, on_progress=lambda n: bar.update(task, completed=n))
+    write_atomic(out_dir / "report.json", json.dumps(report, indent=2))
+    plots = write_plots(out_dir, raw, report)
+    if json_flag:
+        print(json.dumps(report))
+        return
+    t = Table(title=f"OOD report · {report['model']} · alpha {report['alpha']}")
+    t.add_column("type")
+    t.add_column("AUROC", justify="right")
+    t.add_column("familiar", justify="right")
+    t.add_column("novel", justify="right")
+    for k, v in report["auroc"].items():
+        g = report["auroc_by_group"]
+        t.add_row(k, f"{v:.3f}", f"{g['familiar'].get(k, float('nan')):.3f}", f"{g['novel'].get(k, float('nan')):.3f}")
+    out.print(t)
+    out.print(f"band false-alarm rate {report['false_alarm_rate']:.3f} over {report['n']['nominal_windows']} windows; "
+              f"side-bin accuracy {report['bin_accuracy']:.3f} (strict side {report['side_accuracy']:.3f}) "
+              f"on {report['detected_side_frames']} detected side-pedestrian frames")
+    out.print("wrote " + ", ".join(str(p) for p in [out_dir / "report.json", *plots]))
+
+
+def _load_policy(model: str):
+    from .ood.policy import ASSETS, OODAwarePolicy
+
+    folder = ASSETS / model if (ASSETS / model).is_dir() else Path(model)
+    for f in ("policy.pt", "band.json"):
+        if not (folder / f).exists():
+            _bad_input(f"{folder}: no {f} (train with `infer-bt train`, then `infer-bt calibrate`)")
+    return OODAwarePolicy.load(model)
+
+
+@app.command("closed-loop")
+def closed_loop_cmd(
+    model: str = typer.Option("default", help="`default` or a model folder"),
+    seeds: int = typer.Option(10, min=1, help="held-out worlds per segment kind"),
+    length_m: float = typer.Option(100.0, "--length-m", help="route length to drive"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="write every run as JSON"),
+) -> None:
+    """The policy alone (no tree) follows the path through each segment kind: reached / collided per seed."""
+    from .evaluation.closed_loop import closed_loop
+
+    policy = _load_policy(model)
+
+    def show(r: dict) -> None:
+        console.print(f"{r['kind']:9s} seed {r['seed']}: {'reached' if r['reached'] else 'FAILED'} "
+                      f"s={r['s_m']} m t={r['t_s']} s collision={r['collision']} |lat|={r['mean_abs_lateral_m']}")
+
+    result = closed_loop(policy, seeds, length_m, on_run=show)
+    if json_out:
+        write_atomic(json_out, json.dumps(result, indent=2))
+    out.print(f"reached {length_m:g} m without collision: " + ", ".join(f"{k} {v}/{seeds}" for k, v in result["reached"].items()))
+
+
+@app.command("build-default")
+def build_default_cmd(
+    work: Path = typer.Option(Path("data/default"), help="working folder for the datasets and the model (resumable)"),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="where to put policy.pt and band.json (default: package data)"),
+) -> None:
+    """Rebuild the shipped default model from seeded data: collect → train → calibrate (about 20 minutes on 2 cores)."""
+    from .build_default import build_default
+    from .ood.policy import ASSETS
+
+    build_default(work, out_dir or ASSETS / "default", log=lambda s: console.print(s, highlight=False))
+
+
 @app.command()
 def validate(paths: list[Path] = typer.Argument(..., help="mission YAML files")) -> None:
     """Check mission files; one line per bad file (file:line: field: message), exit 2 if any is bad."""
@@ -274,16 +359,32 @@ def bench_sim(
     """Three-camera render rate at 64x48 and 96x72 on one thread, and collection throughput."""
     from .bench import bench_sim as run_bench
 
-    figures = run_bench(frames)
+    _print_figures("bench sim", run_bench(frames), json_flag)
+
+
+@bench_app.command("policy")
+def bench_policy(
+    model: str = typer.Option("default", help="`default` or a model folder"),
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+    reps: int = typer.Option(200, help="timed repetitions"),
+) -> None:
+    """Per-step latency on one thread: plain forward vs forward + KL + Grad-CAM + band + bins vs pytorch-grad-cam."""
+    from .bench import bench_policy as run_bench
+
+    _load_policy(model)
+    _print_figures("bench policy", run_bench(model, reps), json_flag)
+
+
+def _print_figures(title: str, figures: dict, json_flag: bool) -> None:
     if json_flag:
         print(json.dumps(figures))
-    else:
-        t = Table(title="bench sim")
-        t.add_column("figure")
-        t.add_column("value", justify="right")
-        for k, v in figures.items():
-            t.add_row(k, f"{v:.1f}" if isinstance(v, float) else str(v))
-        out.print(t)
+        return
+    t = Table(title=title)
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    for k, v in figures.items():
+        t.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
+    out.print(t)
 
 
 def main() -> None:

@@ -171,3 +171,16 @@ def test_bins_fit_per_bin_quantiles():
     share = masses / masses.sum(1, keepdims=True)
     np.testing.assert_allclose(fit.thresholds, np.quantile(share, 0.95, axis=0))
     assert np.allclose(bin_masses(np.ones((4, 9))), 1.0)
+
+
+def test_auroc_matches_pairwise_counting():
+    from infer_bt.ood.report import auroc, roc_curve
+
+    rng = np.random.default_rng(0)
+    neg = np.round(rng.normal(0, 1, 200), 1)  # rounding makes ties
+    pos = np.round(rng.normal(1, 1, 150), 1)
+    pairs = (pos[:, None] > neg[None, :]).mean() + 0.5 * (pos[:, None] == neg[None, :]).mean()
+    assert auroc(neg, pos) == pytest.approx(pairs)
+    assert auroc(neg, neg + 100) == 1.0 and auroc(neg + 100, neg) == 0.0
+    fpr, tpr = roc_curve(neg, pos)
+    assert np.trapezoid(tpr, fpr) == pytest.approx(pairs, abs=1e-9)

@@ -81,7 +81,8 @@ def train(
     targets = torch.from_numpy(normalise(frames.actions, cfg))
     model = VIBPolicy(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-    steps_per_epoch = max(1, len(starts) // batch)
+    # an epoch shows each frame about once (windows overlap, so there are ~seq_len times more of them)
+    steps_per_epoch = max(1, len(frames.actions) * (n_ep - n_val) // max(n_ep, 1) // (batch * seq))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, tcfg.lr, total_steps=tcfg.epochs * steps_per_epoch, pct_start=0.15)
     offsets = np.arange(seq)
     history = []

@@ -115,7 +115,7 @@ class FailureSchedule:
                 event_side = side if spec.type == "local_minimum" else None
             elif spec.type == "dynamic_obstacle":
                 distance = spec.distance_m if spec.distance_m is not None else float(self.rng.uniform(0.5, 1.5))
-                bearing = spec.bearing_deg if spec.bearing_deg is not None else float(self.rng.uniform(20.0, 45.0))
+                bearing = spec.bearing_deg if spec.bearing_deg is not None else float(self.rng.uniform(30.0, 60.0))
                 crowd.add(close_pedestrian(pose, side, distance, bearing, spec.linger_s, self.world.style, self.rng))
                 event_side = side
             elif spec.type == "infeasible_goal":

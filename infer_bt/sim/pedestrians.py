@@ -14,7 +14,6 @@ import numpy as np
 from .render import Dynamic
 from .route import Route
 from .style import Style
-from .world import PEDESTRIAN_RADIUS
 
 NOMINAL_CLEARANCE_M = 2.0  # centre-to-centre, robot to any nominal pedestrian
 YIELD_M = 2.1
@@ -44,6 +43,26 @@ class Pedestrian:
     started: bool = False
     done: bool = False
     vel: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    facing: np.ndarray | None = None  # unit vector; defaults to toward the first waypoint
+    walked: float = 0.0  # metres, drives the leg swing
+
+    def __post_init__(self) -> None:
+        if self.facing is None:
+            d = (self.waypoints[0] - self.pos) if self.waypoints else np.array([1.0, 0.0])
+            n = np.linalg.norm(d)
+            self.facing = d / n if n > 1e-9 else np.array([1.0, 0.0])
+
+    def parts(self) -> list[tuple[np.ndarray, float, tuple[float, float], np.ndarray, tuple[float, float]]]:
+        """Cylinders to draw: two legs (swinging while walking), torso, head — (centre, radius, z, colours, splits)."""
+        f = self.facing
+        side = np.array([-f[1], f[0]])
+        swing = 0.12 * np.sin(self.walked * 2 * np.pi / 1.2)
+        trousers, shirt, skin = self.colours
+        legs = [(self.pos + side * s * 0.1 + f * s * swing, 0.075, (0.0, 0.86), np.array([trousers] * 3), (1e6, 1e6))
+                for s in (-1.0, 1.0)]
+        torso = (self.pos, 0.2, (0.82, self.height - 0.24), np.array([shirt] * 3), (1e6, 1e6))
+        head = (self.pos + f * 0.02, 0.11, (self.height - 0.26, self.height), np.array([skin] * 3), (1e6, 1e6))
+        return [*legs, torso, head]
 
     def update(self, dt: float, robot_xy: np.ndarray, robot_s: float) -> None:
         self.vel = np.zeros(2)
@@ -73,6 +92,8 @@ class Pedestrian:
         step = min(dist, self.speed * dt)
         self.pos = self.pos + heading * step
         self.vel = heading * self.speed
+        self.facing = heading
+        self.walked += step
         if step >= dist - 1e-9:
             self.wp += 1
 
@@ -95,15 +116,15 @@ class Crowd:
             p.update(dt, robot_xy, robot_s)
 
     def dynamic(self, near: np.ndarray, radius: float = 28.0) -> Dynamic:
-        ps = [p for p in self.visible if np.linalg.norm(p.pos - near) < radius]
-        if not ps:
+        parts = [q for p in self.visible if np.linalg.norm(p.pos - near) < radius for q in p.parts()]
+        if not parts:
             return Dynamic.empty()
         return Dynamic(
-            c=np.array([p.pos for p in ps]),
-            r=np.full(len(ps), PEDESTRIAN_RADIUS),
-            z=np.array([[0.0, p.height] for p in ps]),
-            col=np.array([p.colours for p in ps], np.float32),
-            split=np.array([[0.85, p.height - 0.28] for p in ps]),
+            c=np.array([q[0] for q in parts]),
+            r=np.array([q[1] for q in parts]),
+            z=np.array([q[2] for q in parts]),
+            col=np.array([q[3] for q in parts], np.float32),
+            split=np.array([q[4] for q in parts]),
         )
 
     def nearest(self, xy: np.ndarray, kinds: tuple[str, ...] | None = None) -> tuple[float, Pedestrian | None]:
@@ -182,7 +203,8 @@ def close_pedestrian(
     a = pose[2] + sign * np.deg2rad(bearing_deg)
     pos = pose[:2] + distance * np.array([np.cos(a), np.sin(a)])
     away = np.array([-np.sin(pose[2]), np.cos(pose[2])]) * sign
+    toward_robot = (pose[:2] - pos) / max(np.linalg.norm(pose[:2] - pos), 1e-9)
     return Pedestrian(
         "close", pos, [pos + away * 4.0], 1.0, _colours(style, rng), float(rng.uniform(1.65, 1.85)),
-        linger_s=linger_s, vanish=True, yields=False, started=True,
+        linger_s=linger_s, vanish=True, yields=False, started=True, facing=toward_robot,
     )

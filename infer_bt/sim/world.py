@@ -123,6 +123,19 @@ class World:
         self.cyl_kind = np.concatenate([self.cyl_kind, np.full(n, int(kind), np.int16)])
         self.version += 1
 
+    def mark(self) -> tuple[int, int, int]:
+        """A restore point for `restore` (to place temporary geometry, e.g. for evaluation frames)."""
+        return len(self.seg_a), len(self.cyl_c), len(self.sites)
+
+    def restore(self, mark: tuple[int, int, int]) -> None:
+        s, c, n = mark
+        for name in ("seg_a", "seg_b", "seg_z", "seg_col", "seg_split", "seg_kind"):
+            setattr(self, name, getattr(self, name)[:s])
+        for name in ("cyl_c", "cyl_r", "cyl_z", "cyl_col", "cyl_split", "cyl_kind"):
+            setattr(self, name, getattr(self, name)[:c])
+        del self.sites[n:]
+        self.version += 1
+
     # --- queries --------------------------------------------------------------------------------------------
     def _near(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ground-level primitives within a few metres of ``p`` (cached; refreshed after 1.5 m or a change)."""

@@ -1,0 +1,53 @@
+"""Rebuilding the shipped default model from seeded data: collect → train → calibrate (one command)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Callable
+
+from .data.collect import collect
+from .ood.band import FunctionalBand
+from .ood.bins import HeatmapBins
+from .ood.calibrate import calibrate
+from .ood.policy import ASSETS, OODAwarePolicy
+from .policy.config import PolicyConfig, TrainConfig
+from .policy.train import save_checkpoint, train
+from .specfile import write_atomic
+
+RECIPE = {
+    "train": {"episodes": 150, "seed": 0, "steps": 300},
+    "calibration": {"episodes": 60, "seed": 0, "steps": 300},
+    "model": PolicyConfig().to_dict(),
+    "training": {"epochs": 8, "seed": 0},
+    "calibrate": {"alpha": 0.05, "T": 100, "seed": 0},
+}
+
+
+def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: Callable[[str], None] = print) -> Path:
+    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt`` and ``band.json`` to ``out``."""
+    work, out = Path(work), Path(out)
+    log(f"collect train ({RECIPE['train']['episodes']} episodes) → {work / 'train'}")
+    collect(work / "train", RECIPE["train"]["episodes"], RECIPE["train"]["seed"], split="train", steps=RECIPE["train"]["steps"])
+    log(f"collect calibration ({RECIPE['calibration']['episodes']} episodes) → {work / 'calibration'}")
+    collect(work / "calibration", RECIPE["calibration"]["episodes"], RECIPE["calibration"]["seed"], split="calibration",
+            steps=RECIPE["calibration"]["steps"])
+    cfg = PolicyConfig.from_dict(RECIPE["model"])
+    tcfg = TrainConfig(epochs=RECIPE["training"]["epochs"])
+    log(f"train {cfg.arch} (beta {cfg.beta}, {tcfg.epochs} epochs)")
+    model, metrics = train(work / "train", cfg, tcfg, seed=RECIPE["training"]["seed"],
+                           on_step=lambda m: log(f"  epoch {m['epoch']}: bc {m['bc']:.4f} kl {m['kl']:.1f} "
+                                                 f"val |w| {m.get('val_omega_mae', float('nan')):.3f}") if "epoch_done" in m else None)
+    save_checkpoint(work / "model" / "policy.pt", model, work / "train", tcfg, RECIPE["training"]["seed"], metrics)
+    log("calibrate")
+    policy = OODAwarePolicy(model, FunctionalBand.fit([[0.0], [0.0]], 0.5), HeatmapBins())
+    c = RECIPE["calibrate"]
+    result = calibrate(policy, work / "calibration", alpha=c["alpha"], T=c["T"], seed=c["seed"])
+    write_atomic(work / "model" / "band.json", json.dumps(result, indent=1))
+    out.mkdir(parents=True, exist_ok=True)
+    for f in ("policy.pt", "band.json"):
+        shutil.copyfile(work / "model" / f, out / f)
+    write_atomic(out / "RECIPE.json", json.dumps(RECIPE, indent=2))
+    log(f"wrote {out}")
+    return out

@@ -1,0 +1,1 @@
+"""Evaluations that drive the simulator end to end (closed loop)."""
