@@ -51,13 +51,30 @@ def _import_gradcam_library():
     try:
         importlib.import_module("torchvision")
     except ImportError:
-        tv = types.ModuleType("torchvision")
-        tr = types.ModuleType("torchvision.transforms")
-        for name in ("Compose", "Normalize", "ToTensor", "Resize"):
-            setattr(tr, name, object)
-        tv.transforms = tr
-        tv.ops = types.ModuleType("torchvision.ops")
-        sys.modules.update({"torchvision": tv, "torchvision.transforms": tr, "torchvision.ops": tv.ops})
+        import importlib.abc
+        import importlib.machinery
+
+        class _Placeholder(types.ModuleType):
+            def __getattr__(self, name: str):
+                if name.startswith("__"):
+                    raise AttributeError(name)
+                return object
+
+        class _Finder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+            def find_spec(self, fullname, path, target=None):
+                if fullname == "torchvision" or fullname.startswith("torchvision."):
+                    return importlib.machinery.ModuleSpec(fullname, self, is_package=True)
+                return None
+
+            def create_module(self, spec):
+                m = _Placeholder(spec.name)
+                m.__path__ = []
+                return m
+
+            def exec_module(self, module):
+                pass
+
+        sys.meta_path.insert(0, _Finder())
     from pytorch_grad_cam import GradCAM
 
     return GradCAM
@@ -102,8 +119,8 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
             super().__init__()
             self.encoder, self.net = net.encoder, net
 
-        def forward(self, x):
-            mu, logvar = self.net.bottleneck(self.encoder(x))
+        def forward(self, x):  # x: [B, 9, H, W] — the library expects an image batch, not [B, 3, 3, H, W]
+            mu, logvar = self.net.bottleneck(self.encoder(x.view(x.shape[0], 3, 3, *x.shape[2:])))
             return kl_divergence(mu, logvar)[:, None]
 
     try:
@@ -113,7 +130,8 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
             p.requires_grad_(True)
         cam = GradCAM(model=kl_model, target_layers=[net.encoder.net])
         target = [lambda out: out[0]]
-        figures["gradcam_library_ms"] = timed(lambda i: cam(input_tensor=to_input(frames[i % 16])[None], targets=target))
+        figures["gradcam_library_ms"] = timed(
+            lambda i: cam(input_tensor=to_input(frames[i % 16])[None].flatten(1, 2), targets=target))
         cam.activations_and_grads.release()
         for p in net.parameters():
             p.requires_grad_(False)

@@ -8,10 +8,8 @@ from pathlib import Path
 from typing import Callable
 
 from .data.collect import collect
-from .ood.band import FunctionalBand
-from .ood.bins import HeatmapBins
 from .ood.calibrate import calibrate
-from .ood.policy import ASSETS, OODAwarePolicy
+from .ood.policy import ASSETS
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
 from .specfile import write_atomic
@@ -20,8 +18,8 @@ RECIPE = {
     "train": {"episodes": 150, "seed": 0, "steps": 300},
     "calibration": {"episodes": 60, "seed": 0, "steps": 300},
     "model": PolicyConfig().to_dict(),
-    "training": {"epochs": 8, "seed": 0},
-    "calibrate": {"alpha": 0.05, "T": 100, "seed": 0},
+    "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
+    "calibrate": {"alpha": 0.05, "T": 100, "score": "mahalanobis", "seed": 0},
 }
 
 
@@ -34,16 +32,15 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     collect(work / "calibration", RECIPE["calibration"]["episodes"], RECIPE["calibration"]["seed"], split="calibration",
             steps=RECIPE["calibration"]["steps"])
     cfg = PolicyConfig.from_dict(RECIPE["model"])
-    tcfg = TrainConfig(epochs=RECIPE["training"]["epochs"])
+    tcfg = TrainConfig(epochs=RECIPE["training"]["epochs"], threads=RECIPE["training"]["threads"])
     log(f"train {cfg.arch} (beta {cfg.beta}, {tcfg.epochs} epochs)")
     model, metrics = train(work / "train", cfg, tcfg, seed=RECIPE["training"]["seed"],
                            on_step=lambda m: log(f"  epoch {m['epoch']}: bc {m['bc']:.4f} kl {m['kl']:.1f} "
                                                  f"val |w| {m.get('val_omega_mae', float('nan')):.3f}") if "epoch_done" in m else None)
     save_checkpoint(work / "model" / "policy.pt", model, work / "train", tcfg, RECIPE["training"]["seed"], metrics)
     log("calibrate")
-    policy = OODAwarePolicy(model, FunctionalBand.fit([[0.0], [0.0]], 0.5), HeatmapBins())
     c = RECIPE["calibrate"]
-    result = calibrate(policy, work / "calibration", alpha=c["alpha"], T=c["T"], seed=c["seed"])
+    result = calibrate(model, work / "calibration", alpha=c["alpha"], T=c["T"], score=c["score"], seed=c["seed"])
     write_atomic(work / "model" / "band.json", json.dumps(result, indent=1))
     out.mkdir(parents=True, exist_ok=True)
     for f in ("policy.pt", "band.json"):

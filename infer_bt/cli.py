@@ -172,6 +172,7 @@ def train(
     arch: Optional[str] = typer.Option(None, help="override the architecture: dec | inet"),
     epochs: Optional[int] = typer.Option(None, help="override the number of epochs"),
     threads: Optional[int] = typer.Option(None, help="override the torch thread count"),
+    bottleneck: Optional[str] = typer.Option(None, help="override the bottleneck: fused | per_camera"),
 ) -> None:
     """Train a VIB policy: behaviour cloning + beta * KL, z sampled in training, z = mu at inference."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -192,6 +193,10 @@ def train(
         cf.train.epochs = epochs
     if threads is not None:
         cf.train.threads = threads
+    if bottleneck is not None:
+        if bottleneck not in ("fused", "per_camera"):
+            _bad_input(f"--bottleneck: {bottleneck!r} is not one of fused, per_camera")
+        cf.model.bottleneck = bottleneck  # type: ignore[assignment]
     with Progress(TextColumn("epoch {task.fields[epoch]}"), BarColumn(), TextColumn("{task.fields[terms]}"),
                   TimeElapsedColumn(), console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task("train", total=None, epoch=0, terms="")
@@ -217,32 +222,33 @@ def calibrate(
     data: Path = typer.Option(..., help="nominal calibration dataset (collect --split calibration)"),
     alpha: float = typer.Option(0.05, min=0.001, max=0.5, help="significance level"),
     chunk: int = typer.Option(100, "--chunk", min=5, help="T: calibration window length in steps"),
+    score: str = typer.Option("mahalanobis", help="detector score: mahalanobis (of mu; default) or kl (the paper's)"),
     seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits"),
 ) -> None:
-    """Fit the functional conformal band (plain and modulated) and the heatmap bins; writes band.json beside the model."""
+    """Fit the OOD score, the functional conformal band (plain and modulated) and the heatmap bins; writes band.json."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from .ood.band import FunctionalBand
-    from .ood.bins import HeatmapBins
     from .ood.calibrate import calibrate as do_calibrate
-    from .ood.policy import OODAwarePolicy
     from .policy.train import load_checkpoint
 
+    if score not in ("kl", "mahalanobis"):
+        _bad_input(f"--score: {score!r} is not one of kl, mahalanobis")
     if not (model / "policy.pt").exists():
         _bad_input(f"{model}: no policy.pt; train one with `infer-bt train`")
     if not (data / "manifest.json").exists():
         _bad_input(f"{data}: not a dataset (no manifest.json)")
     net, _ = load_checkpoint(model / "policy.pt")
-    dummy = FunctionalBand.fit([[0.0], [0.0]], 0.5)  # replaced by the calibrated one below
-    policy = OODAwarePolicy(net, dummy, HeatmapBins())
-    with Progress(TextColumn("calibrate"), BarColumn(), MofNCompleteColumn(), console=console) as bar:
-        task = bar.add_task("calibrate", total=None)
-        result = do_calibrate(policy, data, alpha=alpha, T=chunk, seed=seed,
-                              on_episode=lambda i, n: bar.update(task, total=n, completed=i + 1))
+    with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
+                  disable=not console.is_terminal) as bar:
+        task = bar.add_task("calibrate", total=None, stage="")
+        result = do_calibrate(net, data, alpha=alpha, T=chunk, score=score, seed=seed,
+                              on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
     write_atomic(model / "band.json", json.dumps(result, indent=1))
     r = result["report"]
-    out.print(f"wrote {model / 'band.json'}: chosen {r['chosen']} band; held-out false-alarm rate "
-              f"plain {r['plain_false_alarm_rate']:.3f}, modulated {r['modulated_false_alarm_rate']:.3f} (alpha {alpha})")
+    out.print(f"wrote {model / 'band.json'} (score {score}, {r[score + '_chosen']} band)")
+    for name in ("kl", "mahalanobis"):
+        out.print(f"  {name:12s} held-out false-alarm rate: plain {r[name + '_plain_false_alarm_rate']:.3f}, "
+                  f"modulated {r[name + '_modulated_false_alarm_rate']:.3f} over {r['n_heldout_windows']} windows (alpha {alpha})")
 
 
 @app.command("ood-report")
@@ -267,14 +273,19 @@ def ood_report(
     if json_flag:
         print(json.dumps(report))
         return
-    t = Table(title=f"OOD report · {report['model']} · alpha {report['alpha']}")
+    t = Table(title=f"OOD report · {report['model']} · score {report['score']} · alpha {report['alpha']}")
     t.add_column("type")
     t.add_column("AUROC", justify="right")
     t.add_column("familiar", justify="right")
     t.add_column("novel", justify="right")
+    if "auroc_kl" in report:
+        t.add_column("KL (paper)", justify="right")
     for k, v in report["auroc"].items():
         g = report["auroc_by_group"]
-        t.add_row(k, f"{v:.3f}", f"{g['familiar'].get(k, float('nan')):.3f}", f"{g['novel'].get(k, float('nan')):.3f}")
+        row = [k, f"{v:.3f}", f"{g['familiar'].get(k, float('nan')):.3f}", f"{g['novel'].get(k, float('nan')):.3f}"]
+        if "auroc_kl" in report:
+            row.append(f"{report['auroc_kl'][k]:.3f}")
+        t.add_row(*row)
     out.print(t)
     out.print(f"band false-alarm rate {report['false_alarm_rate']:.3f} over {report['n']['nominal_windows']} windows; "
               f"side-bin accuracy {report['bin_accuracy']:.3f} (strict side {report['side_accuracy']:.3f}) "

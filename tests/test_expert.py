@@ -45,7 +45,7 @@ def test_expert_slows_in_proportion_and_waits_for_a_pedestrian_ahead():
     pose = r.world.route.pose_at(5.0)
     fwd = np.array([np.cos(pose[2]), np.sin(pose[2])])
     speeds = []
-    for d in (8.0, 4.5, 3.5, 2.5):
+    for d in (8.0, 3.8, 3.0, 2.2):
         ex.reset()
         speeds.append(ex.act(pose, [(pose[:2] + d * fwd, np.zeros(2))])[0])
     assert speeds[0] == pytest.approx(ex.act(pose, [])[0])  # far away: no reaction

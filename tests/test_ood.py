@@ -71,7 +71,7 @@ def test_one_forward_per_step_and_no_hooks_left():
     h.remove()
     assert len(calls) == 1
     assert not policy.model.encoder._forward_hooks and not policy.model.encoder.net._forward_hooks
-    assert np.isfinite(p.kl) and p.bound == 6.0 and p.ood == (p.kl > 6.0) and p.t_index == 0
+    assert np.isfinite(p.kl) and p.score == p.kl and p.bound == 6.0 and p.ood == (p.kl > 6.0) and p.t_index == 0
     assert policy.step(_obs(np.random.default_rng(3))).t_index == 1
     policy.reset()
     assert policy.step(_obs(np.random.default_rng(3))).t_index == 0
@@ -184,3 +184,47 @@ def test_auroc_matches_pairwise_counting():
     assert auroc(neg, neg + 100) == 1.0 and auroc(neg + 100, neg) == 0.0
     fpr, tpr = roc_curve(neg, pos)
     assert np.trapezoid(tpr, fpr) == pytest.approx(pairs, abs=1e-9)
+
+
+def test_mahalanobis_score_flags_what_is_far_from_nominal_and_drives_the_heatmap():
+    from infer_bt.ood.score import OODScore
+
+    rng = np.random.default_rng(0)
+    mu = rng.normal(0, 1, (4000, 6)) * np.array([1, 2, 0.5, 1, 1, 3])
+    sc = OODScore.fit_mahalanobis(mu, shrinkage=0.0)
+    d_in = sc(torch.tensor(mu[:200], dtype=torch.float32), None).numpy()
+    assert abs(d_in.mean() - 6.0) < 0.6  # chi-square with 6 dof on nominal data
+    far = torch.tensor([[0, 0, 3.0, 0, 0, 0]], dtype=torch.float32)  # 6 sigma on a narrow axis
+    assert sc(far, None).item() > 30
+    again = OODScore.from_dict(sc.to_dict())
+    torch.testing.assert_close(again(far, None), sc(far, None))
+    policy = _policy()
+    policy.score = OODScore.fit_mahalanobis(rng.normal(0, 0.1, (500, CFG.latent)))
+    p = policy.step(_obs(rng))
+    assert p.score != p.kl and np.isfinite(p.score) and p.heatmap.shape == (48, 192)
+
+
+def test_calibrate_writes_a_band_that_loads(tmp_path):
+    import json
+
+    from infer_bt.data.collect import collect
+    from infer_bt.ood.calibrate import calibrate
+    from infer_bt.policy.config import TrainConfig
+    from infer_bt.policy.train import save_checkpoint, train
+    from infer_bt.sim.render import CameraRig
+
+    rig = CameraRig(width=32, height=24)
+    collect(tmp_path / "tr", episodes=2, seed=0, steps=30, rig=rig, length_m=20.0)
+    collect(tmp_path / "cal", episodes=6, seed=0, steps=40, rig=rig, length_m=20.0, split="calibration")
+    cfg = PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8)
+    model, metrics = train(tmp_path / "tr", cfg, TrainConfig(epochs=1, batch=4, threads=1), seed=0)
+    result = calibrate(model, tmp_path / "cal", alpha=0.2, T=20, score="mahalanobis", seed=0)
+    r = result["report"]
+    assert r["n_fit_windows"] == 8 and r["n_heldout_windows"] == 4  # 6 episodes x 2 windows, 30 % held out
+    assert result["score"]["kind"] == "mahalanobis" and len(result["bins"]["thresholds"]) == 3
+    assert set(result["bands"]) == {"kl", "mahalanobis"}
+    save_checkpoint(tmp_path / "m" / "policy.pt", model, tmp_path / "tr", TrainConfig(), 0, metrics)
+    (tmp_path / "m" / "band.json").write_text(json.dumps(result))
+    policy = OODAwarePolicy.load(tmp_path / "m")
+    p = policy.step(Observation(images=np.zeros((3, 24, 32, 3), np.uint8), pose=np.zeros(3), t=0.0))
+    assert policy.score.kind == "mahalanobis" and np.isfinite(p.score) and p.bound == pytest.approx(policy.band.bound(0))

@@ -73,8 +73,8 @@ def collect(
     style: str | None = None,
     steps: int = 300,
     rig: CameraRig | None = None,
-    length_m: float = 60.0,
-    pedestrians_per_100m: float = 12.0,
+    length_m: float = 28.0,
+    pedestrians_per_100m: float = 20.0,
     on_episode: Callable[[int, Episode], None] | None = None,
 ) -> dict:
     """Collect ``episodes`` demonstrations into ``out``; resumes a matching interrupted collection.

@@ -1,4 +1,4 @@
-"""Calibrating a trained policy on nominal trajectories: the conformal band and the heatmap bins."""
+"""Calibrating a trained policy on nominal trajectories: the OOD score, the conformal band, the heatmap bins."""
 
 from __future__ import annotations
 
@@ -9,22 +9,23 @@ import numpy as np
 import torch
 
 from ..data.episodes import iter_episodes, manifest_digest, read_manifest
+from ..policy.model import VIBPolicy, to_input
+from ..robot import Observation
 from .band import FunctionalBand, chunk
 from .bins import HeatmapBins, bin_masses
 from .policy import OODAwarePolicy
+from .score import OODScore
 
 
-def score_episode(policy: OODAwarePolicy, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """KL per frame and heatmap bin masses per frame, with the policy reset at the episode start."""
-    from ..robot import Observation
-
-    policy.reset()
-    kls, masses = [], []
-    for img in images:
-        p = policy.step(Observation(images=img, pose=np.zeros(3), t=0.0))
-        kls.append(p.kl)
-        masses.append(bin_masses(p.heatmap))
-    return np.array(kls), np.array(masses)
+@torch.no_grad()
+def posterior(model: VIBPolicy, images: np.ndarray, batch: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """μ and logvar for every frame ``images [T, 3, H, W, 3]`` (per frame: the bottleneck sees one frame)."""
+    mus, lvs = [], []
+    for i in range(0, len(images), batch):
+        mu, lv = model.bottleneck(model.encoder(to_input(images[i : i + batch])))
+        mus.append(mu.numpy())
+        lvs.append(lv.numpy())
+    return np.concatenate(mus), np.concatenate(lvs)
 
 
 def false_alarm_rate(band: FunctionalBand, windows: np.ndarray) -> float:
@@ -35,51 +36,68 @@ def false_alarm_rate(band: FunctionalBand, windows: np.ndarray) -> float:
 
 
 def calibrate(
-    policy: OODAwarePolicy,
+    model: VIBPolicy,
     data: str | Path,
     alpha: float = 0.05,
     T: int = 100,
+    score: str = "mahalanobis",
     held_out: float = 0.3,
     seed: int = 0,
-    on_episode: Callable[[int, int], None] | None = None,
+    heatmap_every: int = 3,
+    on_progress: Callable[[str, int, int], None] | None = None,
 ) -> dict:
-    """Fit plain and modulated bands on nominal calibration episodes and report each on held-out episodes.
+    """Fit the score, plain and modulated bands for both scores, and the bins; report each band on held-out episodes.
 
-    Returns a dict with ``band`` (the chosen one: the plain band unless the modulated band has a lower held-out
-    false-alarm rate while staying as tight on average), ``bands`` (both), ``bins`` and the figures.
+    The chosen band for a score is the plain one unless the modulated band has a lower held-out false-alarm rate
+    without being looser on average. Everything is fitted on the same (seeded) 70 % of the episodes.
     """
     torch.set_num_threads(1)
-    series, masses = [], []
     eps = list(iter_episodes(data))
+    post = []
     for i, ep in enumerate(eps):
-        kl, m = score_episode(policy, ep.images)
-        series.append(kl)
-        masses.append(m)
-        if on_episode:
-            on_episode(i, len(eps))
-    rng = np.random.default_rng(seed)
-    order = rng.permutation(len(series))
-    n_hold = int(round(len(series) * held_out))
+        post.append(posterior(model, ep.images))
+        if on_progress:
+            on_progress("posterior", i + 1, len(eps))
+    order = np.random.default_rng(seed).permutation(len(eps))
+    n_hold = int(round(len(eps) * held_out))
     fit_idx, hold_idx = order[n_hold:], order[:n_hold]
-    fit_windows = chunk([series[i] for i in fit_idx], T)
-    hold_windows = chunk([series[i] for i in hold_idx], T)
-    report: dict = {"alpha": alpha, "T": T, "n_fit_windows": len(fit_windows), "n_heldout_windows": len(hold_windows)}
-    bands = {}
-    for kind in ("plain", "modulated"):
-        band = FunctionalBand.fit(fit_windows, alpha, modulated=(kind == "modulated"), rng=np.random.default_rng(seed))
-        bands[kind] = band
-        report[f"{kind}_false_alarm_rate"] = false_alarm_rate(band, hold_windows)
-        report[f"{kind}_mean_bound"] = float(band.bounds().mean())
-    p, m = report["plain_false_alarm_rate"], report["modulated_false_alarm_rate"]
-    chosen = "modulated" if (m < p and report["modulated_mean_bound"] <= report["plain_mean_bound"]) else "plain"
-    report["chosen"] = chosen
-    report["nominal_kl"] = {"mean": float(np.concatenate(series).mean()), "p95": float(np.quantile(np.concatenate(series), 0.95))}
-    bins = HeatmapBins.fit(np.concatenate([masses[i] for i in fit_idx]))
-    manifest = read_manifest(data)
+    scores = {"kl": OODScore("kl"), "mahalanobis": OODScore.fit_mahalanobis(np.concatenate([post[i][0] for i in fit_idx]))}
+    report: dict = {"alpha": alpha, "T": T, "score": score}
+    bands_out: dict = {}
+    chosen_band: dict = {}
+    for name, sc in scores.items():
+        series = [sc(torch.from_numpy(m), torch.from_numpy(v)).numpy() for m, v in post]
+        fit_w = chunk([series[i] for i in fit_idx], T)
+        hold_w = chunk([series[i] for i in hold_idx], T)
+        report["n_fit_windows"], report["n_heldout_windows"] = len(fit_w), len(hold_w)
+        fitted = {}
+        for kind in ("plain", "modulated"):
+            band = FunctionalBand.fit(fit_w, alpha, modulated=(kind == "modulated"), rng=np.random.default_rng(seed))
+            fitted[kind] = band
+            report[f"{name}_{kind}_false_alarm_rate"] = false_alarm_rate(band, hold_w)
+            report[f"{name}_{kind}_mean_bound"] = float(band.bounds().mean())
+        pick = "modulated" if (report[f"{name}_modulated_false_alarm_rate"] < report[f"{name}_plain_false_alarm_rate"]
+                               and report[f"{name}_modulated_mean_bound"] <= report[f"{name}_plain_mean_bound"]) else "plain"
+        report[f"{name}_chosen"] = pick
+        bands_out[name] = {k: b.to_dict() for k, b in fitted.items()}
+        chosen_band[name] = fitted[pick]
+        all_s = np.concatenate(series)
+        report[f"{name}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
+    # bins: heatmaps of the chosen score on nominal fit frames
+    policy = OODAwarePolicy(model, chosen_band[score], HeatmapBins(), score=scores[score])
+    masses = []
+    for j, i in enumerate(fit_idx):
+        for img in eps[i].images[::heatmap_every]:
+            policy.reset()
+            masses.append(bin_masses(policy.step(Observation(images=img, pose=np.zeros(3), t=0.0)).heatmap))
+        if on_progress:
+            on_progress("heatmaps", j + 1, len(fit_idx))
+    bins = HeatmapBins.fit(np.array(masses))
     return {
-        "band": bands[chosen].to_dict(),
-        "bands": {k: b.to_dict() for k, b in bands.items()},
+        "score": scores[score].to_dict(),
+        "band": chosen_band[score].to_dict(),
+        "bands": bands_out,
         "bins": bins.to_dict(),
         "report": report,
-        "data": {"path": str(data), "digest": manifest_digest(manifest)},
+        "data": {"path": str(data), "digest": manifest_digest(read_manifest(data))},
     }

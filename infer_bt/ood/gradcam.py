@@ -18,9 +18,9 @@ def side_by_side(fm: torch.Tensor) -> torch.Tensor:
 
 def cam_from(fm: torch.Tensor, grad: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
     """Heatmap ``[H, 3W]`` from per-camera activations and their gradients (both ``[3, C, h, w]``)."""
-    a = side_by_side(fm)
-    alpha = side_by_side(grad).mean(dim=(1, 2))  # [C]
-    cam = F.relu((alpha[:, None, None] * a).sum(0))
+    alpha = grad.mean(dim=(0, 2, 3))  # the spatial mean over the fused map = over cameras, rows and columns
+    per_cam = torch.einsum("c,nchw->nhw", alpha, fm)  # [3, h, w]
+    cam = F.relu(per_cam.permute(1, 0, 2).reshape(per_cam.shape[1], -1))  # side by side: [h, 3w]
     return F.interpolate(cam[None, None], size=(image_hw[0], 3 * image_hw[1]), mode="bilinear", align_corners=False)[0, 0]
 
 

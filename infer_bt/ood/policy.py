@@ -15,6 +15,7 @@ from ..robot import Observation
 from .band import FunctionalBand
 from .bins import HeatmapBins
 from .gradcam import fused_gradcam
+from .score import OODScore
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 
@@ -25,14 +26,17 @@ class Perception:
 
     Attributes:
         action: (v, ω) the policy would send.
-        kl: the OOD score; bound: the band's upper bound at this time index; ood: kl > bound.
-        heatmap: ``[H, 3W]`` Grad-CAM of the KL over the three cameras side by side.
+        kl: KL[q(z|o) ‖ N(0, I)] (the paper's score, always reported).
+        score: the detector's score (the KL, or the Mahalanobis distance of μ, as calibrated).
+        bound: the band's upper bound on ``score`` at this time index; ood: score > bound.
+        heatmap: ``[H, 3W]`` Grad-CAM of the score over the three cameras side by side.
         bin_scores, bin_ood: per bin (left, middle, right); side: the one side that stands out, or None.
         t_index: steps since the last reset (the band's time index, before clamping).
     """
 
     action: tuple[float, float]
     kl: float
+    score: float
     bound: float
     ood: bool
     heatmap: np.ndarray
@@ -45,10 +49,12 @@ class Perception:
 class OODAwarePolicy:
     """A trained VIB policy wrapped with its conformal band and heatmap bins."""
 
-    def __init__(self, model: VIBPolicy, band: FunctionalBand, bins: HeatmapBins, name: str = "custom"):
+    def __init__(self, model: VIBPolicy, band: FunctionalBand, bins: HeatmapBins, name: str = "custom",
+                 score: OODScore | None = None):
         self.model = model.eval()
         self.band = band
         self.bins = bins
+        self.score = score or OODScore("kl")
         self.name = name
         self.state: torch.Tensor | None = None
         self.t = 0
@@ -61,7 +67,8 @@ class OODAwarePolicy:
         folder = ASSETS / str(name_or_dir) if (ASSETS / str(name_or_dir)).is_dir() else Path(name_or_dir)
         model, _ = load_checkpoint(folder / "policy.pt")
         cal = json.loads((folder / "band.json").read_text())
-        return OODAwarePolicy(model, FunctionalBand.from_dict(cal["band"]), HeatmapBins.from_dict(cal["bins"]), str(name_or_dir))
+        return OODAwarePolicy(model, FunctionalBand.from_dict(cal["band"]), HeatmapBins.from_dict(cal["bins"]),
+                              str(name_or_dir), OODScore.from_dict(cal.get("score")))
 
     def reset(self) -> None:
         """Reset the recurrent state and the band's time index (leg start, end of recovery)."""
@@ -76,14 +83,15 @@ class OODAwarePolicy:
         with torch.enable_grad():
             mu, logvar = self.model.bottleneck(fm)
             kl = kl_divergence(mu, logvar)[0]
-            heatmap = fused_gradcam(kl, fm, self.model.cfg.image).numpy()
+            score = kl if self.score.kind == "kl" else self.score(mu, logvar)[0]
+            heatmap = fused_gradcam(score, fm, self.model.cfg.image).numpy()
         with torch.no_grad():
             act, self.state = self.model.decode(mu.detach()[:, None], self.state)
         v = float(act[0, 0, 0]) * self.model.cfg.v_scale
         w = float(act[0, 0, 1]) * self.model.cfg.omega_scale
-        klv = float(kl.detach())
+        sv = float(score.detach())
         bound = self.band.bound(self.t)
         scores, bin_ood, side = self.bins.classify(heatmap)
         t = self.t
         self.t += 1
-        return Perception((v, w), klv, bound, bool(klv > bound), heatmap.astype(np.float32), scores, bin_ood, side, t)
+        return Perception((v, w), float(kl.detach()), sv, bound, bool(sv > bound), heatmap, scores, bin_ood, side, t)

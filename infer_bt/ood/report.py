@@ -94,7 +94,7 @@ def report_frames(seeds: int, rig: CameraRig | None = None, every: int = 12, war
 
 
 def nominal_windows(policy: OODAwarePolicy, seeds: int, T: int, rig: CameraRig | None = None) -> np.ndarray:
-    """KL series of held-out nominal drives (familiar styles), cut into windows that each start at a reset."""
+    """Detector-score series of held-out nominal drives (familiar styles), cut into windows that each start at a reset."""
     series = []
     for seed in range(seeds):
         for k, _ in enumerate(KINDS):
@@ -106,7 +106,7 @@ def nominal_windows(policy: OODAwarePolicy, seeds: int, T: int, rig: CameraRig |
             for tick in range(2 * T):
                 if tick % T == 0:
                     policy.reset()
-                kls.append(policy.step(robot.observe()).kl)
+                kls.append(policy.step(robot.observe()).score)
                 robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
             series.append(np.array(kls))
     return chunk(series, T)
@@ -116,24 +116,33 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     """Score every report frame; returns (the contract's JSON object, raw scores and examples for plots)."""
     rig = CameraRig(height=policy.model.cfg.image[0], width=policy.model.cfg.image[1])
     scores: dict = defaultdict(list)
+    kls: dict = defaultdict(list)
     bins: dict = defaultdict(list)
     examples: dict = {}
     n = 0
     for group, ftype, images, side in report_frames(seeds, rig):
         policy.reset()
         p = policy.step(Observation(images=images, pose=np.zeros(3), t=0.0))
-        scores[(group, ftype)].append(p.kl)
+        scores[(group, ftype)].append(p.score)
+        kls[(group, ftype)].append(p.kl)
         if side is not None:
-            bins[group].append((side, p.kl, p.bin_scores, p.side))
+            bins[group].append((side, p.score, p.bin_scores, p.side))
         if group == "familiar" and ftype not in examples and n > 40:
             examples[ftype] = (images, p)
         n += 1
         if on_progress:
             on_progress(n)
     arr = {k: np.array(v) for k, v in scores.items()}
-    by_group = {g: {t: auroc(arr[(g, "nominal")], arr[(g, t)]) for t in TYPES} for g in GROUPS}
-    result_auroc = {t: float(np.mean([by_group[g][t] for g in GROUPS])) for t in TYPES}
-    result_auroc["novel_style"] = auroc(arr[("familiar", "nominal")], arr[("novel", "nominal")])
+    kl_arr = {k: np.array(v) for k, v in kls.items()}
+
+    def aurocs(a: dict) -> tuple[dict, dict]:
+        by_group = {g: {t: auroc(a[(g, "nominal")], a[(g, t)]) for t in TYPES} for g in GROUPS}
+        pooled = {t: float(np.mean([by_group[g][t] for g in GROUPS])) for t in TYPES}
+        pooled["novel_style"] = auroc(a[("familiar", "nominal")], a[("novel", "nominal")])
+        return pooled, by_group
+
+    result_auroc, by_group = aurocs(arr)
+    kl_auroc, kl_by_group = aurocs(kl_arr)
     # side bins on side-pedestrian frames the detector flags (KL above the band's steady-state bound)
     threshold = policy.band.bound(policy.band.T - 1)
     rows = [r for g in GROUPS for r in bins[g]]
@@ -146,8 +155,10 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     report = {
         "model": policy.name,
         "alpha": policy.band.alpha,
+        "score": policy.score.kind,
         "auroc": result_auroc,
         "auroc_by_group": by_group,
+        **({"auroc_kl": kl_auroc, "auroc_kl_by_group": kl_by_group} if policy.score.kind != "kl" else {}),
         "false_alarm_rate": far,
         "bin_accuracy": float(np.mean(heaviest)) if heaviest else float("nan"),
         "side_accuracy": float(np.mean(strict)) if strict else float("nan"),
@@ -155,7 +166,7 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
         "band": {"kind": policy.band.kind, "T": policy.band.T, "steady_bound": threshold},
         "n": {f"{g}/{t}": len(v) for (g, t), v in scores.items()} | {"nominal_windows": int(len(windows))},
     }
-    return report, {"scores": arr, "examples": examples}
+    return report, {"scores": arr, "kl": kl_arr, "examples": examples}
 
 
 def write_plots(out: Path, raw: dict, report: dict) -> list[Path]:
@@ -180,7 +191,7 @@ def write_plots(out: Path, raw: dict, report: dict) -> list[Path]:
             fpr, tpr = roc_curve(arr[("familiar", "nominal")], arr[("novel", "nominal")])
             ax.plot(fpr, tpr, "k--", label=f"novel_style ({report['auroc']['novel_style']:.2f})")
         ax.plot([0, 1], [0, 1], color="0.8", lw=0.8)
-        ax.set_title(f"KL ROC — {group} styles")
+        ax.set_title(f"{report['score']} ROC — {group} styles")
         ax.set_xlabel("false positive rate")
         ax.legend(fontsize=8, loc="lower right")
     axes[0].set_ylabel("true positive rate")
@@ -199,7 +210,7 @@ def write_plots(out: Path, raw: dict, report: dict) -> list[Path]:
         heat = (cmap(h)[..., :3] * 255).astype(np.uint8)[..., ::-1]
         heat = cv2.resize(heat, (strip.shape[1], strip.shape[0]), interpolation=cv2.INTER_LINEAR)
         blend = cv2.addWeighted(strip, 0.55, heat, 0.45, 0)
-        text = f"{t}: KL {p.kl:.1f} (bound {p.bound:.1f}) bins {np.round(p.bin_scores, 2).tolist()} side {p.side}"
+        text = f"{t}: score {p.score:.1f} (bound {p.bound:.1f}) KL {p.kl:.1f} bins {np.round(p.bin_scores, 2).tolist()} side {p.side}"
         cv2.putText(blend, text, (6, blend.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(blend, text, (6, blend.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
         rows.append(blend)

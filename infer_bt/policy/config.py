@@ -19,6 +19,8 @@ class PolicyConfig:
         channels: conv channels; the last conv layer is the Grad-CAM target. With three stride-2 convs a 64×48
             image gives a 6×8 map: 8 columns per camera, so the three heatmap bins mean something.
         latent: K, the bottleneck size.
+        bottleneck: ``fused`` (one head over all three cameras' features) or ``per_camera`` (a shared head per camera,
+            K/3 latents each, concatenated) — the latter keeps a side camera's content in its own latents.
         beta: weight of KL[q(z|o) ‖ N(0, I)] in the loss.
         hidden: GRU / MLP width.
         seq_len: training sequence length for ``dec`` (truncated back-propagation through time).
@@ -29,6 +31,7 @@ class PolicyConfig:
     image: tuple[int, int] = (48, 64)
     channels: tuple[int, ...] = (16, 32, 32)
     latent: int = 64
+    bottleneck: Literal["fused", "per_camera"] = "fused"
     beta: float = 1e-4
     hidden: int = 128
     seq_len: int = 16

@@ -41,16 +41,23 @@ class VIBPolicy(nn.Module):
         with torch.no_grad():
             fm = self.encoder(torch.zeros(1, 3, 3, *cfg.image))
         self.fm_shape = tuple(fm.shape[2:])  # (C, h, w)
-        flat = fm[0].numel()  # 3 cameras × C × h × w
-        self.head = nn.Sequential(nn.Flatten(1), nn.Linear(flat, 2 * cfg.latent))
-        self.gru = nn.GRU(cfg.latent, cfg.hidden, batch_first=True) if cfg.arch == "dec" else None
-        dec_in = cfg.latent + (cfg.hidden if self.gru is not None else 0)
+        if cfg.bottleneck == "per_camera":
+            self.latent = 3 * (cfg.latent // 3)
+            self.head = nn.Sequential(nn.Flatten(2), nn.Linear(fm[0, 0].numel(), 2 * (cfg.latent // 3)))
+        else:
+            self.latent = cfg.latent
+            self.head = nn.Sequential(nn.Flatten(1), nn.Linear(fm[0].numel(), 2 * cfg.latent))  # 3 cameras × C × h × w
+        self.gru = nn.GRU(self.latent, cfg.hidden, batch_first=True) if cfg.arch == "dec" else None
+        dec_in = self.latent + (cfg.hidden if self.gru is not None else 0)
         self.decoder = nn.Sequential(nn.Linear(dec_in, cfg.hidden), nn.ELU(), nn.Linear(cfg.hidden, 2))
 
     def bottleneck(self, fm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Feature map ``[N, 3, C, h, w]`` → (μ, logvar), logvar clamped so exp() stays finite."""
         stats = self.head(fm)
-        mu, logvar = stats.chunk(2, dim=-1)
+        if self.cfg.bottleneck == "per_camera":  # [N, 3, 2k] -> μ, logvar [N, 3k], camera blocks in order
+            mu, logvar = (x.flatten(1) for x in stats.chunk(2, dim=-1))
+        else:
+            mu, logvar = stats.chunk(2, dim=-1)
         logvar = logvar.clamp(self.cfg.logvar_min, self.cfg.logvar_max)
         return mu, logvar
 

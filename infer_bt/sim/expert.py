@@ -25,11 +25,11 @@ class ExpertConfig:
     v_nominal: float = 0.8
     lookahead_m: float = 1.2
     omega_max: float = 1.5
-    slow_m: float = 5.0  # start slowing for a pedestrian in front this close
-    stop_m: float = 2.6  # stand still when one is this close
+    slow_m: float = 4.0  # start slowing for a pedestrian in front this close
+    stop_m: float = 2.3  # stand still when one is this close
     lane_m: float = 2.2  # |lateral| within which a pedestrian is "in the way"
     watch_m: float = 3.0  # |lateral| within which a passing one still slows the robot (to half speed)
-    predict_s: float = 1.5  # also react to where a walker will be this soon
+    predict_s: float = 0.8  # also react to where a walker will be this soon
     swerve_m: float = 0.25  # stay within the painted path
 
 

@@ -176,7 +176,8 @@ def nominal_crowd(route: Route, style: Style, rng: np.random.Generator) -> Crowd
             if kind == "crossing":
                 start = route.pose_at(s, side * edge)[:2]
                 end = route.pose_at(s, -side * edge)[:2]
-                lead = 7.0 if not open_area else 10.0
+                # timed so the robot reaches the crossing while the walker is on the path: it has to wait
+                lead = 4.5 if not open_area else 7.0
                 crowd.add(Pedestrian(kind, start, [end], float(rng.uniform(1.0, 1.4)), colours, height, s - lead))
             elif kind == "ahead":
                 length = float(rng.uniform(8.0, 15.0))

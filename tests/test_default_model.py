@@ -1,0 +1,31 @@
+"""The shipped default model loads with the current code and behaves as its report says."""
+
+import numpy as np
+
+from infer_bt.ood.policy import ASSETS, OODAwarePolicy
+from infer_bt.robot import Observation
+from infer_bt.sim.robot import SimRobot
+
+from .conftest import world_spec
+
+
+def test_shipped_default_loads_and_is_small():
+    files = {p.name: p.stat().st_size for p in (ASSETS / "default").iterdir()}
+    assert {"policy.pt", "band.json", "RECIPE.json"} <= set(files)
+    assert sum(files.values()) <= 10 * 2**20
+    policy = OODAwarePolicy.load("default")
+    assert policy.model.cfg.arch == "dec" and policy.band.finite
+    assert policy.model.fm_shape[-1] >= 4  # at least 4 feature columns per camera for the bins
+
+
+def test_shipped_default_flags_a_blackout_but_not_a_nominal_corridor():
+    policy = OODAwarePolicy.load("default")
+    robot = SimRobot(world_spec("corridor", 30, peds=0.0), seed=123)
+    flags = []
+    for _ in range(60):
+        p = policy.step(robot.observe())
+        flags.append(p.ood)
+        robot.command(*p.action)
+    assert sum(flags) <= 3 and robot.collision is None and robot.s > 3.0  # drives, mostly in distribution
+    black = policy.step(Observation(images=np.zeros((3, 48, 64, 3), np.uint8), pose=np.zeros(3), t=6.0))
+    assert black.ood and np.isfinite(black.score) and np.all(np.isfinite(black.heatmap)) and black.side is None
