@@ -77,6 +77,7 @@ def collect(
     steps: int = typer.Option(300, min=10, help="control periods per episode (10 Hz)"),
     width: int = typer.Option(64, help="camera width (px)"),
     height: int = typer.Option(48, help="camera height (px)"),
+    camera_height: float = typer.Option(0.5, "--camera-height", help="camera height above the floor (m)"),
 ) -> None:
     """Collect expert demonstrations (DART noise on the executed action, clean labels)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -100,7 +101,7 @@ def collect(
 
         try:
             manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps,
-                                  rig=CameraRig(width=width, height=height), on_episode=tick)
+                                  rig=CameraRig(width=width, height=height, height_m=camera_height), on_episode=tick)
         except ValueError as e:
             _bad_input(str(e))
         except KeyboardInterrupt:

@@ -8,7 +8,6 @@ import numpy as np
 
 from ..data.collect import episode_world
 from ..ood.policy import OODAwarePolicy
-from ..sim.render import CameraRig
 from ..sim.robot import SimRobot
 
 
@@ -17,7 +16,7 @@ def drive_policy(policy: OODAwarePolicy, kind: str, seed: int, length_m: float =
     """One held-out run of ``length_m`` through a ``kind`` segment (test split); returns what happened."""
     kinds = ("corridor", "plaza", "park")
     spec, wseed = episode_world(2000 + seed, "test", kinds.index(kind), style, length_m + 5.0, 8.0)
-    rig = CameraRig(height=policy.model.cfg.image[0], width=policy.model.cfg.image[1])
+    rig = policy.model.cfg.rig()
     robot = SimRobot(spec, seed=wseed, rig=rig)
     policy.reset()
     max_t = length_m * time_factor

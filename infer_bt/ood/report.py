@@ -114,7 +114,7 @@ def nominal_windows(policy: OODAwarePolicy, seeds: int, T: int, rig: CameraRig |
 
 def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[int], None] | None = None) -> tuple[dict, dict]:
     """Score every report frame; returns (the contract's JSON object, raw scores and examples for plots)."""
-    rig = CameraRig(height=policy.model.cfg.image[0], width=policy.model.cfg.image[1])
+    rig = policy.model.cfg.rig()
     scores: dict = defaultdict(list)
     kls: dict = defaultdict(list)
     bins: dict = defaultdict(list)

@@ -25,6 +25,8 @@ class PolicyConfig:
         hidden: GRU / MLP width.
         seq_len: training sequence length for ``dec`` (truncated back-propagation through time).
         v_scale, omega_scale: action normalisation (the platform's limits).
+        camera_height_m, fov_deg: the camera rig the training data was rendered with (taken from the dataset's
+            manifest at training time), so evaluations render what the model was trained to see.
     """
 
     arch: Literal["dec", "inet"] = "dec"
@@ -39,6 +41,13 @@ class PolicyConfig:
     omega_scale: float = 1.5
     logvar_min: float = -10.0
     logvar_max: float = 4.0
+    camera_height_m: float = 0.5
+    fov_deg: float = 140.0
+
+    def rig(self):
+        from ..sim.render import CameraRig
+
+        return CameraRig(width=self.image[1], height=self.image[0], height_m=self.camera_height_m, fov_deg=self.fov_deg)
 
     def to_dict(self) -> dict:
         return asdict(self)
