@@ -34,6 +34,13 @@ def _bad_input(msg: str) -> None:
     raise typer.Exit(2)
 
 
+def _one_of(option: str, value: str, allowed) -> str:
+    """Bad input (exit 2) unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        _bad_input(f"{option}: {value!r} is not one of {', '.join(allowed)}")
+    return value
+
+
 def _mission(target: str, style: str | None = None):
     from .mission.schema import BUILTIN_WORLDS, builtin_mission, load_mission
 
@@ -86,8 +93,7 @@ def collect(
     from .sim.render import CameraRig
     from .sim.style import STYLES
 
-    if split not in SPLIT_STREAM:
-        _bad_input(f"--split: {split!r} is not one of {', '.join(SPLIT_STREAM)}")
+    _one_of("--split", split, tuple(SPLIT_STREAM))
     if style is not None and style not in STYLES:
         _bad_input(f"--style: unknown style {style!r}; known: {', '.join(STYLES)}")
     with Progress(TextColumn("collect"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[frames]} frames"),
@@ -128,8 +134,7 @@ def run(
     """
     from .mission.expert_run import run_expert
 
-    if driver != "expert":
-        _bad_input(f"--driver: {driver!r} is not available; available: expert")
+    _one_of("--driver", driver, ("expert",))
     mission = _mission(mission_path)
     if without_failures:
         mission = mission.model_copy(update={"failures": []})
@@ -187,17 +192,13 @@ def train(
     if beta is not None:
         cf.model.beta = beta
     if arch is not None:
-        if arch not in ("dec", "inet"):
-            _bad_input(f"--arch: {arch!r} is not one of dec, inet")
-        cf.model.arch = arch  # type: ignore[assignment]
+        cf.model.arch = _one_of("--arch", arch, ("dec", "inet"))  # type: ignore[assignment]
+    if bottleneck is not None:
+        cf.model.bottleneck = _one_of("--bottleneck", bottleneck, ("fused", "per_camera"))  # type: ignore[assignment]
     if epochs is not None:
         cf.train.epochs = epochs
     if threads is not None:
         cf.train.threads = threads
-    if bottleneck is not None:
-        if bottleneck not in ("fused", "per_camera"):
-            _bad_input(f"--bottleneck: {bottleneck!r} is not one of fused, per_camera")
-        cf.model.bottleneck = bottleneck  # type: ignore[assignment]
     with Progress(TextColumn("epoch {task.fields[epoch]}"), BarColumn(), TextColumn("{task.fields[terms]}"),
                   TimeElapsedColumn(), console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task("train", total=None, epoch=0, terms="")
@@ -232,8 +233,7 @@ def calibrate(
     from .ood.calibrate import calibrate as do_calibrate
     from .policy.train import load_checkpoint
 
-    if score not in ("kl", "mahalanobis"):
-        _bad_input(f"--score: {score!r} is not one of kl, mahalanobis")
+    _one_of("--score", score, ("kl", "mahalanobis"))
     if not (model / "policy.pt").exists():
         _bad_input(f"{model}: no policy.pt; train one with `infer-bt train`")
     if not (data / "manifest.json").exists():
