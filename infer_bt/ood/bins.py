@@ -16,6 +16,12 @@ import numpy as np
 BIN_NAMES = ("left", "middle", "right")
 
 
+def side_of(bin_ood) -> str | None:
+    """``left`` / ``right`` when exactly that side's bin is OOD (the middle may be too), else None."""
+    left, _, right = (bool(b) for b in bin_ood)
+    return "left" if left and not right else "right" if right and not left else None
+
+
 def bin_masses(heatmap: np.ndarray) -> np.ndarray:
     """Mean heatmap value in each third of the columns (left, middle, right)."""
     return np.array([b.mean() for b in np.array_split(np.asarray(heatmap, float), 3, axis=1)])
@@ -37,8 +43,7 @@ class HeatmapBins:
             return np.zeros(3), np.zeros(3, bool), None
         scores = (m / total) / self.thresholds
         ood = scores > 1.0
-        side = "left" if ood[0] and not ood[2] else "right" if ood[2] and not ood[0] else None
-        return scores, ood, side
+        return scores, ood, side_of(ood)
 
     @staticmethod
     def fit(nominal_masses: np.ndarray, quantile: float = 0.95, flat_tol: float = 0.05) -> "HeatmapBins":
