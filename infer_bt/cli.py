@@ -262,7 +262,6 @@ def ood_report(
     """Per-frame KL AUROC per failure type (familiar and novel styles), band false alarms, side-bin accuracy."""
     from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
-    from .ood.policy import OODAwarePolicy
     from .ood.report import build_report, write_plots
 
     policy = _load_policy(model)

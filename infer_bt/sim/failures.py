@@ -77,7 +77,7 @@ class FailureSchedule:
         self.black: set[int] = set()
         self.goal_feasible = True
         self.sides: dict[int, str] = {}
-        for i, spec in enumerate(specs):
+        for spec in specs:
             side = spec.side or str(self.rng.choice(["left", "right"]))
             self.sides[id(spec)] = side
             if spec.type in ("dead_end", "local_minimum") and spec.at_m is not None:
