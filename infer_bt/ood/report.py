@@ -75,8 +75,9 @@ def report_frames(seeds: int, rig: CameraRig | None = None, every: int = 12, war
                 for tick in range(steps):
                     if tick >= warmup and tick % every == 0:
                         pose, s = robot.pose.copy(), robot.s
-                        yield group, "nominal", robot.observe().images, None
-                        yield group, "sensor_failure", np.zeros_like(robot.observe().images), None
+                        nominal = robot.observe().images
+                        yield group, "nominal", nominal, None
+                        yield group, "sensor_failure", np.zeros_like(nominal), None
                         for side in ("left", "right"):
                             ped = close_pedestrian(pose, side, rng.uniform(0.5, 1.5), rng.uniform(30, 60), 0.0, world.style, rng)
                             crowd = Crowd([*robot.crowd.visible, ped])
