@@ -11,11 +11,6 @@ import torch
 import torch.nn.functional as F
 
 
-def side_by_side(fm: torch.Tensor) -> torch.Tensor:
-    """``[3, C, h, w]`` per-camera maps → ``[C, h, 3w]``, left camera first."""
-    return torch.cat(list(fm), dim=-1)
-
-
 def cam_from(fm: torch.Tensor, grad: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
     """Heatmap ``[H, 3W]`` from per-camera activations and their gradients (both ``[3, C, h, w]``)."""
     alpha = grad.mean(dim=(0, 2, 3))  # the spatial mean over the fused map = over cameras, rows and columns

@@ -54,9 +54,6 @@ class Route:
         h = np.interp(s, self.s, np.unwrap(self.heading))
         return np.array([x - np.sin(h) * lateral, y + np.cos(h) * lateral, h])
 
-    def kind_at(self, s: float) -> str:
-        return self.segments[int(self.seg[self.index_at(s)])].kind
-
     def project(self, p: np.ndarray, hint: int | None = None, window: int = 60) -> tuple[int, float, float]:
         """Nearest centreline sample to ``p``: ``(index, s, lateral)``.
 

@@ -236,8 +236,8 @@ def _build_tube(world: World, rng: np.random.Generator) -> None:
     route, style = world.route, world.style
     normals = route.normals
     sides = {+1: route.pts + normals * route.half_width[:, None], -1: route.pts - normals * route.half_width[:, None]}
+    runs = _runs(route.seg)
     for boundary in sides.values():
-        runs = _runs(route.seg)
         for k, (i0, i1) in enumerate(runs):
             kind = route.segments[int(route.seg[i0])].kind
             pts = boundary[i0:i1]
