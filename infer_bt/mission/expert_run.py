@@ -13,6 +13,7 @@ import numpy as np
 
 from ..sim.expert import Expert
 from ..sim.robot import SimRobot
+from .runner import leg_ends_m
 from .schema import MissionSpec
 from .summary import RunRecord, TraceWriter
 
@@ -35,12 +36,13 @@ def run_expert(
     rec = RunRecord(mission=mission.name, tree="expert", seed=seed, policy="expert")
     writer = TraceWriter(trace) if trace else None
     start = time.perf_counter()
+    ends = leg_ends_m(mission, robot.world.route)
     leg_i, leg_t0 = 0, 0.0
     try:
         while True:
             obs = robot.observe()
             leg = mission.legs[leg_i]
-            if obs.extras["s"] >= leg.end_m:
+            if obs.extras["s"] >= ends[leg_i]:
                 rec.legs.append({"name": leg.name, "outcome": "completed", "time_s": round(robot.t - leg_t0, 2)})
                 rec.event(robot.t, "leg_done", leg.name)
                 leg_i, leg_t0 = leg_i + 1, robot.t

@@ -4,19 +4,50 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from ..sim.spec import FailureSpec, WorldSpec
 from ..specfile import SpecError, read_yaml, validate
 
 
 class LegSpec(BaseModel):
-    """One leg of the route: it ends when the robot's route progress reaches ``end_m``."""
+    """One leg of the route, ending at a route distance (``end_m``) or at a waypoint on the route (``waypoint``)."""
 
     model_config = ConfigDict(extra="forbid")
     name: str
-    end_m: float = Field(gt=0.0, description="route distance (from the start) where the leg ends")
+    end_m: float | None = Field(default=None, gt=0.0, description="route distance (from the start) where the leg ends")
+    waypoint: tuple[float, float] | None = Field(default=None, description="[x, y] where the leg ends (projected on the route)")
     time_budget_s: float = Field(gt=0.0, description="the leg times out after this long")
+
+    @model_validator(mode="after")
+    def _one_end(self) -> "LegSpec":
+        if (self.end_m is None) == (self.waypoint is None):
+            raise ValueError("give exactly one of end_m or waypoint")
+        return self
+
+
+class DetectionSpec(BaseModel):
+    """How the executive reads the detector (the band itself is calibrated with the policy)."""
+
+    model_config = ConfigDict(extra="forbid")
+    alpha: float | None = Field(default=None, gt=0.0, lt=1.0,
+                                description="the band's miscoverage; must match the policy's calibration (default: as calibrated)")
+    chunk: int | None = Field(default=None, ge=1, description="the band's T; must match the calibration (default: as calibrated)")
+    n_consecutive: int = Field(default=3, ge=1, le=50, description="ticks above the band before detection")
+
+
+class RecoverySpec(BaseModel):
+    """Recovery parameters, passed to the tree as its ``$parameters``."""
+
+    model_config = ConfigDict(extra="forbid")
+    t_max_tries: int = Field(default=3, ge=1, le=20, description="recovery attempts before get_help")
+    k_clear: int = Field(default=3, ge=1, le=50, description="consecutive in-distribution ticks that end a recovery")
+    recheck_s: float = Field(default=1.0, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
+    rotate_deg: float = Field(default=45.0, gt=0.0, le=180.0, description="rotate_left/right angle")
+    rotate_rate: float = Field(default=0.8, gt=0.0, le=1.5, description="rotate_left/right rate (rad/s)")
+    backtrack_m: float = Field(default=1.5, gt=0.0, le=20.0, description="path length a backtrack retraces")
+    reset_after_m: float = Field(default=2.0, ge=0.0, le=100.0,
+                                 description="policy-driven progress after a recovery that resets the attempt count")
 
 
 class MissionSpec(BaseModel):
@@ -30,12 +61,20 @@ class MissionSpec(BaseModel):
     failures: list[FailureSpec] = Field(default_factory=list)
     tree: str = Field(default="infer", description="behaviour tree to run (trees/NAME.yaml)")
     policy: str = Field(default="default", description="OOD-aware policy to load")
+    detection: DetectionSpec = Field(default_factory=DetectionSpec)
+    recovery: RecoverySpec = Field(default_factory=RecoverySpec)
+
+    def tree_parameters(self) -> dict:
+        """The values a tree's ``$parameters`` take in this mission."""
+        return {"n_consecutive": self.detection.n_consecutive, **self.recovery.model_dump()}
 
     @field_validator("legs")
     @classmethod
     def _legs_fit(cls, legs: list[LegSpec], info: ValidationInfo) -> list[LegSpec]:
         prev = 0.0
         for i, leg in enumerate(legs):
+            if leg.end_m is None:
+                continue  # a waypoint: checked against the built route when the run starts
             if leg.end_m <= prev:
                 raise ValueError(f"legs must end in increasing order (leg {i} ends at {leg.end_m} m)")
             prev = leg.end_m

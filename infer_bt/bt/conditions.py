@@ -1,0 +1,143 @@
+"""Conditions: the CP-detection guard, the heatmap-bin checks, and leg completion."""
+
+
+from typing import Literal
+
+import numpy as np
+from py_trees.common import Status
+from py_trees.ports import PortInformation
+
+from ..ood.bins import BIN_NAMES
+from .base import ServiceBehaviour
+from .services import Services
+
+
+class InDistribution(ServiceBehaviour):
+    """The CP-detection condition guarding the policy leaf, debounced and latched.
+
+    Detection fires after ``n_consecutive`` ticks above the band (one noisy frame does not start a recovery). It then
+    *latches*: ``recovering`` stays true, and this condition keeps failing, until a recovery ends with
+    ``ResumeNavigation`` — so a flicker back under the band cannot pre-empt a half-done macro-action, and the retry
+    decorator above the recovery is not re-entered (which would reset its count).
+
+    Args:
+        n_consecutive: ticks above the band before detection.
+    """
+
+    INPUT_PORTS = {"ood_streak": PortInformation(int, description="from Perceive", default_value=0)}
+    OUTPUT_PORTS = {
+        "recovering": PortInformation(bool, description="latched detection; cleared by ResumeNavigation", default_value=False),
+        "detected_at": PortInformation(float, description="time of the latest detection (s)", default_value=-1.0),
+    }
+    DEFAULT_KEYS = {"ood_streak": "/ood_streak", "recovering": "/recovering", "detected_at": "/detected_at"}
+    STATUSES = "SUCCESS while in distribution; FAILURE from detection until ResumeNavigation clears the latch"
+
+    def __init__(self, name: str, services: Services, n_consecutive: int = 3, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if n_consecutive < 1:
+            raise ValueError("n_consecutive must be at least 1")
+        self.n = n_consecutive
+
+    def update(self) -> Status:
+        if self.last("recovering", False):
+            self.feedback_message = "recovering"
+            return Status.FAILURE
+        streak = self.read("ood_streak", 0)
+        if streak >= self.n:
+            self._set_output("recovering", True)
+            self._set_output("detected_at", float(self.services.now))
+            self.services.event("ood_detected", f"{streak} ticks above the band")
+            self.feedback_message = f"OOD: {streak} ticks above the band"
+            return Status.FAILURE
+        self.feedback_message = f"in distribution ({streak}/{self.n} above)"
+        return Status.SUCCESS
+
+
+class BinOOD(ServiceBehaviour):
+    """Is one heatmap bin OOD (in the majority of the recent OOD ticks)?
+
+    Args:
+        bin: ``left``, ``middle`` or ``right``.
+    """
+
+    INPUT_PORTS = {"detection_bins": PortInformation(tuple, description="from Perceive", default_value=(False, False, False))}
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"detection_bins": "/detection_bins"}
+    STATUSES = "SUCCESS if the bin is OOD, else FAILURE"
+
+    def __init__(self, name: str, services: Services, bin: Literal["left", "middle", "right"] = "left", **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if bin not in BIN_NAMES:
+            raise ValueError(f"bin must be one of {', '.join(BIN_NAMES)}")
+        self.bin = BIN_NAMES.index(bin)
+
+    def update(self) -> Status:
+        hot = bool(self.read("detection_bins", (False, False, False))[self.bin])
+        self.feedback_message = f"{BIN_NAMES[self.bin]} bin {'OOD' if hot else 'in distribution'}"
+        return Status.SUCCESS if hot else Status.FAILURE
+
+
+class HeatmapLeans(ServiceBehaviour):
+    """Does the heatmap's mass lean to one side (``heat_lean`` beyond ``margin``)?
+
+    Finer than the bins: it tells which side of the middle camera the trouble is on when only the middle bin is OOD.
+
+    Args:
+        side: ``left`` or ``right``.
+        margin: how far from the centre the lean must be (the centroid runs −1 … +1).
+    """
+
+    INPUT_PORTS = {"heat_lean": PortInformation(float, description="from Perceive", default_value=0.0)}
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"heat_lean": "/heat_lean"}
+    STATUSES = "SUCCESS if the heatmap leans that way, else FAILURE"
+
+    def __init__(self, name: str, services: Services, side: Literal["left", "right"] = "left", margin: float = 0.02,
+                 **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if side not in ("left", "right"):
+            raise ValueError("side must be left or right")
+        self.sign, self.margin = (-1.0 if side == "left" else 1.0), margin
+
+    def update(self) -> Status:
+        lean = float(self.read("heat_lean", 0.0))
+        self.feedback_message = f"heatmap lean {lean:+.2f}"
+        return Status.SUCCESS if self.sign * lean > self.margin else Status.FAILURE
+
+
+class LegReached(ServiceBehaviour):
+    """Has the robot reached the current leg's goal pose?
+
+    Reached means within ``radius_m`` of the goal, or past the goal line (the line through the goal square to its
+    heading) by at most ``width_m`` and within ``width_m`` to either side — a robot that swerved round an obstacle still finishes the leg.
+    The runner writes the goal (x, y, yaw) at the start of each leg.
+
+    Args:
+        radius_m: distance to the goal that counts as reached.
+        width_m: how far to either side the goal line extends.
+    """
+
+    INPUT_PORTS = {
+        "pose": PortInformation(np.ndarray, description="from Perceive"),
+        "goal": PortInformation(np.ndarray, description="(x, y, yaw) of the leg's end, written by the runner"),
+    }
+    OUTPUT_PORTS = {"leg_reached": PortInformation(bool, description="read by the runner", default_value=False)}
+    DEFAULT_KEYS = {"pose": "/pose", "goal": "/goal", "leg_reached": "/leg_reached"}
+    STATUSES = "SUCCESS once reached (and leg_reached set), else FAILURE"
+
+    def __init__(self, name: str, services: Services, radius_m: float = 1.0, width_m: float = 4.0, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        self.radius_m, self.width_m = radius_m, width_m
+
+    def update(self) -> Status:
+        pose, goal = self.read("pose"), self.read("goal")
+        if pose is None or goal is None:
+            self.feedback_message = "no goal"
+            return Status.FAILURE
+        d = pose[:2] - goal[:2]
+        along = d[0] * np.cos(goal[2]) + d[1] * np.sin(goal[2])
+        across = -d[0] * np.sin(goal[2]) + d[1] * np.cos(goal[2])
+        reached = float(np.hypot(*d)) <= self.radius_m or (0.0 <= along <= self.width_m and abs(across) <= self.width_m)
+        self._set_output("leg_reached", bool(reached))
+        self.feedback_message = f"{np.hypot(*d):.1f} m to the goal"
+        return Status.SUCCESS if reached else Status.FAILURE

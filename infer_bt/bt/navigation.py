@@ -1,0 +1,57 @@
+"""The IL-OOD policy leaf and the end of a recovery."""
+
+
+from py_trees.common import Status
+from py_trees.ports import PortInformation
+
+from ..ood.policy import Perception
+from ..recovery.action_buffer import ActionBuffer
+from ..robot import CONTROL_DT
+from .base import ServiceBehaviour
+
+
+class FollowPolicy(ServiceBehaviour):
+    """Send the policy's action for this tick and cache it for backtracking.
+
+    What is cached is the command actually sent (after the platform limits), so a backtrack undoes the real motion.
+    ``odometer_m`` counts the distance driven under the policy; the recovery retry resets its count once navigation
+    has made real progress by it.
+    """
+
+    INPUT_PORTS = {
+        "perception": PortInformation(Perception, description="from Perceive"),
+        "action_buffer": PortInformation(ActionBuffer, description="commands of normal navigation (written by the runner)"),
+    }
+    OUTPUT_PORTS = {"odometer_m": PortInformation(float, description="distance driven under the policy", default_value=0.0)}
+    DEFAULT_KEYS = {"perception": "/perception", "action_buffer": "/action_buffer", "odometer_m": "/odometer_m"}
+    STATUSES = "RUNNING (navigating) every tick; FAILURE if no perception is available"
+
+    def update(self) -> Status:
+        p = self.read("perception")
+        if p is None:
+            self.feedback_message = "no perception"
+            return Status.FAILURE
+        self.robot.command(*p.action)
+        v, w = self.robot.last_command
+        buf = self.read("action_buffer")
+        if buf is not None:
+            buf.push(v, w)
+        self._set_output("odometer_m", self.last("odometer_m", 0.0) + abs(v) * CONTROL_DT)
+        self.feedback_message = f"v {v:.2f} m/s, ω {w:.2f} rad/s"
+        return Status.RUNNING
+
+
+class ResumeNavigation(ServiceBehaviour):
+    """End a recovery: clear the detection latch and reset the policy's state and the band's time index."""
+
+    INPUT_PORTS: dict = {}
+    OUTPUT_PORTS = {"recovering": PortInformation(bool, description="cleared here", default_value=False)}
+    DEFAULT_KEYS = {"recovering": "/recovering"}
+    STATUSES = "SUCCESS"
+
+    def update(self) -> Status:
+        self._set_output("recovering", False)
+        self.services.policy.reset()
+        self.services.event("recovered")
+        self.feedback_message = "resumed navigation"
+        return Status.SUCCESS

@@ -1,0 +1,162 @@
+"""The node palette: every node type a tree file may use, with its parameters, ports and statuses.
+
+The palette is the single source for the YAML loader, the XML loader (as the py_trees parser's node registry) and
+the documentation (`infer-bt nodes`, ``docs/nodes.md``). Built-in py_trees composites and decorators are listed with
+the parameters their constructors take; the project's behaviours add typed blackboard ports.
+"""
+
+from __future__ import annotations
+
+import inspect
+import typing
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any, Literal
+
+import py_trees
+
+from .base import port_keys
+from .composites import RandomChoice, RecoveryRetry
+from .conditions import BinOOD, HeatmapLeans, InDistribution, LegReached
+from .macro_actions import Backtrack, GetHelp, Recheck, RotateLeft, RotateRight
+from .navigation import FollowPolicy, ResumeNavigation
+from .perceive import Perceive
+from .services import Services
+
+PROJECT_NODES: tuple[type, ...] = (
+    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, HeatmapLeans, RotateLeft, RotateRight, Backtrack, Recheck,
+    ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
+)
+# py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).
+BUILTIN_DECORATORS = ("Inverter", "Retry", "Repeat", "SuccessIsFailure", "FailureIsSuccess", "FailureIsRunning",
+                      "RunningIsFailure", "RunningIsSuccess", "SuccessIsRunning", "PassThrough")
+REQUIRED = object()
+_SKIP = {"self", "name", "child", "children", "services", "behaviour_class_name", "kwargs", "args"}
+
+
+@dataclass(frozen=True)
+class Param:
+    type: Any
+    default: Any = REQUIRED
+
+    @property
+    def required(self) -> bool:
+        return self.default is REQUIRED
+
+    def type_name(self) -> str:
+        if typing.get_origin(self.type) is Literal:
+            return " | ".join(repr(a) for a in typing.get_args(self.type))
+        return getattr(self.type, "__name__", str(self.type))
+
+
+@dataclass(frozen=True)
+class Port:
+    direction: str  # "in" | "out"
+    type: Any
+    key: str | None
+    description: str
+    default: Any = None
+
+
+@dataclass(frozen=True)
+class NodeType:
+    tag: str
+    kind: str  # "leaf" | "decorator" | "composite"
+    cls: type
+    doc: str
+    statuses: str
+    params: dict[str, Param] = field(default_factory=dict)
+    ports: dict[str, Port] = field(default_factory=dict)
+
+    @property
+    def project(self) -> bool:
+        return self.cls in PROJECT_NODES
+
+
+def _params(cls: type) -> dict[str, Param]:
+    hints = typing.get_type_hints(cls.__init__)
+    out = {}
+    for p in inspect.signature(cls.__init__).parameters.values():
+        if p.name in _SKIP or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+            continue
+        out[p.name] = Param(hints.get(p.name, str), REQUIRED if p.default is p.empty else p.default)
+    return out
+
+
+def _ports(cls: type) -> dict[str, Port]:
+    keys = port_keys(cls)
+    out = {}
+    for direction, ports in (("in", cls.INPUT_PORTS), ("out", cls.OUTPUT_PORTS)):
+        for name, info in ports.items():
+            out[name] = Port(direction, info.data_type, keys.get(name), info.description, info.default_value)
+    return out
+
+
+def _doc(cls: type) -> str:
+    return inspect.cleandoc(cls.__doc__ or "").split("\n\n")[0].replace("\n", " ")
+
+
+def _build() -> dict[str, NodeType]:
+    nodes: dict[str, NodeType] = {}
+    memory = {"memory": Param(bool, True)}
+    nodes["Sequence"] = NodeType("Sequence", "composite", py_trees.composites.Sequence,
+                                 "Tick children in order until one fails or runs. memory: resume from the running child "
+                                 "(true) or restart from the first each tick (false).",
+                                 "FAILURE/RUNNING as its first child that is not SUCCESS; SUCCESS if all succeed", memory)
+    nodes["Selector"] = NodeType("Selector", "composite", py_trees.composites.Selector,
+                                 "Tick children in priority order until one succeeds or runs (a fallback). With memory "
+                                 "false a higher-priority child that succeeds or runs pre-empts a running lower one.",
+                                 "SUCCESS/RUNNING as its first child that is not FAILURE; FAILURE if all fail", memory)
+    nodes["Fallback"] = NodeType("Fallback", "composite", py_trees.composites.Selector, "BT.CPP name of Selector.",
+                                 nodes["Selector"].statuses, memory)
+    nodes["ReactiveSequence"] = NodeType("ReactiveSequence", "composite", py_trees.composites.Sequence,
+                                         "BT.CPP name of a Sequence with memory false.", nodes["Sequence"].statuses)
+    nodes["ReactiveFallback"] = NodeType("ReactiveFallback", "composite", py_trees.composites.Selector,
+                                         "BT.CPP name of a Selector with memory false.", nodes["Selector"].statuses)
+    nodes["Parallel"] = NodeType("Parallel", "composite", py_trees.composites.Parallel,
+                                 "Tick all children every tick.", "per policy: success_on_all or success_on_one",
+                                 {"policy": Param(Literal["success_on_all", "success_on_one"], "success_on_one")})
+    for tag in BUILTIN_DECORATORS:
+        cls = getattr(py_trees.decorators, tag)
+        nodes[tag] = NodeType(tag, "decorator", cls, _doc(cls), "see py_trees.decorators." + tag, _params(cls))
+    for cls in PROJECT_NODES:
+        kind = "decorator" if issubclass(cls, py_trees.decorators.Decorator) else \
+            "composite" if issubclass(cls, py_trees.composites.Composite) else "leaf"
+        nodes[cls.__name__] = NodeType(cls.__name__, kind, cls, _doc(cls), getattr(cls, "STATUSES", ""), _params(cls), _ports(cls))
+    return nodes
+
+
+PALETTE: dict[str, NodeType] = _build()
+
+
+def node_registry(services: Services) -> dict[str, Any]:
+    """The py_trees XML parser's registry: project nodes with the run's services injected."""
+    return {tag: partial(nt.cls, services=services) for tag, nt in PALETTE.items() if nt.project}
+
+
+def palette_markdown() -> str:
+    """The palette as a Markdown reference (``docs/nodes.md``)."""
+    lines = ["# Node palette", "",
+             "Every node type a tree file (`trees/*.yaml` or BT.CPP XML) may use. Generated by `infer-bt nodes "
+             "--markdown`; do not edit by hand.", "",
+             "Ports are py_trees 2.6 typed ports. A port a tree leaves unmapped is wired to its default key; map it "
+             "explicitly (`port: \"{other_key}\"`) to wire it elsewhere. Parameters may be given literally or as "
+             "`$name`, a tree parameter a mission can override.", ""]
+    for group, members in (("Project behaviours", [n for n in PALETTE.values() if n.project]),
+                           ("py_trees composites and decorators", [n for n in PALETTE.values() if not n.project])):
+        lines += [f"## {group}", ""]
+        for n in members:
+            lines += [f"### `{n.tag}` ({n.kind})", "", n.doc, ""]
+            if n.params:
+                lines += ["| parameter | type | default |", "|---|---|---|"]
+                lines += [f"| `{k}` | {p.type_name()} | {'required' if p.required else f'`{p.default!r}`'} |"
+                          for k, p in n.params.items()]
+                lines.append("")
+            if n.ports:
+                lines += ["| port | direction | type | default key | description |", "|---|---|---|---|---|"]
+                lines += [f"| `{k}` | {p.direction} | {getattr(p.type, '__name__', p.type)} | `{p.key}` | {p.description} |"
+                          for k, p in n.ports.items()]
+                lines.append("")
+            if n.statuses:
+                lines += [f"Statuses: {n.statuses}.", ""]
+    return "\n".join(lines).rstrip() + "\n"

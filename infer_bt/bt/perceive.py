@@ -1,0 +1,102 @@
+"""`Perceive`: one policy step per tick, and the detection streaks the conditions debounce on."""
+
+
+from collections import deque
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+from py_trees.ports import PortInformation
+
+from ..ood.policy import Perception
+from .base import ServiceBehaviour
+from .services import Services
+
+
+def heat_centroid(heatmap: np.ndarray) -> float:
+    """Column centroid of the heatmap's mass, −1 (left edge) … +1 (right edge); 0 for an empty or flat map."""
+    mass = np.asarray(heatmap, float).sum(0)
+    total = mass.sum()
+    if not np.isfinite(total) or total <= 1e-12:
+        return 0.0
+    return float((mass * np.linspace(-1.0, 1.0, len(mass))).sum() / total)
+
+
+class Perceive(ServiceBehaviour):
+    """Observe, run the OOD-aware policy once, and publish what it saw.
+
+    Detection is debounced downstream; this node counts: ``ood_streak`` (consecutive ticks above the band) and
+    ``ok_streak`` (consecutive ticks within it). ``detection_bins`` is the per-bin majority over the last
+    ``window`` OOD ticks — one tick's heatmap is noisy, the side chosen for a recovery should not be.
+    ``heat_lean`` is where the heatmap's mass sits across the three cameras (its column centroid, −1 = far left,
+    +1 = far right), averaged over the same ticks: clutter right of centre inside the middle camera lights no side bin
+    but still leans right (measured: the lean's sign matched the clutter's side in 16 of 16 local-minimum runs).
+
+    A perception that raises, or yields a non-finite image or score, is a fault: the robot is stopped, the reason
+    is kept in ``services.fault`` and this node fails, so the tree fails and the runner asks for help with that
+    reason. No action from a faulty perception ever reaches the robot.
+
+    Args:
+        window: OOD ticks the bin majority is taken over.
+    """
+
+    INPUT_PORTS: dict = {}
+    OUTPUT_PORTS = {
+        "perception": PortInformation(Perception, description="the policy's Perception this tick"),
+        "pose": PortInformation(np.ndarray, description="odometry pose (x, y, yaw)"),
+        "ood_streak": PortInformation(int, description="consecutive ticks with score above the band", default_value=0),
+        "ok_streak": PortInformation(int, description="consecutive ticks within the band", default_value=0),
+        "detection_bins": PortInformation(tuple, description="(left, middle, right): bin OOD in most recent OOD ticks",
+                                          default_value=(False, False, False)),
+        "heat_lean": PortInformation(float, description="heatmap centroid over the recent OOD ticks (-1 left .. +1 right)",
+                                     default_value=0.0),
+    }
+    DEFAULT_KEYS = {"perception": "/perception", "pose": "/pose", "ood_streak": "/ood_streak",
+                    "ok_streak": "/ok_streak", "detection_bins": "/detection_bins",
+                    "heat_lean": "/heat_lean"}
+    STATUSES = "SUCCESS every tick; FAILURE on a perception fault (robot stopped, reason in services.fault)"
+
+    def __init__(self, name: str, services: Services, window: int = 3, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if window < 1:
+            raise ValueError("window must be at least 1")
+        self.window = window
+        self._bins: deque[np.ndarray] = deque(maxlen=window)
+        self._lean: deque[float] = deque(maxlen=window)
+
+    def update(self) -> Status:
+        svc = self.services
+        try:
+            obs = svc.robot.robot.observe()
+            svc.now = float(obs.t)
+            if obs.images.dtype.kind == "f" and not np.isfinite(obs.images).all():
+                raise FloatingPointError("non-finite camera image")
+            p = svc.policy.step(obs)
+            if not (np.isfinite(p.score) and np.isfinite(p.action).all()):
+                raise FloatingPointError(f"non-finite policy output (score {p.score}, action {p.action})")
+        except Exception as e:  # noqa: BLE001 - any perception fault must stop the robot, never crash the run
+            svc.fault = f"perception fault: {type(e).__name__}: {e}"
+            svc.robot.stop()
+            self.feedback_message = svc.fault
+            return Status.FAILURE
+        ood_streak = self.last("ood_streak", 0)
+        ok_streak = self.last("ok_streak", 0)
+        if p.ood:
+            ood_streak, ok_streak = ood_streak + 1, 0
+            self._bins.append(np.asarray(p.bin_ood, bool))
+            self._lean.append(heat_centroid(p.heatmap))
+        else:
+            ood_streak, ok_streak = 0, ok_streak + 1
+            if ok_streak >= self.window:
+                self._bins.clear()
+                self._lean.clear()
+        votes = np.sum(self._bins, axis=0) * 2 > len(self._bins) if self._bins else np.zeros(3, bool)
+        self._set_output("perception", p)
+        self._set_output("pose", np.asarray(obs.pose, float))
+        self._set_output("ood_streak", ood_streak)
+        self._set_output("ok_streak", ok_streak)
+        self._set_output("detection_bins", tuple(bool(b) for b in votes))
+        self._set_output("heat_lean", float(np.mean(self._lean)) if self._lean else 0.0)
+        self.feedback_message = f"score {p.score:.1f} {'>' if p.ood else '<='} {p.bound:.1f}"
+        return Status.SUCCESS
+

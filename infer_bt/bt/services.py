@@ -1,0 +1,119 @@
+"""`Services`: what behaviours act through — the robot, the policy, the run's event log, a seeded rng.
+
+Blackboard ports carry the data that flows between nodes (the perception, streaks, the action buffer); the services
+are the dependencies that do not flow (hardware, the model). The loader injects one `Services` into every project
+behaviour through the node registry (``functools.partial``), the way BT.CPP injects a node handle.
+
+`GuardedRobot` is the one door to the robot: every command is clamped to the platform limits and a non-finite one
+becomes a stop, and it counts actuations so the runner can guarantee exactly one command or stop per tick (the
+`Robot` timing contract) — a second command in the same tick is dropped and counted, never sent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from ..robot import Observation, Robot
+from ..sim.kinematics import Limits
+
+
+class PolicyLike(Protocol):
+    """The `OODAwarePolicy` interface (also implemented by `infer_bt.testing.ScriptedPolicy`)."""
+
+    def step(self, obs: Observation): ...
+
+    def reset(self) -> None: ...
+
+
+@dataclass
+class Event:
+    t_s: float
+    kind: str
+    detail: str | None = None
+
+
+class GuardedRobot:
+    """Wraps a `Robot`: limits enforced, non-finite commands refused, one actuation per tick."""
+
+    def __init__(self, robot: Robot, limits: Limits | None = None):
+        self.robot = robot
+        self.limits = limits or getattr(robot, "limits", None) or Limits()
+        self.actuated = False
+        self.dropped = 0
+        self.refused = 0
+        self.last_command: tuple[float, float] = (0.0, 0.0)
+        self.help_reason: str | None = None
+
+    def new_tick(self) -> None:
+        self.actuated = False
+
+    def command(self, v: float, omega: float) -> None:
+        if self.actuated:
+            self.dropped += 1
+            return
+        if not (np.isfinite(v) and np.isfinite(omega)):
+            self.refused += 1
+            self.stop()
+            return
+        v, omega = self.limits.clamp(v, omega)
+        self.actuated = True
+        self.last_command = (v, omega)
+        self.robot.command(v, omega)
+
+    def stop(self) -> None:
+        if self.actuated:
+            self.dropped += 1
+            return
+        self.actuated = True
+        self.last_command = (0.0, 0.0)
+        self.robot.stop()
+
+    def hold(self) -> None:
+        """Stop for this period unless something already actuated this tick."""
+        if not self.actuated:
+            self.stop()
+
+    def request_help(self, reason: str) -> None:
+        """Stop and ask for help (once per tick at most; the robot's own request also stops it)."""
+        self.help_reason = reason
+        if self.actuated:
+            self.dropped += 1
+            return
+        self.actuated = True
+        self.last_command = (0.0, 0.0)
+        self.robot.request_help(reason)
+
+
+@dataclass
+class Services:
+    """Dependencies shared by a tree's behaviours.
+
+    Attributes:
+        robot: the guarded robot.
+        policy: the OOD-aware policy (or a scripted stand-in).
+        rng: seeded generator for the blind tree's random choices.
+        now: the time of the latest observation (set by ``Perceive``).
+        fault: why perception failed (set by ``Perceive``; the runner asks for help with it).
+        events: what happened, in order (detections, recovery actions, recoveries, help).
+        on_event: optional observer called with each new event (run summary, live view, Rerun).
+    """
+
+    robot: GuardedRobot
+    policy: PolicyLike
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    now: float = 0.0
+    fault: str | None = None
+    events: list[Event] = field(default_factory=list)
+    on_event: Callable[[Event], None] | None = None
+
+    def event(self, kind: str, detail: str | None = None) -> None:
+        ev = Event(round(self.now, 2), kind, detail)
+        self.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
+
+    def events_since(self, t_s: float, kind: str) -> list[Event]:
+        return [e for e in self.events if e.kind == kind and e.t_s >= t_s - 1e-9]

@@ -1,0 +1,201 @@
+"""The mission runner: ticks a behaviour tree at 10 Hz of simulated time over a mission's legs.
+
+Per tick: the tree ticks once (``Perceive`` steps the policy once; at most one command reaches the robot through
+`GuardedRobot`), a tick that sent nothing holds the robot still (one command or stop per period, the `Robot`
+timing contract), then the runner checks, in order: a perception fault or a failed tree (stop, ask for help with
+the reason), help requested, a collision, the leg reached, the leg's time budget. Ctrl-C stops the robot and ends
+the run as ``aborted``; an internal error stops it and ends it as ``error``. The summary is complete in every case.
+
+Observers (`on_tick`) see each tick after it happened and never change it: they get the runner, read-only.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+
+from ..bt.loader import load_tree
+from ..bt.services import Event, GuardedRobot, Services
+from ..recovery.action_buffer import ActionBuffer
+from ..sim.robot import SimRobot
+from ..sim.route import Route
+from ..specfile import SpecError
+from .schema import MissionSpec
+from .summary import RunRecord, TraceWriter
+
+
+def leg_ends_m(mission: MissionSpec, route: Route) -> list[float]:
+    """Route distance at which each leg ends (waypoints projected on the route); checked to increase."""
+    ends = []
+    for i, leg in enumerate(mission.legs):
+        s = leg.end_m if leg.end_m is not None else float(route.project(np.asarray(leg.waypoint, float))[1])
+        if ends and s <= ends[-1]:
+            raise SpecError(mission.name, None, f"legs.{i}", f"leg {leg.name!r} ends at {s:.1f} m, not after the previous leg")
+        ends.append(float(s))
+    return ends
+
+
+def load_policy(name: str):
+    from ..ood.policy import OODAwarePolicy
+
+    return OODAwarePolicy.load(name)
+
+
+def check_detection(mission: MissionSpec, policy) -> None:
+    """The band is calibrated with the policy; a mission may restate its α/T but not change them silently."""
+    band = getattr(policy, "band", None)
+    det = mission.detection
+    if band is None:
+        return
+    if det.alpha is not None and abs(det.alpha - band.alpha) > 1e-9:
+        raise SpecError(mission.name, None, "detection.alpha", f"the policy's band is calibrated at alpha={band.alpha:g}; "
+                        f"recalibrate (infer-bt calibrate --alpha {det.alpha:g}) or drop the field")
+    if det.chunk is not None and det.chunk != band.T:
+        raise SpecError(mission.name, None, "detection.chunk", f"the policy's band has T={band.T}; recalibrate with "
+                        f"--chunk {det.chunk} or drop the field")
+
+
+class MissionRunner:
+    """One run of a mission with a tree. Build it, then `run()`; attributes stay readable for observers."""
+
+    def __init__(self, mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
+                 render: bool = True, trace: str | Path | None = None,
+                 on_tick: Callable[["MissionRunner"], None] | None = None,
+                 on_event: Callable[[Event], None] | None = None):
+        self.mission = mission
+        self.seed = mission.seed if seed is None else seed
+        self.tree_name = str(tree or mission.tree)
+        self.policy = policy if policy is not None else load_policy(mission.policy)
+        check_detection(mission, self.policy)
+        rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
+        self.robot = SimRobot(mission.world, seed=self.seed, failures=mission.failures, rig=rig, render=render)
+        self.ends_m = leg_ends_m(mission, self.robot.world.route)
+        self.guard = GuardedRobot(self.robot)
+        self.services = Services(self.guard, self.policy, rng=np.random.default_rng([self.seed, 11]), on_event=self._event)
+        self.root, self.source = load_tree(self.tree_name, self.services, mission.tree_parameters())
+        self.tree = py_trees.trees.BehaviourTree(self.root)
+        self.snapshot = py_trees.visitors.SnapshotVisitor()
+        self.tree.visitors.append(self.snapshot)
+        self.bb = py_trees.blackboard.Client(name="MissionRunner")
+        for key in ("goal", "action_buffer", "leg_reached"):
+            self.bb.register_key(key, access=py_trees.common.Access.WRITE, remap_to="/" + key)
+        self.bb.register_key("perception", access=py_trees.common.Access.READ, remap_to="/perception")
+        self.bb.action_buffer = ActionBuffer()
+        self.rec = RunRecord(mission=mission.name, tree=self.source.name or self.tree_name, seed=self.seed,
+                             policy=mission.policy if policy is None else getattr(policy, "name", "custom"))
+        self.trace_path = trace
+        self.on_tick = on_tick
+        self.on_event = on_event
+        self.leg_i = 0
+        self.leg_t0 = 0.0
+        self.done = False
+
+    # --- events ---------------------------------------------------------------------------------------------
+    def _event(self, ev: Event) -> None:
+        self.rec.event(ev.t_s, ev.kind, ev.detail)
+        if self.on_event:
+            self.on_event(ev)
+
+    def _emit(self, kind: str, detail: str | None = None) -> None:
+        self.services.now = self.robot.t
+        self.services.event(kind, detail)
+
+    # --- legs -----------------------------------------------------------------------------------------------
+    def _start_leg(self) -> None:
+        route = self.robot.world.route
+        self.bb.goal = np.asarray(route.pose_at(self.ends_m[self.leg_i]), float)
+        self.bb.leg_reached = False
+        self.leg_t0 = self.robot.t
+        self.policy.reset()
+
+    def _end_leg(self, outcome: str) -> None:
+        leg = self.mission.legs[self.leg_i]
+        self.rec.legs.append({"name": leg.name, "outcome": outcome, "time_s": round(self.robot.t - self.leg_t0, 2)})
+
+    def _finish(self, outcome: str, reason: str | None = None, leg_outcome: str | None = None) -> None:
+        if leg_outcome and self.leg_i < len(self.mission.legs):
+            self._end_leg(leg_outcome)
+        self.rec.outcome, self.rec.reason = outcome, reason
+        self.done = True
+
+    # --- the loop -------------------------------------------------------------------------------------------
+    def active(self) -> str:
+        tip = self.root.tip()
+        return tip.name.rsplit(".", 1)[-1] if tip is not None else ""
+
+    def step(self) -> None:
+        """One tick of the tree and the checks that follow it."""
+        self.guard.new_tick()
+        self.tree.tick()
+        if not self.guard.actuated:
+            self.guard.stop()
+        for ev in self.robot.pop_failure_events():
+            self.rec.failures.append(ev.as_dict())
+        if self.writer:
+            self.writer.write(self.trace_row())
+        if self.on_tick:
+            self.on_tick(self)
+        if self.root.status == Status.FAILURE and self.guard.help_reason is None:
+            reason = self.services.fault or f"the tree failed at {self.active() or self.root.name}: {self.root.tip().feedback_message if self.root.tip() else ''}"
+            self.robot.request_help(reason)
+            self.guard.help_reason = reason
+            self._emit("get_help", reason)
+        if self.guard.help_reason is not None:
+            self._finish("help_requested", self.guard.help_reason, "help_requested")
+        elif self.robot.collision is not None:
+            c = self.robot.collision
+            self._emit("collision", c.kind)
+            self._finish("collision", f"collided with {c.kind} at t={c.t_s:.1f} s", "collision")
+        elif self.bb.leg_reached:
+            self._end_leg("completed")
+            self._emit("leg_done", self.mission.legs[self.leg_i].name)
+            self.leg_i += 1
+            if self.leg_i == len(self.mission.legs):
+                self._finish("completed")
+            else:
+                self._start_leg()
+        elif self.robot.t - self.leg_t0 > self.mission.legs[self.leg_i].time_budget_s + 1e-9:
+            leg = self.mission.legs[self.leg_i]
+            self._finish("timeout", f"leg {leg.name!r} exceeded its {leg.time_budget_s:g} s budget", "timeout")
+
+    def trace_row(self) -> dict:
+        p = self.bb.get("perception") if self.bb.exists("perception") else None
+        row = {"tick": self.robot.ticks, "t_s": round(self.robot.t, 2), "pose": np.round(self.robot.pose, 4).tolist(),
+               "cmd": [round(c, 4) for c in self.guard.last_command], "kl": None, "score": None, "bound": None,
+               "ood": None, "bin_scores": None, "bin_ood": None, "active": self.active()}
+        if p is not None:
+            row.update(kl=round(p.kl, 4), score=round(p.score, 4), bound=round(p.bound, 4), ood=bool(p.ood),
+                       bin_scores=[round(float(b), 4) for b in p.bin_scores], bin_ood=[bool(b) for b in p.bin_ood])
+        return row
+
+    def run(self) -> RunRecord:
+        self.writer = TraceWriter(self.trace_path) if self.trace_path else None
+        start = time.perf_counter()
+        try:
+            self._start_leg()
+            while not self.done:
+                self.step()
+        except KeyboardInterrupt:
+            self.robot.stop()
+            self._finish("aborted", "interrupted by the user", "aborted")
+        except Exception as e:  # noqa: BLE001 - an internal error still stops the robot and writes the summary
+            self.robot.stop()
+            self._finish("error", f"internal error: {type(e).__name__}: {e}", "error")
+        finally:
+            if self.writer:
+                self.writer.close()
+            self.rec.distance_m, self.rec.sim_time_s, self.rec.ticks = self.robot.distance_m, self.robot.t, self.robot.ticks
+            self.rec.wall_time_s = time.perf_counter() - start
+        return self.rec
+
+
+def run_mission(mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
+                trace: str | Path | None = None, on_tick=None) -> tuple[RunRecord, MissionRunner]:
+    """Build and run; returns the record and the runner (for its robot, trajectory, events)."""
+    runner = MissionRunner(mission, tree, seed, policy, trace=trace, on_tick=on_tick)
+    return runner.run(), runner

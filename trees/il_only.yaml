@@ -1,0 +1,18 @@
+# The baseline: the imitation-learned policy alone, no detection and no recovery. The perception still runs (so the
+# trace shows the score against the band), but nothing acts on it — this is the tree that shows the failures.
+name: il_only
+description: the plain IL policy, no detection
+parameters:
+  goal_radius_m: 1.0
+root:
+  Sequence:
+    name: Tick
+    memory: false
+    children:
+      - Perceive
+      - Selector:
+          name: Mission
+          memory: false
+          children:
+            - LegReached: {radius_m: $goal_radius_m}
+            - FollowPolicy

@@ -1,0 +1,52 @@
+# InFeR, blind (the paper's ablation): the same tree, but each recovery attempt is a seeded random choice among the
+# three corrective actions, ignoring the heatmap. Node types: docs/nodes.md (`infer-bt nodes`).
+name: infer_blind
+description: blind recovery (random macro-action)
+parameters:            # defaults; a mission's detection/recovery sections override them
+  n_consecutive: 3     # ticks above the band before detection
+  k_clear: 3           # consecutive in-distribution ticks that end a recovery
+  recheck_s: 1.0       # how long a re-check waits for them
+  t_max_tries: 3       # recovery attempts before get_help
+  reset_after_m: 2.0   # policy-driven progress after which the attempt count resets
+  rotate_deg: 45.0
+  rotate_rate: 0.8
+  backtrack_m: 1.5
+  goal_radius_m: 1.0
+root:
+  Sequence:
+    name: Tick
+    memory: false
+    children:
+      - Perceive: {window: $n_consecutive}
+      - Selector:
+          name: Mission
+          memory: false
+          children:
+            - LegReached: {radius_m: $goal_radius_m}
+            - Sequence:
+                name: Navigate
+                memory: false
+                children:
+                  - InDistribution: {n_consecutive: $n_consecutive}
+                  - FollowPolicy
+            - Selector:
+                name: Recover
+                memory: false
+                children:
+                  - RecoveryRetry:
+                      num_failures: $t_max_tries
+                      reset_after_m: $reset_after_m
+                      child:
+                        Sequence:
+                          name: Attempt
+                          memory: true
+                          children:
+                            - RandomChoice:
+                                name: Choose
+                                children:
+                                  - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate}
+                                  - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate}
+                                  - Backtrack: {distance_m: $backtrack_m}
+                            - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s}
+                            - ResumeNavigation
+                  - GetHelp
