@@ -139,3 +139,35 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
         figures["gradcam_library_ms"] = None
         figures["gradcam_library_note"] = f"pytorch-grad-cam unavailable: {type(e).__name__}: {e}"
     return figures
+
+
+def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") -> dict[str, float | str | None]:
+    """Tree tick overhead with perception excluded (a scripted policy, its own step time subtracted), and the
+    whole-run real-time factor of ``campus_300m`` with the informed tree and the shipped model (no logging)."""
+    import torch
+
+    from .mission.runner import MissionRunner
+    from .mission.schema import load_mission
+    from .testing import ScriptedPolicy, TreeHarness
+
+    torch.set_num_threads(1)
+    script = "ok*200, ood:R*3, ok*60, ood:M*3, ok*100"
+    h = TreeHarness("infer", ScriptedPolicy(script * (ticks // 366 + 1)), prefill=[(0.5, 0.0)] * 100,
+                    params={"t_max_tries": 1000})
+    t0 = time.perf_counter()
+    h.tick(ticks)
+    per_tick = (time.perf_counter() - t0) / ticks
+    p, obs = ScriptedPolicy("ok"), h.robot.observe()
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        p.step(obs)
+    perception = (time.perf_counter() - t0) / ticks
+    rec = MissionRunner(load_mission(mission), "infer", 0).run()
+    return {
+        "tick_overhead_ms": round((per_tick - perception) * 1e3, 4),
+        "tick_with_scripted_perception_ms": round(per_tick * 1e3, 4),
+        "realtime_factor": round(rec.sim_time_s / rec.wall_time_s, 1),
+        "campus_outcome": rec.outcome,
+        "campus_sim_time_s": round(rec.sim_time_s, 1),
+        "campus_wall_time_s": round(rec.wall_time_s, 2),
+    }

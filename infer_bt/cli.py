@@ -119,7 +119,10 @@ def collect(
 @app.command()
 def run(
     mission_path: str = typer.Argument(..., metavar="MISSION", help="mission YAML (or a built-in world name)"),
-    driver: str = typer.Option("expert", help="who drives: expert (the privileged reference driver)"),
+    tree: Optional[str] = typer.Option(None, help="tree to tick: a name in trees/ (infer, infer_blind, il_only) or a "
+                                       "YAML/XML path; default: the mission's"),
+    driver: str = typer.Option("tree", help="who drives: tree (the executive with the mission's policy) or expert "
+                               "(the privileged reference driver, no failure handling)"),
     seed: Optional[int] = typer.Option(None, help="override the mission's seed"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write the run summary (JSON, atomic)"),
     trace: Optional[Path] = typer.Option(None, help="write one JSON line per tick"),
@@ -127,19 +130,27 @@ def run(
     without_failures: bool = typer.Option(False, "--without-failures", help="drop the mission's injected failures"),
     quiet: bool = typer.Option(False, help="print nothing but errors"),
 ) -> None:
-    """Run a mission in the built-in simulator and summarise it.
+    """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
+    machine allows, and summarise the run.
 
-    The expert driver has no failure handling: an injected blocked path ends in a collision, which is what the
-    behaviour-tree executive exists to prevent.
+    The summary (--json) is written atomically also when the run ends in help_requested, collision, timeout, an
+    internal error, or Ctrl-C (aborted; the robot is stopped first). Exit 0 for any finished run, 2 for bad input,
+    1 for an internal error.
     """
-    from .mission.expert_run import run_expert
-
-    _one_of("--driver", driver, ("expert",))
+    _one_of("--driver", driver, ("tree", "expert"))
     mission = _mission(mission_path)
     if without_failures:
         mission = mission.model_copy(update={"failures": []})
     trajectory: list = []
-    rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
+    if driver == "expert":
+        from .mission.expert_run import run_expert
+
+        rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
+    else:
+        from .mission.runner import MissionRunner
+
+        runner = MissionRunner(mission, tree, seed, trace=trace, on_tick=lambda r: trajectory.append(r.robot.pose[:2].copy()))
+        rec, robot = runner.run(), runner.robot
     summary = rec.as_dict()
     if json_out:
         rec.write(json_out)
@@ -153,6 +164,46 @@ def run(
         write_atomic(preview_png, cv2.imencode(".png", img)[1].tobytes())
     if not quiet:
         _print_summary(summary)
+    if summary["outcome"] == "error":
+        raise typer.Exit(1)
+
+
+@app.command("eval")
+def eval_cmd(
+    missions: Optional[list[Path]] = typer.Argument(None, help="scenario missions (default: missions/nf*.yaml)"),
+    trees: str = typer.Option("infer,infer_blind,il_only", help="comma-separated trees to compare"),
+    seeds: int = typer.Option(10, help="seeds per mission and tree (0..N-1)"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="write every run's summary and the table (JSON)"),
+) -> None:
+    """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
+    paper's Table II protocol), over seeds of the scenario missions with the mission's policy."""
+    from rich.progress import Progress
+
+    from .evaluation.scenarios import evaluate, table_rows
+    from .mission.runner import load_policy
+    from .mission.schema import load_mission
+
+    paths = missions or sorted(Path("missions").glob("nf*.yaml"))
+    if not paths:
+        _bad_input("no missions given and none found as missions/nf*.yaml")
+    specs = [load_mission(p) for p in paths]
+    names = [t.strip() for t in trees.split(",") if t.strip()]
+    from .bt.loader import check_tree, find_tree, read_tree
+
+    for t in names:
+        check_tree(read_tree(find_tree(t)), specs[0].tree_parameters())
+    policies = {m.policy: load_policy(m.policy) for m in specs}
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("runs", total=len(specs) * len(names) * seeds)
+        result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task))
+    t = Table(title=f"scenario missions · {seeds} seeds")
+    for c in ("failure", "tree", "Det. SR", "Han. SR", "time (s)", "outcomes"):
+        t.add_column(c)
+    for row in table_rows(result):
+        t.add_row(*row)
+    out.print(t)
+    if json_out:
+        write_atomic(json_out, json.dumps(result, indent=1))
 
 
 def _print_summary(s: dict) -> None:
@@ -338,20 +389,48 @@ def build_default_cmd(
 
 
 @app.command()
-def validate(paths: list[Path] = typer.Argument(..., help="mission YAML files")) -> None:
-    """Check mission files; one line per bad file (file:line: field: message), exit 2 if any is bad."""
+def validate(paths: list[Path] = typer.Argument(..., help="mission or tree files (YAML; trees also BT.CPP XML)")) -> None:
+    """Check mission and tree files; one line per bad file (file:line: field: message), exit 2 if any is bad.
+
+    A mission is checked with the tree it names (its detection/recovery values filled into the tree's parameters).
+    """
+    from .bt.loader import check_tree, find_tree, read_tree
     from .mission.schema import load_mission
+    from .specfile import read_yaml
 
     bad = 0
     for p in paths:
         try:
-            load_mission(p)
+            data = read_yaml(p)[0] if p.suffix != ".xml" else None
+            if p.suffix == ".xml" or (isinstance(data, dict) and ("root" in data or not {"world", "legs"} & data.keys())):
+                src = check_tree(read_tree(p))
+                out.print(f"{p}: ok (tree {src.name}, {sum(1 for _ in src.bt_index[src.main_id].iter()) - 1} nodes)")
+                continue
+            m = load_mission(p)
+            check_tree(read_tree(find_tree(m.tree)), m.tree_parameters())
             out.print(f"{p}: ok")
         except SpecError as e:
             console.print(str(e), highlight=False, soft_wrap=True)
             bad += 1
     if bad:
         raise typer.Exit(2)
+
+
+@app.command()
+def nodes(markdown: bool = typer.Option(False, "--markdown", help="print the Markdown reference (docs/nodes.md)")) -> None:
+    """List the node palette: every node type a tree may use, its parameters, ports and statuses."""
+    from .bt.palette import PALETTE, palette_markdown
+
+    if markdown:
+        print(palette_markdown(), end="")
+        return
+    t = Table(title="node palette (infer-bt nodes --markdown for the full reference)")
+    for c in ("type", "kind", "parameters", "ports"):
+        t.add_column(c)
+    for n in PALETTE.values():
+        t.add_row(n.tag, n.kind, ", ".join(f"{k}={'?' if p.required else p.default!r}" for k, p in n.params.items()),
+                  ", ".join(f"{k}({p.direction})" for k, p in n.ports.items()))
+    out.print(t)
 
 
 @app.command()
@@ -384,6 +463,17 @@ def bench_policy(
 
     _load_policy(model)
     _print_figures("bench policy", run_bench(model, reps), json_flag)
+
+
+@bench_app.command("tree")
+def bench_tree(
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+    ticks: int = typer.Option(3000, help="timed ticks for the overhead figure"),
+) -> None:
+    """Tree tick overhead (perception excluded) and campus_300m's real-time factor with the informed tree."""
+    from .bench import bench_tree as run_bench
+
+    _print_figures("bench tree", run_bench(ticks), json_flag)
 
 
 def _print_figures(title: str, figures: dict, json_flag: bool) -> None:

@@ -5,6 +5,15 @@
   `Perception` objects (with a matching heatmap, bin scores and side).
 * `RecordingRobot` implements `Robot`, integrates the commands it is sent, and records every command, stop and help
   request for assertions.
+* `TreeHarness` loads any tree (a name in ``trees/`` or a YAML/XML path) with those two injected, ticks it, and
+  reports per tick the root status, the active leaf and each node's status, plus the macro-actions taken, the commands
+  sent and the help reason. The pytest plugin (installed with the package) exposes it as the ``tree_harness`` fixture::
+
+      def test_right_side_trouble_turns_left(tree_harness):
+          h = tree_harness("infer", "ok*10, ood:R*3, ok*10")
+          h.run(40)
+          assert h.macro_actions == ["rotate_left"]
+          assert h.help_reason is None
 
 Script items (comma separated, each optionally ``*N``): ``ok`` (in distribution); ``ood`` (detected, nothing localised:
 a flat map, as for a blackout); ``ood:L``, ``ood:M``, ``ood:R`` or combinations such as ``ood:LR`` (detected, those bins
@@ -15,6 +24,8 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +33,9 @@ from .ood.bins import side_of
 from .ood.policy import Perception
 from .robot import CONTROL_DT, Observation
 from .sim.kinematics import Limits, integrate
+
+if TYPE_CHECKING:
+    import py_trees
 
 _ITEM = re.compile(r"^(ok|ood)(?::([LMR]{1,3}))?(?:\*(\d+))?$")
 
@@ -119,3 +133,104 @@ class RecordingRobot:
     def request_help(self, reason: str) -> None:
         self.help_reasons.append(reason)
         self.stop()
+
+
+class TreeHarness:
+    """Tick a tree against a detection script and a recording robot.
+
+    Args:
+        tree: a tree name (``infer``, ``infer_blind``, ``il_only``) or a YAML/XML path.
+        script: the detection script (or a ready `ScriptedPolicy`).
+        params: tree parameter overrides (``t_max_tries``, ``rotate_deg``, ...).
+        seed: seeds the blind tree's random choices.
+        goal: the leg goal (x, y, yaw); by default far away, so the leg never ends.
+        prefill: commands put in the action buffer first, as if the robot had been driving (v, ω) pairs.
+    """
+
+    def __init__(self, tree: str | Path = "infer", script: str | ScriptedPolicy = "ok*20", params: dict | None = None,
+                 seed: int = 0, goal: tuple[float, float, float] = (1000.0, 0.0, 0.0),
+                 prefill: list[tuple[float, float]] | None = None, robot: RecordingRobot | None = None):
+        import py_trees
+
+        from .bt.loader import load_tree
+        from .bt.services import GuardedRobot, Services
+        from .recovery.action_buffer import ActionBuffer
+
+        self.policy = script if isinstance(script, ScriptedPolicy) else ScriptedPolicy(script)
+        self.robot = robot or RecordingRobot()
+        self.guard = GuardedRobot(self.robot, self.robot.limits)
+        self.services = Services(self.guard, self.policy, rng=np.random.default_rng([seed, 11]))
+        self.root, self.source = load_tree(tree, self.services, params)
+        self.tree = py_trees.trees.BehaviourTree(self.root)
+        self.snapshot = py_trees.visitors.SnapshotVisitor()
+        self.tree.visitors.append(self.snapshot)
+        self.blackboard = py_trees.blackboard.Client(name="TreeHarness")
+        for key in ("goal", "action_buffer"):
+            self.blackboard.register_key(key, access=py_trees.common.Access.WRITE, remap_to="/" + key)
+        self.blackboard.goal = np.asarray(goal, float)
+        self.blackboard.action_buffer = ActionBuffer()
+        for v, w in prefill or []:
+            self.blackboard.action_buffer.push(v, w)
+        self.statuses: list["py_trees.common.Status"] = []
+        self.active: list[str] = []
+        self.visited: list[dict[str, str]] = []
+        self.tick_commands: list[tuple[float, float] | None] = []
+
+    def node(self, name: str) -> "py_trees.behaviour.Behaviour":
+        """A node by its short name (the last part of its dotted name), e.g. ``"RecoveryRetry"``."""
+        hits = [n for n in self.root.iterate() if n.name.rsplit(".", 1)[-1] == name or n.name == name]
+        if len(hits) != 1:
+            raise KeyError(f"{len(hits)} nodes named {name!r}")
+        return hits[0]
+
+    def tick(self, n: int = 1) -> "py_trees.common.Status":
+        """Tick ``n`` times (each tick ends with one command or stop, as the runner does); returns the last status."""
+        for _ in range(n):
+            self.guard.new_tick()
+            before = len(self.robot.commands)
+            self.tree.tick()
+            if not self.guard.actuated:
+                self.guard.stop()
+            self.statuses.append(self.root.status)
+            tip = self.root.tip()
+            self.active.append(tip.name.rsplit(".", 1)[-1] if tip is not None else "")
+            self.visited.append({self._short(uid): s.value for uid, s in self.snapshot.visited.items()})
+            self.tick_commands.append(self.robot.commands[-1] if len(self.robot.commands) > before else None)
+        return self.root.status
+
+    def run(self, max_ticks: int = 200, until_help: bool = True) -> "TreeHarness":
+        """Tick up to ``max_ticks`` (stopping early once help is requested, like the runner)."""
+        for _ in range(max_ticks):
+            self.tick()
+            if until_help and self.help_reason is not None:
+                break
+        return self
+
+    def _short(self, uid: Any) -> str:
+        for n in self.root.iterate():
+            if n.id == uid:
+                return n.name.rsplit(".", 1)[-1]
+        return str(uid)
+
+    @property
+    def events(self) -> list[tuple[float, str, str | None]]:
+        return [(e.t_s, e.kind, e.detail) for e in self.services.events]
+
+    @property
+    def macro_actions(self) -> list[str]:
+        """The recovery macro-actions started, in order."""
+        return [e.detail or "" for e in self.services.events if e.kind == "recovery_action"]
+
+    @property
+    def commands(self) -> list[tuple[float, float]]:
+        return list(self.robot.commands)
+
+    @property
+    def help_reason(self) -> str | None:
+        return self.robot.help_reasons[-1] if self.robot.help_reasons else None
+
+    def value(self, key: str) -> Any:
+        """A blackboard value by key (``"/recovering"``, ``"/attempts"``...)."""
+        import py_trees
+
+        return py_trees.blackboard.Blackboard.get(key)

@@ -53,6 +53,8 @@ def test_shipped_missions_validate():
     r = cli("validate", *sorted((ROOT / "missions").glob("*.yaml")))
     assert r.returncode == 0, r.stderr
     assert r.stdout.count(": ok") == 5
+    r = cli("validate", *sorted((ROOT / "trees").glob("*.yaml")))
+    assert r.returncode == 0 and r.stdout.count(": ok") == 3, r.stderr
 
 
 def test_schema_is_json_schema():
@@ -64,7 +66,7 @@ def test_schema_is_json_schema():
 def test_run_writes_the_summary_contract_and_trace(tmp_path):
     m = tmp_path / "m.yaml"
     m.write_text(GOOD + "failures:\n  - {type: dead_end, t_s: 3.0}\n")
-    r = cli("run", m, "--json", tmp_path / "s.json", "--trace", tmp_path / "t.jsonl", "--quiet")
+    r = cli("run", m, "--driver", "expert", "--json", tmp_path / "s.json", "--trace", tmp_path / "t.jsonl", "--quiet")
     assert r.returncode == 0, r.stderr  # a collision is still a finished run
     s = json.loads((tmp_path / "s.json").read_text())
     for key in ("mission", "tree", "seed", "policy", "outcome", "reason", "legs", "failures", "events",
@@ -99,3 +101,84 @@ def test_preview_writes_a_png(tmp_path):
 def test_unknown_builtin_or_missing_file_is_bad_input(tmp_path):
     r = cli("preview", "nowhere", "--out", tmp_path / "p.png")
     assert r.returncode == 2 and "nowhere" in r.stderr
+
+
+def test_tree_run_detects_a_blackout_and_asks_for_help_with_a_reason(tmp_path):
+    r = cli("run", ROOT / "missions/nf1_sensor_failure.yaml", "--tree", "infer", "--json", tmp_path / "s.json",
+            "--trace", tmp_path / "t.jsonl", "--quiet")
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["tree"] == "infer" and s["policy"] == "default" and s["outcome"] == "help_requested"
+    assert s["first_detection_s"] >= s["failures"][0]["t_s"] and s["help_s"] > s["first_detection_s"]
+    assert "recovery attempts" in s["reason"] and "bound" in s["reason"] and "no single side" in s["reason"]
+    assert [e["kind"] for e in s["events"]].count("recovery_action") == 3
+    rows = [json.loads(x) for x in (tmp_path / "t.jsonl").read_text().splitlines()]
+    assert len(rows) == s["ticks"]
+    assert all(r["kl"] is not None and r["bound"] is not None for r in rows)
+    assert not any(r["ood"] for r in rows if r["t_s"] < s["failures"][0]["t_s"])
+    assert {r["active"] for r in rows} >= {"FollowPolicy", "Backtrack", "Recheck", "GetHelp"}
+    assert all(-0.5 <= r["cmd"][0] <= 1.0 and abs(r["cmd"][1]) <= 1.5 for r in rows)
+
+
+def test_il_only_drives_into_the_dead_end(tmp_path):
+    r = cli("run", ROOT / "missions/nf2_dead_end.yaml", "--tree", "il_only", "--json", tmp_path / "s.json", "--quiet")
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert r.returncode == 0 and s["outcome"] == "collision" and "barrier" in s["reason"] and s["first_detection_s"] is None
+
+
+TREE = """name: t
+root:
+  Sequence:
+    memory: false
+    children:
+      - Perceive
+      - RotateLeft: {angle_deg: 30}
+"""
+
+
+@pytest.mark.parametrize(
+    "text,line,field",
+    [
+        (TREE.replace("RotateLeft", "RotateLefty"), 7, "Sequence/RotateLefty"),                 # unknown node type
+        (TREE.replace("angle_deg: 30", "angle: 30"), 7, "Sequence/RotateLeft.angle"),           # unknown parameter
+        (TREE.replace("angle_deg: 30", "angle_deg: wide"), 7, "Sequence/RotateLeft.angle_deg"), # wrong type
+        (TREE.replace("angle_deg: 30", "angle_deg: $turn"), 7, "Sequence/RotateLeft.angle_deg"),# unknown $parameter
+        (TREE.replace("      - RotateLeft: {angle_deg: 30}", "      - Retry: {child: Perceive}"), 7, "Sequence/Retry.num_failures"),
+        (TREE.replace("      - RotateLeft: {angle_deg: 30}", "      - Inverter"), 7, "Sequence/Inverter"),  # no child
+        (TREE.replace("      - Perceive\n", "      - Perceive: {children: [FollowPolicy]}\n"), 6, "Sequence/Perceive"),
+        (TREE.replace("root:", "roots:"), 2, "roots"),                                           # unknown key
+        (TREE.replace("memory: false", "memory: [false"), None, None),                           # YAML syntax
+    ],
+)
+def test_bad_tree_is_one_line_with_file_line_node_and_exit_2(tmp_path, text, line, field):
+    p = tmp_path / "t.yaml"
+    p.write_text(text)
+    r = cli("validate", p)
+    assert r.returncode == 2, r.stdout
+    msg = r.stderr.strip()
+    assert len(msg.splitlines()) == 1 and "Traceback" not in msg
+    assert msg.startswith(f"{p}:{line}:" if line else f"{p}:")
+    if field:
+        assert f" {field}:" in msg
+
+
+def test_bad_xml_tree_names_its_line(tmp_path):
+    p = tmp_path / "t.xml"
+    p.write_text('<root BTCPP_format="4" main_tree_to_execute="Main">\n  <BehaviorTree ID="Main">\n'
+                 '    <Sequence>\n      <Perceive/>\n      <Rotate angle_deg="30"/>\n    </Sequence>\n'
+                 '  </BehaviorTree>\n</root>\n')
+    r = cli("validate", p)
+    assert r.returncode == 2 and r.stderr.strip().startswith(f"{p}:5: Main/Sequence/Rotate: unknown node type 'Rotate'")
+    p.write_text(p.read_text().replace("<Rotate ", "<RotateLeft "))
+    r = cli("validate", p)
+    assert r.returncode == 0, r.stderr
+
+
+def test_mission_run_with_an_unknown_tree_is_bad_input(tmp_path):
+    r = cli("run", ROOT / "missions/nf1_sensor_failure.yaml", "--tree", "nope", "--quiet")
+    assert r.returncode == 2 and "no tree named 'nope'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_nodes_reference_is_current():
+    r = cli("nodes", "--markdown")
+    assert r.returncode == 0 and r.stdout == (ROOT / "docs/nodes.md").read_text()

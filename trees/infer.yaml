@@ -1,7 +1,9 @@
 # InFeR, informed: the IL-OOD policy leaf guarded by the CP-detection condition; on detection a recovery chosen from
-# where the heatmap is OOD — rotate away from a single OOD side; when only the middle is OOD but the heatmap leans to
-# one side, back up and turn away from it; else (nothing localised, e.g. a blackout) backtrack — each attempt then a
-# re-check, retried up to t_max_tries before get_help. Node types: docs/nodes.md (`infer-bt nodes`).
+# where the heatmap is OOD — rotate_left when the right bin is OOD and the left is not, rotate_right when the left is
+# and the right is not; when only the middle is OOD but the heatmap leans to one side, rotate away from that side;
+# otherwise (nothing localised, e.g. a blackout, or both sides) backtrack. A rotation is a sidestep by default (turn,
+# advance, turn back): the IL policy cannot itself steer round what it turned away from. Each attempt is followed by
+# a re-check, retried up to t_max_tries before get_help. Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
 parameters:            # defaults; a mission's detection/recovery sections override them
@@ -9,9 +11,13 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
   recheck_s: 1.0       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help
-  reset_after_m: 2.0   # policy-driven progress after which the attempt count resets
+  reset_after_m: 3.0   # progress past the first detection after which the attempt count resets (> grace_m)
   rotate_deg: 45.0
   rotate_rate: 0.8
+  advance_m: 1.2       # sidestep: straight advance after the turn ...
+  turn_back: true      # ... and the turn back to the original heading
+  max_sidesteps: 1    # sidesteps per recovery episode; later attempts backtrack (undoing the sidestep first)
+  grace_m: 1.5         # after a recovery, OOD only beside the robot does not re-trigger for this long
   backtrack_m: 1.5
   lean_margin: 0.02    # heatmap centroid offset (-1..1) that counts as leaning
   goal_radius_m: 1.0
@@ -48,35 +54,50 @@ root:
                                 name: Choose
                                 memory: true
                                 children:
-                                  - Sequence:
-                                      name: AwayFromRight
-                                      memory: true
-                                      children:
-                                        - BinOOD: {name: RightOOD, bin: right}
-                                        - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
-                                        - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate}
-                                  - Sequence:
-                                      name: AwayFromLeft
-                                      memory: true
-                                      children:
-                                        - BinOOD: {name: LeftOOD, bin: left}
-                                        - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
-                                        - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate}
-                                  - Sequence:
-                                      name: BackAwayFromRight
-                                      memory: true
-                                      children:
-                                        - HeatmapLeans: {name: LeansRight, side: right, margin: $lean_margin}
-                                        - Backtrack: {distance_m: $backtrack_m}
-                                        - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate}
-                                  - Sequence:
-                                      name: BackAwayFromLeft
-                                      memory: true
-                                      children:
-                                        - HeatmapLeans: {name: LeansLeft, side: left, margin: $lean_margin}
-                                        - Backtrack: {distance_m: $backtrack_m}
-                                        - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate}
+                                  - SubTree: {ID: Sidestep}
                                   - Backtrack: {distance_m: $backtrack_m}
-                            - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s}
-                            - ResumeNavigation
+                            - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
+                            - ResumeNavigation: {grace_m: $grace_m}
                   - GetHelp
+subtrees:
+  # Rotate away from where the heatmap says the trouble is — once per recovery episode.
+  Sidestep:
+    Sequence:
+      name: Step
+      memory: true
+      children:
+        - AttemptsBelow: {n: $max_sidesteps}
+        - Selector:
+            name: SideChoice
+            memory: true
+            children:
+              - Sequence:
+                  name: AwayFromRight
+                  memory: true
+                  children:
+                    - BinOOD: {name: RightOOD, bin: right}
+                    - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
+                    - RotateLeft: &step_left {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back}
+              - Sequence:
+                  name: AwayFromLeft
+                  memory: true
+                  children:
+                    - BinOOD: {name: LeftOOD, bin: left}
+                    - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+                    - RotateRight: &step_right {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back}
+              - Sequence:
+                  name: AheadLeansRight   # only the middle is OOD, but the heatmap's mass sits right of centre
+                  memory: true
+                  children:
+                    - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
+                    - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+                    - HeatmapLeans: {name: LeansRight, side: right, margin: $lean_margin}
+                    - RotateLeft: *step_left
+              - Sequence:
+                  name: AheadLeansLeft
+                  memory: true
+                  children:
+                    - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
+                    - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+                    - HeatmapLeans: {name: LeansLeft, side: left, margin: $lean_margin}
+                    - RotateRight: *step_right

@@ -7,9 +7,12 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
   recheck_s: 1.0       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help
-  reset_after_m: 2.0   # policy-driven progress after which the attempt count resets
+  reset_after_m: 3.0
   rotate_deg: 45.0
   rotate_rate: 0.8
+  advance_m: 1.2
+  turn_back: true
+  grace_m: 1.5
   backtrack_m: 1.5
   goal_radius_m: 1.0
 root:
@@ -44,9 +47,9 @@ root:
                             - RandomChoice:
                                 name: Choose
                                 children:
-                                  - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate}
-                                  - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate}
+                                  - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back}
+                                  - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back}
                                   - Backtrack: {distance_m: $backtrack_m}
-                            - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s}
-                            - ResumeNavigation
+                            - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
+                            - ResumeNavigation: {grace_m: $grace_m}
                   - GetHelp

@@ -15,8 +15,10 @@ class RecoveryRetry(PortsMixin, py_trees.decorators.Decorator):
 
     py_trees' ``Retry`` resets its count whenever it is re-entered. A recovery that "succeeds" (the detector clears)
     but leaves the robot to drive straight back into the same trouble would then retry for ever. Here the count
-    carries over between entries and resets only once the policy has driven ``reset_after_m`` since the last
-    recovery ended; re-entering before that counts the previous, short-lived success as a failed attempt.
+    carries over between entries and resets only once the robot has made ``reset_after_m`` of real progress past where
+    the previous detection happened (``odometer_m`` is the position along the driven path: backtracking takes away
+    from it, so re-driving backed-over ground does not count); re-entering before that counts the previous,
+    short-lived success as a failed attempt.
     With ``reset_after_m: 0`` this is the paper's rule (reset whenever detection clears).
 
     Like ``Retry``, a failed attempt returns RUNNING and is retried on the next tick; the ``num_failures``-th
@@ -24,7 +26,7 @@ class RecoveryRetry(PortsMixin, py_trees.decorators.Decorator):
 
     Args:
         num_failures: attempts before giving up (the paper's t_max_tries).
-        reset_after_m: policy-driven distance after a recovery that makes the next detection a fresh episode.
+        reset_after_m: progress past the episode's first detection that makes the next detection a fresh episode.
     """
 
     INPUT_PORTS = {"odometer_m": PortInformation(float, description="from FollowPolicy", default_value=0.0)}
@@ -36,14 +38,14 @@ class RecoveryRetry(PortsMixin, py_trees.decorators.Decorator):
     STATUSES = "RUNNING while attempting (and after a failed attempt); SUCCESS when an attempt succeeds; FAILURE on the last failure"
 
     def __init__(self, name: str, child: py_trees.behaviour.Behaviour, services: Services, num_failures: int = 3,
-                 reset_after_m: float = 2.0, **kwargs: typing.Any):
+                 reset_after_m: float = 3.0, **kwargs: typing.Any):
         super().__init__(name=name, child=child, **kwargs)
         if num_failures < 1:
             raise ValueError("num_failures must be at least 1")
         self.services = services
         self.num_failures, self.reset_after_m = num_failures, reset_after_m
         self.failures = 0
-        self.ended_at_odometer: float | None = None
+        self.entered_at_odometer: float | None = None
         self.last_succeeded = False
 
     def _odometer(self) -> float:
@@ -53,8 +55,10 @@ class RecoveryRetry(PortsMixin, py_trees.decorators.Decorator):
             return 0.0
 
     def initialise(self) -> None:
-        progress = None if self.ended_at_odometer is None else self._odometer() - self.ended_at_odometer
+        odometer = self._odometer()
+        progress = None if self.entered_at_odometer is None else odometer - self.entered_at_odometer
         if progress is None or progress >= self.reset_after_m:
+            self.entered_at_odometer = odometer
             self.failures = 0
             self._set_output("episode_start_s", float(self.services.now))
         elif self.last_succeeded:
@@ -94,7 +98,6 @@ class RecoveryRetry(PortsMixin, py_trees.decorators.Decorator):
 
     def terminate(self, new_status: Status) -> None:
         if new_status in (Status.SUCCESS, Status.FAILURE):
-            self.ended_at_odometer = self._odometer()
             self.last_succeeded = new_status == Status.SUCCESS
 
 

@@ -8,6 +8,7 @@ from py_trees.common import Status
 from py_trees.ports import PortInformation
 
 from ..ood.bins import BIN_NAMES
+from .macro_actions import beside_only
 from .base import ServiceBehaviour
 from .services import Services
 
@@ -18,18 +19,25 @@ class InDistribution(ServiceBehaviour):
     Detection fires after ``n_consecutive`` ticks above the band (one noisy frame does not start a recovery). It then
     *latches*: ``recovering`` stays true, and this condition keeps failing, until a recovery ends with
     ``ResumeNavigation`` — so a flicker back under the band cannot pre-empt a half-done macro-action, and the retry
-    decorator above the recovery is not re-entered (which would reset its count).
+    decorator above the recovery is not re-entered (which would reset its count). During a grace stretch opened by
+    ``ResumeNavigation``, OOD that lies only beside the robot does not count.
 
     Args:
         n_consecutive: ticks above the band before detection.
     """
 
-    INPUT_PORTS = {"ood_streak": PortInformation(int, description="from Perceive", default_value=0)}
+    INPUT_PORTS = {
+        "ood_streak": PortInformation(int, description="from Perceive", default_value=0),
+        "detection_bins": PortInformation(tuple, description="from Perceive", default_value=(False, False, False)),
+        "odometer_m": PortInformation(float, description="from FollowPolicy", default_value=0.0),
+        "grace_until_m": PortInformation(float, description="from ResumeNavigation", default_value=-1.0),
+    }
     OUTPUT_PORTS = {
         "recovering": PortInformation(bool, description="latched detection; cleared by ResumeNavigation", default_value=False),
         "detected_at": PortInformation(float, description="time of the latest detection (s)", default_value=-1.0),
     }
-    DEFAULT_KEYS = {"ood_streak": "/ood_streak", "recovering": "/recovering", "detected_at": "/detected_at"}
+    DEFAULT_KEYS = {"ood_streak": "/ood_streak", "detection_bins": "/detection_bins", "odometer_m": "/odometer_m",
+                    "grace_until_m": "/grace_until_m", "recovering": "/recovering", "detected_at": "/detected_at"}
     STATUSES = "SUCCESS while in distribution; FAILURE from detection until ResumeNavigation clears the latch"
 
     def __init__(self, name: str, services: Services, n_consecutive: int = 3, **kwargs):
@@ -43,6 +51,10 @@ class InDistribution(ServiceBehaviour):
             self.feedback_message = "recovering"
             return Status.FAILURE
         streak = self.read("ood_streak", 0)
+        in_grace = self.read("odometer_m", 0.0) < self.read("grace_until_m", -1.0)
+        if streak >= self.n and in_grace and beside_only(self.read("detection_bins", (False,) * 3)):
+            self.feedback_message = "OOD beside only, passing it (grace)"
+            return Status.SUCCESS
         if streak >= self.n:
             self._set_output("recovering", True)
             self._set_output("detected_at", float(self.services.now))
@@ -103,6 +115,31 @@ class HeatmapLeans(ServiceBehaviour):
         lean = float(self.read("heat_lean", 0.0))
         self.feedback_message = f"heatmap lean {lean:+.2f}"
         return Status.SUCCESS if self.sign * lean > self.margin else Status.FAILURE
+
+
+class AttemptsBelow(ServiceBehaviour):
+    """Have fewer than ``n`` recovery attempts failed in this episode (``attempts`` from ``RecoveryRetry``)?
+
+    Guards macro-actions that should not be repeated: a sidestep that did not help is undone by the backtrack that
+    follows (the buffer holds it), where a second sidestep the same way would compound the offset.
+
+    Args:
+        n: attempts allowed before this branch is closed.
+    """
+
+    INPUT_PORTS = {"attempts": PortInformation(int, description="from RecoveryRetry", default_value=0)}
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"attempts": "/attempts"}
+    STATUSES = "SUCCESS if fewer than n attempts failed, else FAILURE"
+
+    def __init__(self, name: str, services: Services, n: int = 1, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        self.n = n
+
+    def update(self) -> Status:
+        attempts = int(self.read("attempts", 0))
+        self.feedback_message = f"{attempts} attempts failed (limit {self.n})"
+        return Status.SUCCESS if attempts < self.n else Status.FAILURE
 
 
 class LegReached(ServiceBehaviour):

@@ -349,3 +349,15 @@ def load_tree(name_or_path: str | Path, services: Services, overrides: dict[str,
     if clear_blackboard:
         py_trees.blackboard.Blackboard.clear()
     return build_tree(src, services), src
+
+
+def to_xml(src: TreeSource) -> str:
+    """A checked tree as BT.CPP XML (for Groot2): the main tree and its subtrees, ports wired explicitly."""
+    root = ET.Element("root", BTCPP_format="4", main_tree_to_execute=src.main_id if src.main_id != "__main__" else (src.name or "main"))
+    for bt_id, bt in src.bt_index.items():
+        el = ET.fromstring(ET.tostring(bt))
+        if bt_id == "__main__":
+            el.set("ID", src.name or "main")
+        root.append(el)
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode") + "\n"

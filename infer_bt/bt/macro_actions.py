@@ -22,28 +22,47 @@ from .services import Services
 class _Rotate(ServiceBehaviour):
     """Rotate in place by ``angle_deg`` at up to ``rate`` rad/s, closed-loop on the odometry yaw.
 
+    The turn's commands go into the action buffer like the policy's, so the buffer always holds the path actually
+    driven and a later backtrack first turns back, then reverses along it — through known safe states.
+
+    With ``advance_m`` the turn is followed by a straight advance along the new heading, and with ``turn_back`` by a
+    turn back to the original heading: a sidestep. Measured on the shipped policy: it corrects heading errors up to
+    30-45° but not 60° (it drives off the path), and after a plain turn it steers straight back into what the robot
+    turned away from; a 45° / 1.2 m sidestep got round local-minimum clutter in 9 of 10 seeds.
+
     Args:
         angle_deg: how far to turn.
         rate: turn rate (rad/s); it tapers near the end so the turn does not overshoot.
+        advance_m: straight advance after the turn (0: none).
+        advance_speed: speed of that advance (m/s).
+        turn_back: after the advance, turn back by the same angle.
     """
 
     SIGN = 0.0
     ACTION = ""
-    INPUT_PORTS = {"pose": PortInformation(np.ndarray, description="from Perceive")}
+    INPUT_PORTS = {
+        "pose": PortInformation(np.ndarray, description="from Perceive"),
+        "action_buffer": PortInformation(ActionBuffer, description="the turn is cached too, so a backtrack undoes it first",
+                                         required=False),
+    }
     OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"pose": "/pose"}
+    DEFAULT_KEYS = {"pose": "/pose", "action_buffer": "/action_buffer"}
     STATUSES = "RUNNING while turning; SUCCESS when turned; FAILURE if the robot could not turn (in 3× the time)"
 
-    def __init__(self, name: str, services: Services, angle_deg: float = 45.0, rate: float = 0.8, **kwargs):
+    def __init__(self, name: str, services: Services, angle_deg: float = 45.0, rate: float = 0.8,
+                 advance_m: float = 0.0, advance_speed: float = 0.4, turn_back: bool = False, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
-        if angle_deg <= 0 or rate <= 0:
-            raise ValueError("angle_deg and rate must be positive")
+        if angle_deg <= 0 or rate <= 0 or advance_m < 0 or advance_speed <= 0:
+            raise ValueError("angle_deg, rate and advance_speed must be positive, advance_m at least 0")
         self.angle = math.radians(angle_deg)
         self.rate = rate
+        self.advance_ticks = int(round(advance_m / advance_speed / CONTROL_DT))
+        self.advance_speed = advance_speed
+        self.turn_back = turn_back
         self.max_ticks = int(math.ceil(3 * self.angle / rate / CONTROL_DT)) + 10
 
     def initialise(self) -> None:
-        self.turned, self.ticks = 0.0, 0
+        self.turned, self.ticks, self.advanced, self.phase = 0.0, 0, 0, "turn"
         pose = self.read("pose")
         self.prev_yaw = float(pose[2]) if pose is not None else None
         self.services.event("recovery_action", self.ACTION)
@@ -54,16 +73,36 @@ class _Rotate(ServiceBehaviour):
             self.turned += abs(math.remainder(float(pose[2]) - self.prev_yaw, math.tau))
             self.prev_yaw = float(pose[2])
         remaining = self.angle - self.turned
-        if remaining <= math.radians(2.0):
-            self.feedback_message = f"turned {math.degrees(self.turned):.0f}°"
+        if remaining <= math.radians(2.0) and self.phase == "turn":
+            self.phase = "advance"
+        if self.phase == "advance":
+            if self.advanced < self.advance_ticks:
+                self.advanced += 1
+                self._drive(self.advance_speed, 0.0)
+                self.feedback_message = f"advancing {self.advanced}/{self.advance_ticks}"
+                return Status.RUNNING
+            if not self.turn_back:
+                self.feedback_message = f"turned {math.degrees(self.turned):.0f}°"
+                return Status.SUCCESS
+            self.phase, self.turned, self.ticks = "back", 0.0, 0
+            remaining = self.angle
+        if self.phase == "back" and remaining <= math.radians(2.0):
+            self.feedback_message = "side-stepped"
             return Status.SUCCESS
         if self.ticks >= self.max_ticks:
             self.feedback_message = f"could not turn: {math.degrees(self.turned):.0f}° of {math.degrees(self.angle):.0f}°"
             return Status.FAILURE
         self.ticks += 1
-        self.robot.command(0.0, self.SIGN * float(np.clip(3.0 * remaining, 0.25, self.rate)))
-        self.feedback_message = f"turning {self.ACTION[7:]}: {math.degrees(self.turned):.0f}°"
+        sign = self.SIGN if self.phase == "turn" else -self.SIGN
+        self._drive(0.0, sign * float(np.clip(3.0 * remaining, 0.25, self.rate)))
+        self.feedback_message = f"turning {'back' if self.phase == 'back' else self.ACTION[7:]}: {math.degrees(self.turned):.0f}°"
         return Status.RUNNING
+
+    def _drive(self, v: float, w: float) -> None:
+        self.robot.command(v, w)
+        buf = self.read("action_buffer")
+        if buf is not None:  # a later backtrack retraces real motion: it must undo this turn before reversing
+            buf.push(*self.robot.last_command)
 
 
 class RotateLeft(_Rotate):
@@ -80,12 +119,49 @@ class RotateRight(_Rotate):
     ACTION = "rotate_right"
 
 
+def retime(plan: list[tuple[float, float]], max_speed: float, dt: float = CONTROL_DT) -> list[tuple[float, float]]:
+    """Re-time a plan of (v, ω) commands so no tick exceeds ``max_speed``, following the same path.
+
+    The plan is a chain of arcs (length |v|·dt, turn ω·dt). Each new tick advances ``max_speed``·dt along the chain
+    and turns by what the arcs it covers turn, so curvature is kept within each arc (a tick spanning two arcs blends
+    them). Turns in place (v = 0) are kept as their own ticks.
+    """
+    out: list[tuple[float, float]] = []
+    step = max_speed * dt
+    sign, left, turn = 1.0, 0.0, 0.0  # distance and turn accumulated toward the current tick
+    for v, w in plan:
+        length, theta = abs(v) * dt, w * dt
+        if length < 1e-9:
+            if left > 0:
+                out.append((sign * left / dt, turn / dt))
+                left, turn = 0.0, 0.0
+            out.append((0.0, w))
+            continue
+        if left > 0 and (v < 0) != (sign < 0):
+            out.append((sign * left / dt, turn / dt))
+            left, turn = 0.0, 0.0
+        sign = -1.0 if v < 0 else 1.0
+        k = theta / length  # curvature of this arc
+        while length > 1e-12:
+            take = min(step - left, length)
+            left += take
+            turn += k * take
+            length -= take
+            if left >= step - 1e-12:
+                out.append((sign * left / dt, turn / dt))
+                left, turn = 0.0, 0.0
+    if left > 1e-12:
+        out.append((sign * left / dt, turn / dt))
+    return out
+
+
 class Backtrack(ServiceBehaviour):
     """Retrace the recent path: replay the cached commands in reverse order with negated velocities.
 
-    What is replayed is removed from the buffer, so a second backtrack goes further back. A command whose reverse
-    would exceed ``max_speed`` is split over several ticks at a proportionally lower speed and yaw rate, which
-    traces the same arc — the retrace stays exact within the platform's reversing limit.
+    What is replayed is removed from the buffer, so a second backtrack goes further back, and the retraced length is
+    taken off ``odometer_m`` (the position along the driven path), so re-driving it is not counted as progress. The undo plan is re-timed
+    to ``max_speed`` (see `retime`): the same path, driven slower where the original was faster than the platform
+    may reverse.
 
     Args:
         distance_m: path length to retrace.
@@ -93,11 +169,12 @@ class Backtrack(ServiceBehaviour):
     """
 
     INPUT_PORTS = {"action_buffer": PortInformation(ActionBuffer, description="commands of normal navigation")}
-    OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"action_buffer": "/action_buffer"}
+    OUTPUT_PORTS = {"odometer_m": PortInformation(float, description="path position: reduced by what is retraced",
+                                                  default_value=0.0)}
+    DEFAULT_KEYS = {"action_buffer": "/action_buffer", "odometer_m": "/odometer_m"}
     STATUSES = "RUNNING while reversing; SUCCESS when retraced; FAILURE when there is nothing to retrace"
 
-    def __init__(self, name: str, services: Services, distance_m: float = 1.5, max_speed: float = 0.4, **kwargs):
+    def __init__(self, name: str, services: Services, distance_m: float = 1.5, max_speed: float = 0.5, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if distance_m <= 0 or max_speed <= 0:
             raise ValueError("distance_m and max_speed must be positive")
@@ -106,11 +183,7 @@ class Backtrack(ServiceBehaviour):
     def initialise(self) -> None:
         buf = self.read("action_buffer")
         undo = buf.take_reverse(max_distance_m=self.distance_m) if buf is not None else []
-        self.plan: list[tuple[float, float]] = []
-        for v, w in undo:
-            n = max(1, math.ceil(abs(v) / self.max_speed - 1e-9))
-            self.plan += [(v / n, w / n)] * n
-        self.plan.reverse()  # pop() from the end
+        self.plan = retime(undo, self.max_speed)[::-1]  # pop() from the end
         self.total = len(self.plan)
         self.services.event("recovery_action", "backtrack")
 
@@ -122,28 +195,47 @@ class Backtrack(ServiceBehaviour):
             self.feedback_message = f"retraced {self.total} ticks"
             return Status.SUCCESS
         self.robot.command(*self.plan.pop())
+        self._set_output("odometer_m", self.last("odometer_m", 0.0) - abs(self.robot.last_command[0]) * CONTROL_DT)
         self.feedback_message = f"backtracking {self.total - len(self.plan)}/{self.total}"
         return Status.RUNNING
+
+
+def beside_only(bins) -> bool:
+    """Exactly one side bin OOD and the middle clear: the trouble is beside the robot, not ahead of it."""
+    left, middle, right = (bool(b) for b in bins)
+    return not middle and left != right
 
 
 class Recheck(ServiceBehaviour):
     """After a macro-action: hold still until the detector has been in distribution for ``k_clear`` ticks.
 
+    With ``accept_beside`` it also succeeds when what is still OOD lies only beside the robot (one side bin, the
+    middle clear) — after turning away from clutter, the clutter is in the side camera and stays OOD for as long as
+    the robot stands next to it; the way ahead is what matters. ``ResumeNavigation``'s grace then keeps that
+    beside-only trouble from re-triggering while the robot drives past it. A view with nothing localised (a
+    blackout) never counts as beside.
+
     Args:
         k_clear: consecutive in-distribution ticks that end the recovery.
         timeout_s: give up (this attempt failed) after this long.
+        accept_beside: also succeed when the remaining OOD is beside the robot only.
     """
 
-    INPUT_PORTS = {"ok_streak": PortInformation(int, description="from Perceive", default_value=0)}
+    INPUT_PORTS = {
+        "ok_streak": PortInformation(int, description="from Perceive", default_value=0),
+        "detection_bins": PortInformation(tuple, description="from Perceive", default_value=(False, False, False)),
+    }
     OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"ok_streak": "/ok_streak"}
-    STATUSES = "RUNNING while waiting; SUCCESS once clear; FAILURE at the timeout (still OOD)"
+    DEFAULT_KEYS = {"ok_streak": "/ok_streak", "detection_bins": "/detection_bins"}
+    STATUSES = "RUNNING while waiting; SUCCESS once clear (or beside only); FAILURE at the timeout (still OOD)"
 
-    def __init__(self, name: str, services: Services, k_clear: int = 3, timeout_s: float = 1.0, **kwargs):
+    def __init__(self, name: str, services: Services, k_clear: int = 3, timeout_s: float = 1.0,
+                 accept_beside: bool = False, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if k_clear < 1:
             raise ValueError("k_clear must be at least 1")
         self.k_clear, self.timeout_ticks = k_clear, max(1, int(round(timeout_s / CONTROL_DT)))
+        self.accept_beside = accept_beside
 
     def initialise(self) -> None:
         self.waited = 0
@@ -152,6 +244,9 @@ class Recheck(ServiceBehaviour):
         streak = self.read("ok_streak", 0)
         if streak >= self.k_clear:
             self.feedback_message = f"clear for {streak} ticks"
+            return Status.SUCCESS
+        if self.accept_beside and self.waited >= self.k_clear and beside_only(self.read("detection_bins", (False,) * 3)):
+            self.feedback_message = "OOD only beside: the way ahead is clear"
             return Status.SUCCESS
         if self.waited >= self.timeout_ticks:
             self.feedback_message = "still OOD"
@@ -164,7 +259,7 @@ class Recheck(ServiceBehaviour):
 
 class GetHelp(ServiceBehaviour):
     """Stop and ask for assistance, saying why: attempts made, the score against the band, the OOD bins, and the time
-    since detection. Asks once; afterwards holds the robot still."""
+    since detection. Asks once per recovery episode; afterwards holds the robot still."""
 
     INPUT_PORTS = {
         "perception": PortInformation(Perception, description="from Perceive", required=False),
@@ -178,8 +273,9 @@ class GetHelp(ServiceBehaviour):
                     "episode_start_s": "/episode_start_s", "detected_at": "/detected_at"}
     STATUSES = "SUCCESS (help requested; the runner ends the mission)"
 
-    def initialise(self) -> None:
-        self.asked = False
+    def __init__(self, name: str, services: Services, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        self.asked_for: tuple | None = None
 
     def reason(self) -> str:
         p: Perception | None = self.read("perception")
@@ -198,8 +294,9 @@ class GetHelp(ServiceBehaviour):
         return "; ".join(parts)
 
     def update(self) -> Status:
-        if not self.asked:
-            self.asked = True
+        episode = (self.read("episode_start_s", -1.0), self.read("detected_at", -1.0))
+        if self.asked_for != episode:  # once per recovery episode, however often it is ticked
+            self.asked_for = episode
             reason = self.reason()
             self.robot.request_help(reason)
             self.services.event("get_help", reason)

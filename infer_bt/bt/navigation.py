@@ -42,15 +42,31 @@ class FollowPolicy(ServiceBehaviour):
 
 
 class ResumeNavigation(ServiceBehaviour):
-    """End a recovery: clear the detection latch and reset the policy's state and the band's time index."""
+    """End a recovery: clear the detection latch and reset the policy's state and the band's time index.
 
-    INPUT_PORTS: dict = {}
-    OUTPUT_PORTS = {"recovering": PortInformation(bool, description="cleared here", default_value=False)}
-    DEFAULT_KEYS = {"recovering": "/recovering"}
+    ``grace_m`` opens a stretch of driving in which OOD that lies only beside the robot (one side bin, middle clear)
+    does not start a new detection — the robot is passing what it turned away from. Anything ahead, or not
+    localised, still does.
+
+    Args:
+        grace_m: path length of the grace stretch (0: none).
+    """
+
+    INPUT_PORTS = {"odometer_m": PortInformation(float, description="from FollowPolicy", default_value=0.0)}
+    OUTPUT_PORTS = {
+        "recovering": PortInformation(bool, description="cleared here", default_value=False),
+        "grace_until_m": PortInformation(float, description="odometer reading where the grace ends", default_value=-1.0),
+    }
+    DEFAULT_KEYS = {"recovering": "/recovering", "odometer_m": "/odometer_m", "grace_until_m": "/grace_until_m"}
     STATUSES = "SUCCESS"
+
+    def __init__(self, name: str, services, grace_m: float = 0.0, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        self.grace_m = grace_m
 
     def update(self) -> Status:
         self._set_output("recovering", False)
+        self._set_output("grace_until_m", float(self.read("odometer_m", 0.0)) + self.grace_m if self.grace_m > 0 else -1.0)
         self.services.policy.reset()
         self.services.event("recovered")
         self.feedback_message = "resumed navigation"

@@ -17,14 +17,14 @@ import py_trees
 
 from .base import port_keys
 from .composites import RandomChoice, RecoveryRetry
-from .conditions import BinOOD, HeatmapLeans, InDistribution, LegReached
+from .conditions import AttemptsBelow, BinOOD, HeatmapLeans, InDistribution, LegReached
 from .macro_actions import Backtrack, GetHelp, Recheck, RotateLeft, RotateRight
 from .navigation import FollowPolicy, ResumeNavigation
 from .perceive import Perceive
 from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (
-    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, HeatmapLeans, RotateLeft, RotateRight, Backtrack, Recheck,
+    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, HeatmapLeans, AttemptsBelow, RotateLeft, RotateRight, Backtrack, Recheck,
     ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )
 # py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).

@@ -1,0 +1,61 @@
+"""Scenario evaluation on the paper's protocol (Table II): Det. SR, Han. SR, time to recovery / get_help."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ..mission.runner import MissionRunner
+from ..mission.schema import MissionSpec
+
+RECOVERABLE = {"local_minimum", "dynamic_obstacle"}
+
+
+def score_run(d: dict) -> dict:
+    """Judge one run summary: detected at or after the failure; handled (recovered and completed for recoverable
+    failures, get_help for irrecoverable ones, never a collision); seconds from that detection to the outcome."""
+    if not d["failures"]:
+        return {"type": None, "detected": False, "handled": False, "time_s": None}
+    f = d["failures"][0]
+    det = next((e["t_s"] for e in d["events"] if e["kind"] == "ood_detected" and e["t_s"] >= f["t_s"] - 1e-9), None)
+    recoverable = f["type"] in RECOVERABLE
+    if recoverable:
+        handled = det is not None and d["outcome"] == "completed"
+        end = next((e["t_s"] for e in d["events"] if e["kind"] == "recovered" and det is not None and e["t_s"] >= det), None)
+    else:
+        handled = det is not None and d["outcome"] == "help_requested"
+        end = d["help_s"]
+    return {"type": f["type"], "detected": det is not None, "handled": bool(handled),
+            "time_s": round(end - det, 2) if handled and end is not None else None}
+
+
+def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies: dict,
+             on_run: Callable[[dict], None] | None = None) -> dict:
+    runs = []
+    for m in missions:
+        for tree in trees:
+            for seed in range(seeds):
+                rec = MissionRunner(m, tree, seed, policy=policies[m.policy]).run()
+                d = rec.as_dict()
+                d["score"] = score_run(d)
+                runs.append(d)
+                if on_run:
+                    on_run(d)
+    table = []
+    for m in missions:
+        for tree in trees:
+            rs = [r for r in runs if r["mission"] == m.name and r["tree"] == tree]
+            times = [r["score"]["time_s"] for r in rs if r["score"]["time_s"] is not None]
+            outcomes = {o: sum(r["outcome"] == o for r in rs) for o in sorted({r["outcome"] for r in rs})}
+            table.append({"mission": m.name, "failure": rs[0]["score"]["type"] if rs else None, "tree": tree, "n": len(rs),
+                          "det_sr": round(float(np.mean([r["score"]["detected"] for r in rs])), 2),
+                          "han_sr": round(float(np.mean([r["score"]["handled"] for r in rs])), 2),
+                          "time_s": round(float(np.mean(times)), 2) if times else None, "outcomes": outcomes})
+    return {"seeds": seeds, "trees": trees, "table": table, "runs": runs}
+
+
+def table_rows(result: dict) -> list[tuple[str, ...]]:
+    return [(r["failure"] or r["mission"], r["tree"], f"{r['det_sr']:.1f}", f"{r['han_sr']:.1f}",
+             "-" if r["time_s"] is None else f"{r['time_s']:.2f}", ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
+            for r in result["table"]]

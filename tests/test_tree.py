@@ -1,0 +1,195 @@
+"""Recovery branches of the shipped trees, ticked against scripted detections (the users' harness)."""
+
+import math
+
+import numpy as np
+import py_trees
+import pytest
+from py_trees.common import Status
+
+from infer_bt.bt.services import GuardedRobot
+from infer_bt.testing import RecordingRobot, ScriptedPolicy, TreeHarness
+
+DRIVE = [(0.5, 0.3 * math.sin(i / 5)) for i in range(40)]  # 2 m of curvy driving
+
+
+def driven_robot(commands=DRIVE):
+    robot = RecordingRobot()
+    for v, w in commands:
+        robot.command(v, w)
+    return robot
+
+
+TURN = {"advance_m": 0.0, "turn_back": False, "grace_m": 0.0}  # plain rotations (the shipped trees side-step)
+
+
+def test_right_bin_ood_rotates_left_then_resumes(tree_harness):
+    h = tree_harness("infer", "ok*10, ood:R*3, ok*40", params=TURN)
+    h.run(60)
+    assert h.macro_actions == ["rotate_left"]
+    assert [e[1] for e in h.events] == ["ood_detected", "recovery_action", "recovered"]
+    turned = h.robot.pose[2]
+    assert math.radians(40) < turned < math.radians(50)
+    i = h.active.index("RotateLeft")
+    assert i == 12  # detected on the 3rd OOD tick (debounce n=3), acting that same tick
+    assert h.active[-1] == "FollowPolicy" and h.value("/recovering") is False
+    assert h.policy.resets == 1  # recovery ended: policy state and band index reset
+
+
+def test_left_bin_ood_rotates_right(tree_harness):
+    h = tree_harness("infer", "ok*10, ood:L*3, ok*40", params=TURN).run(60)
+    assert h.macro_actions == ["rotate_right"]
+    assert -math.radians(50) < h.robot.pose[2] < -math.radians(40)
+
+
+def test_sidestep_turns_advances_turns_back_and_is_cached_for_backtracking(tree_harness):
+    h = tree_harness("infer", "ok*10, ood:R*3, ok*100", params={"advance_m": 1.2})
+    h.run(80)
+    assert h.macro_actions == ["rotate_left"] and h.events[-1][1] == "recovered"
+    x0 = 12 * 0.05  # where it stood when it started the sidestep (12 policy ticks at 0.05 m)
+    i = h.active.index("ResumeNavigation")
+    pose = driven_robot(h.robot.commands[: i]).pose
+    assert abs(pose[2]) < math.radians(3)  # heading restored
+    assert abs(pose[1] - 1.2 * math.sin(math.radians(45))) < 0.05 and pose[0] > x0  # stepped left by ~0.85 m
+    assert len(h.value("/action_buffer")) == len(h.robot.commands)  # every command sent, the sidestep's too
+
+
+def test_only_one_sidestep_per_episode_then_backtrack(tree_harness):
+    h = tree_harness("infer", "ok*20, ood:R*300", prefill=DRIVE, params={"backtrack_m": 1.0})
+    h.run(300)
+    assert h.macro_actions[:3] == ["rotate_left", "backtrack", "backtrack"] and h.help_reason is not None
+
+
+@pytest.mark.parametrize("bins", ["M", "LR", "LMR", ""])
+def test_no_single_side_backtracks_along_the_reversed_negated_buffer(bins):
+    robot = driven_robot()
+    start = robot.pose.copy()
+    script = f"ood{':' + bins if bins else ''}*3, ok*60"
+    h = TreeHarness("infer", script, prefill=DRIVE, robot=robot, params={"backtrack_m": 1.0})
+    h.run(40)
+    assert h.macro_actions == ["backtrack"]
+    sent = [c for c, a in zip(h.tick_commands, h.active) if a == "Backtrack" and c is not None]
+    driven = DRIVE + [(0.5, 0.0)] * 2  # the policy drove two ticks before the third OOD tick
+    expected = [(-v, -w) for v, w in reversed(driven[-20:])]  # 1 m at 0.5 m/s: exactly the last 20, undone
+    assert np.allclose(sent, expected)
+    after = driven_robot(h.robot.commands[: len(driven) + 20])  # up to the end of the backtrack
+    before = driven_robot(driven[:-20])  # the robot retraced its path: back where it was 20 commands ago
+    assert np.linalg.norm(after.pose[:2] - before.pose[:2]) < 0.02
+    assert np.linalg.norm(after.pose[:2] - start[:2]) > 0.5
+
+
+def test_attempts_exhausted_asks_for_help_with_a_reason(tree_harness):
+    h = tree_harness("infer", "ok*5, ood:M*400", prefill=DRIVE, params={"t_max_tries": 3, "backtrack_m": 0.5})
+    h.run(300)
+    assert h.macro_actions == ["backtrack"] * 3
+    reason = h.help_reason
+    assert reason is not None
+    assert "3 recovery attempts (backtrack, backtrack, backtrack)" in reason
+    assert "score 20.0 > bound 10.0" in reason and "OOD bins: middle" in reason and "since detection" in reason
+    assert [e[1] for e in h.events][-1] == "get_help"
+    assert h.statuses[-1] == Status.SUCCESS and h.active[-1] == "GetHelp"
+    n = len(h.robot.commands)
+    h.tick(5)  # after asking, the robot is held still
+    assert len(h.robot.commands) == n and len(h.robot.help_reasons) == 1
+
+
+def test_attempt_count_resets_only_after_real_progress():
+    script = "ok*20, ood:R*3, ok*30, ood:R*3, ok*80"
+    quick = TreeHarness("infer", script, params={"reset_after_m": 3.0, **TURN}).run(90)
+    assert quick.macro_actions == ["rotate_left", "backtrack"]  # one sidestep/turn per episode, then retreat
+    assert quick.value("/attempts") == 1  # the first recovery did not hold: ~1.5 m driven before re-detection
+    paper = TreeHarness("infer", script, params={"reset_after_m": 0.0, **TURN}).run(90)
+    assert paper.value("/attempts") == 0  # the paper's rule: detection cleared, so the count reset
+    assert paper.macro_actions == ["rotate_left", "rotate_left"]
+    # with t_max_tries 2, two short-lived recoveries are enough to ask for help
+    give_up = TreeHarness("infer", "ok*20" + ", ood:M*3, ok*40" * 4, prefill=DRIVE, params={"t_max_tries": 2}).run(300)
+    assert give_up.help_reason is not None and give_up.macro_actions == ["backtrack", "backtrack"]
+
+
+def test_debounce_needs_n_consecutive_ticks(tree_harness):
+    h = tree_harness("infer", "ok*5, ood:R*2, ok*3, ood:R, ok*10").run(30)
+    assert h.macro_actions == [] and not any(e[1] == "ood_detected" for e in h.events)
+    h = tree_harness("infer", "ok*5, ood:R*2, ok*10", params={"n_consecutive": 2, **TURN}).run(30)
+    assert h.macro_actions == ["rotate_left"]
+
+
+def test_blind_tree_choice_is_seeded_and_ignores_the_bins():
+    def picks(seed):
+        return TreeHarness("infer_blind", "ok*5" + ", ood:R*3, ok*40" * 4, prefill=DRIVE, seed=seed,
+                           params={"reset_after_m": 0.0, **TURN}).run(250).macro_actions
+    assert picks(3) == picks(3)
+    seen = {a for s in range(6) for a in picks(s)}
+    assert seen == {"rotate_left", "rotate_right", "backtrack"}
+
+
+def test_il_only_ignores_detections(tree_harness):
+    h = tree_harness("il_only", "ood:R*50").run(50)
+    assert h.events == [] and h.help_reason is None
+    assert h.robot.commands == [(0.5, 0.0)] * 50
+    assert set(h.active) == {"FollowPolicy"}
+
+
+def test_leg_goal_ends_the_tick_with_success():
+    h = TreeHarness("infer", "ok*50", goal=(1.0, 0.0, 0.0)).run(30)
+    first = h.statuses.index(Status.SUCCESS)
+    assert h.active[first] == "LegReached" and h.value("/leg_reached") is True
+    assert 0 <= first <= 2  # 0.05 m per tick: within the 1 m radius from the start
+
+
+class _BrokenPolicy(ScriptedPolicy):
+    def step(self, obs):
+        p = super().step(obs)
+        if self.i > 5:
+            return type(p)(p.action, p.kl, float("nan"), p.bound, False, p.heatmap, p.bin_scores, p.bin_ood, None, p.t_index)
+        return p
+
+
+def test_a_non_finite_score_stops_the_robot_and_fails_the_tree():
+    h = TreeHarness("infer", _BrokenPolicy("ok*20"))
+    h.run(10, until_help=False)
+    assert h.statuses[:5] == [Status.RUNNING] * 5 and h.statuses[5] == Status.FAILURE
+    assert "non-finite policy output" in h.services.fault
+    assert h.robot.stops >= 1 and all(np.isfinite(h.robot.commands).all(axis=1))
+
+
+def test_guarded_robot_clamps_refuses_non_finite_and_sends_one_command_per_tick():
+    robot = RecordingRobot()
+    g = GuardedRobot(robot)
+    g.new_tick()
+    g.command(5.0, -9.0)
+    g.command(0.1, 0.1)  # second in the same tick: dropped
+    g.new_tick()
+    g.command(float("nan"), 0.0)
+    assert robot.commands == [(1.0, -1.5)] and robot.stops == 1 and g.dropped == 1 and g.refused == 1
+
+
+def test_yaml_and_exported_xml_build_the_same_tree(tmp_path):
+    from infer_bt.bt.loader import check_tree, find_tree, read_tree, to_xml
+
+    xml = tmp_path / "infer.xml"
+    xml.write_text(to_xml(check_tree(read_tree(find_tree("infer")))))
+    script = "ok*10, ood:R*3, ok*90, ood:M*3, ok*40"
+    a = TreeHarness("infer", script, prefill=DRIVE).run(180)
+    b = TreeHarness(xml, script, prefill=DRIVE).run(180)
+    assert [(n.name, type(n).__name__) for n in a.root.iterate()] == [(n.name, type(n).__name__) for n in b.root.iterate()]
+    assert a.macro_actions == b.macro_actions == ["rotate_left", "backtrack"]
+    assert a.robot.commands == b.robot.commands
+
+
+def test_remapped_ports_wire_to_other_keys(tmp_path):
+    tree = tmp_path / "t.yaml"
+    tree.write_text("root:\n  Sequence:\n    memory: false\n    children:\n"
+                    "      - Perceive: {detection_bins: '{bins_seen}'}\n"
+                    "      - BinOOD: {bin: right, detection_bins: '{bins_seen}'}\n")
+    h = TreeHarness(tree, "ood:R*3, ok*3").run(6)
+    assert py_trees.blackboard.Blackboard.get("/bins_seen") == (False, False, False)
+    assert h.statuses[0] == Status.SUCCESS  # the first OOD tick's majority already says right
+    assert not py_trees.blackboard.Blackboard.exists("/detection_bins")
+
+
+def test_beside_only_trouble_is_passed_during_the_grace_but_ahead_is_not(tree_harness):
+    side = tree_harness("infer", "ok*10, ood:R*3, ok*20, ood:R*6, ok*40", params={**TURN, "grace_m": 1.5}).run(70)
+    assert side.macro_actions == ["rotate_left"]  # the second right-only OOD came inside the grace
+    ahead = tree_harness("infer", "ok*10, ood:R*3, ok*20, ood:M*6, ok*40", prefill=DRIVE,
+                         params={**TURN, "grace_m": 1.5}).run(70)
+    assert ahead.macro_actions == ["rotate_left", "backtrack"]
