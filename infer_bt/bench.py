@@ -142,8 +142,9 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
 
 
 def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") -> dict[str, float | str | None]:
-    """Tree tick overhead with perception excluded (a scripted policy, its own step time subtracted), and the
-    whole-run real-time factor of ``campus_300m`` with the informed tree and the shipped model (no logging)."""
+    """Tree tick overhead with perception excluded (a scripted policy, its own step time subtracted; the robot is the
+    recording fake), and the whole-run real-time factor of ``campus_300m`` with the informed tree and the shipped model
+    (no logging) — as shipped, and without its failures (the full 300 m)."""
     import torch
 
     from .mission.runner import MissionRunner
@@ -152,17 +153,24 @@ def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") ->
 
     torch.set_num_threads(1)
     script = "ok*200, ood:R*3, ok*60, ood:M*3, ok*100"
-    h = TreeHarness("infer", ScriptedPolicy(script * (ticks // 366 + 1)), prefill=[(0.5, 0.0)] * 100,
+    h = TreeHarness("infer", ScriptedPolicy(", ".join([script] * (ticks // 366 + 1))), prefill=[(0.5, 0.0)] * 100,
                     params={"t_max_tries": 1000})
+    h.tick(5)  # warm up
     t0 = time.perf_counter()
-    h.tick(ticks)
+    for _ in range(ticks):  # the runner's tick, without the harness's per-tick bookkeeping
+        h.guard.new_tick()
+        h.tree.tick()
+        if not h.guard.actuated:
+            h.guard.stop()
     per_tick = (time.perf_counter() - t0) / ticks
     p, obs = ScriptedPolicy("ok"), h.robot.observe()
     t0 = time.perf_counter()
     for _ in range(ticks):
         p.step(obs)
     perception = (time.perf_counter() - t0) / ticks
-    rec = MissionRunner(load_mission(mission), "infer", 0).run()
+    m = load_mission(mission)
+    rec = MissionRunner(m, "infer", 0).run()
+    nominal = MissionRunner(m.model_copy(update={"failures": []}), "infer", 0).run()
     return {
         "tick_overhead_ms": round((per_tick - perception) * 1e3, 4),
         "tick_with_scripted_perception_ms": round(per_tick * 1e3, 4),
@@ -170,4 +178,7 @@ def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") ->
         "campus_outcome": rec.outcome,
         "campus_sim_time_s": round(rec.sim_time_s, 1),
         "campus_wall_time_s": round(rec.wall_time_s, 2),
+        "realtime_factor_without_failures": round(nominal.sim_time_s / nominal.wall_time_s, 1),
+        "without_failures_outcome": nominal.outcome,
+        "without_failures_distance_m": round(nominal.distance_m, 1),
     }

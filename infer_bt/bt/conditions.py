@@ -8,8 +8,8 @@ from py_trees.common import Status
 from py_trees.ports import PortInformation
 
 from ..ood.bins import BIN_NAMES
-from .macro_actions import beside_only
 from .base import ServiceBehaviour
+from .macro_actions import beside_only
 from .services import Services
 
 

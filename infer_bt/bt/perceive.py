@@ -4,7 +4,6 @@
 from collections import deque
 
 import numpy as np
-import py_trees
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 

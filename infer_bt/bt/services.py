@@ -16,8 +16,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from ..robot import Observation, Robot
-from ..sim.kinematics import Limits
+from ..robot import Limits, Observation, Robot
 
 
 class PolicyLike(Protocol):

@@ -6,22 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class Limits:
-    """Platform limits. Commands outside them are clamped, never passed through."""
-
-    v_max: float = 1.0
-    v_min: float = -0.5  # reversing (backtrack) is slower
-    omega_max: float = 1.5
-    accel: float = 1.5  # m/s^2
-    alpha: float = 4.0  # rad/s^2
-
-    def clamp(self, v: float, omega: float) -> tuple[float, float]:
-        """Clamp a command to the velocity limits; non-finite values become 0."""
-        v = float(v) if np.isfinite(v) else 0.0
-        omega = float(omega) if np.isfinite(omega) else 0.0
-        return float(np.clip(v, self.v_min, self.v_max)), float(np.clip(omega, -self.omega_max, self.omega_max))
+from ..robot import Limits  # noqa: F401 - the platform limits live with the Robot interface
 
 
 @dataclass
