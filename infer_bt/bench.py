@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -182,3 +183,35 @@ def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") ->
         "without_failures_outcome": nominal.outcome,
         "without_failures_distance_m": round(nominal.distance_m, 1),
     }
+
+
+def bench_run(mission: str = "missions/campus_300m.yaml", tree: str = "infer") -> dict[str, float | str | None]:
+    """Real-time factor of one run of ``mission`` with the shipped model: no observers, recording to an .rrd, and
+    with the live view (drawn to a discarded terminal). Also the same three over the full route without failures
+    with the plain policy (il_only), so the figure covers 300 m whatever the detector does."""
+    import io
+
+    import torch
+    from rich.console import Console
+
+    from .mission.runner import MissionRunner, load_policy
+    from .mission.schema import load_mission
+    from .viz.live import LiveView
+    from .viz.rerun_log import RerunLogger
+
+    torch.set_num_threads(1)
+    m = load_mission(mission)
+    policy = load_policy(m.policy)
+    out: dict[str, float | str | None] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, spec, tr in (("", m, tree), ("_il_only_without_failures", m.model_copy(update={"failures": []}), "il_only")):
+            for key, make in (("realtime_factor", lambda: []),
+                              ("realtime_factor_rerun", lambda: [RerunLogger(save=Path(tmp) / "run.rrd")]),
+                              ("realtime_factor_live", lambda: [LiveView(Console(file=io.StringIO(), force_terminal=True))])):
+                rec = MissionRunner(spec, tr, 0, policy=policy, observers=make()).run()
+                out[key + label] = round(rec.sim_time_s / rec.wall_time_s, 1)
+                if key == "realtime_factor_rerun":
+                    out["rrd_mb" + label] = round((Path(tmp) / "run.rrd").stat().st_size / 1e6, 1)
+            out["sim_time_s" + label] = round(rec.sim_time_s, 1)
+            out["outcome" + label] = rec.outcome
+    return out

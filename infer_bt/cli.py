@@ -87,9 +87,16 @@ def collect(
     camera_height: float = typer.Option(0.5, "--camera-height", help="camera height above the floor (m)"),
 ) -> None:
     """Collect expert demonstrations (DART noise on the executed action, clean labels)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
 
-    from .data.collect import SPLIT_STREAM, collect as do_collect
+    from .data.collect import SPLIT_STREAM
+    from .data.collect import collect as do_collect
     from .sim.render import CameraRig
     from .sim.style import STYLES
 
@@ -128,6 +135,11 @@ def run(
     trace: Optional[Path] = typer.Option(None, help="write one JSON line per tick"),
     preview_png: Optional[Path] = typer.Option(None, "--preview", help="write a map of the run's trajectory"),
     without_failures: bool = typer.Option(False, "--without-failures", help="drop the mission's injected failures"),
+    rerun_file: Optional[Path] = typer.Option(None, "--rerun", help="save a Rerun recording (.rrd); open it with `rerun FILE`"),
+    rerun_serve: bool = typer.Option(False, "--rerun-serve", help="serve the recording live on localhost (gRPC + web viewer)"),
+    rerun_connect: Optional[str] = typer.Option(None, "--rerun-connect", help="stream to a running viewer, e.g. "
+                                                "rerun+http://127.0.0.1:9876/proxy"),
+    live: bool = typer.Option(False, "--live", help="a live terminal view: tree statuses, leg progress, score vs band, events"),
     quiet: bool = typer.Option(False, help="print nothing but errors"),
 ) -> None:
     """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
@@ -149,7 +161,19 @@ def run(
     else:
         from .mission.runner import MissionRunner
 
-        runner = MissionRunner(mission, tree, seed, trace=trace, on_tick=lambda r: trajectory.append(r.robot.pose[:2].copy()))
+        observers: list = []
+        if rerun_file or rerun_serve or rerun_connect:
+            from .viz.rerun_log import RerunLogger
+
+            observers.append(RerunLogger(save=rerun_file, serve=rerun_serve, connect=rerun_connect))
+            for kind, url in observers[-1].urls.items():
+                out.print(f"Rerun {kind}: {url}")
+        if live:
+            from .viz.live import LiveView
+
+            observers.append(LiveView(console=out))
+        runner = MissionRunner(mission, tree, seed, trace=trace, on_tick=lambda r: trajectory.append(r.robot.pose[:2].copy()),
+                               observers=observers)
         rec, robot = runner.run(), runner.robot
     summary = rec.as_dict()
     if json_out:
@@ -164,6 +188,19 @@ def run(
         write_atomic(preview_png, cv2.imencode(".png", img)[1].tobytes())
     if not quiet:
         _print_summary(summary)
+        if rerun_file:
+            out.print(f"recording: {rerun_file} — open it with [bold]rerun {rerun_file}[/bold]")
+        if json_out:
+            out.print(f"summary: {json_out} — draw it with [bold]infer-bt plot {json_out} --out run.png[/bold]")
+    if rerun_serve and summary["outcome"] != "error" and not quiet:
+        out.print("serving the recording until Ctrl-C")
+        try:
+            import time
+
+            while True:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            pass
     if summary["outcome"] == "error":
         raise typer.Exit(1)
 
@@ -208,10 +245,16 @@ def eval_cmd(
 
 def _print_summary(s: dict) -> None:
     t = Table(title=f"{s['mission']} · {s['tree']} · seed {s['seed']}")
-    for c in ("leg", "outcome", "time (s)"):
+    for c in ("leg", "outcome", "time (s)", "detections", "recovery actions", "recovered"):
         t.add_column(c)
+    t0 = 0.0
     for leg in s["legs"]:
-        t.add_row(leg["name"], leg["outcome"], f"{leg['time_s']:.1f}")
+        t1 = t0 + leg["time_s"] + 1e-6
+        ev = [e for e in s["events"] if t0 - 1e-6 <= e["t_s"] <= t1]
+        count = {k: sum(e["kind"] == k for e in ev) for k in ("ood_detected", "recovery_action", "recovered")}
+        t.add_row(leg["name"], leg["outcome"], f"{leg['time_s']:.1f}", str(count["ood_detected"]),
+                  ", ".join(e["detail"] for e in ev if e["kind"] == "recovery_action") or "-", str(count["recovered"]))
+        t0 = t1
     out.print(t)
     rtf = s["sim_time_s"] / max(s["wall_time_s"], 1e-9)
     out.print(f"outcome [bold]{s['outcome']}[/bold]" + (f" — {s['reason']}" if s["reason"] else ""))
@@ -235,7 +278,8 @@ def train(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from .policy.config import ConfigFile
-    from .policy.train import save_checkpoint, train as do_train
+    from .policy.train import save_checkpoint
+    from .policy.train import train as do_train
 
     if not (data / "manifest.json").exists():
         _bad_input(f"{data}: not a dataset (no manifest.json); make one with `infer-bt collect`")
@@ -417,6 +461,28 @@ def validate(paths: list[Path] = typer.Argument(..., help="mission or tree files
 
 
 @app.command()
+def plot(
+    summary: Path = typer.Argument(..., metavar="RUN", help="a run summary (infer-bt run --json) or a recording (.rrd)"),
+    out_png: Path = typer.Option(..., "--out", help="PNG to write"),
+) -> None:
+    """Draw a run: the route map with the trajectory, detections and recoveries, the score against the band, and the
+    events — from the run summary or from its Rerun recording."""
+    from .viz.plot import RunPicture, plot_run
+
+    try:
+        if summary.suffix == ".rrd":
+            if not summary.is_file():
+                _bad_input(f"{summary}: no such recording")
+            pic = RunPicture.from_recording(summary)
+        else:
+            pic = RunPicture.from_summary(json.loads(summary.read_text()))
+    except (OSError, json.JSONDecodeError, ValueError, KeyError, TypeError) as e:
+        _bad_input(f"{summary}: not a readable run summary or recording ({type(e).__name__}: {e})")
+    plot_run(pic, out_png)
+    out.print(f"wrote {out_png}")
+
+
+@app.command()
 def nodes(markdown: bool = typer.Option(False, "--markdown", help="print the Markdown reference (docs/nodes.md)")) -> None:
     """List the node palette: every node type a tree may use, its parameters, ports and statuses."""
     from .bt.palette import PALETTE, palette_markdown
@@ -474,6 +540,17 @@ def bench_tree(
     from .bench import bench_tree as run_bench
 
     _print_figures("bench tree", run_bench(ticks), json_flag)
+
+
+@bench_app.command("run")
+def bench_run(
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+    mission: Path = typer.Option(Path("missions/campus_300m.yaml"), help="the mission to time"),
+) -> None:
+    """Real-time factor of a whole run without observers, with a Rerun recording, and with the live view."""
+    from .bench import bench_run as run_bench
+
+    _print_figures("bench run", run_bench(str(mission)), json_flag)
 
 
 def _print_figures(title: str, figures: dict, json_flag: bool) -> None:

@@ -68,6 +68,7 @@ class Perceive(ServiceBehaviour):
         try:
             obs = svc.robot.robot.observe()
             svc.now = float(obs.t)
+            svc.observation = obs
             if obs.images.dtype.kind == "f" and not np.isfinite(obs.images).all():
                 raise FloatingPointError("non-finite camera image")
             p = svc.policy.step(obs)

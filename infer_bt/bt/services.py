@@ -96,6 +96,7 @@ class Services:
         rng: seeded generator for the blind tree's random choices.
         now: the time of the latest observation (set by ``Perceive``).
         fault: why perception failed (set by ``Perceive``; the runner asks for help with it).
+        observation: the latest observation (set by ``Perceive``; read by observers such as the Rerun logger).
         events: what happened, in order (detections, recovery actions, recoveries, help).
         on_event: optional observer called with each new event (run summary, live view, Rerun).
     """
@@ -105,6 +106,7 @@ class Services:
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     now: float = 0.0
     fault: str | None = None
+    observation: Observation | None = None
     events: list[Event] = field(default_factory=list)
     on_event: Callable[[Event], None] | None = None
 

@@ -6,7 +6,8 @@ timing contract), then the runner checks, in order: a perception fault or a fail
 the reason), help requested, a collision, the leg reached, the leg's time budget. Ctrl-C stops the robot and ends
 the run as ``aborted``; an internal error stops it and ends it as ``error``. The summary is complete in every case.
 
-Observers (`on_tick`) see each tick after it happened and never change it: they get the runner, read-only.
+Observers see each tick after it happened and never change it: they get the runner, read-only. An observer has any of
+``on_start(runner)``, ``on_tick(runner)``, ``on_event(event)``, ``on_end(runner)`` (the Rerun logger, the live view).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ class MissionRunner:
     def __init__(self, mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
                  render: bool = True, trace: str | Path | None = None,
                  on_tick: Callable[["MissionRunner"], None] | None = None,
-                 on_event: Callable[[Event], None] | None = None):
+                 on_event: Callable[[Event], None] | None = None, observers: list | None = None):
         self.mission = mission
         self.seed = mission.seed if seed is None else seed
         self.tree_name = str(tree or mission.tree)
@@ -87,10 +88,12 @@ class MissionRunner:
         self.bb.register_key("perception", access=py_trees.common.Access.READ, remap_to="/perception")
         self.bb.action_buffer = ActionBuffer()
         self.rec = RunRecord(mission=mission.name, tree=self.source.name or self.tree_name, seed=self.seed,
-                             policy=mission.policy if policy is None else getattr(policy, "name", "custom"))
+                             policy=mission.policy if policy is None else getattr(policy, "name", "custom"),
+                             world=mission.world.model_dump(mode="json"))
         self.trace_path = trace
         self.on_tick = on_tick
         self.on_event = on_event
+        self.observers = list(observers or [])
         self.leg_i = 0
         self.leg_t0 = 0.0
         self.done = False
@@ -100,6 +103,13 @@ class MissionRunner:
         self.rec.event(ev.t_s, ev.kind, ev.detail)
         if self.on_event:
             self.on_event(ev)
+        self._notify("on_event", ev)
+
+    def _notify(self, hook: str, arg) -> None:
+        for o in self.observers:
+            fn = getattr(o, hook, None)
+            if fn is not None:
+                fn(arg)
 
     def _emit(self, kind: str, detail: str | None = None) -> None:
         self.services.now = self.robot.t
@@ -136,6 +146,8 @@ class MissionRunner:
             self.guard.stop()
         for ev in self.robot.pop_failure_events():
             self.rec.failures.append(ev.as_dict())
+        p = self.bb.get("perception") if self.bb.exists("perception") else None
+        self.rec.track_tick(self.robot.t, self.robot.pose, p and p.score, p and p.bound, p and p.kl, p and bool(p.ood))
         if self.writer:
             self.writer.write(self.trace_row())
         if self.on_tick:
@@ -162,6 +174,7 @@ class MissionRunner:
         elif self.robot.t - self.leg_t0 > self.mission.legs[self.leg_i].time_budget_s + 1e-9:
             leg = self.mission.legs[self.leg_i]
             self._finish("timeout", f"leg {leg.name!r} exceeded its {leg.time_budget_s:g} s budget", "timeout")
+        self._notify("on_tick", self)  # after the checks, so observers see every event of this tick
 
     def trace_row(self) -> dict:
         p = self.bb.get("perception") if self.bb.exists("perception") else None
@@ -177,6 +190,7 @@ class MissionRunner:
         self.writer = TraceWriter(self.trace_path) if self.trace_path else None
         start = time.perf_counter()
         try:
+            self._notify("on_start", self)
             self._start_leg()
             while not self.done:
                 self.step()
@@ -191,6 +205,8 @@ class MissionRunner:
                 self.writer.close()
             self.rec.distance_m, self.rec.sim_time_s, self.rec.ticks = self.robot.distance_m, self.robot.t, self.robot.ticks
             self.rec.wall_time_s = time.perf_counter() - start
+            self.rec.sites = [dict(s) for s in self.robot.world.sites]
+            self._notify("on_end", self)
         return self.rec
 
 

@@ -10,6 +10,7 @@ from typing import Any, TextIO
 from ..specfile import write_atomic
 
 OUTCOMES = ("completed", "help_requested", "collision", "timeout", "aborted", "error")
+TRACK_KEYS = ("t_s", "pose", "score", "bound", "kl", "ood")
 
 
 @dataclass
@@ -29,6 +30,19 @@ class RunRecord:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     ticks: int = 0
+    # additive to the contract: what `infer-bt plot` draws from (the world is rebuilt from its spec and seed)
+    world: dict | None = None
+    sites: list[dict] = field(default_factory=list)
+    track: dict[str, list] = field(default_factory=lambda: {k: [] for k in TRACK_KEYS})
+
+    def track_tick(self, t_s: float, pose, score: float | None, bound: float | None, kl: float | None, ood: bool | None) -> None:
+        tr = self.track
+        tr["t_s"].append(round(t_s, 2))
+        tr["pose"].append([round(float(pose[0]), 3), round(float(pose[1]), 3), round(float(pose[2]), 3)])
+        tr["score"].append(None if score is None else round(score, 3))
+        tr["bound"].append(None if bound is None else round(bound, 3))
+        tr["kl"].append(None if kl is None else round(kl, 3))
+        tr["ood"].append(ood)
 
     def event(self, t_s: float, kind: str, detail: str | None = None) -> None:
         self.events.append({"t_s": round(t_s, 2), "kind": kind, "detail": detail})
@@ -45,6 +59,7 @@ class RunRecord:
             "help_s": self._first("get_help"),
             "distance_m": round(self.distance_m, 2), "sim_time_s": round(self.sim_time_s, 2),
             "wall_time_s": round(self.wall_time_s, 3), "ticks": self.ticks,
+            "world": self.world, "sites": self.sites, "track": self.track,
         }
 
     def write(self, path: str | Path) -> None:

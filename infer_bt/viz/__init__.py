@@ -1,0 +1,1 @@
+"""Observers of a run: the Rerun recording (with its blueprint), the live terminal view, and plots."""

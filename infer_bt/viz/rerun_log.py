@@ -1,0 +1,212 @@
+"""`RerunLogger`: one Rerun recording per run — cameras and heatmap, detector series, commands, map, tree, events.
+
+Entities (timelines ``tick`` and ``sim_time``):
+
+===========================  ====================================================================================
+``cameras/rgb``              the three cameras side by side (JPEG), ``cameras/heatmap`` the Grad-CAM overlaid on them
+``detector/score``, ``/bound``, ``/kl``, ``/ood``   the detector's score against the band, the paper's KL, the flag
+``detector/bins/{left,middle,right}``   bin scores (a bin is OOD above 1)
+``command/v``, ``command/omega``   what was sent to the robot
+``map/world`` (static), ``map/robot``, ``map/trajectory``   the top-down map, the robot and where it has been
+``tree/graph``               the behaviour tree, nodes coloured by this tick's status (from the visited set)
+``tree/status``              every node's status this tick, as text (``name: STATUS``), and ``tree/text`` the tree
+``events``                   detections, recovery actions, recoveries, help requests (with the reason), collisions, legs
+===========================  ====================================================================================
+
+The logger only reads the runner after each tick; it never changes what the run does.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import py_trees
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ..bt.services import Event
+from ..sim.world import Kind
+from .tree_layout import TreeLayout
+
+EVENT_LEVELS = {"ood_detected": "WARN", "collision": "ERROR", "get_help": "ERROR", "recovery_action": "INFO",
+                "recovered": "INFO", "leg_done": "INFO"}
+KIND_COLOURS = {Kind.WALL: (90, 90, 90), Kind.BARRIER: (230, 40, 40), Kind.FAILURE_CLUTTER: (230, 40, 40)}
+
+
+def blueprint() -> rrb.Blueprint:
+    """The default layout: what the robot saw and how the detector read it on the left; map, tree and events right."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(name="cameras", origin="cameras/rgb"),
+                rrb.Spatial2DView(name="Grad-CAM of the score", origin="cameras/heatmap"),
+                rrb.TimeSeriesView(name="score vs band", origin="detector", contents=["detector/score", "detector/bound", "detector/ood"]),
+                rrb.TimeSeriesView(name="bins and commands", contents=["detector/bins/**", "command/**"]),
+                row_shares=[1, 1, 1.3, 1],
+            ),
+            rrb.Vertical(
+                rrb.Spatial2DView(name="map", origin="map"),
+                rrb.GraphView(name="behaviour tree", origin="tree/graph"),
+                rrb.Horizontal(rrb.TextLogView(name="events", origin="events"), rrb.TextDocumentView(name="tree", origin="tree/text")),
+                row_shares=[1.2, 1.2, 1],
+            ),
+            column_shares=[1, 1.2],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+def heatmap_overlay(images: np.ndarray, heatmap: np.ndarray | None, alpha: float = 0.5) -> np.ndarray:
+    """The Grad-CAM heatmap (normalised to its own max) in a jet colour map over the three cameras side by side."""
+    strip = np.concatenate(list(images), axis=1)
+    if heatmap is None or not np.isfinite(heatmap).all() or heatmap.max() <= 0:
+        return strip
+    h = cv2.resize(heatmap.astype(np.float32) / float(heatmap.max()), (strip.shape[1], strip.shape[0]))
+    jet = cv2.applyColorMap((h * 255).astype(np.uint8), cv2.COLORMAP_JET)[:, :, ::-1]
+    return (strip * (1 - alpha) + jet * alpha).astype(np.uint8)
+
+
+class RerunLogger:
+    """A run observer that writes a Rerun recording.
+
+    Args:
+        save: write the recording to this ``.rrd`` file (atomically: a temporary file renamed at the end).
+        serve: serve it live over gRPC on localhost (and a web viewer); the URLs are in ``urls``.
+        connect: stream it to a running viewer at this gRPC URL.
+        jpeg_quality: camera and heatmap images are JPEG-compressed at this quality (0: raw).
+        text_every: log the tree's text view every this many ticks (and whenever the active node changes).
+    """
+
+    def __init__(self, save: str | Path | None = None, serve: bool = False, connect: str | None = None,
+                 jpeg_quality: int = 85, text_every: int = 10, web_port: int | None = None, grpc_port: int | None = None):
+        self.rec = rr.RecordingStream("infer_bt", make_default=False)
+        self.save_path = Path(save) if save else None
+        self.tmp = None
+        self.urls: dict[str, str] = {}
+        if self.save_path:
+            self.save_path.parent.mkdir(parents=True, exist_ok=True)
+            self.tmp = self.save_path.with_name(f".{self.save_path.name}.{os.getpid()}.tmp")
+            self.rec.save(self.tmp, default_blueprint=blueprint())
+        if serve:
+            url = self.rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint())
+            self.urls["grpc"] = url
+            rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
+            self.urls["web"] = f"http://localhost:{web_port or 9090}/?url={url}"
+        if connect:
+            self.rec.connect_grpc(connect, default_blueprint=blueprint())
+        self.jpeg_quality = jpeg_quality
+        self.text_every = text_every
+        self.layout: TreeLayout | None = None
+        self.trajectory: list[tuple[float, float]] = []
+        self.last_active = None
+        self.n_sites = 0
+        self.pending: list[Event] = []
+
+    # --- observer hooks -------------------------------------------------------------------------------------
+    def on_start(self, runner) -> None:
+        rec = self.rec
+        self.layout = TreeLayout.of(runner.root)
+        rec.log("run", rr.TextDocument(f"{runner.mission.name} · {runner.rec.tree} · seed {runner.seed}"), static=True)
+        rec.log("tree/graph", rr.GraphEdges(self.layout.edges, graph_type="directed"), static=True)
+        self._log_world(runner.robot.world)
+        rec.log("detector/score", rr.SeriesLines(colors=[[40, 110, 230]], names=["score"], widths=[2]), static=True)
+        rec.log("detector/bound", rr.SeriesLines(colors=[[230, 60, 60]], names=["band bound"], widths=[2]), static=True)
+        rec.log("detector/kl", rr.SeriesLines(colors=[[150, 150, 150]], names=["KL"]), static=True)
+        rec.log("detector/ood", rr.SeriesLines(colors=[[250, 170, 0]], names=["OOD flag"]), static=True)
+        for name, c in zip(("left", "middle", "right"), ((60, 180, 75), (200, 200, 60), (160, 60, 200))):
+            rec.log(f"detector/bins/{name}", rr.SeriesLines(colors=[c], names=[f"bin {name}"]), static=True)
+        rec.log("command/v", rr.SeriesLines(colors=[[40, 40, 40]], names=["v (m/s)"]), static=True)
+        rec.log("command/omega", rr.SeriesLines(colors=[[120, 120, 255]], names=["ω (rad/s)"]), static=True)
+
+    def _log_world(self, world) -> None:
+        self._log_walls(world)
+        rec = self.rec
+        if len(world.cyl_c):
+            rec.log("map/world/posts", rr.Points2D(world.cyl_c, radii=world.cyl_r, colors=[(60, 140, 60)]), static=True)
+        rec.log("map/world/path", rr.LineStrips2D([world.route.pts], colors=[(230, 190, 60)], radii=0.05), static=True)
+        self._log_sites(world)
+
+    def _log_walls(self, world) -> None:
+        strips, colours = [], []
+        for a, b, k in zip(world.seg_a, world.seg_b, world.seg_kind):
+            strips.append([a.tolist(), b.tolist()])
+            colours.append(KIND_COLOURS.get(Kind(int(k)), (140, 110, 80)))
+        self.rec.log("map/world/walls", rr.LineStrips2D(strips, colors=colours, radii=0.04), static=True)
+
+    def _log_sites(self, world) -> None:
+        sites = world.sites
+        self.n_sites = len(sites)
+        if sites:
+            self.rec.log("map/world/failures", rr.Points2D([s["xy"] for s in sites], radii=0.4, colors=[(230, 40, 40)],
+                                                           labels=[s["type"] for s in sites]), static=True)
+
+    def on_tick(self, runner) -> None:
+        rec = self.rec
+        robot, p = runner.robot, runner.bb.get("perception") if runner.bb.exists("perception") else None
+        rec.set_time("tick", sequence=robot.ticks)
+        rec.set_time("sim_time", duration=robot.t)
+        if len(robot.world.sites) != self.n_sites:  # a failure placed during the run (triggered by time)
+            self._log_sites(robot.world)
+            self._log_walls(robot.world)
+        obs = runner.services.observation
+        if obs is not None:
+            strip = np.concatenate(list(obs.images), axis=1)
+            over = heatmap_overlay(obs.images, None if p is None else p.heatmap)
+            for path, img in (("cameras/rgb", strip), ("cameras/heatmap", over)):
+                im = rr.Image(img)
+                rec.log(path, im.compress(self.jpeg_quality) if self.jpeg_quality else im)
+        if p is not None:
+            rec.log("detector/score", rr.Scalars(round(p.score, 4)))
+            rec.log("detector/bound", rr.Scalars(round(p.bound, 4)))
+            rec.log("detector/kl", rr.Scalars(round(p.kl, 4)))
+            rec.log("detector/ood", rr.Scalars(float(p.ood) * p.bound))
+            for name, v in zip(("left", "middle", "right"), p.bin_scores):
+                rec.log(f"detector/bins/{name}", rr.Scalars(float(v)))
+        v, w = runner.guard.last_command
+        rec.log("command/v", rr.Scalars(v))
+        rec.log("command/omega", rr.Scalars(w))
+        x, y, yaw = robot.pose
+        self.trajectory.append((float(x), float(y)))
+        rec.log("map/robot", rr.Arrows2D(origins=[[x, y]], vectors=[[0.8 * np.cos(yaw), 0.8 * np.sin(yaw)]],
+                                         colors=[(20, 20, 220)], radii=0.08))
+        if robot.ticks % 5 == 0 or runner.done:
+            rec.log("map/trajectory", rr.LineStrips2D([self.trajectory], colors=[(20, 20, 220)], radii=0.04))
+        visited = runner.snapshot.visited
+        layout = self.layout
+        rec.log("tree/graph", rr.GraphNodes(layout.ids, labels=layout.labels, positions=layout.positions,
+                                            colors=layout.colours(visited), show_labels=True))
+        statuses = layout.statuses(visited)
+        rec.log("tree/status", rr.TextDocument("\n".join(f"{i}: {s}" for i, s in zip(layout.ids, statuses))))
+        self._flush_events()
+        active = runner.active()
+        if active != self.last_active or robot.ticks % self.text_every == 0:
+            self.last_active = active
+            text = py_trees.display.unicode_tree(runner.root, show_status=True, visited=visited)
+            rec.log("tree/text", rr.TextDocument(text))
+
+    def on_event(self, ev: Event) -> None:
+        self.pending.append(ev)  # logged with the tick it happened in (the tick's time is set in on_tick)
+
+    def _flush_events(self) -> None:
+        for ev in self.pending:
+            self.rec.log("events", rr.TextLog(f"{ev.kind}: {ev.detail}" if ev.detail else ev.kind,
+                                              level=EVENT_LEVELS.get(ev.kind, "INFO")))
+        self.pending.clear()
+
+    def on_end(self, runner) -> None:
+        self._flush_events()
+        self.rec.log("map/trajectory", rr.LineStrips2D([self.trajectory], colors=[(20, 20, 220)], radii=0.04))
+        self.rec.log("events", rr.TextLog(f"outcome: {runner.rec.outcome}" + (f" — {runner.rec.reason}" if runner.rec.reason else ""),
+                                          level="ERROR" if runner.rec.outcome != "completed" else "INFO"))
+        self.close()
+
+    def close(self) -> None:
+        self.rec.flush()
+        if self.tmp is not None:
+            self.rec.disconnect()
+            self.tmp.replace(self.save_path)
+            self.tmp = None
