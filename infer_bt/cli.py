@@ -85,8 +85,11 @@ def collect(
     width: int = typer.Option(64, help="camera width (px)"),
     height: int = typer.Option(48, help="camera height (px)"),
     camera_height: float = typer.Option(0.5, "--camera-height", help="camera height above the floor (m)"),
+    driver: str = typer.Option("expert", help="expert (demonstrations) or policy (rollouts of --model, for calibration)"),
+    model: str = typer.Option("default", help="with --driver policy: `default` or a model folder"),
 ) -> None:
-    """Collect expert demonstrations (DART noise on the executed action, clean labels)."""
+    """Collect expert demonstrations (DART noise on the executed action, clean labels), or rollouts of a trained policy
+    (`--driver policy`): the deployed policy's own nominal trajectories, to calibrate its band on."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -101,6 +104,10 @@ def collect(
     from .sim.style import STYLES
 
     _one_of("--split", split, tuple(SPLIT_STREAM))
+    _one_of("--driver", driver, ("expert", "policy"))
+    policy = None
+    if driver == "policy":
+        policy = _load_policy(model)
     if style is not None and style not in STYLES:
         _bad_input(f"--style: unknown style {style!r}; known: {', '.join(STYLES)}")
     with Progress(TextColumn("collect"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[frames]} frames"),
@@ -114,7 +121,8 @@ def collect(
 
         try:
             manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps,
-                                  rig=CameraRig(width=width, height=height, height_m=camera_height), on_episode=tick)
+                                  rig=policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height),
+                                  on_episode=tick, policy=policy, driver=f"policy:{model}")
         except ValueError as e:
             _bad_input(str(e))
         except KeyboardInterrupt:

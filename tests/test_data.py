@@ -57,3 +57,22 @@ def test_collect_refuses_a_different_collection_in_the_same_folder(tmp_path):
     collect(tmp_path / "d", episodes=1, seed=1, **TINY)
     with pytest.raises(ValueError, match="different collection"):
         collect(tmp_path / "d", episodes=1, seed=2, **TINY)
+
+
+def test_policy_rollouts_are_collected_in_the_same_format(tmp_path):
+    from infer_bt.data.collect import collect
+    from infer_bt.data.episodes import iter_episodes
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    policy = OODAwarePolicy.load("default")
+    m = collect(tmp_path / "roll", 2, seed=0, split="calibration", steps=30, rig=policy.model.cfg.rig(),
+                policy=policy, driver="policy:default")
+    assert m["config"]["driver"] == "policy:default" and len(m["episodes"]) == 2
+    eps = list(iter_episodes(tmp_path / "roll"))
+    assert all(len(e) == 30 for e in eps)
+    # the policy drove: what was executed is not the expert's (noise-free) label, but close to it on a nominal path
+    diff = np.abs(eps[0].executed - eps[0].expert).mean(0)
+    assert diff.max() > 1e-4 and diff[1] < 0.3
+    again = collect(tmp_path / "roll", 2, seed=0, split="calibration", steps=30, rig=policy.model.cfg.rig(),
+                    policy=policy, driver="policy:default")
+    assert again == m  # resumable like demonstrations

@@ -9,7 +9,7 @@ description: informed recovery (heatmap bins choose the macro-action)
 parameters:            # defaults; a mission's detection/recovery sections override them
   n_consecutive: 3     # ticks above the band before detection
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
-  recheck_s: 1.0       # how long a re-check waits for them
+  recheck_s: 0.6       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help
   reset_after_m: 3.0   # progress past the first detection after which the attempt count resets (> grace_m)
   rotate_deg: 45.0
@@ -18,7 +18,7 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   turn_back: true      # ... and the turn back to the original heading
   max_sidesteps: 1    # sidesteps per recovery episode; later attempts backtrack (undoing the sidestep first)
   grace_m: 1.5         # after a recovery, OOD only beside the robot does not re-trigger for this long
-  backtrack_m: 1.5
+  backtrack_m: 1.0
   lean_margin: 0.02    # heatmap centroid offset (-1..1) that counts as leaning
   goal_radius_m: 1.0
 root:

@@ -5,7 +5,7 @@ description: blind recovery (random macro-action)
 parameters:            # defaults; a mission's detection/recovery sections override them
   n_consecutive: 3     # ticks above the band before detection
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
-  recheck_s: 1.0       # how long a re-check waits for them
+  recheck_s: 0.6       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help
   reset_after_m: 3.0
   rotate_deg: 45.0
@@ -13,7 +13,7 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   advance_m: 1.2
   turn_back: true
   grace_m: 1.5
-  backtrack_m: 1.5
+  backtrack_m: 1.0
   goal_radius_m: 1.0
 root:
   Sequence:

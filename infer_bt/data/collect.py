@@ -29,17 +29,27 @@ def episode_world(seed: int, split: str, index: int, style: str | None, length_m
     return spec, int(rng.integers(2**31))
 
 
-def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig, dart: bool = True) -> Episode:
-    """Drive the expert (with DART noise on the executed action) for up to ``steps`` control periods."""
+def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig, dart: bool = True, policy=None) -> Episode:
+    """Drive the expert (with DART noise on the executed action) for up to ``steps`` control periods.
+
+    With ``policy`` (an OODAwarePolicy) the policy drives instead (no noise; the expert's action is still the label),
+    and a collision ends the episode: these are *rollouts*, the nominal trajectories of the deployed policy, which is
+    what a conformal band should be calibrated on (the policy visits states the expert never does, e.g. at corners).
+    """
     robot = SimRobot(spec, seed=world_seed, rig=rig)
     expert = Expert(robot.world.route)
+    if policy is not None:
+        policy.reset()
     noise = DartNoise(np.random.default_rng([world_seed, 4]))
     rows: dict[str, list] = {k: [] for k in ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m")}
     end = robot.world.route.length - 1.0
     for _ in range(steps):
         obs = robot.observe()
         a = expert.act(obs.pose, robot.pedestrian_states())
-        ex = noise(a, expert.cfg.v_nominal) if dart else a
+        if policy is not None:
+            ex = policy.step(obs).action
+        else:
+            ex = noise(a, expert.cfg.v_nominal) if dart else a
         rows["images"].append(obs.images)
         rows["expert"].append(a)
         rows["executed"].append(robot.limits.clamp(*ex))
@@ -48,6 +58,8 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
         rows["lateral"].append(obs.extras["lateral"])
         rows["pedestrian_m"].append(obs.extras["nearest_pedestrian_m"])
         robot.command(*ex)
+        if robot.collision is not None and policy is not None:
+            break
         if robot.collision is not None:
             raise RuntimeError(f"expert collided with {robot.collision.kind} (seed {world_seed}); demonstrations must be collision-free")
         if robot.s >= end:
@@ -76,8 +88,12 @@ def collect(
     length_m: float = 28.0,
     pedestrians_per_100m: float = 20.0,
     on_episode: Callable[[int, Episode], None] | None = None,
+    policy=None,
+    driver: str = "expert",
 ) -> dict:
     """Collect ``episodes`` demonstrations into ``out``; resumes a matching interrupted collection.
+
+    ``policy`` (with ``driver`` naming it, e.g. ``policy:default``) collects rollouts of that policy instead.
 
     Returns the final manifest.
     """
@@ -87,6 +103,8 @@ def collect(
         "rig": asdict(rig), "expert": asdict(ExpertConfig()), "steps": steps, "length_m": length_m,
         "pedestrians_per_100m": pedestrians_per_100m, "dart": {"sigma_v": 0.08, "sigma_omega": 0.2, "tau_s": 0.7},
     }
+    if policy is not None:
+        config["driver"] = driver  # additive: expert collections keep their earlier config (and digest)
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
         same = (manifest["seed"], manifest["split"], manifest["style"], manifest["config"]) == (seed, split, style, json.loads(json.dumps(config)))
@@ -99,7 +117,7 @@ def collect(
         if i in done:
             continue
         spec, world_seed = episode_world(seed, split, i, style, length_m, pedestrians_per_100m)
-        ep = record_episode(spec, world_seed, steps, rig)
+        ep = record_episode(spec, world_seed, steps, rig, policy=policy)
         name = f"episodes/ep_{i:06d}.npz"
         digest = save_episode(out / name, ep)
         manifest["episodes"].append({"index": i, "file": name, "seed": world_seed, "style": spec.style,

@@ -49,13 +49,13 @@ class RecoverySpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
     t_max_tries: int = Field(default=3, ge=1, le=20, description="recovery attempts before get_help")
     k_clear: int = Field(default=3, ge=1, le=50, description="consecutive in-distribution ticks that end a recovery")
-    recheck_s: float = Field(default=1.0, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
+    recheck_s: float = Field(default=0.6, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
     rotate_deg: float = Field(default=45.0, gt=0.0, le=180.0, description="rotate_left/right angle")
     rotate_rate: float = Field(default=0.8, gt=0.0, le=1.5, description="rotate_left/right rate (rad/s)")
     advance_m: float = Field(default=1.2, ge=0.0, le=5.0, description="rotate_left/right: straight advance after the turn")
     turn_back: bool = Field(default=True, description="rotate_left/right: turn back after the advance (a sidestep)")
     grace_m: float = Field(default=1.5, ge=0.0, le=20.0, description="after a recovery, OOD only beside the robot is ignored for this long")
-    backtrack_m: float = Field(default=1.5, gt=0.0, le=20.0, description="path length a backtrack retraces")
+    backtrack_m: float = Field(default=1.0, gt=0.0, le=20.0, description="path length a backtrack retraces")
     reset_after_m: float = Field(default=3.0, ge=0.0, le=100.0,
                                  description="policy-driven progress after a recovery that resets the attempt count")
 
