@@ -182,3 +182,12 @@ def test_mission_run_with_an_unknown_tree_is_bad_input(tmp_path):
 def test_nodes_reference_is_current():
     r = cli("nodes", "--markdown")
     assert r.returncode == 0 and r.stdout == (ROOT / "docs/nodes.md").read_text()
+
+
+def test_mission_detection_must_match_the_calibration(tmp_path):
+    m = tmp_path / "m.yaml"
+    m.write_text(GOOD + "detection:\n  alpha: 0.1\n")
+    r = cli("run", m, "--quiet")
+    assert r.returncode == 2 and r.stderr.strip().startswith(f"{m}:8: detection.alpha: the policy's band is calibrated at alpha=0.05")
+    m.write_text(GOOD + "detection:\n  alpha: 0.05\n  chunk: 100\n")
+    assert cli("run", m, "--quiet").returncode == 0

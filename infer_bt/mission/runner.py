@@ -36,7 +36,7 @@ def leg_ends_m(mission: MissionSpec, route: Route) -> list[float]:
     for i, leg in enumerate(mission.legs):
         s = leg.end_m if leg.end_m is not None else float(route.project(np.asarray(leg.waypoint, float))[1])
         if ends and s <= ends[-1]:
-            raise SpecError(mission.name, None, f"legs.{i}", f"leg {leg.name!r} ends at {s:.1f} m, not after the previous leg")
+            raise mission.error(("legs", i, "waypoint"), f"leg {leg.name!r} ends at {s:.1f} m along the route, not after the previous leg")
         ends.append(float(s))
     return ends
 
@@ -54,11 +54,11 @@ def check_detection(mission: MissionSpec, policy) -> None:
     if band is None:
         return
     if det.alpha is not None and abs(det.alpha - band.alpha) > 1e-9:
-        raise SpecError(mission.name, None, "detection.alpha", f"the policy's band is calibrated at alpha={band.alpha:g}; "
-                        f"recalibrate (infer-bt calibrate --alpha {det.alpha:g}) or drop the field")
+        raise mission.error(("detection", "alpha"), f"the policy's band is calibrated at alpha={band.alpha:g}; "
+                            f"recalibrate (infer-bt calibrate --alpha {det.alpha:g}) or drop the field")
     if det.chunk is not None and det.chunk != band.T:
-        raise SpecError(mission.name, None, "detection.chunk", f"the policy's band has T={band.T}; recalibrate with "
-                        f"--chunk {det.chunk} or drop the field")
+        raise mission.error(("detection", "chunk"), f"the policy's band has T={band.T}; recalibrate with "
+                            f"--chunk {det.chunk} or drop the field")
 
 
 class MissionRunner:

@@ -8,6 +8,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PrivateAttr,
     ValidationInfo,
     field_validator,
     model_validator,
@@ -73,6 +74,13 @@ class MissionSpec(BaseModel):
     policy: str = Field(default="default", description="OOD-aware policy to load")
     detection: DetectionSpec = Field(default_factory=DetectionSpec)
     recovery: RecoverySpec = Field(default_factory=RecoverySpec)
+    _source: tuple[str, dict] = PrivateAttr(default=("", {}))  # file and key-path -> line, for errors found later
+
+    def error(self, field: tuple, message: str) -> SpecError:
+        """A `SpecError` at ``field`` of the file this mission came from (for checks that need the built world)."""
+        path, lines = self._source
+        line = next((lines[field[:n]] for n in range(len(field), -1, -1) if field[:n] in lines), None)
+        return SpecError(path or self.name, line, ".".join(map(str, field)), message)
 
     def tree_parameters(self) -> dict:
         """The values a tree's ``$parameters`` take in this mission."""
@@ -110,7 +118,9 @@ def load_mission(path: str | Path) -> MissionSpec:
         data = {"name": Path(path).stem, "legs": [{"name": "route", "end_m": world.length_m, "time_budget_s": world.length_m * 4}], **data}
     if not isinstance(data, dict):
         raise SpecError(path, 1, None, "a mission file must be a mapping")
-    return validate(MissionSpec, data, path, lines)
+    mission = validate(MissionSpec, data, path, lines)
+    mission._source = (str(path), lines)
+    return mission
 
 
 def builtin_mission(name: str, style: str = "campus") -> MissionSpec:
