@@ -251,6 +251,11 @@ def eval_cmd(
         write_atomic(json_out, json.dumps(result, indent=1))
 
 
+def _sites(s: dict) -> str:
+    placed = [f"{x['type']} at {x['at_m']:.0f} m" for x in s.get("sites") or []]
+    return f" (placed: {', '.join(placed)})" if placed else ""
+
+
 def _print_summary(s: dict) -> None:
     t = Table(title=f"{s['mission']} · {s['tree']} · seed {s['seed']}")
     for c in ("leg", "outcome", "time (s)", "detections", "recovery actions", "recovered"):
@@ -267,7 +272,7 @@ def _print_summary(s: dict) -> None:
     rtf = s["sim_time_s"] / max(s["wall_time_s"], 1e-9)
     out.print(f"outcome [bold]{s['outcome']}[/bold]" + (f" — {s['reason']}" if s["reason"] else ""))
     out.print(f"{s['distance_m']:.1f} m in {s['sim_time_s']:.1f} s simulated, {s['wall_time_s']:.2f} s wall "
-              f"({rtf:.0f}x real time); failures injected: {len(s['failures'])}")
+              f"({rtf:.0f}x real time); failures reached: {len(s['failures'])}" + _sites(s))
 
 
 @app.command()
