@@ -193,3 +193,19 @@ def test_beside_only_trouble_is_passed_during_the_grace_but_ahead_is_not(tree_ha
     ahead = tree_harness("infer", "ok*10, ood:R*3, ok*20, ood:M*6, ok*40", prefill=DRIVE,
                          params={**TURN, "grace_m": 1.5}).run(70)
     assert ahead.macro_actions == ["rotate_left", "backtrack"]
+
+
+def test_retime_keeps_the_path_within_the_reversing_limit():
+    from infer_bt.bt.macro_actions import retime
+    from infer_bt.sim.kinematics import integrate
+
+    rng = np.random.default_rng(0)
+    plan = [(float(-rng.uniform(0.3, 1.0)), float(rng.uniform(-1, 1))) for _ in range(30)] + [(0.0, 0.5)] * 3
+    slow = retime(plan, 0.5)
+    assert max(abs(v) for v, _ in slow) <= 0.5 + 1e-9 and len(slow) > len(plan)
+    a = b = np.zeros(3)
+    for v, w in plan:
+        a = integrate(a, v, w, 0.1)
+    for v, w in slow:
+        b = integrate(b, v, w, 0.1)
+    assert np.linalg.norm(a[:2] - b[:2]) < 2e-3 and abs(a[2] - b[2]) < 1e-9  # same end pose (blended arcs: < 2 mm)
