@@ -209,3 +209,16 @@ def test_retime_keeps_the_path_within_the_reversing_limit():
     for v, w in slow:
         b = integrate(b, v, w, 0.1)
     assert np.linalg.norm(a[:2] - b[:2]) < 2e-3 and abs(a[2] - b[2]) < 1e-9  # same end pose (blended arcs: < 2 mm)
+
+
+def test_the_readme_example_passes_through_the_installed_pytest_plugin(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    start = readme.index("```python\ndef test_trouble_on_the_right_turns_left") + len("```python\n")
+    (tmp_path / "test_user.py").write_text(readme[start : readme.index("```", start)])
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path / "test_user.py")],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0 and "2 passed" in r.stdout, r.stdout + r.stderr
