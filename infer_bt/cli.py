@@ -219,9 +219,12 @@ def eval_cmd(
     trees: str = typer.Option("infer,infer_blind,il_only", help="comma-separated trees to compare"),
     seeds: int = typer.Option(10, help="seeds per mission and tree (0..N-1)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write every run's summary and the table (JSON)"),
+    without_failures: bool = typer.Option(False, "--without-failures", help="drop the missions' failures (nominal runs)"),
 ) -> None:
     """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
-    paper's Table II protocol), over seeds of the scenario missions with the mission's policy."""
+    paper's Table II protocol), over seeds of the scenario missions with the mission's policy; and how many runs had a
+    false detection (n ticks above the band before any failure took effect). A mission without failures
+    (--without-failures) is handled when it completes."""
     from rich.progress import Progress
 
     from .evaluation.scenarios import evaluate, table_rows
@@ -232,6 +235,8 @@ def eval_cmd(
     if not paths:
         _bad_input("no missions given and none found as missions/nf*.yaml")
     specs = [load_mission(p) for p in paths]
+    if without_failures:
+        specs = [m.model_copy(update={"failures": []}) for m in specs]
     names = [t.strip() for t in trees.split(",") if t.strip()]
     from .bt.loader import check_tree, find_tree, read_tree
 
@@ -242,7 +247,7 @@ def eval_cmd(
         task = bar.add_task("runs", total=len(specs) * len(names) * seeds)
         result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task))
     t = Table(title=f"scenario missions · {seeds} seeds")
-    for c in ("failure", "tree", "Det. SR", "Han. SR", "time (s)", "outcomes"):
+    for c in ("failure", "tree", "Det. SR", "Han. SR", "time (s)", "false det.", "outcomes"):
         t.add_column(c)
     for row in table_rows(result):
         t.add_row(*row)

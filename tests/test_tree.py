@@ -222,3 +222,15 @@ def test_the_readme_example_passes_through_the_installed_pytest_plugin(tmp_path)
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path / "test_user.py")],
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 0 and "2 passed" in r.stdout, r.stdout + r.stderr
+
+
+def test_false_detections_are_counted_before_the_failure_only():
+    from infer_bt.evaluation.scenarios import nominal_flags, score_run
+
+    ood = [False, True, True, True, False] + [True] * 4 + [False] * 3 + [True] * 5
+    run = {"failures": [{"type": "dead_end", "t_s": 1.5}], "events": [{"t_s": 1.6, "kind": "ood_detected"}],
+           "outcome": "help_requested", "help_s": 3.0,
+           "track": {"t_s": [round(0.1 * (i + 1), 2) for i in range(len(ood))], "ood": ood}}
+    assert nominal_flags(run) == [0.4, 0.8]  # the third streak comes after the failure took effect
+    s = score_run(run)
+    assert s["detected"] and s["handled"] and s["time_s"] == 1.4 and s["false_detections"] == 2

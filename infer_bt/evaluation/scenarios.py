@@ -12,11 +12,33 @@ from ..mission.schema import MissionSpec
 RECOVERABLE = {"local_minimum", "dynamic_obstacle"}
 
 
+def nominal_flags(d: dict, n: int = 3, clear_m: float = 6.0) -> list[float]:
+    """Times at which the detector had been above the band for ``n`` ticks before any failure took effect and more
+    than ``clear_m`` from every placed failure site — false detections on the nominal stretch (read from the track,
+    so it counts for every tree, il_only included; seeing placed clutter a few metres early is not false)."""
+    end = d["failures"][0]["t_s"] if d["failures"] else float("inf")
+    sites = np.array([s["xy"] for s in d.get("sites") or []], float).reshape(-1, 2)
+    poses = d["track"].get("pose")
+    out, run = [], 0
+    for i, (t, ood) in enumerate(zip(d["track"]["t_s"], d["track"]["ood"])):
+        if t >= end:
+            break
+        run = run + 1 if ood else 0
+        if run == n:
+            near = len(sites) and poses is not None and np.hypot(*(sites - np.asarray(poses[i][:2])).T).min() <= clear_m
+            if not near:
+                out.append(t)
+    return out
+
+
 def score_run(d: dict) -> dict:
     """Judge one run summary: detected at or after the failure; handled (recovered and completed for recoverable
-    failures, get_help for irrecoverable ones, never a collision); seconds from that detection to the outcome."""
+    failures, get_help for irrecoverable ones, never a collision); seconds from that detection to the outcome; and
+    the false detections before the failure."""
+    false = nominal_flags(d)
     if not d["failures"]:
-        return {"type": None, "detected": False, "handled": False, "time_s": None}
+        return {"type": None, "detected": False, "handled": d["outcome"] == "completed", "time_s": None,
+                "false_detections": len(false)}
     f = d["failures"][0]
     det = next((e["t_s"] for e in d["events"] if e["kind"] == "ood_detected" and e["t_s"] >= f["t_s"] - 1e-9), None)
     recoverable = f["type"] in RECOVERABLE
@@ -27,7 +49,7 @@ def score_run(d: dict) -> dict:
         handled = det is not None and d["outcome"] == "help_requested"
         end = d["help_s"]
     return {"type": f["type"], "detected": det is not None, "handled": bool(handled),
-            "time_s": round(end - det, 2) if handled and end is not None else None}
+            "time_s": round(end - det, 2) if handled and end is not None else None, "false_detections": len(false)}
 
 
 def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies: dict,
@@ -48,14 +70,16 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
             rs = [r for r in runs if r["mission"] == m.name and r["tree"] == tree]
             times = [r["score"]["time_s"] for r in rs if r["score"]["time_s"] is not None]
             outcomes = {o: sum(r["outcome"] == o for r in rs) for o in sorted({r["outcome"] for r in rs})}
-            table.append({"mission": m.name, "failure": rs[0]["score"]["type"] if rs else None, "tree": tree, "n": len(rs),
+            table.append({"mission": m.name, "failure": m.failures[0].type if m.failures else None, "tree": tree, "n": len(rs),
                           "det_sr": round(float(np.mean([r["score"]["detected"] for r in rs])), 2),
                           "han_sr": round(float(np.mean([r["score"]["handled"] for r in rs])), 2),
-                          "time_s": round(float(np.mean(times)), 2) if times else None, "outcomes": outcomes})
+                          "time_s": round(float(np.mean(times)), 2) if times else None, "outcomes": outcomes,
+                          "runs_with_false_detection": sum(r["score"]["false_detections"] > 0 for r in rs)})
     return {"seeds": seeds, "trees": trees, "table": table, "runs": runs}
 
 
 def table_rows(result: dict) -> list[tuple[str, ...]]:
-    return [(r["failure"] or r["mission"], r["tree"], f"{r['det_sr']:.1f}", f"{r['han_sr']:.1f}",
-             "-" if r["time_s"] is None else f"{r['time_s']:.2f}", ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
+    return [(r["failure"] or f"{r['mission']} (nominal)", r["tree"], f"{r['det_sr']:.1f}", f"{r['han_sr']:.1f}",
+             "-" if r["time_s"] is None else f"{r['time_s']:.2f}", f"{r['runs_with_false_detection']}/{r['n']}",
+             ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
             for r in result["table"]]
