@@ -148,6 +148,7 @@ def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") ->
     (no logging) — as shipped, and without its failures (the full 300 m)."""
     import torch
 
+    from .bt.services import tick_once
     from .mission.runner import MissionRunner
     from .mission.schema import load_mission
     from .testing import ScriptedPolicy, TreeHarness
@@ -159,10 +160,7 @@ def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") ->
     h.tick(5)  # warm up
     t0 = time.perf_counter()
     for _ in range(ticks):  # the runner's tick, without the harness's per-tick bookkeeping
-        h.guard.new_tick()
-        h.tree.tick()
-        if not h.guard.actuated:
-            h.guard.stop()
+        tick_once(h.tree, h.guard)
     per_tick = (time.perf_counter() - t0) / ticks
     p, obs = ScriptedPolicy("ok"), h.robot.observe()
     t0 = time.perf_counter()

@@ -180,9 +180,9 @@ def run(
             from .viz.live import LiveView
 
             observers.append(LiveView(console=out))
-        runner = MissionRunner(mission, tree, seed, trace=trace, on_tick=lambda r: trajectory.append(r.robot.pose[:2].copy()),
-                               observers=observers)
+        runner = MissionRunner(mission, tree, seed, trace=trace, observers=observers)
         rec, robot = runner.run(), runner.robot
+        trajectory = [p[:2] for p in rec.track["pose"]]
     summary = rec.as_dict()
     if json_out:
         rec.write(json_out)

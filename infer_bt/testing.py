@@ -153,7 +153,7 @@ class TreeHarness:
         import py_trees
 
         from .bt.loader import load_tree
-        from .bt.services import GuardedRobot, Services
+        from .bt.services import GuardedRobot, Services, executive_blackboard
         from .recovery.action_buffer import ActionBuffer
 
         self.policy = script if isinstance(script, ScriptedPolicy) else ScriptedPolicy(script)
@@ -164,9 +164,7 @@ class TreeHarness:
         self.tree = py_trees.trees.BehaviourTree(self.root)
         self.snapshot = py_trees.visitors.SnapshotVisitor()
         self.tree.visitors.append(self.snapshot)
-        self.blackboard = py_trees.blackboard.Client(name="TreeHarness")
-        for key in ("goal", "action_buffer"):
-            self.blackboard.register_key(key, access=py_trees.common.Access.WRITE, remap_to="/" + key)
+        self.blackboard = executive_blackboard("TreeHarness")
         self.blackboard.goal = np.asarray(goal, float)
         self.blackboard.action_buffer = ActionBuffer()
         for v, w in prefill or []:
@@ -175,6 +173,7 @@ class TreeHarness:
         self.active: list[str] = []
         self.visited: list[dict[str, str]] = []
         self.tick_commands: list[tuple[float, float] | None] = []
+        self._short = {n.id: n.name.rsplit(".", 1)[-1] for n in self.root.iterate()}
 
     def node(self, name: str) -> "py_trees.behaviour.Behaviour":
         """A node by its short name (the last part of its dotted name), e.g. ``"RecoveryRetry"``."""
@@ -185,16 +184,15 @@ class TreeHarness:
 
     def tick(self, n: int = 1) -> "py_trees.common.Status":
         """Tick ``n`` times (each tick ends with one command or stop, as the runner does); returns the last status."""
+        from .bt.services import tick_once
+
         for _ in range(n):
-            self.guard.new_tick()
             before = len(self.robot.commands)
-            self.tree.tick()
-            if not self.guard.actuated:
-                self.guard.stop()
+            tick_once(self.tree, self.guard)
             self.statuses.append(self.root.status)
             tip = self.root.tip()
-            self.active.append(tip.name.rsplit(".", 1)[-1] if tip is not None else "")
-            self.visited.append({self._short(uid): s.value for uid, s in self.snapshot.visited.items()})
+            self.active.append(self._short[tip.id] if tip is not None else "")
+            self.visited.append({self._short.get(uid, str(uid)): s.value for uid, s in self.snapshot.visited.items()})
             self.tick_commands.append(self.robot.commands[-1] if len(self.robot.commands) > before else None)
         return self.root.status
 
@@ -205,12 +203,6 @@ class TreeHarness:
             if until_help and self.help_reason is not None:
                 break
         return self
-
-    def _short(self, uid: Any) -> str:
-        for n in self.root.iterate():
-            if n.id == uid:
-                return n.name.rsplit(".", 1)[-1]
-        return str(uid)
 
     @property
     def events(self) -> list[tuple[float, str, str | None]]:

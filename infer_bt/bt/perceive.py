@@ -66,7 +66,7 @@ class Perceive(ServiceBehaviour):
     def update(self) -> Status:
         svc = self.services
         try:
-            obs = svc.robot.robot.observe()
+            obs = svc.robot.observe()
             svc.now = float(obs.t)
             svc.observation = obs
             if obs.images.dtype.kind == "f" and not np.isfinite(obs.images).all():

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
+import py_trees
 
 from ..robot import Limits, Observation, Robot
 
@@ -48,6 +49,9 @@ class GuardedRobot:
 
     def new_tick(self) -> None:
         self.actuated = False
+
+    def observe(self) -> Observation:
+        return self.robot.observe()
 
     def command(self, v: float, omega: float) -> None:
         if self.actuated:
@@ -118,3 +122,22 @@ class Services:
 
     def events_since(self, t_s: float, kind: str) -> list[Event]:
         return [e for e in self.events if e.kind == kind and e.t_s >= t_s - 1e-9]
+
+
+def tick_once(tree: "py_trees.trees.BehaviourTree", guard: GuardedRobot) -> None:
+    """One control period: tick the tree; a tick that sent nothing holds the robot still (one command or stop per
+    period, the `Robot` timing contract). The runner, the test harness and the benchmark all tick through here."""
+    guard.new_tick()
+    tree.tick()
+    if not guard.actuated:
+        guard.stop()
+
+
+def executive_blackboard(name: str) -> "py_trees.blackboard.Client":
+    """The blackboard client of whoever drives a tree: writes the leg ``goal``, the ``action_buffer`` and
+    ``leg_reached``; reads the ``perception``."""
+    bb = py_trees.blackboard.Client(name=name)
+    for key in ("goal", "action_buffer", "leg_reached"):
+        bb.register_key(key, access=py_trees.common.Access.WRITE, remap_to="/" + key)
+    bb.register_key("perception", access=py_trees.common.Access.READ, remap_to="/perception")
+    return bb

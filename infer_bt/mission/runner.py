@@ -14,18 +14,16 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import py_trees
 from py_trees.common import Status
 
 from ..bt.loader import load_tree
-from ..bt.services import Event, GuardedRobot, Services
+from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
 from ..recovery.action_buffer import ActionBuffer
 from ..sim.robot import SimRobot
 from ..sim.route import Route
-from ..specfile import SpecError
 from .schema import MissionSpec
 from .summary import RunRecord, TraceWriter
 
@@ -65,9 +63,7 @@ class MissionRunner:
     """One run of a mission with a tree. Build it, then `run()`; attributes stay readable for observers."""
 
     def __init__(self, mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
-                 render: bool = True, trace: str | Path | None = None,
-                 on_tick: Callable[["MissionRunner"], None] | None = None,
-                 on_event: Callable[[Event], None] | None = None, observers: list | None = None):
+                 render: bool = True, trace: str | Path | None = None, observers: list | None = None):
         self.mission = mission
         self.seed = mission.seed if seed is None else seed
         self.tree_name = str(tree or mission.tree)
@@ -82,17 +78,12 @@ class MissionRunner:
         self.tree = py_trees.trees.BehaviourTree(self.root)
         self.snapshot = py_trees.visitors.SnapshotVisitor()
         self.tree.visitors.append(self.snapshot)
-        self.bb = py_trees.blackboard.Client(name="MissionRunner")
-        for key in ("goal", "action_buffer", "leg_reached"):
-            self.bb.register_key(key, access=py_trees.common.Access.WRITE, remap_to="/" + key)
-        self.bb.register_key("perception", access=py_trees.common.Access.READ, remap_to="/perception")
+        self.bb = executive_blackboard("MissionRunner")
         self.bb.action_buffer = ActionBuffer()
         self.rec = RunRecord(mission=mission.name, tree=self.source.name or self.tree_name, seed=self.seed,
                              policy=mission.policy if policy is None else getattr(policy, "name", "custom"),
                              world=mission.world.model_dump(mode="json"))
         self.trace_path = trace
-        self.on_tick = on_tick
-        self.on_event = on_event
         self.observers = list(observers or [])
         self.leg_i = 0
         self.leg_t0 = 0.0
@@ -101,8 +92,6 @@ class MissionRunner:
     # --- events ---------------------------------------------------------------------------------------------
     def _event(self, ev: Event) -> None:
         self.rec.event(ev.t_s, ev.kind, ev.detail)
-        if self.on_event:
-            self.on_event(ev)
         self._notify("on_event", ev)
 
     def _notify(self, hook: str, arg) -> None:
@@ -140,18 +129,13 @@ class MissionRunner:
 
     def step(self) -> None:
         """One tick of the tree and the checks that follow it."""
-        self.guard.new_tick()
-        self.tree.tick()
-        if not self.guard.actuated:
-            self.guard.stop()
+        tick_once(self.tree, self.guard)
         for ev in self.robot.pop_failure_events():
             self.rec.failures.append(ev.as_dict())
-        p = self.bb.get("perception") if self.bb.exists("perception") else None
+        p = self.perception()
         self.rec.track_tick(self.robot.t, self.robot.pose, p and p.score, p and p.bound, p and p.kl, p and bool(p.ood))
         if self.writer:
-            self.writer.write(self.trace_row())
-        if self.on_tick:
-            self.on_tick(self)
+            self.writer.write(self.trace_row(p))
         if self.root.status == Status.FAILURE and self.guard.help_reason is None:
             reason = self.services.fault or f"the tree failed at {self.active() or self.root.name}: {self.root.tip().feedback_message if self.root.tip() else ''}"
             self.robot.request_help(reason)
@@ -176,8 +160,11 @@ class MissionRunner:
             self._finish("timeout", f"leg {leg.name!r} exceeded its {leg.time_budget_s:g} s budget", "timeout")
         self._notify("on_tick", self)  # after the checks, so observers see every event of this tick
 
-    def trace_row(self) -> dict:
-        p = self.bb.get("perception") if self.bb.exists("perception") else None
+    def perception(self):
+        """This tick's Perception (None before the first)."""
+        return self.bb.get("perception") if self.bb.exists("perception") else None
+
+    def trace_row(self, p) -> dict:
         row = {"tick": self.robot.ticks, "t_s": round(self.robot.t, 2), "pose": np.round(self.robot.pose, 4).tolist(),
                "cmd": [round(c, 4) for c in self.guard.last_command], "kl": None, "score": None, "bound": None,
                "ood": None, "bin_scores": None, "bin_ood": None, "active": self.active()}
@@ -211,7 +198,7 @@ class MissionRunner:
 
 
 def run_mission(mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
-                trace: str | Path | None = None, on_tick=None) -> tuple[RunRecord, MissionRunner]:
+                trace: str | Path | None = None, observers: list | None = None) -> tuple[RunRecord, MissionRunner]:
     """Build and run; returns the record and the runner (for its robot, trajectory, events)."""
-    runner = MissionRunner(mission, tree, seed, policy, trace=trace, on_tick=on_tick)
+    runner = MissionRunner(mission, tree, seed, policy, trace=trace, observers=observers)
     return runner.run(), runner

@@ -54,7 +54,7 @@ class LiveView:
         self.events.append(f"{ev.t_s:7.1f} s  {ev.kind}" + (f": {ev.detail}" if ev.detail else ""))
 
     def on_tick(self, runner) -> None:
-        p = runner.bb.get("perception") if runner.bb.exists("perception") else None
+        p = runner.perception()
         if p is not None:
             self.ratio.append(p.score / p.bound if p.bound > 0 else 0.0)
         now = time.perf_counter()
@@ -64,7 +64,7 @@ class LiveView:
 
     def on_end(self, runner) -> None:
         if self.live is not None:
-            self.draw(runner, runner.bb.get("perception") if runner.bb.exists("perception") else None)
+            self.draw(runner, runner.perception())
             self.live.stop()
             self.live = None
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..robot import CONTROL_DT
 from ..specfile import write_atomic
 
 MARKERS = {"ood_detected": ("v", "#f0a000", "detected"), "recovered": ("o", "#2ca02c", "recovered"),
@@ -33,6 +34,7 @@ class RunPicture:
 
     @staticmethod
     def from_summary(summary: dict) -> "RunPicture":
+        from ..sim.failures import place_dead_end, place_local_minimum
         from ..sim.spec import WorldSpec
         from ..sim.world import Kind, build_world
 
@@ -40,11 +42,11 @@ class RunPicture:
         if not track.get("t_s") or not summary.get("world"):
             raise ValueError("the summary has no track or world (written by --driver expert, or an older version)")
         world = build_world(WorldSpec.model_validate(summary["world"]), summary["seed"])
-        for s in summary.get("sites", []):  # failures placed during the run
-            if s["type"] in ("dead_end", "local_minimum") and s not in world.sites:
-                from ..sim.failures import place_dead_end, place_local_minimum
-
-                (place_dead_end(world, s["at_m"]) if s["type"] == "dead_end" else place_local_minimum(world, s["at_m"], s["side"]))
+        for s in summary.get("sites", []):  # the failure geometry the run placed (the world spec has none of it)
+            if s["type"] == "dead_end":
+                place_dead_end(world, s["at_m"])
+            elif s["type"] == "local_minimum":
+                place_local_minimum(world, s["at_m"], s["side"])
         kinds = {Kind.BARRIER: "failure", Kind.FAILURE_CLUTTER: "failure", Kind.WALL: "wall"}
         walls = [(a, b, kinds.get(Kind(int(k)), "other")) for a, b, k in zip(world.seg_a, world.seg_b, world.seg_kind)]
         none = lambda xs: np.array([np.nan if v is None else v for v in xs], float)  # noqa: E731
@@ -79,8 +81,8 @@ class RunPicture:
         events = []
         for tick, texts in rec.values("events", "TextLog:text"):
             kind, _, detail = texts[0].partition(": ")
-            events.append({"t_s": tick / 10.0, "kind": kind, "detail": detail or None})
-        t = np.array([k / 10.0 for k in ticks])  # tick k ends at k control periods
+            events.append({"t_s": tick * CONTROL_DT, "kind": kind, "detail": detail or None})
+        t = np.array(ticks) * CONTROL_DT  # tick k ends at k control periods
         outcome = next((e["detail"] or "" for e in events if e["kind"] == "outcome"), "").split(" — ")[0]
         run = (rec.static.get("run", {}).get("TextDocument:text") or [Path(path).name])[0]
         return RunPicture(f"{run}: {outcome}", walls, path_pts, sites, t, pose, get("score"), get("bound"),

@@ -146,7 +146,7 @@ class RerunLogger:
 
     def on_tick(self, runner) -> None:
         rec = self.rec
-        robot, p = runner.robot, runner.bb.get("perception") if runner.bb.exists("perception") else None
+        robot, p = runner.robot, runner.perception()
         rec.set_time("tick", sequence=robot.ticks)
         rec.set_time("sim_time", duration=robot.t)
         if len(robot.world.sites) != self.n_sites:  # a failure placed during the run (triggered by time)
