@@ -111,7 +111,14 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
         with torch.no_grad():
             act, _, _, state["h"] = net(to_input(frames[i % 16])[None, None], state["h"])
 
-    figures: dict[str, float | str | None] = {"forward_ms": timed(forward), "step_ms": timed(lambda i: policy.step(obs[i % 16]))}
+    figures: dict[str, float | str | None] = {"forward_ms": timed(forward), "step_ms": timed(lambda i: policy.step(obs[i % 16])),
+                                              "score": policy.score.kind}
+    # the same step with every other calibrated score (the posterior ones run Grad-CAM for their heatmap)
+    shipped = policy.score
+    for name, sc in policy.calibrated_scores().items():
+        policy.score = sc
+        figures[f"step_{name}_ms"] = timed(lambda i: policy.step(obs[i % 16]))
+    policy.score = shipped
 
     class KLModel(torch.nn.Module):
         """The policy's encoder + bottleneck, returning the KL as the 'logit' pytorch-grad-cam explains."""

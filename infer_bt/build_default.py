@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Callable
 
 from .data.collect import collect
-from .ood.calibrate import calibrate
+from .ood.calibrate import calibrate, write_calibration
 from .ood.policy import ASSETS
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
@@ -19,12 +19,12 @@ RECIPE = {
     "calibration": {"episodes": 60, "seed": 0, "steps": 300},
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
-    "calibrate": {"alpha": 0.05, "T": 100, "score": "mahalanobis", "seed": 0},
+    "calibrate": {"alpha": 0.05, "T": 100, "score": "patch", "seed": 0},
 }
 
 
 def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: Callable[[str], None] = print) -> Path:
-    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt`` and ``band.json`` to ``out``."""
+    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt``, ``patch.npz`` and ``band.json`` to ``out``."""
     work, out = Path(work), Path(out)
     log(f"collect train ({RECIPE['train']['episodes']} episodes) → {work / 'train'}")
     collect(work / "train", RECIPE["train"]["episodes"], RECIPE["train"]["seed"], split="train", steps=RECIPE["train"]["steps"])
@@ -41,9 +41,9 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     log("calibrate")
     c = RECIPE["calibrate"]
     result = calibrate(model, work / "calibration", alpha=c["alpha"], T=c["T"], score=c["score"], seed=c["seed"])
-    write_atomic(work / "model" / "band.json", json.dumps(result, indent=1))
+    write_calibration(work / "model", result)
     out.mkdir(parents=True, exist_ok=True)
-    for f in ("policy.pt", "band.json"):
+    for f in ("policy.pt", "patch.npz", "band.json"):  # band.json last: it names patch.npz
         shutil.copyfile(work / "model" / f, out / f)
     write_atomic(out / "RECIPE.json", json.dumps(RECIPE, indent=2))
     log(f"wrote {out}")

@@ -337,16 +337,19 @@ def calibrate(
     data: Path = typer.Option(..., help="nominal calibration dataset (collect --split calibration)"),
     alpha: float = typer.Option(0.05, min=0.001, max=0.5, help="significance level"),
     chunk: int = typer.Option(100, "--chunk", min=5, help="T: calibration window length in steps"),
-    score: str = typer.Option("mahalanobis", help="detector score: mahalanobis (of mu; default) or kl (the paper's)"),
+    score: str = typer.Option("patch", help="detector score: patch (per-cell Gaussian of the encoder features; default), "
+                                            "mahalanobis (of mu) or kl (the paper's); all three are fitted and reported"),
     seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits"),
 ) -> None:
     """Fit the OOD score, the functional conformal band (plain and modulated) and the heatmap bins; writes band.json."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from .ood.calibrate import calibrate as do_calibrate
+    from .ood.calibrate import write_calibration
+    from .ood.score import KINDS
     from .policy.train import load_checkpoint
 
-    _one_of("--score", score, ("kl", "mahalanobis"))
+    _one_of("--score", score, KINDS)
     if not (model / "policy.pt").exists():
         _bad_input(f"{model}: no policy.pt; train one with `infer-bt train`")
     if not (data / "manifest.json").exists():
@@ -357,10 +360,10 @@ def calibrate(
         task = bar.add_task("calibrate", total=None, stage="")
         result = do_calibrate(net, data, alpha=alpha, T=chunk, score=score, seed=seed,
                               on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
-    write_atomic(model / "band.json", json.dumps(result, indent=1))
+    written = write_calibration(model, result)
     r = result["report"]
-    out.print(f"wrote {model / 'band.json'} (score {score}, {r[score + '_chosen']} band)")
-    for name in ("kl", "mahalanobis"):
+    out.print(f"wrote {written} (score {score}, {r[score + '_chosen']} band)")
+    for name in KINDS:
         out.print(f"  {name:12s} held-out false-alarm rate: plain {r[name + '_plain_false_alarm_rate']:.3f}, "
                   f"modulated {r[name + '_modulated_false_alarm_rate']:.3f} over {r['n_heldout_windows']} windows (alpha {alpha})")
 
@@ -391,13 +394,15 @@ def ood_report(
     t.add_column("AUROC", justify="right")
     t.add_column("familiar", justify="right")
     t.add_column("novel", justify="right")
-    if "auroc_kl" in report:
-        t.add_column("KL (paper)", justify="right")
+    others = [n for n in report.get("auroc_by_score", {}) if n != report["score"]]
+    if not others and "auroc_kl" in report:
+        others, report = ["kl"], {**report, "auroc_by_score": {"kl": report["auroc_kl"]}}
+    for n in others:
+        t.add_column("KL (paper)" if n == "kl" else n, justify="right")
     for k, v in report["auroc"].items():
         g = report["auroc_by_group"]
         row = [k, f"{v:.3f}", f"{g['familiar'].get(k, float('nan')):.3f}", f"{g['novel'].get(k, float('nan')):.3f}"]
-        if "auroc_kl" in report:
-            row.append(f"{report['auroc_kl'][k]:.3f}")
+        row += [f"{report['auroc_by_score'][n][k]:.3f}" for n in others]
         t.add_row(*row)
     out.print(t)
     out.print(f"band false-alarm rate {report['false_alarm_rate']:.3f} over {report['n']['nominal_windows']} windows; "
@@ -542,7 +547,8 @@ def bench_policy(
     json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
     reps: int = typer.Option(200, help="timed repetitions"),
 ) -> None:
-    """Per-step latency on one thread: plain forward vs forward + KL + Grad-CAM + band + bins vs pytorch-grad-cam."""
+    """Per-step latency on one thread: plain forward vs the full step (forward + KL + score + heatmap + band + bins;
+    step_ms with the calibrated score, step_<score>_ms with each other one) vs pytorch-grad-cam."""
     from .bench import bench_policy as run_bench
 
     _load_policy(model)

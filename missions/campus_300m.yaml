@@ -10,6 +10,8 @@ world:
     - {kind: corridor, length_m: 60, turns: 2}
     - {kind: plaza, length_m: 90}
     - {kind: park, length_m: 150}
+detection:
+  n_consecutive: 4   # the patch score's nominal peaks (close side objects) pass the band for 3 ticks now and then
 legs:
   - {name: indoor, end_m: 60, time_budget_s: 200}
   - {name: plaza, end_m: 150, time_budget_s: 250}

@@ -8,6 +8,8 @@ world:
   style: campus
   segments:
     - {kind: corridor, length_m: 30}
+detection:
+  n_consecutive: 4   # the patch score's nominal peaks (close side objects) pass the band for 3 ticks now and then
 legs:
   - {name: scenario, end_m: 25, time_budget_s: 90}
 failures:

@@ -115,7 +115,9 @@ def test_tree_run_detects_a_blackout_and_asks_for_help_with_a_reason(tmp_path):
     rows = [json.loads(x) for x in (tmp_path / "t.jsonl").read_text().splitlines()]
     assert len(rows) == s["ticks"]
     assert all(r["kl"] is not None and r["bound"] is not None for r in rows)
-    assert not any(r["ood"] for r in rows if r["t_s"] < s["failures"][0]["t_s"])
+    before = [r["ood"] for r in rows if r["t_s"] < s["failures"][0]["t_s"]]
+    assert sum(before) <= 3 and not any(all(before[i : i + 3]) for i in range(len(before) - 2))  # nothing debounced
+    assert all(e["t_s"] >= s["failures"][0]["t_s"] for e in s["events"] if e["kind"] == "ood_detected")
     assert {r["active"] for r in rows} >= {"FollowPolicy", "Backtrack", "Recheck", "GetHelp"}
     assert all(-0.5 <= r["cmd"][0] <= 1.0 and abs(r["cmd"][1]) <= 1.5 for r in rows)
 

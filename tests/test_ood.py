@@ -208,7 +208,7 @@ def test_calibrate_writes_a_band_that_loads(tmp_path):
     import json
 
     from infer_bt.data.collect import collect
-    from infer_bt.ood.calibrate import calibrate
+    from infer_bt.ood.calibrate import calibrate, write_calibration
     from infer_bt.policy.config import TrainConfig
     from infer_bt.policy.train import save_checkpoint, train
     from infer_bt.sim.render import CameraRig
@@ -222,9 +222,26 @@ def test_calibrate_writes_a_band_that_loads(tmp_path):
     r = result["report"]
     assert r["n_fit_windows"] == 8 and r["n_heldout_windows"] == 4  # 6 episodes x 2 windows, 30 % held out
     assert result["score"]["kind"] == "mahalanobis" and len(result["bins"]["thresholds"]) == 3
-    assert set(result["bands"]) == {"kl", "mahalanobis"}
+    assert set(result["bands"]) == set(result["scores"]) == {"kl", "mahalanobis", "patch"}
     save_checkpoint(tmp_path / "m" / "policy.pt", model, tmp_path / "tr", TrainConfig(), 0, metrics)
-    (tmp_path / "m" / "band.json").write_text(json.dumps(result))
+    write_calibration(tmp_path / "m", result)
+    json.loads((tmp_path / "m" / "band.json").read_text())  # plain JSON: the patch arrays went to patch.npz
     policy = OODAwarePolicy.load(tmp_path / "m")
     p = policy.step(Observation(images=np.zeros((3, 24, 32, 3), np.uint8), pose=np.zeros(3), t=0.0))
     assert policy.score.kind == "mahalanobis" and np.isfinite(p.score) and p.bound == pytest.approx(policy.band.bound(0))
+    assert set(policy.calibrated_scores()) == {"kl", "mahalanobis", "patch"}
+    # the same data calibrated for the patch score: level bins, arrays beside band.json, and the calibration's own
+    # nominal series is what the loaded policy scores
+    result = calibrate(model, tmp_path / "cal", alpha=0.2, T=20, score="patch", seed=0)
+    assert result["score"]["kind"] == "patch" and result["bins"]["measure"] == "level"
+    write_calibration(tmp_path / "m", result)
+    policy = OODAwarePolicy.load(tmp_path / "m")
+    from infer_bt.data.episodes import iter_episodes
+    from infer_bt.ood.score import frame_scores
+
+    ep = next(iter(iter_episodes(tmp_path / "cal")))
+    batch = frame_scores(model, {"patch": policy.score}, ep.images)["patch"]
+    stepped = []
+    for img in ep.images[:5]:
+        stepped.append(policy.step(Observation(images=img, pose=np.zeros(3), t=0.0)).score)
+    np.testing.assert_allclose(stepped, batch[:5], rtol=1e-4)

@@ -14,7 +14,7 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   reset_after_m: 3.0   # progress past the first detection after which the attempt count resets (> grace_m)
   rotate_deg: 45.0
   rotate_rate: 0.8
-  advance_m: 1.2       # sidestep: straight advance after the turn ...
+  advance_m: 2.0       # sidestep: straight advance after the turn ...
   turn_back: true      # ... and the turn back to the original heading
   max_sidesteps: 1    # sidesteps per recovery episode; later attempts backtrack (undoing the sidestep first)
   grace_m: 1.5         # after a recovery, OOD only beside the robot does not re-trigger for this long

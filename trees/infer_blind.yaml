@@ -10,7 +10,7 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   reset_after_m: 3.0
   rotate_deg: 45.0
   rotate_rate: 0.8
-  advance_m: 1.2
+  advance_m: 2.0
   turn_back: true
   grace_m: 1.5
   backtrack_m: 1.0

@@ -288,7 +288,11 @@ class GetHelp(ServiceBehaviour):
         if p is not None:
             parts.append(f"score {p.score:.1f} {'>' if p.ood else '<='} bound {p.bound:.1f}")
         hot = [n for n, b in zip(BIN_NAMES, bins) if b]
-        parts.append(f"OOD bins: {', '.join(hot)}" if hot else "OOD bins: none (no single side; e.g. a blacked-out view)")
+        if not hot:
+            parts.append("OOD bins: none (no single side; e.g. a blacked-out view)")
+        else:  # both sides hot is as unlocalised as none (a black frame lights every bin of a distance map)
+            both = "left" in hot and "right" in hot
+            parts.append(f"OOD bins: {', '.join(hot)}" + (" (no single side; e.g. a blacked-out view)" if both else ""))
         if start >= 0:
             parts.append(f"{self.services.now - start:.1f} s since detection")
         return "; ".join(parts)

@@ -5,6 +5,10 @@ share of the heatmap mass is scored against its own nominal distribution: ``scor
 ``q_b`` is the ``quantile`` of that bin's share on nominal calibration frames; a bin is OOD when its score
 exceeds 1. A map that is empty, or flat (max and min bin mass within ``flat_tol`` of each other — a blacked-out
 frame gives exactly 1/3 each), localises nothing: no bin is OOD and there is no side.
+
+The patch score's heatmap is a calibrated distance already (excess over a nominal cell's expected distance), so
+its bins are scored by *level* instead: ``score_b = mass_b / q_b`` with ``q_b`` the ``quantile`` of bin b's mass
+on nominal frames. A map hot in both side bins (a black frame) names no side either.
 """
 
 from __future__ import annotations
@@ -34,27 +38,38 @@ class HeatmapBins:
     thresholds: np.ndarray = field(default_factory=lambda: np.full(3, 0.5))
     quantile: float = 0.95
     flat_tol: float = 0.05
+    measure: str = "share"  # "share" (Grad-CAM maps) or "level" (distance maps)
 
     def classify(self, heatmap: np.ndarray) -> tuple[np.ndarray, np.ndarray, str | None]:
         """(scores [3], ood [3], side): side is ``left``/``right`` only when exactly that side stands out."""
         m = bin_masses(heatmap)
         total = m.sum()
-        if not np.isfinite(total) or total <= 1e-12 or (m.max() - m.min()) <= self.flat_tol * m.max():
+        if not np.isfinite(total) or total <= 1e-12:
+            return np.zeros(3), np.zeros(3, bool), None
+        if self.measure == "level":
+            scores = m / self.thresholds
+            ood = scores > 1.0
+            return scores, ood, side_of(ood)
+        if (m.max() - m.min()) <= self.flat_tol * m.max():
             return np.zeros(3), np.zeros(3, bool), None
         scores = (m / total) / self.thresholds
         ood = scores > 1.0
         return scores, ood, side_of(ood)
 
     @staticmethod
-    def fit(nominal_masses: np.ndarray, quantile: float = 0.95, flat_tol: float = 0.05) -> "HeatmapBins":
+    def fit(nominal_masses: np.ndarray, quantile: float = 0.95, flat_tol: float = 0.05,
+            measure: str = "share") -> "HeatmapBins":
         m = np.asarray(nominal_masses, float)
+        if measure == "level":  # floored so a bin that is always cold on nominal frames still has a finite scale
+            return HeatmapBins(np.maximum(np.quantile(m, quantile, axis=0), 1e-6), quantile, flat_tol, "level")
         total = m.sum(1)
         share = m[total > 1e-12] / total[total > 1e-12, None]
         return HeatmapBins(np.quantile(share, quantile, axis=0), quantile, flat_tol)
 
     def to_dict(self) -> dict:
-        return {"thresholds": self.thresholds.tolist(), "quantile": self.quantile, "flat_tol": self.flat_tol}
+        return {"thresholds": self.thresholds.tolist(), "quantile": self.quantile, "flat_tol": self.flat_tol,
+                "measure": self.measure}
 
     @staticmethod
     def from_dict(d: dict) -> "HeatmapBins":
-        return HeatmapBins(np.array(d["thresholds"]), d["quantile"], d["flat_tol"])
+        return HeatmapBins(np.array(d["thresholds"]), d["quantile"], d["flat_tol"], d.get("measure", "share"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Callable
 
@@ -9,23 +10,16 @@ import numpy as np
 import torch
 
 from ..data.episodes import iter_episodes, manifest_digest, read_manifest
-from ..policy.model import VIBPolicy, to_input
+from ..policy.model import VIBPolicy
 from ..robot import Observation
+from ..specfile import write_atomic
 from .band import FunctionalBand, chunk
 from .bins import HeatmapBins, bin_masses
+from .patch import PatchGaussian
 from .policy import OODAwarePolicy
-from .score import OODScore
+from .score import OODScore, frame_scores
 
-
-@torch.no_grad()
-def posterior(model: VIBPolicy, images: np.ndarray, batch: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """μ and logvar for every frame ``images [T, 3, H, W, 3]`` (per frame: the bottleneck sees one frame)."""
-    mus, lvs = [], []
-    for i in range(0, len(images), batch):
-        mu, lv = model.bottleneck(model.encoder(to_input(images[i : i + batch])))
-        mus.append(mu.numpy())
-        lvs.append(lv.numpy())
-    return np.concatenate(mus), np.concatenate(lvs)
+PATCH_KEY = "_patch"  # the fitted PatchGaussian in calibrate()'s result: arrays, saved beside band.json
 
 
 def false_alarm_rate(band: FunctionalBand, windows: np.ndarray) -> float:
@@ -40,33 +34,46 @@ def calibrate(
     data: str | Path,
     alpha: float = 0.05,
     T: int = 100,
-    score: str = "mahalanobis",
+    score: str = "patch",
+    patch_top_k: int = 5,
     held_out: float = 0.3,
     seed: int = 0,
     heatmap_every: int = 3,
     on_progress: Callable[[str, int, int], None] | None = None,
 ) -> dict:
-    """Fit the score, plain and modulated bands for both scores, and the bins; report each band on held-out episodes.
+    """Fit the scores (KL, Mahalanobis of μ, patch), plain and modulated bands for each, and the bins of ``score``;
+    report each band on held-out episodes. Write the result with `write_calibration`.
 
     The chosen band for a score is the plain one unless the modulated band has a lower held-out false-alarm rate
     without being looser on average. Everything is fitted on the same (seeded) 70 % of the episodes.
     """
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))
-    post = []
-    for i, ep in enumerate(eps):
-        post.append(posterior(model, ep.images))
-        if on_progress:
-            on_progress("posterior", i + 1, len(eps))
     order = np.random.default_rng(seed).permutation(len(eps))
     n_hold = int(round(len(eps) * held_out))
     fit_idx, hold_idx = order[n_hold:], order[:n_hold]
-    scores = {"kl": OODScore("kl"), "mahalanobis": OODScore.fit_mahalanobis(np.concatenate([post[i][0] for i in fit_idx]))}
+    fit_set = set(fit_idx.tolist())
+    acc = PatchGaussian.Accumulator()
+    first = []
+    for i, ep in enumerate(eps):
+        first.append(frame_scores(model, {"kl": OODScore("kl")}, ep.images, accumulate=acc if i in fit_set else None))
+        if on_progress:
+            on_progress("features", i + 1, len(eps))
+    maha = OODScore.fit_mahalanobis(np.concatenate([first[i]["mu"] for i in fit_idx]))
+    patch = OODScore("patch", patch=PatchGaussian.fit(acc, model.fm_shape[1:], top_k=patch_top_k))
+    scores = {"kl": OODScore("kl"), "mahalanobis": maha, "patch": patch}
+    per_score: dict[str, list[np.ndarray]] = {"kl": [f["kl"] for f in first],
+                                              "mahalanobis": [maha(torch.from_numpy(f["mu"]), None).numpy() for f in first],
+                                              "patch": []}
+    for i, ep in enumerate(eps):
+        per_score["patch"].append(frame_scores(model, {"patch": patch}, ep.images)["patch"])
+        if on_progress:
+            on_progress("patch scores", i + 1, len(eps))
     report: dict = {"alpha": alpha, "T": T, "score": score}
     bands_out: dict = {}
     chosen_band: dict = {}
-    for name, sc in scores.items():
-        series = [sc(torch.from_numpy(m), torch.from_numpy(v)).numpy() for m, v in post]
+    for name in scores:
+        series = per_score[name]
         fit_w = chunk([series[i] for i in fit_idx], T)
         hold_w = chunk([series[i] for i in hold_idx], T)
         report["n_fit_windows"], report["n_heldout_windows"] = len(fit_w), len(hold_w)
@@ -92,12 +99,29 @@ def calibrate(
             masses.append(bin_masses(policy.step(Observation(images=img, pose=np.zeros(3), t=0.0)).heatmap))
         if on_progress:
             on_progress("heatmaps", j + 1, len(fit_idx))
-    bins = HeatmapBins.fit(np.array(masses))
+    # distance maps are scored by level against a high nominal quantile (0.99: strict side 0.87-0.90 on detected
+    # side-pedestrian frames in the report vs 0.60-0.79 at 0.90-0.95); Grad-CAM maps by mass share
+    bins = (HeatmapBins.fit(np.array(masses), quantile=0.99, measure="level") if scores[score].from_features
+            else HeatmapBins.fit(np.array(masses)))
     return {
         "score": scores[score].to_dict(),
+        "scores": {name: sc.to_dict() for name, sc in scores.items()},
+        PATCH_KEY: patch.patch,
         "band": chosen_band[score].to_dict(),
         "bands": bands_out,
         "bins": bins.to_dict(),
         "report": report,
         "data": {"path": str(data), "digest": manifest_digest(read_manifest(data))},
     }
+
+
+def write_calibration(folder: str | Path, result: dict) -> Path:
+    """Write ``patch.npz`` then ``band.json`` into ``folder`` (each atomically; band.json last, so it never names
+    arrays that are not there yet). Returns the band.json path."""
+    folder = Path(folder)
+    result = dict(result)
+    patch = result.pop(PATCH_KEY, None)
+    if patch is not None:
+        patch.save(folder / result["scores"]["patch"]["file"])
+    write_atomic(folder / "band.json", json.dumps(result, indent=1))
+    return folder / "band.json"

@@ -1,4 +1,8 @@
-"""`OODAwarePolicy`: one forward per tick gives the action, the KL, and (one autograd.grad later) the heatmap."""
+"""`OODAwarePolicy`: one forward per tick gives the action, the KL, the score and its heatmap.
+
+For posterior scores (KL, Mahalanobis of μ) the heatmap is Grad-CAM (one autograd.grad on the retained feature
+map); for the patch score it is the per-cell distance map of the same forward pass, so no backward is run.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +19,7 @@ from ..robot import Observation
 from .band import FunctionalBand
 from .bins import HeatmapBins
 from .gradcam import fused_gradcam
+from .patch import tapped_features
 from .score import OODScore
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
@@ -56,6 +61,7 @@ class OODAwarePolicy:
         self.bins = bins
         self.score = score or OODScore("kl")
         self.name = name
+        self.folder: Path | None = None  # where it was loaded from (None when built in memory)
         self.state: torch.Tensor | None = None
         self.t = 0
         for p in self.model.parameters():
@@ -67,8 +73,16 @@ class OODAwarePolicy:
         folder = ASSETS / str(name_or_dir) if (ASSETS / str(name_or_dir)).is_dir() else Path(name_or_dir)
         model, _ = load_checkpoint(folder / "policy.pt")
         cal = json.loads((folder / "band.json").read_text())
-        return OODAwarePolicy(model, FunctionalBand.from_dict(cal["band"]), HeatmapBins.from_dict(cal["bins"]),
-                              str(name_or_dir), OODScore.from_dict(cal.get("score")))
+        policy = OODAwarePolicy(model, FunctionalBand.from_dict(cal["band"]), HeatmapBins.from_dict(cal["bins"]),
+                                str(name_or_dir), OODScore.from_dict(cal.get("score"), folder))
+        policy.folder = folder
+        return policy
+
+    def calibrated_scores(self) -> dict[str, OODScore]:
+        """Every score calibrated with this model (from its band.json), the one in use included."""
+        cal = json.loads((self.folder / "band.json").read_text()) if self.folder else {}
+        found = {name: OODScore.from_dict(d, self.folder) for name, d in cal.get("scores", {}).items()}
+        return found or {self.score.kind: self.score}
 
     def reset(self) -> None:
         """Reset the recurrent state and the band's time index (leg start, end of recovery)."""
@@ -77,14 +91,23 @@ class OODAwarePolicy:
 
     def step(self, obs: Observation) -> Perception:
         x = to_input(obs.images)[None]  # [1, 3, 3, H, W]
-        with torch.no_grad():
-            fm = self.model.encoder(x)
-        fm.requires_grad_(True)  # the retained feature map: the KL's gradient stops here
-        with torch.enable_grad():
-            mu, logvar = self.model.bottleneck(fm)
-            kl = kl_divergence(mu, logvar)[0]
-            score = kl if self.score.kind == "kl" else self.score(mu, logvar)[0]
-            heatmap = fused_gradcam(score, fm, self.model.cfg.image).numpy()
+        if self.score.from_features:
+            with torch.no_grad():
+                fm, taps = tapped_features(self.model.encoder.net, x[0], self.score.patch.grid)
+                mu, logvar = self.model.bottleneck(fm[None])
+                kl = kl_divergence(mu, logvar)[0]
+                dmap = self.score.patch.distance_map(taps)
+                score = self.score.patch.score(dmap)[0]
+                heatmap = self.score.patch.heatmap(dmap[0], self.model.cfg.image).numpy()
+        else:
+            with torch.no_grad():
+                fm = self.model.encoder(x)
+            fm.requires_grad_(True)  # the retained feature map: the score's gradient stops here
+            with torch.enable_grad():
+                mu, logvar = self.model.bottleneck(fm)
+                kl = kl_divergence(mu, logvar)[0]
+                score = kl if self.score.kind == "kl" else self.score(mu, logvar)[0]
+                heatmap = fused_gradcam(score, fm, self.model.cfg.image).numpy()
         with torch.no_grad():
             act, self.state = self.model.decode(mu.detach()[:, None], self.state)
         v = float(act[0, 0, 0]) * self.model.cfg.v_scale

@@ -26,6 +26,7 @@ from ..sim.robot import SimRobot
 from ..sim.style import FAMILIAR_STYLES, NOVEL_STYLES
 from .band import chunk
 from .policy import OODAwarePolicy
+from .score import frame_scores
 
 TYPES = ("sensor_failure", "pedestrian_left", "pedestrian_right", "dead_end", "local_minimum")
 GROUPS = {"familiar": FAMILIAR_STYLES, "novel": NOVEL_STYLES}
@@ -118,6 +119,7 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     rig = policy.model.cfg.rig()
     scores: dict = defaultdict(list)
     kls: dict = defaultdict(list)
+    frames: dict = defaultdict(list)
     bins: dict = defaultdict(list)
     examples: dict = {}
     n = 0
@@ -126,6 +128,7 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
         p = policy.step(Observation(images=images, pose=np.zeros(3), t=0.0))
         scores[(group, ftype)].append(p.score)
         kls[(group, ftype)].append(p.kl)
+        frames[(group, ftype)].append(images)
         if side is not None:
             bins[group].append((side, p.score, p.bin_scores, p.side))
         if group == "familiar" and ftype not in examples and n > 40:
@@ -144,6 +147,12 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
 
     result_auroc, by_group = aurocs(arr)
     kl_auroc, kl_by_group = aurocs(kl_arr)
+    # every score calibrated beside the chosen one, on the very same frames (the measured comparison)
+    alternatives = policy.calibrated_scores()
+    by_score: dict = {}
+    for name, sc in alternatives.items():
+        alt = {k: frame_scores(policy.model, {name: sc}, np.stack(v))[name] for k, v in frames.items()}
+        by_score[name] = dict(zip(("pooled", "by_group"), aurocs(alt)))
     # side bins on side-pedestrian frames the detector flags (KL above the band's steady-state bound)
     threshold = policy.band.bound(policy.band.T - 1)
     rows = [r for g in GROUPS for r in bins[g]]
@@ -160,6 +169,8 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
         "auroc": result_auroc,
         "auroc_by_group": by_group,
         **({"auroc_kl": kl_auroc, "auroc_kl_by_group": kl_by_group} if policy.score.kind != "kl" else {}),
+        "auroc_by_score": {name: v["pooled"] for name, v in by_score.items()},
+        "auroc_by_score_group": {name: v["by_group"] for name, v in by_score.items()},
         "false_alarm_rate": far,
         "bin_accuracy": float(np.mean(heaviest)) if heaviest else float("nan"),
         "side_accuracy": float(np.mean(strict)) if strict else float("nan"),

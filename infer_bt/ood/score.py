@@ -1,21 +1,26 @@
-"""OOD scores computed from the bottleneck posterior q(z|o) = N(μ, diag σ²).
+"""OOD scores: what the conformal band bounds.
 
-* ``kl`` — the paper's score, KL[q(z|o) ‖ N(0, I)].
+* ``kl`` — the paper's score, KL[q(z|o) ‖ N(0, I)] of the bottleneck posterior.
 * ``mahalanobis`` — (μ − m)ᵀ P (μ − m) with m, P the mean and (shrunk) precision of μ on nominal calibration
   frames. Measured here, the KL *falls* for inputs that carry less information than usual (a black frame leaves
-  bias activations only, so μ sits near the prior: AUROC 0.0 for sensor failure, 0.14 for novel styles), while
-  the distance of μ from where nominal frames put it rises for them (1.00 and 0.96). Both are differentiable in
-  μ, so Grad-CAM works the same way for either.
+  bias activations only, so μ sits near the prior: AUROC 0.0 for sensor failure), while the distance of μ from
+  where nominal frames put it rises (1.00). Differentiable in μ, so Grad-CAM works as for the KL.
+* ``patch`` — the per-cell Gaussian of the encoder's features before the bottleneck (`PatchGaussian`): it still
+  sees what the bottleneck drops (close side pedestrians, clutter), and its distance map is the heatmap.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from ..policy.model import kl_divergence
+from ..policy.model import VIBPolicy, kl_divergence, to_input
+from .patch import PatchGaussian, tapped_features
+
+KINDS = ("kl", "mahalanobis", "patch")
 
 
 @dataclass
@@ -23,19 +28,31 @@ class OODScore:
     kind: str = "kl"
     mean: np.ndarray | None = None
     precision: np.ndarray | None = None
+    patch: PatchGaussian | None = None
+    _m: torch.Tensor | None = field(init=False, repr=False, default=None)
+    _p: torch.Tensor | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
-        if self.kind not in ("kl", "mahalanobis"):
-            raise ValueError(f"unknown OOD score {self.kind!r}")
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown OOD score {self.kind!r} (one of {', '.join(KINDS)})")
+        if self.kind == "patch" and self.patch is None:
+            raise ValueError("a patch score needs its fitted PatchGaussian")
         self._m = torch.as_tensor(self.mean, dtype=torch.float32) if self.mean is not None else None
         self._p = torch.as_tensor(self.precision, dtype=torch.float32) if self.precision is not None else None
 
+    @property
+    def from_features(self) -> bool:
+        """True when the score reads the encoder's features (and gives its own heatmap), not the posterior."""
+        return self.kind == "patch"
+
     def __call__(self, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
-        """Score per row of ``mu``/``logvar`` ``[N, K]``."""
+        """Score per row of ``mu``/``logvar`` ``[N, K]`` (posterior scores only)."""
         if self.kind == "kl":
             return kl_divergence(mu, logvar)
-        d = mu - self._m
-        return ((d @ self._p) * d).sum(-1)
+        if self.kind == "mahalanobis":
+            d = mu - self._m
+            return ((d @ self._p) * d).sum(-1)
+        raise TypeError("the patch score reads features: use PatchGaussian.score(distance_map)")
 
     @staticmethod
     def fit_mahalanobis(mu: np.ndarray, shrinkage: float = 0.01) -> "OODScore":
@@ -47,10 +64,40 @@ class OODScore:
     def to_dict(self) -> dict:
         if self.kind == "kl":
             return {"kind": "kl"}
+        if self.kind == "patch":
+            return self.patch.to_dict()
         return {"kind": self.kind, "mean": self.mean.tolist(), "precision": self.precision.tolist()}
 
     @staticmethod
-    def from_dict(d: dict | None) -> "OODScore":
+    def from_dict(d: dict | None, folder: str | Path | None = None) -> "OODScore":
+        """Inverse of `to_dict`; a patch score's arrays are read from ``folder`` (beside band.json)."""
         if not d or d["kind"] == "kl":
             return OODScore("kl")
+        if d["kind"] == "patch":
+            if folder is None:
+                raise ValueError("loading a patch score needs the folder holding its arrays")
+            return OODScore("patch", patch=PatchGaussian.load(d, folder))
         return OODScore(d["kind"], np.array(d["mean"]), np.array(d["precision"]))
+
+
+@torch.no_grad()
+def frame_scores(model: VIBPolicy, scores: dict[str, OODScore], images: np.ndarray, batch: int = 256,
+                 accumulate: PatchGaussian.Accumulator | None = None) -> dict[str, np.ndarray]:
+    """Every score in ``scores`` for every frame ``images [T, 3, H, W, 3]`` (per frame, one encoder pass per batch).
+
+    ``accumulate``, when given, also receives the frames' pooled features (for fitting a `PatchGaussian`).
+    """
+    out: dict[str, list[np.ndarray]] = {name: [] for name in scores}
+    out["mu"] = []
+    grid = model.fm_shape[1:]
+    for i in range(0, len(images), batch):
+        x = to_input(images[i : i + batch])
+        fm, taps = tapped_features(model.encoder.net, x.flatten(0, 1), grid)
+        mu, logvar = model.bottleneck(fm.view(x.shape[0], 3, *fm.shape[1:]))
+        out["mu"].append(mu.numpy())
+        if accumulate is not None:
+            accumulate.add(taps)
+        for name, sc in scores.items():
+            s = sc.patch.score(sc.patch.distance_map(taps)) if sc.from_features else sc(mu, logvar)
+            out[name].append(s.numpy())
+    return {k: np.concatenate(v) for k, v in out.items()}

@@ -1,0 +1,130 @@
+"""`PatchGaussian`: a per-location Gaussian of the encoder's multi-layer features (PaDiM, Defard et al. 2020).
+
+Why beside the paper's KL: the bottleneck keeps only what changes the action, so a close pedestrian in a side
+camera, or clutter the expert would have driven round, barely moves μ (KL AUROC 0.42–0.55, Mahalanobis of μ
+0.65–0.81 in `infer-bt ood-report`). The conv features before the bottleneck still see them. Every conv block's
+output (after its activation) is average-pooled to the last block's grid ``h × w`` and concatenated, giving a
+``C``-vector per camera and cell; each of the ``3·h·w`` cells has its own mean and (shrunk) covariance, fitted
+on nominal frames. The distance map is the Mahalanobis distance per cell; the frame's score is the mean of its
+``top_k`` largest cells, so one unusual region is enough to score high. The map itself is the heatmap: it is
+already resolved per camera and column, so no gradient is needed to say where the trouble is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..specfile import write_atomic
+
+
+def tapped_features(net: nn.Sequential, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """One pass of the per-camera CNN ``net`` over ``x [N, 3, H, W]``.
+
+    Returns:
+        (the last block's feature map ``[N, C_last, h, w]``, every block's output pooled to ``grid`` and
+        concatenated ``[N, ΣC, h, w]``). A block ends at each activation after a conv.
+    """
+    taps = []
+    for layer in net:
+        x = layer(x)
+        if not isinstance(layer, nn.Conv2d):
+            taps.append(x if tuple(x.shape[-2:]) == tuple(grid) else F.adaptive_avg_pool2d(x, grid))
+    return x, torch.cat(taps, 1)
+
+
+@dataclass
+class PatchGaussian:
+    """Per-cell Gaussians over pooled multi-layer features; ``mean [L, C]``, ``precision [L, C, C]``, L = 3·h·w."""
+
+    grid: tuple[int, int]
+    mean: np.ndarray
+    precision: np.ndarray
+    top_k: int = 5
+    shrinkage: float = 0.01
+    _m: torch.Tensor = field(init=False, repr=False)
+    _p: torch.Tensor = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.grid = tuple(int(g) for g in self.grid)
+        self._m = torch.as_tensor(np.asarray(self.mean), dtype=torch.float32)
+        self._p = torch.as_tensor(np.asarray(self.precision), dtype=torch.float32)
+
+    @property
+    def dim(self) -> int:
+        return int(self._m.shape[1])
+
+    def distance_map(self, taps: torch.Tensor) -> torch.Tensor:
+        """``taps [N·3, C, h, w]`` (cameras in order) → squared Mahalanobis distance per cell ``[N, 3, h, w]``."""
+        n3, c, h, w = taps.shape
+        x = taps.view(n3 // 3, 3, c, h, w).permute(0, 1, 3, 4, 2).reshape(n3 // 3, 3 * h * w, c) - self._m
+        d = torch.einsum("nlc,lcd,nld->nl", x, self._p, x)
+        return d.view(n3 // 3, 3, h, w)
+
+    def score(self, dmap: torch.Tensor) -> torch.Tensor:
+        """Mean of the ``top_k`` largest cells per frame ``[N]``."""
+        flat = dmap.flatten(1)
+        return flat.topk(min(self.top_k, flat.shape[1]), dim=1).values.mean(1)
+
+    def heatmap(self, dmap: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
+        """One frame's map ``[3, h, w]`` → ``[H, 3W]``: the excess over the distance a nominal cell has on average
+        (``C``, the dimension), cameras side by side, bilinearly upsampled like the Grad-CAM map."""
+        excess = F.relu(dmap - self.dim)  # [3, h, w]
+        side = excess.permute(1, 0, 2).reshape(excess.shape[1], -1)
+        return F.interpolate(side[None, None], size=(image_hw[0], 3 * image_hw[1]), mode="bilinear",
+                             align_corners=False)[0, 0]
+
+    # -- fitting -------------------------------------------------------------------------------------------
+
+    class Accumulator:
+        """Running sums of the per-cell features, so fitting never holds all calibration frames in memory."""
+
+        def __init__(self) -> None:
+            self.n = 0
+            self.s: torch.Tensor | None = None
+            self.ss: torch.Tensor | None = None
+
+        def add(self, taps: torch.Tensor) -> None:
+            n3, c, h, w = taps.shape
+            x = taps.view(n3 // 3, 3, c, h, w).permute(1, 3, 4, 0, 2).reshape(3 * h * w, n3 // 3, c).double()
+            if self.s is None:
+                self.s, self.ss = x.sum(1), torch.einsum("lnc,lnd->lcd", x, x)
+            else:
+                self.s += x.sum(1)
+                self.ss += torch.einsum("lnc,lnd->lcd", x, x)
+            self.n += n3 // 3
+
+    @staticmethod
+    def fit(acc: "PatchGaussian.Accumulator", grid: tuple[int, int], top_k: int = 5,
+            shrinkage: float = 0.01) -> "PatchGaussian":
+        """Mean and shrunk covariance per cell: ``(1−λ)Σ + λ·tr(Σ)/C·I`` keeps every precision well conditioned."""
+        if acc.n < 2:
+            raise ValueError("PatchGaussian.fit needs at least two frames")
+        mean = acc.s / acc.n
+        cov = acc.ss / acc.n - torch.einsum("lc,ld->lcd", mean, mean)
+        c = cov.shape[-1]
+        scale = torch.diagonal(cov, dim1=1, dim2=2).sum(-1) / c
+        cov = (1 - shrinkage) * cov + shrinkage * scale[:, None, None] * torch.eye(c, dtype=cov.dtype)
+        return PatchGaussian(grid, mean.float().numpy(), torch.linalg.inv(cov).float().numpy(), top_k, shrinkage)
+
+    # -- storage (the arrays are megabytes: an .npz beside band.json, not JSON) ------------------------------
+
+    def to_dict(self, file: str = "patch.npz") -> dict:
+        return {"kind": "patch", "file": file, "grid": list(self.grid), "top_k": self.top_k, "shrinkage": self.shrinkage}
+
+    def save(self, path: str | Path) -> None:
+        import io
+
+        buf = io.BytesIO()
+        np.savez(buf, mean=self.mean.astype(np.float32), precision=self.precision.astype(np.float32))
+        write_atomic(Path(path), buf.getvalue())
+
+    @staticmethod
+    def load(d: dict, folder: str | Path) -> "PatchGaussian":
+        with np.load(Path(folder) / d["file"]) as z:
+            return PatchGaussian(tuple(d["grid"]), z["mean"], z["precision"], int(d["top_k"]), float(d["shrinkage"]))
