@@ -234,3 +234,20 @@ def test_false_detections_are_counted_before_the_failure_only():
     assert nominal_flags(run) == [0.4, 0.8]  # the third streak comes after the failure took effect
     s = score_run(run)
     assert s["detected"] and s["handled"] and s["time_s"] == 1.4 and s["false_detections"] == 2
+    assert nominal_flags(run, n=4) == [0.9]  # debounced as the mission does: only the 4-tick streak counts
+    assert score_run(run, n=4)["false_detections"] == 1
+
+
+def test_seeing_placed_clutter_before_reaching_it_counts_as_detection():
+    from infer_bt.evaluation.scenarios import score_run
+
+    ts = [round(0.1 * (i + 1), 2) for i in range(60)]
+    poses = [[0.1 * i, 0.0, 0.0] for i in range(60)]  # 1 m/s along x; clutter at x = 6, failure "takes effect" at 5 s
+    run = {"failures": [{"type": "local_minimum", "t_s": 5.0}], "sites": [{"type": "local_minimum", "xy": [6.0, 0.0]}],
+           "events": [{"t_s": 1.5, "kind": "ood_detected"}, {"t_s": 4.0, "kind": "ood_detected"},
+                      {"t_s": 5.5, "kind": "recovered"}],
+           "outcome": "completed", "help_s": None, "track": {"t_s": ts, "ood": [False] * 60, "pose": poses}}
+    s = score_run(run)  # the first detection, at 1.5 s, was 4.6 m from the clutter: within clear_m (6 m)
+    assert s["detected"] and s["handled"] and s["time_s"] == 4.0
+    run["track"]["pose"] = [[0.1 * i - 5.0, 0.0, 0.0] for i in range(60)]  # the same run 5 m further back:
+    assert not score_run(run)["detected"]  # 9.6 m and 7.1 m away, before the failure took effect: not this failure

@@ -31,16 +31,33 @@ def nominal_flags(d: dict, n: int = 3, clear_m: float = 6.0) -> list[float]:
     return out
 
 
-def score_run(d: dict) -> dict:
-    """Judge one run summary: detected at or after the failure; handled (recovered and completed for recoverable
-    failures, get_help for irrecoverable ones, never a collision); seconds from that detection to the outcome; and
-    the false detections before the failure."""
-    false = nominal_flags(d)
+def _pose_at(d: dict, t: float) -> np.ndarray | None:
+    ts, poses = d["track"].get("t_s"), d["track"].get("pose")
+    if not ts or poses is None:
+        return None
+    return np.asarray(poses[int(np.argmin(np.abs(np.asarray(ts) - t)))][:2], float)
+
+
+def score_run(d: dict, n: int = 3, clear_m: float = 6.0) -> dict:
+    """Judge one run summary: detected at or after the failure — or, for placed clutter and barriers, within
+    ``clear_m`` of the site before the robot reached it (seeing it early is detecting it); handled (recovered and
+    completed for recoverable failures, get_help for irrecoverable ones, never a collision); seconds from that
+    detection to the outcome; and the false detections (``n`` ticks above the band, as the mission debounces) before
+    the failure."""
+    false = nominal_flags(d, n, clear_m)
     if not d["failures"]:
         return {"type": None, "detected": False, "handled": d["outcome"] == "completed", "time_s": None,
                 "false_detections": len(false)}
     f = d["failures"][0]
-    det = next((e["t_s"] for e in d["events"] if e["kind"] == "ood_detected" and e["t_s"] >= f["t_s"] - 1e-9), None)
+    site = next((np.asarray(x["xy"], float) for x in d.get("sites") or [] if x["type"] == f["type"]), None)
+
+    def counts(t: float) -> bool:
+        if t >= f["t_s"] - 1e-9:
+            return True
+        xy = _pose_at(d, t) if site is not None else None
+        return xy is not None and float(np.hypot(*(site - xy))) <= clear_m
+
+    det = next((e["t_s"] for e in d["events"] if e["kind"] == "ood_detected" and counts(e["t_s"])), None)
     recoverable = f["type"] in RECOVERABLE
     if recoverable:
         handled = det is not None and d["outcome"] == "completed"
@@ -60,7 +77,7 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
             for seed in range(seeds):
                 rec = MissionRunner(m, tree, seed, policy=policies[m.policy]).run()
                 d = rec.as_dict()
-                d["score"] = score_run(d)
+                d["score"] = score_run(d, n=m.detection.n_consecutive)
                 runs.append(d)
                 if on_run:
                     on_run(d)
