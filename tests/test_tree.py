@@ -20,7 +20,7 @@ def driven_robot(commands=DRIVE):
     return robot
 
 
-TURN = {"advance_m": 0.0, "turn_back": False, "grace_m": 0.0}  # plain rotations (the shipped trees side-step)
+TURN = {"advance_m": 0.0, "turn_back": False, "pass_m": 0.0, "grace_m": 0.0}  # plain rotations (the shipped trees side-step)
 
 
 def test_right_bin_ood_rotates_left_then_resumes(tree_harness):
@@ -43,8 +43,8 @@ def test_left_bin_ood_rotates_right(tree_harness):
 
 
 def test_sidestep_turns_advances_turns_back_and_is_cached_for_backtracking(tree_harness):
-    h = tree_harness("infer", "ok*10, ood:R*3, ok*100", params={"advance_m": 1.2})
-    h.run(80)
+    h = tree_harness("infer", "ok*10, ood:R*3, ok*200", params={"advance_m": 1.2})
+    h.run(160)
     assert h.macro_actions == ["rotate_left"] and h.events[-1][1] == "recovered"
     x0 = 12 * 0.05  # where it stood when it started the sidestep (12 policy ticks at 0.05 m)
     i = h.active.index("ResumeNavigation")
@@ -52,6 +52,23 @@ def test_sidestep_turns_advances_turns_back_and_is_cached_for_backtracking(tree_
     assert abs(pose[2]) < math.radians(3)  # heading restored
     assert abs(pose[1] - 1.2 * math.sin(math.radians(45))) < 0.05 and pose[0] > x0  # stepped left by ~0.85 m
     assert len(h.value("/action_buffer")) == len(h.robot.commands)  # every command sent, the sidestep's too
+
+
+def test_sidestep_pass_carries_the_robot_on_along_the_original_heading(tree_harness):
+    params = {"advance_m": 1.2}
+    plain = tree_harness("infer", "ok*10, ood:R*3, ok*200", params={**params, "pass_m": 0.0}).run(150)
+    passed = tree_harness("infer", "ok*10, ood:R*3, ok*200", params={**params, "pass_m": 1.0}).run(150)
+
+    def at_resume(h):
+        return driven_robot(h.robot.commands[: h.active.index("ResumeNavigation")]).pose
+
+    a, b = at_resume(plain), at_resume(passed)
+    assert abs(b[2]) < math.radians(3) and abs(b[1] - a[1]) < 0.02  # same heading and lateral step ...
+    assert b[0] - a[0] == pytest.approx(1.0, abs=0.03)  # ... then 1 m further along
+    assert passed.macro_actions == ["rotate_left"] and passed.events[-1][1] == "recovered"
+    with pytest.raises(ValueError, match="turn_back"):
+        from infer_bt.bt.macro_actions import RotateLeft
+        RotateLeft("r", services=None, pass_m=1.0, turn_back=False)
 
 
 def test_only_one_sidestep_per_episode_then_backtrack(tree_harness):
@@ -168,9 +185,9 @@ def test_yaml_and_exported_xml_build_the_same_tree(tmp_path):
 
     xml = tmp_path / "infer.xml"
     xml.write_text(to_xml(check_tree(read_tree(find_tree("infer")))))
-    script = "ok*10, ood:R*3, ok*90, ood:M*3, ok*40"
-    a = TreeHarness("infer", script, prefill=DRIVE).run(180)
-    b = TreeHarness(xml, script, prefill=DRIVE).run(180)
+    script = "ok*10, ood:R*3, ok*200, ood:M*3, ok*40"
+    a = TreeHarness("infer", script, prefill=DRIVE).run(280)
+    b = TreeHarness(xml, script, prefill=DRIVE).run(280)
     assert [(n.name, type(n).__name__) for n in a.root.iterate()] == [(n.name, type(n).__name__) for n in b.root.iterate()]
     assert a.macro_actions == b.macro_actions == ["rotate_left", "backtrack"]
     assert a.robot.commands == b.robot.commands

@@ -14,8 +14,9 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   reset_after_m: 3.0   # progress past the first detection after which the attempt count resets (> grace_m)
   rotate_deg: 45.0
   rotate_rate: 0.8
-  advance_m: 2.0       # sidestep: straight advance after the turn ...
+  advance_m: 1.2       # sidestep: straight advance after the turn ...
   turn_back: true      # ... and the turn back to the original heading
+  pass_m: 2.5          # ... and a straight pass along the original heading, past what it side-stepped
   max_sidesteps: 1    # sidesteps per recovery episode; later attempts backtrack (undoing the sidestep first)
   grace_m: 1.5         # after a recovery, OOD only beside the robot does not re-trigger for this long
   backtrack_m: 1.0
@@ -77,14 +78,14 @@ subtrees:
                   children:
                     - BinOOD: {name: RightOOD, bin: right}
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
-                    - RotateLeft: &step_left {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back}
+                    - RotateLeft: &step_left {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
               - Sequence:
                   name: AwayFromLeft
                   memory: true
                   children:
                     - BinOOD: {name: LeftOOD, bin: left}
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
-                    - RotateRight: &step_right {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back}
+                    - RotateRight: &step_right {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
               - Sequence:
                   name: AheadLeansRight   # only the middle is OOD, but the heatmap's mass sits right of centre
                   memory: true

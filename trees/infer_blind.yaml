@@ -10,8 +10,9 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   reset_after_m: 3.0
   rotate_deg: 45.0
   rotate_rate: 0.8
-  advance_m: 2.0
+  advance_m: 1.2
   turn_back: true
+  pass_m: 2.5
   grace_m: 1.5
   backtrack_m: 1.0
   goal_radius_m: 1.0
@@ -47,8 +48,8 @@ root:
                             - RandomChoice:
                                 name: Choose
                                 children:
-                                  - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back}
-                                  - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back}
+                                  - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
+                                  - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
                                   - Backtrack: {distance_m: $backtrack_m}
                             - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
                             - ResumeNavigation: {grace_m: $grace_m}

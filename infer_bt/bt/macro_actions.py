@@ -28,7 +28,9 @@ class _Rotate(ServiceBehaviour):
     With ``advance_m`` the turn is followed by a straight advance along the new heading, and with ``turn_back`` by a
     turn back to the original heading: a sidestep. Measured on the shipped policy: it corrects heading errors up to
     30-45° but not 60° (it drives off the path), and after a plain turn it steers straight back into what the robot
-    turned away from; a 45° / 1.2 m sidestep got round local-minimum clutter in 9 of 10 seeds.
+    turned away from; a 45° / 1.2 m sidestep got round local-minimum clutter in 9 of 10 seeds when the detector saw
+    it 1.7 m ahead. The patch score sees it 2-4 m ahead, so the sidestep ends before the clutter; ``pass_m`` carries
+    the robot on past it (2.5 m: 9/10 in the plaza, and a corridor's walls are not reached as with a longer advance).
 
     Args:
         angle_deg: how far to turn.
@@ -36,6 +38,8 @@ class _Rotate(ServiceBehaviour):
         advance_m: straight advance after the turn (0: none).
         advance_speed: speed of that advance (m/s).
         turn_back: after the advance, turn back by the same angle.
+        pass_m: after turning back, a straight advance along the original heading (0: none) — to carry the robot
+            past what it side-stepped, since the policy steers back to the path centre as soon as it drives again.
     """
 
     SIGN = 0.0
@@ -50,10 +54,14 @@ class _Rotate(ServiceBehaviour):
     STATUSES = "RUNNING while turning; SUCCESS when turned; FAILURE if the robot could not turn (in 3× the time)"
 
     def __init__(self, name: str, services: Services, angle_deg: float = 45.0, rate: float = 0.8,
-                 advance_m: float = 0.0, advance_speed: float = 0.4, turn_back: bool = False, **kwargs):
+                 advance_m: float = 0.0, advance_speed: float = 0.4, turn_back: bool = False, pass_m: float = 0.0,
+                 **kwargs):
         super().__init__(name=name, services=services, **kwargs)
-        if angle_deg <= 0 or rate <= 0 or advance_m < 0 or advance_speed <= 0:
-            raise ValueError("angle_deg, rate and advance_speed must be positive, advance_m at least 0")
+        if angle_deg <= 0 or rate <= 0 or advance_m < 0 or advance_speed <= 0 or pass_m < 0:
+            raise ValueError("angle_deg, rate and advance_speed must be positive, advance_m and pass_m at least 0")
+        if pass_m > 0 and not turn_back:
+            raise ValueError("pass_m needs turn_back: the pass runs along the original heading")
+        self.pass_ticks = int(round(pass_m / advance_speed / CONTROL_DT))
         self.angle = math.radians(angle_deg)
         self.rate = rate
         self.advance_ticks = int(round(advance_m / advance_speed / CONTROL_DT))
@@ -62,7 +70,7 @@ class _Rotate(ServiceBehaviour):
         self.max_ticks = int(math.ceil(3 * self.angle / rate / CONTROL_DT)) + 10
 
     def initialise(self) -> None:
-        self.turned, self.ticks, self.advanced, self.phase = 0.0, 0, 0, "turn"
+        self.turned, self.ticks, self.advanced, self.passed, self.phase = 0.0, 0, 0, 0, "turn"
         pose = self.read("pose")
         self.prev_yaw = float(pose[2]) if pose is not None else None
         self.services.event("recovery_action", self.ACTION)
@@ -87,6 +95,13 @@ class _Rotate(ServiceBehaviour):
             self.phase, self.turned, self.ticks = "back", 0.0, 0
             remaining = self.angle
         if self.phase == "back" and remaining <= math.radians(2.0):
+            self.phase = "pass"
+        if self.phase == "pass":
+            if self.passed < self.pass_ticks:
+                self.passed += 1
+                self._drive(self.advance_speed, 0.0)
+                self.feedback_message = f"passing {self.passed}/{self.pass_ticks}"
+                return Status.RUNNING
             self.feedback_message = "side-stepped"
             return Status.SUCCESS
         if self.ticks >= self.max_ticks:

@@ -53,8 +53,10 @@ class RecoverySpec(BaseModel):
     recheck_s: float = Field(default=0.6, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
     rotate_deg: float = Field(default=45.0, gt=0.0, le=180.0, description="rotate_left/right angle")
     rotate_rate: float = Field(default=0.8, gt=0.0, le=1.5, description="rotate_left/right rate (rad/s)")
-    advance_m: float = Field(default=2.0, ge=0.0, le=5.0, description="rotate_left/right: straight advance after the turn")
+    advance_m: float = Field(default=1.2, ge=0.0, le=5.0, description="rotate_left/right: straight advance after the turn")
     turn_back: bool = Field(default=True, description="rotate_left/right: turn back after the advance (a sidestep)")
+    pass_m: float = Field(default=2.5, ge=0.0, le=10.0,
+                          description="rotate_left/right: straight pass along the original heading after turning back")
     grace_m: float = Field(default=1.5, ge=0.0, le=20.0, description="after a recovery, OOD only beside the robot is ignored for this long")
     backtrack_m: float = Field(default=1.0, gt=0.0, le=20.0, description="path length a backtrack retraces")
     reset_after_m: float = Field(default=3.0, ge=0.0, le=100.0,
