@@ -32,9 +32,10 @@ class Perception:
     Attributes:
         action: (v, ω) the policy would send.
         kl: KL[q(z|o) ‖ N(0, I)] (the paper's score, always reported).
-        score: the detector's score (the KL, or the Mahalanobis distance of μ, as calibrated).
+        score: the detector's score (the KL, the Mahalanobis distance of μ, or the patch score, as calibrated).
         bound: the band's upper bound on ``score`` at this time index; ood: score > bound.
-        heatmap: ``[H, 3W]`` Grad-CAM of the score over the three cameras side by side.
+        heatmap: ``[H, 3W]`` where the score comes from, over the three cameras side by side (the patch score's
+            distance map, or Grad-CAM of a posterior score).
         bin_scores, bin_ood: per bin (left, middle, right); side: the one side that stands out, or None.
         t_index: steps since the last reset (the band's time index, before clamping).
     """

@@ -3,7 +3,7 @@
 Entities (timelines ``tick`` and ``sim_time``):
 
 ===========================  ====================================================================================
-``cameras/rgb``              the three cameras side by side (JPEG), ``cameras/heatmap`` the Grad-CAM overlaid on them
+``cameras/rgb``              the three cameras side by side (JPEG), ``cameras/heatmap`` the heatmap (distance map or Grad-CAM) overlaid on them
 ``detector/score``, ``/bound``, ``/kl``, ``/ood``   the detector's score against the band, the paper's KL, the flag
 ``detector/bins/{left,middle,right}``   bin scores (a bin is OOD above 1)
 ``command/v``, ``command/omega``   what was sent to the robot
@@ -42,7 +42,7 @@ def blueprint() -> rrb.Blueprint:
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial2DView(name="cameras", origin="cameras/rgb"),
-                rrb.Spatial2DView(name="Grad-CAM of the score", origin="cameras/heatmap"),
+                rrb.Spatial2DView(name="heatmap of the score", origin="cameras/heatmap"),
                 rrb.TimeSeriesView(name="score vs band", origin="detector", contents=["detector/score", "detector/bound", "detector/ood"]),
                 rrb.TimeSeriesView(name="bins and commands", contents=["detector/bins/**", "command/**"]),
                 row_shares=[1, 1, 1.3, 1],
@@ -61,7 +61,7 @@ def blueprint() -> rrb.Blueprint:
 
 
 def heatmap_overlay(images: np.ndarray, heatmap: np.ndarray | None, alpha: float = 0.5) -> np.ndarray:
-    """The Grad-CAM heatmap (normalised to its own max) in a jet colour map over the three cameras side by side."""
+    """The score's heatmap (normalised to its own max) in a jet colour map over the three cameras side by side."""
     strip = np.concatenate(list(images), axis=1)
     if heatmap is None or not np.isfinite(heatmap).all() or heatmap.max() <= 0:
         return strip
