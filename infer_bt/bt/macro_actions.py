@@ -84,10 +84,7 @@ class _Rotate(ServiceBehaviour):
         if remaining <= math.radians(2.0) and self.phase == "turn":
             self.phase = "advance"
         if self.phase == "advance":
-            if self.advanced < self.advance_ticks:
-                self.advanced += 1
-                self._drive(self.advance_speed, 0.0)
-                self.feedback_message = f"advancing {self.advanced}/{self.advance_ticks}"
+            if self._straight("advanced", self.advance_ticks, "advancing"):
                 return Status.RUNNING
             if not self.turn_back:
                 self.feedback_message = f"turned {math.degrees(self.turned):.0f}°"
@@ -97,10 +94,7 @@ class _Rotate(ServiceBehaviour):
         if self.phase == "back" and remaining <= math.radians(2.0):
             self.phase = "pass"
         if self.phase == "pass":
-            if self.passed < self.pass_ticks:
-                self.passed += 1
-                self._drive(self.advance_speed, 0.0)
-                self.feedback_message = f"passing {self.passed}/{self.pass_ticks}"
+            if self._straight("passed", self.pass_ticks, "passing"):
                 return Status.RUNNING
             self.feedback_message = "side-stepped"
             return Status.SUCCESS
@@ -112,6 +106,16 @@ class _Rotate(ServiceBehaviour):
         self._drive(0.0, sign * float(np.clip(3.0 * remaining, 0.25, self.rate)))
         self.feedback_message = f"turning {'back' if self.phase == 'back' else self.ACTION[7:]}: {math.degrees(self.turned):.0f}°"
         return Status.RUNNING
+
+    def _straight(self, counter: str, total: int, label: str) -> bool:
+        """One tick of a straight drive counted in ``self.<counter>``; False once ``total`` ticks are done."""
+        done = getattr(self, counter)
+        if done >= total:
+            return False
+        setattr(self, counter, done + 1)
+        self._drive(self.advance_speed, 0.0)
+        self.feedback_message = f"{label} {done + 1}/{total}"
+        return True
 
     def _drive(self, v: float, w: float) -> None:
         self.robot.command(v, w)

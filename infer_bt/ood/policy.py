@@ -82,7 +82,8 @@ class OODAwarePolicy:
     def calibrated_scores(self) -> dict[str, OODScore]:
         """Every score calibrated with this model (from its band.json), the one in use included."""
         cal = json.loads((self.folder / "band.json").read_text()) if self.folder else {}
-        found = {name: OODScore.from_dict(d, self.folder) for name, d in cal.get("scores", {}).items()}
+        found = {name: self.score if name == self.score.kind else OODScore.from_dict(d, self.folder)
+                 for name, d in cal.get("scores", {}).items()}
         return found or {self.score.kind: self.score}
 
     def reset(self) -> None:

@@ -149,10 +149,9 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     kl_auroc, kl_by_group = aurocs(kl_arr)
     # every score calibrated beside the chosen one, on the very same frames (the measured comparison)
     alternatives = policy.calibrated_scores()
-    by_score: dict = {}
-    for name, sc in alternatives.items():
-        alt = {k: frame_scores(policy.model, {name: sc}, np.stack(v))[name] for k, v in frames.items()}
-        by_score[name] = dict(zip(("pooled", "by_group"), aurocs(alt)))
+    all_scores = {k: frame_scores(policy.model, alternatives, np.stack(v)) for k, v in frames.items()}  # one pass each
+    by_score = {name: dict(zip(("pooled", "by_group"), aurocs({k: a[name] for k, a in all_scores.items()})))
+                for name in alternatives}
     # side bins on side-pedestrian frames the detector flags (KL above the band's steady-state bound)
     threshold = policy.band.bound(policy.band.T - 1)
     rows = [r for g in GROUPS for r in bins[g]]

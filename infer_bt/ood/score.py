@@ -83,7 +83,8 @@ class OODScore:
 @torch.no_grad()
 def frame_scores(model: VIBPolicy, scores: dict[str, OODScore], images: np.ndarray, batch: int = 256,
                  accumulate: PatchGaussian.Accumulator | None = None) -> dict[str, np.ndarray]:
-    """Every score in ``scores`` for every frame ``images [T, 3, H, W, 3]`` (per frame, one encoder pass per batch).
+    """Every score in ``scores`` for every frame ``images [T, 3, H, W, 3]`` (per frame, one encoder pass per batch),
+    keyed by score name, plus ``"mu"``: the posterior means (what the Mahalanobis score is fitted on).
 
     ``accumulate``, when given, also receives the frames' pooled features (for fitting a `PatchGaussian`).
     """
