@@ -19,7 +19,7 @@ RECIPE = {
     "calibration": {"episodes": 60, "seed": 0, "steps": 300},
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
-    "calibrate": {"alpha": 0.05, "T": 100, "score": "patch", "seed": 0},
+    "calibrate": {"alpha": 0.05, "T": 100, "score": "patch", "seed": 0, "onset_alpha": 0.02, "onset_history": 10},
 }
 
 
@@ -40,7 +40,8 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     save_checkpoint(work / "model" / "policy.pt", model, work / "train", tcfg, RECIPE["training"]["seed"], metrics)
     log("calibrate")
     c = RECIPE["calibrate"]
-    result = calibrate(model, work / "calibration", alpha=c["alpha"], T=c["T"], score=c["score"], seed=c["seed"])
+    result = calibrate(model, work / "calibration", alpha=c["alpha"], T=c["T"], score=c["score"], seed=c["seed"],
+                       onset_alpha=c["onset_alpha"], onset_history=c["onset_history"])
     write_calibration(work / "model", result)
     out.mkdir(parents=True, exist_ok=True)
     for f in ("policy.pt", "patch.npz", "band.json"):  # band.json last: it names patch.npz

@@ -339,9 +339,14 @@ def calibrate(
     chunk: int = typer.Option(100, "--chunk", min=5, help="T: calibration window length in steps"),
     score: str = typer.Option("patch", help="detector score: patch (per-cell Gaussian of the encoder features; default), "
                                             "mahalanobis (of mu) or kl (the paper's); all three are fitted and reported"),
+    onset_alpha: float = typer.Option(0.02, min=0.0, max=0.5, help="significance level of the onset channel (the score "
+                                      "over the median of its last --onset-history ticks; catches sudden onsets under "
+                                      "the band); the detector's nominal false-alarm rate is at most alpha + this; 0: off"),
+    onset_history: int = typer.Option(10, min=1, help="ticks the onset channel's recent level is the median of"),
     seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits"),
 ) -> None:
-    """Fit the OOD score, the functional conformal band (plain and modulated) and the heatmap bins; writes band.json."""
+    """Fit the OOD score, the functional conformal band (plain and modulated), the onset channel and the heatmap
+    bins; writes band.json (and patch.npz for the patch score) beside policy.pt."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from .ood.calibrate import calibrate as do_calibrate
@@ -358,7 +363,8 @@ def calibrate(
     with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
                   disable=not console.is_terminal) as bar:
         task = bar.add_task("calibrate", total=None, stage="")
-        result = do_calibrate(net, data, alpha=alpha, T=chunk, score=score, seed=seed,
+        result = do_calibrate(net, data, alpha=alpha, T=chunk, score=score, seed=seed, onset_alpha=onset_alpha,
+                              onset_history=onset_history,
                               on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
     written = write_calibration(model, result)
     r = result["report"]
@@ -366,6 +372,9 @@ def calibrate(
     for name in KINDS:
         out.print(f"  {name:12s} held-out false-alarm rate: plain {r[name + '_plain_false_alarm_rate']:.3f}, "
                   f"modulated {r[name + '_modulated_false_alarm_rate']:.3f} over {r['n_heldout_windows']} windows (alpha {alpha})")
+    if "onset_false_alarm_rate" in r:
+        out.print(f"  onset channel held-out false-alarm rate {r['onset_false_alarm_rate']:.3f} (alpha {onset_alpha}); "
+                  f"detector (either channel) {r['detector_false_alarm_rate']:.3f}")
 
 
 @app.command("ood-report")
@@ -405,7 +414,9 @@ def ood_report(
         row += [f"{report['auroc_by_score'][n][k]:.3f}" for n in others]
         t.add_row(*row)
     out.print(t)
-    out.print(f"band false-alarm rate {report['false_alarm_rate']:.3f} over {report['n']['nominal_windows']} windows; "
+    onset = (f" (band alone {report['false_alarm_rate_band']:.3f}, with the onset channel at alpha {report['onset']['alpha']})"
+             if report.get("onset") else "")
+    out.print(f"detector false-alarm rate {report['false_alarm_rate']:.3f}{onset} over {report['n']['nominal_windows']} windows; "
               f"side-bin accuracy {report['bin_accuracy']:.3f} (strict side {report['side_accuracy']:.3f}) "
               f"on {report['detected_side_frames']} detected side-pedestrian frames")
     out.print("wrote " + ", ".join(str(p) for p in [out_dir / "report.json", *plots]))

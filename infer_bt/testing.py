@@ -17,7 +17,8 @@
 
 Script items (comma separated, each optionally ``*N``): ``ok`` (in distribution); ``ood`` (detected, nothing localised:
 a flat map, as for a blackout); ``ood:L``, ``ood:M``, ``ood:R`` or combinations such as ``ood:LR`` (detected, those bins
-OOD). After the script ends the policy keeps answering ``ok``.
+OOD: the score above the band); ``jump``, ``jump:R`` … (detected by the onset channel alone: a sudden jump, the score
+still under the band). After the script ends the policy keeps answering ``ok``.
 """
 
 from __future__ import annotations
@@ -37,13 +38,14 @@ from .sim.kinematics import Limits, integrate
 if TYPE_CHECKING:
     import py_trees
 
-_ITEM = re.compile(r"^(ok|ood)(?::([LMR]{1,3}))?(?:\*(\d+))?$")
+_ITEM = re.compile(r"^(ok|ood|jump)(?::([LMR]{1,3}))?(?:\*(\d+))?$")
 
 
 @dataclass(frozen=True)
 class ScriptedTick:
     ood: bool
     bins: tuple[bool, bool, bool] = (False, False, False)
+    onset: bool = False  # detected by the onset channel (the score under the band)
 
 
 def parse_script(script: str) -> list[ScriptedTick]:
@@ -53,14 +55,14 @@ def parse_script(script: str) -> list[ScriptedTick]:
         item = raw.strip()
         m = _ITEM.match(item)
         if not m:
-            raise ValueError(f"script item {i} {item!r}: expected ok, ood or ood:[LMR], optionally *N")
+            raise ValueError(f"script item {i} {item!r}: expected ok, ood, ood:[LMR], jump or jump:[LMR], optionally *N")
         kind, sides, count = m.group(1), m.group(2) or "", int(m.group(3) or 1)
         if kind == "ok" and sides:
-            raise ValueError(f"script item {i} {item!r}: only ood takes bins")
+            raise ValueError(f"script item {i} {item!r}: only ood and jump take bins")
         if len(set(sides)) != len(sides):
             raise ValueError(f"script item {i} {item!r}: a bin is repeated")
         bins = ("L" in sides, "M" in sides, "R" in sides)
-        ticks += [ScriptedTick(kind == "ood", bins)] * count
+        ticks += [ScriptedTick(kind != "ok", bins, kind == "jump")] * count
     return ticks
 
 
@@ -98,10 +100,12 @@ class ScriptedPolicy:
                 heat[:, b * w : (b + 1) * w] = 1.0
         bin_ood = np.array(tick.bins)
         side = side_of(tick.bins)
-        score = self.bound * (2.0 if tick.ood else 0.5)
+        score = self.bound * (2.0 if tick.ood and not tick.onset else 0.5)
         t = self.t
         self.t += 1
-        return Perception(self.action, score, score, self.bound, tick.ood, heat, np.where(bin_ood, 2.0, 0.5), bin_ood, side, t)
+        onset = 4.0 if tick.onset else 1.0  # the onset channel's ratio against a bound of 2
+        return Perception(self.action, score, score, self.bound, tick.ood, heat, np.where(bin_ood, 2.0, 0.5), bin_ood, side, t,
+                          onset, 2.0)
 
 
 @dataclass

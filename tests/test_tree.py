@@ -86,11 +86,12 @@ def test_no_single_side_backtracks_along_the_reversed_negated_buffer(bins):
     h.run(40)
     assert h.macro_actions == ["backtrack"]
     sent = [c for c, a in zip(h.tick_commands, h.active) if a == "Backtrack" and c is not None]
-    driven = DRIVE + [(0.5, 0.0)] * 2  # the policy drove two ticks before the third OOD tick
-    expected = [(-v, -w) for v, w in reversed(driven[-20:])]  # 1 m at 0.5 m/s: exactly the last 20, undone
+    driven = DRIVE + [(0.25, 0.0)] * 2  # the policy drove two ticks, cautiously (caution_v), before the third OOD tick
+    # 1 m undone: the two cautious ticks (2 x 0.025 m, re-timed into one tick at 0.5 m/s), then the last 19 of DRIVE
+    expected = [(-0.5, 0.0)] + [(-v, -w) for v, w in reversed(DRIVE[-19:])]
     assert np.allclose(sent, expected)
-    after = driven_robot(h.robot.commands[: len(driven) + 20])  # up to the end of the backtrack
-    before = driven_robot(driven[:-20])  # the robot retraced its path: back where it was 20 commands ago
+    after = driven_robot(h.robot.commands[: len(driven) + len(expected)])  # up to the end of the backtrack
+    before = driven_robot(DRIVE[:-19])  # the robot retraced its path: back where it was 21 commands ago
     assert np.linalg.norm(after.pose[:2] - before.pose[:2]) < 0.02
     assert np.linalg.norm(after.pose[:2] - start[:2]) > 0.5
 
@@ -268,3 +269,39 @@ def test_seeing_placed_clutter_before_reaching_it_counts_as_detection():
     assert s["detected"] and s["handled"] and s["time_s"] == 4.0
     run["track"]["pose"] = [[0.1 * i - 5.0, 0.0, 0.0] for i in range(60)]  # the same run 5 m further back:
     assert not score_run(run)["detected"]  # 9.6 m and 7.1 m away, before the failure took effect: not this failure
+
+
+def test_policy_leaf_slows_while_ticks_are_above_the_band_before_detection(tree_harness):
+    # two OOD ticks stay under the debounce (n = 3): no recovery, but the policy leaf caps the speed meanwhile
+    h = tree_harness("infer", "ok*5, ood:R*2, ok*5", params=TURN).run(12)
+    assert h.events == [] and h.active == ["FollowPolicy"] * 12
+    assert [v for v, _ in h.robot.commands] == pytest.approx([0.5] * 5 + [0.25] * 2 + [0.5] * 5)
+    free = tree_harness("infer", "ok*5, ood:R*2, ok*5", params={**TURN, "caution_v": 1.0}).run(12)
+    assert [v for v, _ in free.robot.commands] == pytest.approx([0.5] * 12)
+
+
+def test_sudden_onset_beside_is_waited_out_without_turning(tree_harness):
+    h = tree_harness("infer", "ok*10, jump:R*6, ok*30", params=TURN).run(45)
+    assert h.macro_actions == ["wait"]
+    assert [e[1] for e in h.events] == ["ood_detected", "recovery_action", "recovered"]
+    assert "a sudden onset" in h.events[0][2]
+    waited = [c for c, a in zip(h.tick_commands, h.active) if a == "Wait"]
+    assert len(waited) >= 3 and all(c is None or c == (0.0, 0.0) for c in waited)  # held still
+    assert abs(h.robot.pose[2]) < 1e-9 and h.active[-1] == "FollowPolicy" and h.policy.resets == 1
+
+
+def test_an_onset_that_stays_is_waited_for_max_s_then_side_stepped(tree_harness):
+    h = tree_harness("infer", "ok*10, jump:R*400", params={**TURN, "wait_s": 1.0}).run(80)
+    assert h.macro_actions[:2] == ["wait", "rotate_left"]
+    assert h.active.count("Wait") == 10  # 1 s of waiting; on the next tick it gives up ...
+    i = h.active.index("RotateLeft")
+    assert h.active[i - 10 : i] == ["Wait"] * 10  # ... and the same attempt side-steps in that tick
+
+
+@pytest.mark.parametrize("script, first", [("ok*10, ood:R*3, ok*40", "rotate_left"),  # above the band: static
+                                           ("ok*10, jump*4, ok*40", "backtrack"),  # sudden but nothing localised
+                                           ("ok*10, jump:LR*4, ok*40", "backtrack"),  # both sides
+                                           ("ok*10, jump:M*4, ok*40", "backtrack")])  # ahead, not beside
+def test_only_a_sudden_onset_beside_the_robot_is_waited_for(tree_harness, script, first):
+    h = tree_harness("infer", script, params=TURN).run(60)
+    assert h.macro_actions[0] == first

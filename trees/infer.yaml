@@ -1,13 +1,15 @@
 # InFeR, informed: the IL-OOD policy leaf guarded by the CP-detection condition; on detection a recovery chosen from
 # where the heatmap is OOD — rotate_left when the right bin is OOD and the left is not, rotate_right when the left is
 # and the right is not; when only the middle is OOD but the heatmap leans to one side, rotate away from that side;
-# otherwise (nothing localised, e.g. a blackout, or both sides) backtrack. A rotation is a sidestep by default (turn,
+# otherwise (nothing localised, e.g. a blackout, or both sides) backtrack. Trouble that appeared suddenly in one place
+# (the onset channel: a pedestrian stepping in) is first waited out, since it may move off. A rotation is a sidestep by default (turn,
 # advance, turn back): the IL policy cannot itself steer round what it turned away from. Each attempt is followed by
 # a re-check, retried up to t_max_tries before get_help. Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
 parameters:            # defaults; a mission's detection/recovery sections override them
   n_consecutive: 3     # ticks above the band before detection
+  caution_v: 0.25     # m/s cap while ticks are above the band but detection is not yet confirmed
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
   recheck_s: 0.6       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help
@@ -17,6 +19,7 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   advance_m: 1.2       # sidestep: straight advance after the turn ...
   turn_back: true      # ... and the turn back to the original heading
   pass_m: 2.5          # ... and a straight pass along the original heading, past what it side-stepped
+  wait_s: 6.0          # after a sudden, localised onset: first stand still up to this long for it to clear
   max_sidesteps: 1    # sidesteps per recovery episode; later attempts backtrack (undoing the sidestep first)
   grace_m: 1.5         # after a recovery, OOD only beside the robot does not re-trigger for this long
   backtrack_m: 1.0
@@ -38,7 +41,7 @@ root:
                 memory: false
                 children:
                   - InDistribution: {n_consecutive: $n_consecutive}
-                  - FollowPolicy
+                  - FollowPolicy: {caution_v: $caution_v}
             - Selector:
                 name: Recover
                 memory: false
@@ -55,6 +58,13 @@ root:
                                 name: Choose
                                 memory: true
                                 children:
+                                  - Sequence:
+                                      name: WaitOnset
+                                      memory: true
+                                      children:
+                                        - AttemptsBelow: {n: 1}
+                                        - SuddenOnset
+                                        - Wait: {max_s: $wait_s, k_clear: $k_clear}
                                   - SubTree: {ID: Sidestep}
                                   - Backtrack: {distance_m: $backtrack_m}
                             - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
@@ -73,11 +83,12 @@ subtrees:
             memory: true
             children:
               - Sequence:
-                  name: AwayFromRight
+                  name: AwayFromRight     # beside, on the right only (the middle clear)
                   memory: true
                   children:
                     - BinOOD: {name: RightOOD, bin: right}
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
+                    - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - RotateLeft: &step_left {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
               - Sequence:
                   name: AwayFromLeft
@@ -85,9 +96,44 @@ subtrees:
                   children:
                     - BinOOD: {name: LeftOOD, bin: left}
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+                    - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - RotateRight: &step_right {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
               - Sequence:
-                  name: AheadLeansRight   # only the middle is OOD, but the heatmap's mass sits right of centre
+                  name: AheadLeansRight   # ahead: steer by where it sits inside the middle camera
+                  memory: true
+                  children:
+                    - BinOOD: {name: MiddleOOD, bin: middle}
+                    - Inverter:             # not both sides too: a barrier across the view names no side
+                        name: NotBothSides
+                        child: {Sequence: {name: BothSides, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {BinOOD: {name: RightOOD, bin: right}}]}}
+                    - HeatmapLeans: {name: MiddleLeansRight, side: right, region: middle, margin: $lean_margin}
+                    - RotateLeft: *step_left
+              - Sequence:
+                  name: AheadLeansLeft
+                  memory: true
+                  children:
+                    - BinOOD: {name: MiddleOOD, bin: middle}
+                    - Inverter:             # not both sides too: a barrier across the view names no side
+                        name: NotBothSides
+                        child: {Sequence: {name: BothSides, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {BinOOD: {name: RightOOD, bin: right}}]}}
+                    - HeatmapLeans: {name: MiddleLeansLeft, side: left, region: middle, margin: $lean_margin}
+                    - RotateRight: *step_right
+              - Sequence:
+                  name: AheadAndRight     # ahead and on the right, centred inside the middle camera
+                  memory: true
+                  children:
+                    - BinOOD: {name: RightOOD, bin: right}
+                    - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
+                    - RotateLeft: *step_left
+              - Sequence:
+                  name: AheadAndLeft
+                  memory: true
+                  children:
+                    - BinOOD: {name: LeftOOD, bin: left}
+                    - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+                    - RotateRight: *step_right
+              - Sequence:
+                  name: LeansRight        # no bin OOD, but the whole heatmap's mass sits right of centre
                   memory: true
                   children:
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
@@ -95,7 +141,7 @@ subtrees:
                     - HeatmapLeans: {name: LeansRight, side: right, margin: $lean_margin}
                     - RotateLeft: *step_left
               - Sequence:
-                  name: AheadLeansLeft
+                  name: LeansLeft
                   memory: true
                   children:
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}

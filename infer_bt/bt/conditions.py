@@ -8,6 +8,7 @@ from py_trees.common import Status
 from py_trees.ports import PortInformation
 
 from ..ood.bins import BIN_NAMES
+from ..ood.policy import Perception
 from .base import ServiceBehaviour
 from .macro_actions import beside_only
 from .services import Services
@@ -16,7 +17,8 @@ from .services import Services
 class InDistribution(ServiceBehaviour):
     """The CP-detection condition guarding the policy leaf, debounced and latched.
 
-    Detection fires after ``n_consecutive`` ticks above the band (one noisy frame does not start a recovery). It then
+    Detection fires after ``n_consecutive`` OOD ticks — above the band, or a sudden onset above the onset channel's
+    bound (one noisy frame does not start a recovery). It then
     *latches*: ``recovering`` stays true, and this condition keeps failing, until a recovery ends with
     ``ResumeNavigation`` — so a flicker back under the band cannot pre-empt a half-done macro-action, and the retry
     decorator above the recovery is not re-entered (which would reset its count). During a grace stretch opened by
@@ -29,15 +31,19 @@ class InDistribution(ServiceBehaviour):
     INPUT_PORTS = {
         "ood_streak": PortInformation(int, description="from Perceive", default_value=0),
         "detection_bins": PortInformation(tuple, description="from Perceive", default_value=(False, False, False)),
+        "perception": PortInformation(Perception, description="from Perceive (says which channel flagged)"),
         "odometer_m": PortInformation(float, description="from FollowPolicy", default_value=0.0),
         "grace_until_m": PortInformation(float, description="from ResumeNavigation", default_value=-1.0),
     }
     OUTPUT_PORTS = {
         "recovering": PortInformation(bool, description="latched detection; cleared by ResumeNavigation", default_value=False),
         "detected_at": PortInformation(float, description="time of the latest detection (s)", default_value=-1.0),
+        "suspect": PortInformation(bool, description="OOD ticks seen, detection not yet confirmed (and not a grace pass)",
+                                   default_value=False),
     }
     DEFAULT_KEYS = {"ood_streak": "/ood_streak", "detection_bins": "/detection_bins", "odometer_m": "/odometer_m",
-                    "grace_until_m": "/grace_until_m", "recovering": "/recovering", "detected_at": "/detected_at"}
+                    "grace_until_m": "/grace_until_m", "recovering": "/recovering", "detected_at": "/detected_at",
+                    "perception": "/perception", "suspect": "/suspect"}
     STATUSES = "SUCCESS while in distribution; FAILURE from detection until ResumeNavigation clears the latch"
 
     def __init__(self, name: str, services: Services, n_consecutive: int = 3, **kwargs):
@@ -48,18 +54,23 @@ class InDistribution(ServiceBehaviour):
 
     def update(self) -> Status:
         if self.last("recovering", False):
+            self._set_output("suspect", False)
             self.feedback_message = "recovering"
             return Status.FAILURE
         streak = self.read("ood_streak", 0)
         in_grace = self.read("odometer_m", 0.0) < self.read("grace_until_m", -1.0)
-        if streak >= self.n and in_grace and beside_only(self.read("detection_bins", (False,) * 3)):
+        passing = in_grace and beside_only(self.read("detection_bins", (False,) * 3))
+        self._set_output("suspect", 0 < streak < self.n and not passing)
+        if streak >= self.n and passing:
             self.feedback_message = "OOD beside only, passing it (grace)"
             return Status.SUCCESS
         if streak >= self.n:
             self._set_output("recovering", True)
             self._set_output("detected_at", float(self.services.now))
-            self.services.event("ood_detected", f"{streak} ticks above the band")
-            self.feedback_message = f"OOD: {streak} ticks above the band"
+            p = self.read("perception")
+            why = "above the band" if p is None or not p.onset_flag or p.score > p.bound else "a sudden onset"
+            self.services.event("ood_detected", f"{streak} ticks OOD ({why})")
+            self.feedback_message = f"OOD: {streak} ticks OOD ({why})"
             return Status.FAILURE
         self.feedback_message = f"in distribution ({streak}/{self.n} above)"
         return Status.SUCCESS
@@ -90,31 +101,73 @@ class BinOOD(ServiceBehaviour):
 
 
 class HeatmapLeans(ServiceBehaviour):
-    """Does the heatmap's mass lean to one side (``heat_lean`` beyond ``margin``)?
+    """Does the heatmap's mass lean to one side (``heat_lean``, or ``heat_lean_middle``, beyond ``margin``)?
 
-    Finer than the bins: it tells which side of the middle camera the trouble is on when only the middle bin is OOD.
+    Finer than the bins: it tells which side of the middle camera the trouble is on when the middle bin is OOD.
+    ``region: middle`` looks inside the middle camera only — measured on campus_300m seed 0, a box close in the left
+    camera lit the left bin beside the clutter ahead (centre-right), and the whole map's lean and the bins both
+    said "left".
 
     Args:
         side: ``left`` or ``right``.
         margin: how far from the centre the lean must be (the centroid runs −1 … +1).
+        region: ``all`` (the three cameras) or ``middle`` (the middle camera alone).
     """
 
-    INPUT_PORTS = {"heat_lean": PortInformation(float, description="from Perceive", default_value=0.0)}
+    INPUT_PORTS = {"heat_lean": PortInformation(float, description="from Perceive", default_value=0.0),
+                   "heat_lean_middle": PortInformation(float, description="from Perceive", default_value=0.0)}
     OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"heat_lean": "/heat_lean"}
+    DEFAULT_KEYS = {"heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle"}
     STATUSES = "SUCCESS if the heatmap leans that way, else FAILURE"
 
     def __init__(self, name: str, services: Services, side: Literal["left", "right"] = "left", margin: float = 0.02,
-                 **kwargs):
+                 region: Literal["all", "middle"] = "all", **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if side not in ("left", "right"):
             raise ValueError("side must be left or right")
+        if region not in ("all", "middle"):
+            raise ValueError("region must be all or middle")
         self.sign, self.margin = (-1.0 if side == "left" else 1.0), margin
+        self.port = "heat_lean" if region == "all" else "heat_lean_middle"
 
     def update(self) -> Status:
-        lean = float(self.read("heat_lean", 0.0))
+        lean = float(self.read(self.port, 0.0))
         self.feedback_message = f"heatmap lean {lean:+.2f}"
         return Status.SUCCESS if self.sign * lean > self.margin else Status.FAILURE
+
+
+class SuddenOnset(ServiceBehaviour):
+    """Did the trouble appear suddenly beside the robot — the onset channel flagged most of the recent OOD ticks,
+    and exactly one side bin is OOD with the middle clear?
+
+    Static trouble comes into view gradually as the robot drives up to it; what jumps in within a tick beside it has
+    moved there — a pedestrian stepping in close — and may move off again, so waiting is worth a try before steering
+    round it. A blackout is sudden too but localises nothing, so it never counts. (In the scenario missions, clutter
+    and barriers are placed in front of the robot at the failure time, which is sudden too — but in the middle.)
+
+    Args:
+        beside_only: require the one-side-bin pattern; False accepts any single place (one side, or the middle alone).
+    """
+
+    INPUT_PORTS = {
+        "detection_onset": PortInformation(bool, description="from Perceive", default_value=False),
+        "detection_bins": PortInformation(tuple, description="from Perceive", default_value=(False, False, False)),
+    }
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"detection_onset": "/detection_onset", "detection_bins": "/detection_bins"}
+    STATUSES = "SUCCESS for a sudden onset in the required place, else FAILURE"
+
+    def __init__(self, name: str, services: Services, beside_only: bool = True, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        self.beside_only = beside_only
+
+    def update(self) -> Status:
+        bins = self.read("detection_bins", (False, False, False))
+        left, middle, right = (bool(b) for b in bins)
+        placed = beside_only(bins) if self.beside_only else ((left != right) or (middle and not left and not right))
+        onset = bool(self.read("detection_onset", False))
+        self.feedback_message = f"onset {'yes' if onset else 'no'}, {'in place' if placed else 'not in the required place'}"
+        return Status.SUCCESS if onset and placed else Status.FAILURE
 
 
 class AttemptsBelow(ServiceBehaviour):

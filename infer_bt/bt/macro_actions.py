@@ -1,4 +1,4 @@
-"""Recovery macro-actions: rotate in place, backtrack along the cached path, re-check, and ask for help.
+"""Recovery macro-actions: rotate in place, backtrack along the cached path, wait, re-check, and ask for help.
 
 Each macro-action is one multi-tick behaviour: RUNNING while it drives (one command per tick), SUCCESS when done.
 They never decide whether the recovery worked — ``Recheck`` does, after the motion, from the detector.
@@ -225,6 +225,60 @@ def beside_only(bins) -> bool:
     return not middle and left != right
 
 
+class Wait(ServiceBehaviour):
+    """Stand still for up to ``max_s`` for trouble that may move off by itself — a pedestrian who stepped in close.
+
+    Clear means ``k_clear`` consecutive ticks with the score under the band *and* back near the level it had before
+    the detection (the onset channel's recent level when the wait began, times the onset bound): the onset channel's
+    own ratio is no judge here, since its level catches up with a pedestrian who simply stays. Without an onset
+    channel, clear means in distribution.
+
+    SUCCESS once clear; FAILURE if still OOD after ``max_s`` — so in a selector the next option (a sidestep) follows
+    in the same attempt. Measured on NF3 (`infer-bt eval`): turning away from a pedestrian 0.5-1.5 m beside the robot
+    side-steps towards the path edge (hedges, walls); the pedestrian stands 3 s, then walks off.
+
+    Args:
+        max_s: longest wait.
+        k_clear: consecutive clear ticks that end the wait.
+    """
+
+    INPUT_PORTS = {"perception": PortInformation(Perception, description="from Perceive")}
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"perception": "/perception"}
+    STATUSES = "RUNNING while waiting; SUCCESS once clear; FAILURE if still OOD after max_s"
+
+    def __init__(self, name: str, services: Services, max_s: float = 6.0, k_clear: int = 3, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if max_s <= 0 or k_clear < 1:
+            raise ValueError("max_s must be positive and k_clear at least 1")
+        self.max_ticks, self.k_clear = max(1, int(round(max_s / CONTROL_DT))), k_clear
+
+    def initialise(self) -> None:
+        self.waited, self.clear = 0, 0
+        p: Perception | None = self.read("perception")
+        self.level = p.onset_level if p is not None else None
+        self.services.event("recovery_action", "wait")
+
+    def _is_clear(self, p: Perception) -> bool:
+        if self.level is None or p.onset_bound is None:
+            return not p.ood
+        return p.score <= p.bound and p.score <= self.level * p.onset_bound
+
+    def update(self) -> Status:
+        p: Perception | None = self.read("perception")
+        self.clear = self.clear + 1 if p is not None and self._is_clear(p) else 0
+        if self.clear >= self.k_clear:
+            self.feedback_message = f"clear after {self.waited * CONTROL_DT:.1f} s"
+            return Status.SUCCESS
+        if self.waited >= self.max_ticks:
+            self.feedback_message = f"still OOD after {self.waited * CONTROL_DT:.1f} s"
+            return Status.FAILURE
+        self.waited += 1
+        self.robot.hold()
+        self.feedback_message = f"waiting ({self.clear}/{self.k_clear} clear, {self.waited * CONTROL_DT:.1f} s)"
+        return Status.RUNNING
+
+
 class Recheck(ServiceBehaviour):
     """After a macro-action: hold still until the detector has been in distribution for ``k_clear`` ticks.
 
@@ -305,7 +359,7 @@ class GetHelp(ServiceBehaviour):
         parts = [f"OOD persists after {len(actions)} recovery attempt{'s' * (len(actions) != 1)}"
                  + (f" ({', '.join(actions)})" if actions else "")]
         if p is not None:
-            parts.append(f"score {p.score:.1f} {'>' if p.ood else '<='} bound {p.bound:.1f}")
+            parts.append(p.describe())
         hot = [n for n, b in zip(BIN_NAMES, bins) if b]
         if not hot:
             parts.append("OOD bins: none (no single side; e.g. a blacked-out view)")

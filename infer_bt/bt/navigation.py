@@ -16,28 +16,46 @@ class FollowPolicy(ServiceBehaviour):
     What is cached is the command actually sent (after the platform limits), so a backtrack undoes the real motion.
     ``odometer_m`` counts the distance driven under the policy; the recovery retry resets its count once navigation
     has made real progress by it.
+
+    Args:
+        caution_v: forward speed cap (m/s) while the latest ticks are OOD but detection is not yet confirmed
+            (``suspect``, from InDistribution): the debounce costs ``n_consecutive`` ticks, and a pedestrian stepping
+            in close must not be driven into meanwhile. Not applied while passing beside something in a grace
+            stretch. None: no cap.
     """
 
     INPUT_PORTS = {
         "perception": PortInformation(Perception, description="from Perceive"),
         "action_buffer": PortInformation(ActionBuffer, description="commands of normal navigation (written by the runner)"),
+        "suspect": PortInformation(bool, description="from InDistribution", default_value=False),
     }
     OUTPUT_PORTS = {"odometer_m": PortInformation(float, description="distance driven under the policy", default_value=0.0)}
-    DEFAULT_KEYS = {"perception": "/perception", "action_buffer": "/action_buffer", "odometer_m": "/odometer_m"}
+    DEFAULT_KEYS = {"perception": "/perception", "action_buffer": "/action_buffer", "odometer_m": "/odometer_m",
+                    "suspect": "/suspect"}
     STATUSES = "RUNNING (navigating) every tick; FAILURE if no perception is available"
+
+    def __init__(self, name: str, services, caution_v: float | None = None, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if caution_v is not None and caution_v < 0:
+            raise ValueError("caution_v must be >= 0")
+        self.caution_v = caution_v
 
     def update(self) -> Status:
         p = self.read("perception")
         if p is None:
             self.feedback_message = "no perception"
             return Status.FAILURE
-        self.robot.command(*p.action)
+        v, w = p.action
+        cautious = self.caution_v is not None and bool(self.read("suspect", False))
+        if cautious:
+            v = min(v, self.caution_v)
+        self.robot.command(v, w)
         v, w = self.robot.last_command
         buf = self.read("action_buffer")
         if buf is not None:
             buf.push(v, w)
         self._set_output("odometer_m", self.last("odometer_m", 0.0) + abs(v) * CONTROL_DT)
-        self.feedback_message = f"v {v:.2f} m/s, ω {w:.2f} rad/s"
+        self.feedback_message = f"v {v:.2f} m/s, ω {w:.2f} rad/s" + (" (cautious: above the band)" if cautious else "")
         return Status.RUNNING
 
 

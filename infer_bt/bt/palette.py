@@ -17,14 +17,15 @@ import py_trees
 
 from .base import port_keys
 from .composites import RandomChoice, RecoveryRetry
-from .conditions import AttemptsBelow, BinOOD, HeatmapLeans, InDistribution, LegReached
-from .macro_actions import Backtrack, GetHelp, Recheck, RotateLeft, RotateRight
+from .conditions import AttemptsBelow, BinOOD, HeatmapLeans, InDistribution, LegReached, SuddenOnset
+from .macro_actions import Backtrack, GetHelp, Recheck, RotateLeft, RotateRight, Wait
 from .navigation import FollowPolicy, ResumeNavigation
 from .perceive import Perceive
 from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (
-    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, HeatmapLeans, AttemptsBelow, RotateLeft, RotateRight, Backtrack, Recheck,
+    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, AttemptsBelow, RotateLeft, RotateRight,
+    Backtrack, Wait, Recheck,
     ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )
 # py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).

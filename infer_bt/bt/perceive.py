@@ -30,6 +30,11 @@ class Perceive(ServiceBehaviour):
     ``heat_lean`` is where the heatmap's mass sits across the three cameras (its column centroid, −1 = far left,
     +1 = far right), averaged over the same ticks: clutter right of centre inside the middle camera lights no side bin
     but still leans right (measured: the lean's sign matched the clutter's side in 16 of 16 local-minimum runs).
+    ``heat_lean_middle`` is that centroid inside the middle camera alone (−1 its left edge, +1 its right): where
+    trouble ahead sits, undisturbed by something hot in a side camera.
+    ``detection_onset`` says whether the onset channel (a sudden jump of the score) flagged most of those ticks.
+    They forget the OOD ticks after ``window`` in-distribution ones — except during a recovery, whose later options
+    (a sidestep after a wait) still need to know where the detection was.
 
     A perception that raises, or yields a non-finite image or score, is a fault: the robot is stopped, the reason
     is kept in ``services.fault`` and this node fails, so the tree fails and the runner asks for help with that
@@ -39,7 +44,8 @@ class Perceive(ServiceBehaviour):
         window: OOD ticks the bin majority is taken over.
     """
 
-    INPUT_PORTS: dict = {}
+    INPUT_PORTS = {"recovering": PortInformation(bool, description="from InDistribution: keep the detection's bins "
+                                                 "through the recovery", default_value=False)}
     OUTPUT_PORTS = {
         "perception": PortInformation(Perception, description="the policy's Perception this tick"),
         "pose": PortInformation(np.ndarray, description="odometry pose (x, y, yaw)"),
@@ -49,10 +55,13 @@ class Perceive(ServiceBehaviour):
                                           default_value=(False, False, False)),
         "heat_lean": PortInformation(float, description="heatmap centroid over the recent OOD ticks (-1 left .. +1 right)",
                                      default_value=0.0),
+        "heat_lean_middle": PortInformation(float, description="the same inside the middle camera only", default_value=0.0),
+        "detection_onset": PortInformation(bool, description="the onset channel flagged most recent OOD ticks",
+                                           default_value=False),
     }
     DEFAULT_KEYS = {"perception": "/perception", "pose": "/pose", "ood_streak": "/ood_streak",
                     "ok_streak": "/ok_streak", "detection_bins": "/detection_bins",
-                    "heat_lean": "/heat_lean"}
+                    "heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle", "detection_onset": "/detection_onset", "recovering": "/recovering"}
     STATUSES = "SUCCESS every tick; FAILURE on a perception fault (robot stopped, reason in services.fault)"
 
     def __init__(self, name: str, services: Services, window: int = 3, **kwargs):
@@ -62,6 +71,8 @@ class Perceive(ServiceBehaviour):
         self.window = window
         self._bins: deque[np.ndarray] = deque(maxlen=window)
         self._lean: deque[float] = deque(maxlen=window)
+        self._lean_mid: deque[float] = deque(maxlen=window)
+        self._onset: deque[bool] = deque(maxlen=window)
 
     def update(self) -> Status:
         svc = self.services
@@ -85,11 +96,16 @@ class Perceive(ServiceBehaviour):
             ood_streak, ok_streak = ood_streak + 1, 0
             self._bins.append(np.asarray(p.bin_ood, bool))
             self._lean.append(heat_centroid(p.heatmap))
+            w = p.heatmap.shape[1] // 3
+            self._lean_mid.append(heat_centroid(p.heatmap[:, w : 2 * w]))
+            self._onset.append(p.onset_flag)
         else:
             ood_streak, ok_streak = 0, ok_streak + 1
-            if ok_streak >= self.window:
+            if ok_streak >= self.window and not self.read("recovering", False):
                 self._bins.clear()
                 self._lean.clear()
+                self._lean_mid.clear()
+                self._onset.clear()
         votes = np.sum(self._bins, axis=0) * 2 > len(self._bins) if self._bins else np.zeros(3, bool)
         self._set_output("perception", p)
         self._set_output("pose", np.asarray(obs.pose, float))
@@ -97,6 +113,8 @@ class Perceive(ServiceBehaviour):
         self._set_output("ok_streak", ok_streak)
         self._set_output("detection_bins", tuple(bool(b) for b in votes))
         self._set_output("heat_lean", float(np.mean(self._lean)) if self._lean else 0.0)
-        self.feedback_message = f"score {p.score:.1f} {'>' if p.ood else '<='} {p.bound:.1f}"
+        self._set_output("heat_lean_middle", float(np.mean(self._lean_mid)) if self._lean_mid else 0.0)
+        self._set_output("detection_onset", bool(sum(self._onset) * 2 > len(self._onset)))
+        self.feedback_message = p.describe()
         return Status.SUCCESS
 

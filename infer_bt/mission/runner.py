@@ -171,6 +171,9 @@ class MissionRunner:
         if p is not None:
             row.update(kl=round(p.kl, 4), score=round(p.score, 4), bound=round(p.bound, 4), ood=bool(p.ood),
                        bin_scores=[round(float(b), 4) for b in p.bin_scores], bin_ood=[bool(b) for b in p.bin_ood])
+            if p.onset is not None:  # calibrations with an onset channel (additive keys)
+                row.update(onset=round(p.onset, 4),
+                           onset_bound=round(p.onset_bound, 4) if np.isfinite(p.onset_bound) else None)
         return row
 
     def run(self) -> RunRecord:

@@ -15,6 +15,7 @@ from ..robot import Observation
 from ..specfile import write_atomic
 from .band import FunctionalBand, chunk
 from .bins import HeatmapBins, bin_masses
+from .onset import OnsetScore
 from .patch import PatchGaussian
 from .policy import OODAwarePolicy
 from .score import OODScore, frame_scores
@@ -36,6 +37,8 @@ def calibrate(
     T: int = 100,
     score: str = "patch",
     patch_top_k: int = 5,
+    onset_alpha: float = 0.02,
+    onset_history: int = 10,
     held_out: float = 0.3,
     seed: int = 0,
     heatmap_every: int = 3,
@@ -46,6 +49,10 @@ def calibrate(
 
     The chosen band for a score is the plain one unless the modulated band has a lower held-out false-alarm rate
     without being looser on average. Everything is fitted on the same (seeded) 70 % of the episodes.
+
+    ``onset_alpha`` > 0 also fits the onset channel (`OnsetScore`: the chosen score over the median of its last
+    ``onset_history`` ticks) with a plain band at that level; the detector then flags when either channel is above
+    its bound, so its nominal false-alarm rate is at most ``alpha + onset_alpha``. 0 leaves the onset channel out.
     """
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))
@@ -90,6 +97,19 @@ def calibrate(
         chosen_band[name] = fitted[pick]
         all_s = np.concatenate(series)
         report[f"{name}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
+    onset = None
+    if onset_alpha > 0:
+        series = per_score[score]
+        floor = float(np.quantile(np.concatenate([series[i] for i in fit_idx]), 0.25))
+        onset = OnsetScore(onset_history, max(floor, 1e-6))
+        fit_w, hold_w = (chunk([series[i] for i in idx], T) for idx in (fit_idx, hold_idx))
+        ratios = {name: np.array([onset.series(w) for w in wins]).reshape(len(wins), T)
+                  for name, wins in (("fit", fit_w), ("hold", hold_w))}
+        onset.band = FunctionalBand.fit(ratios["fit"], onset_alpha, rng=np.random.default_rng(seed))
+        report["onset_alpha"] = onset_alpha
+        report["onset_false_alarm_rate"] = false_alarm_rate(onset.band, ratios["hold"])
+        either = (hold_w > chosen_band[score].bounds()[None]) | (ratios["hold"] > onset.band.bounds()[None])
+        report["detector_false_alarm_rate"] = float(either.any(1).mean()) if len(hold_w) else float("nan")
     # bins: heatmaps of the chosen score on nominal fit frames
     policy = OODAwarePolicy(model, chosen_band[score], HeatmapBins(), score=scores[score])
     masses = []
@@ -110,6 +130,7 @@ def calibrate(
         "band": chosen_band[score].to_dict(),
         "bands": bands_out,
         "bins": bins.to_dict(),
+        "onset": onset.to_dict() if onset else None,
         "report": report,
         "data": {"path": str(data), "digest": manifest_digest(read_manifest(data))},
     }

@@ -19,6 +19,7 @@ from ..robot import Observation
 from .band import FunctionalBand
 from .bins import HeatmapBins
 from .gradcam import fused_gradcam
+from .onset import OnsetScore
 from .patch import tapped_features
 from .score import OODScore
 
@@ -33,11 +34,14 @@ class Perception:
         action: (v, ω) the policy would send.
         kl: KL[q(z|o) ‖ N(0, I)] (the paper's score, always reported).
         score: the detector's score (the KL, the Mahalanobis distance of μ, or the patch score, as calibrated).
-        bound: the band's upper bound on ``score`` at this time index; ood: score > bound.
+        bound: the band's upper bound on ``score`` at this time index.
+        ood: score > bound, or the onset ratio above its own bound (when the calibration has an onset channel).
         heatmap: ``[H, 3W]`` where the score comes from, over the three cameras side by side (the patch score's
             distance map, or Grad-CAM of a posterior score).
         bin_scores, bin_ood: per bin (left, middle, right); side: the one side that stands out, or None.
         t_index: steps since the last reset (the band's time index, before clamping).
+        onset, onset_bound: the score over its recent level (`OnsetScore`) and that ratio's bound; None without
+            an onset channel. onset_level: that recent level (None on the first tick after a reset, too).
     """
 
     action: tuple[float, float]
@@ -50,14 +54,30 @@ class Perception:
     bin_ood: np.ndarray
     side: str | None
     t_index: int
+    onset: float | None = None
+    onset_bound: float | None = None
+    onset_level: float | None = None
+
+    @property
+    def onset_flag(self) -> bool:
+        """True when the onset channel, not (only) the absolute band, is above its bound."""
+        return self.onset is not None and self.onset_bound is not None and self.onset > self.onset_bound
+
+    def describe(self) -> str:
+        """The detector's reading in words: the score against its bound, and the onset channel when there is one."""
+        text = f"score {self.score:.1f} {'>' if self.score > self.bound else '<='} bound {self.bound:.1f}"
+        if self.onset is not None:
+            text += f", onset {self.onset:.2f} {'>' if self.onset_flag else '<='} {self.onset_bound:.2f}"
+        return text
 
 
 class OODAwarePolicy:
     """A trained VIB policy wrapped with its conformal band and heatmap bins."""
 
     def __init__(self, model: VIBPolicy, band: FunctionalBand, bins: HeatmapBins, name: str = "custom",
-                 score: OODScore | None = None):
+                 score: OODScore | None = None, onset: OnsetScore | None = None):
         self.model = model.eval()
+        self.onset = onset
         self.band = band
         self.bins = bins
         self.score = score or OODScore("kl")
@@ -75,7 +95,8 @@ class OODAwarePolicy:
         model, _ = load_checkpoint(folder / "policy.pt")
         cal = json.loads((folder / "band.json").read_text())
         policy = OODAwarePolicy(model, FunctionalBand.from_dict(cal["band"]), HeatmapBins.from_dict(cal["bins"]),
-                                str(name_or_dir), OODScore.from_dict(cal.get("score"), folder))
+                                str(name_or_dir), OODScore.from_dict(cal.get("score"), folder),
+                                OnsetScore.from_dict(cal.get("onset")))
         policy.folder = folder
         return policy
 
@@ -87,9 +108,12 @@ class OODAwarePolicy:
         return found or {self.score.kind: self.score}
 
     def reset(self) -> None:
-        """Reset the recurrent state and the band's time index (leg start, end of recovery)."""
+        """Reset the recurrent state, the band's time index and the onset channel's recent level (leg start, end of
+        recovery)."""
         self.state = None
         self.t = 0
+        if self.onset is not None:
+            self.onset.reset()
 
     def step(self, obs: Observation) -> Perception:
         x = to_input(obs.images)[None]  # [1, 3, 3, H, W]
@@ -119,4 +143,8 @@ class OODAwarePolicy:
         scores, bin_ood, side = self.bins.classify(heatmap)
         t = self.t
         self.t += 1
-        return Perception((v, w), float(kl.detach()), sv, bound, bool(sv > bound), heatmap, scores, bin_ood, side, t)
+        onset = self.onset.update(sv) if self.onset is not None else None
+        onset_bound = self.onset.bound(t) if self.onset is not None else None
+        ood = sv > bound or (onset is not None and onset > onset_bound)
+        return Perception((v, w), float(kl.detach()), sv, bound, bool(ood), heatmap, scores, bin_ood, side, t,
+                          onset, onset_bound, self.onset.level if self.onset is not None else None)

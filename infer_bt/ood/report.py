@@ -95,23 +95,30 @@ def report_frames(seeds: int, rig: CameraRig | None = None, every: int = 12, war
                     robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
 
 
-def nominal_windows(policy: OODAwarePolicy, seeds: int, T: int, rig: CameraRig | None = None) -> np.ndarray:
-    """Detector-score series of held-out nominal drives (familiar styles), cut into windows that each start at a reset."""
-    series = []
+def nominal_windows(policy: OODAwarePolicy, seeds: int, T: int, rig: CameraRig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out nominal drives (familiar styles) cut into windows that each start at a reset.
+
+    Returns:
+        (the detector's score per tick ``[n, T]``, its OOD flag per tick ``[n, T]``: either channel, as deployed).
+    """
+    series, flags = [], []
     for seed in range(seeds):
         for k, _ in enumerate(KINDS):
             spec, wseed = episode_world(1000 + seed, "test", k, None, 60.0, 12.0)
             robot = SimRobot(spec, seed=wseed, rig=rig or CameraRig())
             expert = Expert(robot.world.route)
-            kls = []
+            kls, ood = [], []
             policy.reset()
             for tick in range(2 * T):
                 if tick % T == 0:
                     policy.reset()
-                kls.append(policy.step(robot.observe()).score)
+                p = policy.step(robot.observe())
+                kls.append(p.score)
+                ood.append(float(p.ood))
                 robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
             series.append(np.array(kls))
-    return chunk(series, T)
+            flags.append(np.array(ood))
+    return chunk(series, T), chunk(flags, T).astype(bool)
 
 
 def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[int], None] | None = None) -> tuple[dict, dict]:
@@ -158,9 +165,10 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     detected = [r for r in rows if r[1] > threshold]
     heaviest = [int(np.argmax(r[2])) == SIDE_BIN[r[0]] for r in detected if np.max(r[2]) > 0]
     strict = [r[3] == r[0] for r in detected]
-    windows = nominal_windows(policy, max(2, seeds // 2), policy.band.T, rig)
+    windows, flags = nominal_windows(policy, max(2, seeds // 2), policy.band.T, rig)
     bounds = policy.band.bounds()[None, : windows.shape[1]]
-    far = float(np.mean((windows > bounds).any(1))) if len(windows) else float("nan")
+    far_band = float(np.mean((windows > bounds).any(1))) if len(windows) else float("nan")
+    far = float(np.mean(flags.any(1))) if len(flags) else float("nan")
     report = {
         "model": policy.name,
         "alpha": policy.band.alpha,
@@ -171,6 +179,9 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
         "auroc_by_score": {name: v["pooled"] for name, v in by_score.items()},
         "auroc_by_score_group": {name: v["by_group"] for name, v in by_score.items()},
         "false_alarm_rate": far,
+        "false_alarm_rate_band": far_band,
+        "onset": ({"alpha": policy.onset.band.alpha, "history": policy.onset.history, "floor": policy.onset.floor}
+                  if policy.onset is not None and policy.onset.band is not None else None),
         "bin_accuracy": float(np.mean(heaviest)) if heaviest else float("nan"),
         "side_accuracy": float(np.mean(strict)) if strict else float("nan"),
         "detected_side_frames": len(detected),

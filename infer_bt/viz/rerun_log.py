@@ -5,6 +5,7 @@ Entities (timelines ``tick`` and ``sim_time``):
 ===========================  ====================================================================================
 ``cameras/rgb``              the three cameras side by side (JPEG), ``cameras/heatmap`` the heatmap (distance map or Grad-CAM) overlaid on them
 ``detector/score``, ``/bound``, ``/kl``, ``/ood``   the detector's score against the band, the paper's KL, the flag
+``detector/onset``, ``/onset_bound``   the onset channel: the score over its recent level, against its own bound
 ``detector/bins/{left,middle,right}``   bin scores (a bin is OOD above 1)
 ``command/v``, ``command/omega``   what was sent to the robot
 ``map/world`` (static), ``map/robot``, ``map/trajectory``   the top-down map, the robot and where it has been
@@ -44,8 +45,9 @@ def blueprint() -> rrb.Blueprint:
                 rrb.Spatial2DView(name="cameras", origin="cameras/rgb"),
                 rrb.Spatial2DView(name="heatmap of the score", origin="cameras/heatmap"),
                 rrb.TimeSeriesView(name="score vs band", origin="detector", contents=["detector/score", "detector/bound", "detector/ood"]),
+                rrb.TimeSeriesView(name="onset vs its bound", contents=["detector/onset", "detector/onset_bound"]),
                 rrb.TimeSeriesView(name="bins and commands", contents=["detector/bins/**", "command/**"]),
-                row_shares=[1, 1, 1.3, 1],
+                row_shares=[1, 1, 1.3, 0.8, 1],
             ),
             rrb.Vertical(
                 rrb.Spatial2DView(name="map", origin="map"),
@@ -117,6 +119,8 @@ class RerunLogger:
         rec.log("detector/bound", rr.SeriesLines(colors=[[230, 60, 60]], names=["band bound"], widths=[2]), static=True)
         rec.log("detector/kl", rr.SeriesLines(colors=[[150, 150, 150]], names=["KL"]), static=True)
         rec.log("detector/ood", rr.SeriesLines(colors=[[250, 170, 0]], names=["OOD flag"]), static=True)
+        rec.log("detector/onset", rr.SeriesLines(colors=[[40, 110, 230]], names=["onset (score / recent level)"]), static=True)
+        rec.log("detector/onset_bound", rr.SeriesLines(colors=[[230, 60, 60]], names=["onset bound"]), static=True)
         for name, c in zip(("left", "middle", "right"), ((60, 180, 75), (200, 200, 60), (160, 60, 200))):
             rec.log(f"detector/bins/{name}", rr.SeriesLines(colors=[c], names=[f"bin {name}"]), static=True)
         rec.log("command/v", rr.SeriesLines(colors=[[40, 40, 40]], names=["v (m/s)"]), static=True)
@@ -164,6 +168,9 @@ class RerunLogger:
             rec.log("detector/bound", rr.Scalars(round(p.bound, 4)))
             rec.log("detector/kl", rr.Scalars(round(p.kl, 4)))
             rec.log("detector/ood", rr.Scalars(float(p.ood) * p.bound))
+            if p.onset is not None:
+                rec.log("detector/onset", rr.Scalars(round(p.onset, 4)))
+                rec.log("detector/onset_bound", rr.Scalars(round(p.onset_bound, 4)))
             for name, v in zip(("left", "middle", "right"), p.bin_scores):
                 rec.log(f"detector/bins/{name}", rr.Scalars(float(v)))
         v, w = runner.guard.last_command
