@@ -87,6 +87,8 @@ def collect(
     camera_height: float = typer.Option(0.5, "--camera-height", help="camera height above the floor (m)"),
     driver: str = typer.Option("expert", help="expert (demonstrations) or policy (rollouts of --model, for calibration)"),
     model: str = typer.Option("default", help="with --driver policy: `default` or a model folder"),
+    depth: bool = typer.Option(False, "--depth", help="also store per-cell inverse depth labels (for training with "
+                                                      "depth_weight > 0: an auxiliary proximity head)"),
 ) -> None:
     """Collect expert demonstrations (DART noise on the executed action, clean labels), or rollouts of a trained policy
     (`--driver policy`): the deployed policy's own nominal trajectories, to calibrate its band on."""
@@ -122,7 +124,7 @@ def collect(
         try:
             manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps,
                                   rig=policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height),
-                                  on_episode=tick, policy=policy, driver=f"policy:{model}")
+                                  on_episode=tick, policy=policy, driver=f"policy:{model}", depth=depth)
         except ValueError as e:
             _bad_input(str(e))
         except KeyboardInterrupt:

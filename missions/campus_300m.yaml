@@ -1,7 +1,7 @@
 # The long-range run (in the spirit of the paper's 300 m route): indoor corridor, cluttered plaza, park path,
 # with recoverable failures along the way. Route distances are metres from the start along the centreline.
 name: campus_300m
-seed: 2   # the main job's run; `infer-bt eval` runs seeds 0-9 (6 of 10 complete: README, Measured)
+seed: 2   # the main job's run; `infer-bt eval` runs seeds 0-9 (8 of 10 complete: README, Measured)
 tree: infer
 policy: default
 world:
@@ -18,6 +18,7 @@ legs:
   - {name: park, end_m: 300, time_budget_s: 400}
 failures:
   - {type: local_minimum, at_m: 35, side: right}       # stuck in clutter in the corridor
-  - {type: dynamic_obstacle, at_m: 105, side: left}    # someone steps in close in the plaza
+  # someone steps in close in the plaza (and later in the park) — not onto the robot: at least 1 s of driving away
+  - {type: dynamic_obstacle, at_m: 105, side: left, reaction_s: 1.0}
   - {type: local_minimum, at_m: 215, side: left}       # clutter across the park path
-  - {type: dynamic_obstacle, at_m: 265, side: right}
+  - {type: dynamic_obstacle, at_m: 265, side: right, reaction_s: 1.0}

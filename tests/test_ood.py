@@ -106,6 +106,31 @@ def test_vib_loss_decreases_on_a_tiny_dataset(tmp_path):
         torch.testing.assert_close(a, b)
 
 
+
+def test_depth_head_learns_the_proximity_labels_and_is_kept_in_the_checkpoint(tmp_path):
+    from infer_bt.data.collect import collect
+    from infer_bt.data.episodes import iter_episodes
+    from infer_bt.policy.config import TrainConfig
+    from infer_bt.policy.train import load_checkpoint, save_checkpoint, train
+    from infer_bt.sim.render import CameraRig
+
+    collect(tmp_path / "d", episodes=3, seed=0, steps=40, rig=CameraRig(width=32, height=24), length_m=20.0, depth=True)
+    ep = next(iter(iter_episodes(tmp_path / "d")))
+    assert ep.inv_depth is not None and ep.inv_depth.shape == (len(ep), 3, 3, 4)  # the 24x32 encoder's 3x4 grid
+    cfg = PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8, depth_weight=1.0)
+    model, metrics = train(tmp_path / "d", cfg, TrainConfig(epochs=30, batch=8, lr=3e-3, threads=1), seed=0)
+    h = metrics["history"]
+    assert h[-1]["depth"] < 0.75 * h[0]["depth"]  # the head learns (one optimiser step per epoch on this tiny set)
+    x = to_input(ep.images[None])
+    with torch.no_grad():
+        depth = model.eval()(x, with_depth=True)[-1][0].numpy()
+    assert depth.shape == ep.inv_depth.shape and np.isfinite(depth).all()
+    save_checkpoint(tmp_path / "m.pt", model, tmp_path / "d", TrainConfig(), 0, metrics)
+    loaded, ckpt = load_checkpoint(tmp_path / "m.pt")
+    assert ckpt["config"]["depth_weight"] == 1.0 and loaded.depth_head is not None
+    with pytest.raises(ValueError, match="no depth head"):
+        VIBPolicy(PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8)))(x, with_depth=True)
+
 def test_conformal_rank_arithmetic():
     assert conformal_rank(19, 0.05) == 19
     assert conformal_rank(39, 0.05) == 38

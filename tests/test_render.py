@@ -75,3 +75,23 @@ def test_resolution_is_configurable_and_images_are_not_flat():
     path_colour = np.array(world.style.path)
     bottom_centre = img[1, -6:, 40:56].reshape(-1, 3).astype(int)
     assert np.abs(bottom_centre - path_colour).sum(1).min() < 60  # the path strip is under the robot
+
+
+@pytest.mark.parametrize("dist", [2.0, 4.0])
+def test_depth_of_an_object_straight_ahead_and_its_pooled_inverse(dist):
+    from infer_bt.sim.render import SKY_DEPTH_M
+    from infer_bt.sim.robot import pooled_inverse_depth
+
+    world, pose = _marked_world(0.0, dist)
+    r = Renderer(world)
+    images, depth = r.render_with_depth(pose)
+    np.testing.assert_array_equal(images, r.render(pose))  # the same image, depth beside it
+    mark = _magenta(images)
+    assert mark[1].any() and depth.shape == (3, 48, 64)
+    # the pillar's front face is its radius (0.3 m) nearer than its centre
+    assert np.median(depth[1][mark[1]]) == pytest.approx(dist - 0.3, abs=0.05)
+    assert depth[1, 0].max() <= SKY_DEPTH_M + 1e-6 and depth[1, -1].min() < 3.0  # sky or far above, floor close below
+    inv = pooled_inverse_depth(depth)
+    assert inv.shape == (3, 6, 8) and inv.dtype == np.float16 and 0.0 <= inv.min() and inv.max() <= 2.0
+    near = pooled_inverse_depth(np.full((3, 48, 64), 0.1, np.float32))
+    assert np.all(near == 2.0)  # capped at 0.5 m

@@ -86,12 +86,11 @@ def test_no_single_side_backtracks_along_the_reversed_negated_buffer(bins):
     h.run(40)
     assert h.macro_actions == ["backtrack"]
     sent = [c for c, a in zip(h.tick_commands, h.active) if a == "Backtrack" and c is not None]
-    driven = DRIVE + [(0.25, 0.0)] * 2  # the policy drove two ticks, cautiously (caution_v), before the third OOD tick
-    # 1 m undone: the two cautious ticks (2 x 0.025 m, re-timed into one tick at 0.5 m/s), then the last 19 of DRIVE
-    expected = [(-0.5, 0.0)] + [(-v, -w) for v, w in reversed(DRIVE[-19:])]
+    driven = DRIVE + [(0.5, 0.0)] * 2  # the policy drove two ticks before the third OOD tick
+    expected = [(-v, -w) for v, w in reversed(driven[-20:])]  # 1 m at 0.5 m/s: exactly the last 20, undone
     assert np.allclose(sent, expected)
-    after = driven_robot(h.robot.commands[: len(driven) + len(expected)])  # up to the end of the backtrack
-    before = driven_robot(DRIVE[:-19])  # the robot retraced its path: back where it was 21 commands ago
+    after = driven_robot(h.robot.commands[: len(driven) + 20])  # up to the end of the backtrack
+    before = driven_robot(driven[:-20])  # the robot retraced its path: back where it was 20 commands ago
     assert np.linalg.norm(after.pose[:2] - before.pose[:2]) < 0.02
     assert np.linalg.norm(after.pose[:2] - start[:2]) > 0.5
 
@@ -239,7 +238,7 @@ def test_the_readme_example_passes_through_the_installed_pytest_plugin(tmp_path)
     (tmp_path / "test_user.py").write_text(readme[start : readme.index("```", start)])
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path / "test_user.py")],
                        capture_output=True, text=True, cwd=tmp_path)
-    assert r.returncode == 0 and "2 passed" in r.stdout, r.stdout + r.stderr
+    assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout + r.stderr
 
 
 def test_false_detections_are_counted_before_the_failure_only():
@@ -272,12 +271,14 @@ def test_seeing_placed_clutter_before_reaching_it_counts_as_detection():
 
 
 def test_policy_leaf_slows_while_ticks_are_above_the_band_before_detection(tree_harness):
-    # two OOD ticks stay under the debounce (n = 3): no recovery, but the policy leaf caps the speed meanwhile
-    h = tree_harness("infer", "ok*5, ood:R*2, ok*5", params=TURN).run(12)
+    # two onset ticks stay under the debounce (n = 3): no recovery, but the policy leaf caps the speed meanwhile
+    h = tree_harness("infer", "ok*5, jump:R*2, ok*5", params=TURN).run(12)
     assert h.events == [] and h.active == ["FollowPolicy"] * 12
     assert [v for v, _ in h.robot.commands] == pytest.approx([0.5] * 5 + [0.25] * 2 + [0.5] * 5)
-    free = tree_harness("infer", "ok*5, ood:R*2, ok*5", params={**TURN, "caution_v": 1.0}).run(12)
+    free = tree_harness("infer", "ok*5, jump:R*2, ok*5", params={**TURN, "caution_v": 1.0}).run(12)
     assert [v for v, _ in free.robot.commands] == pytest.approx([0.5] * 12)
+    creeping = tree_harness("infer", "ok*5, ood:R*2, ok*5", params=TURN).run(12)  # above the band, no onset
+    assert [v for v, _ in creeping.robot.commands] == pytest.approx([0.5] * 12)
 
 
 def test_sudden_onset_beside_is_waited_out_without_turning(tree_harness):

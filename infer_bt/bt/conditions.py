@@ -38,8 +38,8 @@ class InDistribution(ServiceBehaviour):
     OUTPUT_PORTS = {
         "recovering": PortInformation(bool, description="latched detection; cleared by ResumeNavigation", default_value=False),
         "detected_at": PortInformation(float, description="time of the latest detection (s)", default_value=-1.0),
-        "suspect": PortInformation(bool, description="OOD ticks seen, detection not yet confirmed (and not a grace pass)",
-                                   default_value=False),
+        "suspect": PortInformation(bool, description="a sudden onset seen, detection not yet confirmed (not in a grace "
+                                   "pass)", default_value=False),
     }
     DEFAULT_KEYS = {"ood_streak": "/ood_streak", "detection_bins": "/detection_bins", "odometer_m": "/odometer_m",
                     "grace_until_m": "/grace_until_m", "recovering": "/recovering", "detected_at": "/detected_at",
@@ -60,7 +60,11 @@ class InDistribution(ServiceBehaviour):
         streak = self.read("ood_streak", 0)
         in_grace = self.read("odometer_m", 0.0) < self.read("grace_until_m", -1.0)
         passing = in_grace and beside_only(self.read("detection_bins", (False,) * 3))
-        self._set_output("suspect", 0 < streak < self.n and not passing)
+        p = self.read("perception")
+        # only a sudden onset slows the robot: a score creeping over the band beside nominal clutter would, slowed,
+        # stay there long enough to be confirmed (campus_300m without failures: 4/10 runs with a false detection with
+        # every OOD tick slowing, 2/10 with none)
+        self._set_output("suspect", 0 < streak < self.n and not passing and p is not None and p.onset_flag)
         if streak >= self.n and passing:
             self.feedback_message = "OOD beside only, passing it (grace)"
             return Status.SUCCESS

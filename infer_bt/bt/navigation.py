@@ -18,10 +18,10 @@ class FollowPolicy(ServiceBehaviour):
     has made real progress by it.
 
     Args:
-        caution_v: forward speed cap (m/s) while the latest ticks are OOD but detection is not yet confirmed
+        caution_v: forward speed cap (m/s) while a sudden onset has been seen but detection is not yet confirmed
             (``suspect``, from InDistribution): the debounce costs ``n_consecutive`` ticks, and a pedestrian stepping
-            in close must not be driven into meanwhile. Not applied while passing beside something in a grace
-            stretch. None: no cap.
+            in close must not be driven into meanwhile (NF3: 0.6 handled with the cap, 0.4 without). Not applied
+            while passing beside something in a grace stretch. None: no cap.
     """
 
     INPUT_PORTS = {
@@ -55,7 +55,7 @@ class FollowPolicy(ServiceBehaviour):
         if buf is not None:
             buf.push(v, w)
         self._set_output("odometer_m", self.last("odometer_m", 0.0) + abs(v) * CONTROL_DT)
-        self.feedback_message = f"v {v:.2f} m/s, ω {w:.2f} rad/s" + (" (cautious: above the band)" if cautious else "")
+        self.feedback_message = f"v {v:.2f} m/s, ω {w:.2f} rad/s" + (" (cautious: a sudden onset)" if cautious else "")
         return Status.RUNNING
 
 

@@ -17,7 +17,14 @@ import py_trees
 
 from .base import port_keys
 from .composites import RandomChoice, RecoveryRetry
-from .conditions import AttemptsBelow, BinOOD, HeatmapLeans, InDistribution, LegReached, SuddenOnset
+from .conditions import (
+    AttemptsBelow,
+    BinOOD,
+    HeatmapLeans,
+    InDistribution,
+    LegReached,
+    SuddenOnset,
+)
 from .macro_actions import Backtrack, GetHelp, Recheck, RotateLeft, RotateRight, Wait
 from .navigation import FollowPolicy, ResumeNavigation
 from .perceive import Perceive

@@ -128,9 +128,29 @@ def tick_once(tree: "py_trees.trees.BehaviourTree", guard: GuardedRobot) -> None
     """One control period: tick the tree; a tick that sent nothing holds the robot still (one command or stop per
     period, the `Robot` timing contract). The runner, the test harness and the benchmark all tick through here."""
     guard.new_tick()
-    tree.tick()
+    _tick(tree)
     if not guard.actuated:
         guard.stop()
+
+
+def _tick(tree: "py_trees.trees.BehaviourTree") -> None:
+    """`BehaviourTree.tick`, less its second walk over every node for "full" visitors when there are none (a
+    recursive generator over the whole tree: 0.1 ms of a 0.3 ms tick for the informed tree, `infer-bt bench tree`)."""
+    if any(v.full for v in tree.visitors):
+        tree.tick()
+        return
+    for handler in tree.pre_tick_handlers:
+        handler(tree)
+    for visitor in tree.visitors:
+        visitor.initialise()
+    for node in tree.root.tick():
+        for visitor in tree.visitors:
+            node.visit(visitor)
+    for visitor in tree.visitors:
+        visitor.finalise()
+    for handler in tree.post_tick_handlers:
+        handler(tree)
+    tree.count += 1
 
 
 def executive_blackboard(name: str) -> "py_trees.blackboard.Client":

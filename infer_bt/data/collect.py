@@ -29,19 +29,21 @@ def episode_world(seed: int, split: str, index: int, style: str | None, length_m
     return spec, int(rng.integers(2**31))
 
 
-def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig, dart: bool = True, policy=None) -> Episode:
+def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig, dart: bool = True, policy=None,
+                   depth: bool = False) -> Episode:
     """Drive the expert (with DART noise on the executed action) for up to ``steps`` control periods.
 
     With ``policy`` (an OODAwarePolicy) the policy drives instead (no noise; the expert's action is still the label),
     and a collision ends the episode: these are *rollouts*, the nominal trajectories of the deployed policy, which is
     what a conformal band should be calibrated on (the policy visits states the expert never does, e.g. at corners).
+    ``depth`` also stores the proximity labels (``inv_depth``, for ``PolicyConfig.depth_weight``).
     """
     robot = SimRobot(spec, seed=world_seed, rig=rig)
     expert = Expert(robot.world.route)
     if policy is not None:
         policy.reset()
     noise = DartNoise(np.random.default_rng([world_seed, 4]))
-    rows: dict[str, list] = {k: [] for k in ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m")}
+    rows: dict[str, list] = {k: [] for k in ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m", "inv_depth")}
     end = robot.world.route.length - 1.0
     for _ in range(steps):
         obs = robot.observe()
@@ -57,6 +59,7 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
         rows["s"].append(obs.extras["s"])
         rows["lateral"].append(obs.extras["lateral"])
         rows["pedestrian_m"].append(obs.extras["nearest_pedestrian_m"])
+        rows["inv_depth"].append(obs.extras["inv_depth"])
         robot.command(*ex)
         if robot.collision is not None and policy is not None:
             break
@@ -74,6 +77,7 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
         lateral=np.array(rows["lateral"], np.float32),
         pedestrian_m=np.array(rows["pedestrian_m"], np.float32),
         meta=meta,
+        inv_depth=np.stack(rows["inv_depth"]) if depth and rows["inv_depth"] and rows["inv_depth"][0] is not None else None,
     )
 
 
@@ -90,6 +94,7 @@ def collect(
     on_episode: Callable[[int, Episode], None] | None = None,
     policy=None,
     driver: str = "expert",
+    depth: bool = False,
 ) -> dict:
     """Collect ``episodes`` demonstrations into ``out``; resumes a matching interrupted collection.
 
@@ -105,6 +110,8 @@ def collect(
     }
     if policy is not None:
         config["driver"] = driver  # additive: expert collections keep their earlier config (and digest)
+    if depth:
+        config["depth"] = True  # likewise: collections without depth labels are byte-identical to earlier ones
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
         same = (manifest["seed"], manifest["split"], manifest["style"], manifest["config"]) == (seed, split, style, json.loads(json.dumps(config)))
@@ -117,7 +124,7 @@ def collect(
         if i in done:
             continue
         spec, world_seed = episode_world(seed, split, i, style, length_m, pedestrians_per_100m)
-        ep = record_episode(spec, world_seed, steps, rig, policy=policy)
+        ep = record_episode(spec, world_seed, steps, rig, policy=policy, depth=depth)
         name = f"episodes/ep_{i:06d}.npz"
         digest = save_episode(out / name, ep)
         manifest["episodes"].append({"index": i, "file": name, "seed": world_seed, "style": spec.style,

@@ -17,6 +17,7 @@ pose             [T, 3] f32            (x, y, yaw) before the action
 s                [T] f32               route progress (m)
 lateral          [T] f32               signed offset from the centreline (m, left +)
 pedestrian_m     [T] f32               distance to the nearest pedestrian (inf if none)
+inv_depth        [T, 3, H/8, W/8] f16  mean inverse depth per 8×8 block, ≤ 2 m⁻¹ (optional: collections since 0.6)
 meta             () str                JSON: seed, style, segments, frames
 ===============  ====================  =================================================
 
@@ -37,6 +38,7 @@ from ..specfile import write_atomic
 
 FORMAT_VERSION = 1
 KEYS = ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m")
+OPTIONAL_KEYS = ("inv_depth",)
 
 
 @dataclass
@@ -49,6 +51,7 @@ class Episode:
     lateral: np.ndarray
     pedestrian_m: np.ndarray
     meta: dict
+    inv_depth: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.expert)
@@ -59,7 +62,8 @@ def save_episode(path: Path, ep: Episode) -> str:
     import io
 
     buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: getattr(ep, k) for k in KEYS}, meta=np.array(json.dumps(ep.meta)))
+    extra = {k: getattr(ep, k) for k in OPTIONAL_KEYS if getattr(ep, k) is not None}
+    np.savez_compressed(buf, **{k: getattr(ep, k) for k in KEYS}, **extra, meta=np.array(json.dumps(ep.meta)))
     data = buf.getvalue()
     write_atomic(path, data)
     return hashlib.sha256(data).hexdigest()
@@ -67,7 +71,8 @@ def save_episode(path: Path, ep: Episode) -> str:
 
 def load_episode(path: str | Path) -> Episode:
     with np.load(path, allow_pickle=False) as z:
-        return Episode(**{k: z[k] for k in KEYS}, meta=json.loads(str(z["meta"])))
+        return Episode(**{k: z[k] for k in KEYS}, meta=json.loads(str(z["meta"])),
+                       **{k: z[k] for k in OPTIONAL_KEYS if k in z.files})
 
 
 def read_manifest(root: str | Path) -> dict:

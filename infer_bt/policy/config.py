@@ -27,6 +27,10 @@ class PolicyConfig:
         v_scale, omega_scale: action normalisation (the platform's limits).
         camera_height_m, fov_deg: the camera rig the training data was rendered with (taken from the dataset's
             manifest at training time), so evaluations render what the model was trained to see.
+        depth_weight: weight of an auxiliary loss in training — a 1×1 conv on the last feature map predicts each
+            cell's mean inverse depth (the simulator's ``inv_depth`` label). 0: no such head. It is never used at
+            inference; it makes the encoder's features say how near things are, which the action alone does not
+            need (a pedestrian 1 m beside the robot looks like a tree trunk 2 m away) and the patch score does.
     """
 
     arch: Literal["dec", "inet"] = "dec"
@@ -43,6 +47,7 @@ class PolicyConfig:
     logvar_max: float = 4.0
     camera_height_m: float = 0.5
     fov_deg: float = 140.0
+    depth_weight: float = 0.0
 
     def rig(self):
         from ..sim.render import CameraRig

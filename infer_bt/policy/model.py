@@ -50,6 +50,8 @@ class VIBPolicy(nn.Module):
         self.gru = nn.GRU(self.latent, cfg.hidden, batch_first=True) if cfg.arch == "dec" else None
         dec_in = self.latent + (cfg.hidden if self.gru is not None else 0)
         self.decoder = nn.Sequential(nn.Linear(dec_in, cfg.hidden), nn.ELU(), nn.Linear(cfg.hidden, 2))
+        # training-only proximity head (PolicyConfig.depth_weight): per-cell inverse depth from the last feature map
+        self.depth_head = nn.Conv2d(self.fm_shape[0], 1, 1) if cfg.depth_weight > 0 else None
 
     def bottleneck(self, fm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Feature map ``[N, 3, C, h, w]`` → (μ, logvar), logvar clamped so exp() stays finite."""
@@ -68,14 +70,22 @@ class VIBPolicy(nn.Module):
         h, state = self.gru(z, state)
         return self.decoder(torch.cat([z, h], dim=-1)), state
 
-    def forward(self, images: torch.Tensor, state: torch.Tensor | None = None, sample: bool = False):
-        """``images [B, T, 3, 3, H, W]`` → (actions ``[B, T, 2]``, μ, logvar ``[B, T, K]``, state)."""
+    def forward(self, images: torch.Tensor, state: torch.Tensor | None = None, sample: bool = False,
+                with_depth: bool = False):
+        """``images [B, T, 3, 3, H, W]`` → (actions ``[B, T, 2]``, μ, logvar ``[B, T, K]``, state); with
+        ``with_depth`` also the depth head's per-cell inverse depth ``[B, T, 3, h, w]``."""
         b, t = images.shape[:2]
         fm = self.encoder(images.flatten(0, 1))
         mu, logvar = self.bottleneck(fm)
         z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
         actions, state = self.decode(z.view(b, t, -1), state)
-        return actions, mu.view(b, t, -1), logvar.view(b, t, -1), state
+        out = actions, mu.view(b, t, -1), logvar.view(b, t, -1), state
+        if not with_depth:
+            return out
+        if self.depth_head is None:
+            raise ValueError("this model has no depth head (PolicyConfig.depth_weight is 0)")
+        depth = self.depth_head(fm.flatten(0, 1)).view(b, t, 3, *self.fm_shape[1:])
+        return (*out, depth)
 
 
 def kl_divergence(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:

@@ -22,11 +22,12 @@ class Frames:
     """All frames of a dataset in memory, with episode boundaries (for sequence windows)."""
 
     def __init__(self, root: str | Path):
-        images, actions, starts, lengths = [], [], [], []
+        images, actions, depths, starts, lengths = [], [], [], [], []
         n = 0
         for ep in iter_episodes(root):
             images.append(ep.images)
             actions.append(ep.expert)
+            depths.append(ep.inv_depth)
             starts.append(n)
             lengths.append(len(ep))
             n += len(ep)
@@ -36,6 +37,8 @@ class Frames:
         self.actions = np.concatenate(actions).astype(np.float32)
         self.starts = np.array(starts)
         self.lengths = np.array(lengths)
+        # proximity labels, when every episode has them (collections since 0.6)
+        self.inv_depth = np.concatenate(depths).astype(np.float32) if all(d is not None for d in depths) else None
 
     def windows(self, episodes: np.ndarray, seq_len: int) -> np.ndarray:
         """Start indices of every full window of ``seq_len`` inside the given episodes."""
@@ -47,12 +50,19 @@ def normalise(actions: np.ndarray, cfg: PolicyConfig) -> np.ndarray:
     return actions / np.array([cfg.v_scale, cfg.omega_scale], np.float32)
 
 
-def vib_loss(model: VIBPolicy, images: torch.Tensor, target: torch.Tensor, sample: bool = True):
-    """(total, bc, kl) for a batch ``[B, T, ...]``; the KL is summed over K and averaged over frames."""
-    pred, mu, logvar, _ = model(images, sample=sample)
+def vib_loss(model: VIBPolicy, images: torch.Tensor, target: torch.Tensor, sample: bool = True,
+             inv_depth: torch.Tensor | None = None):
+    """(total, bc, kl, depth) for a batch ``[B, T, ...]``; the KL is summed over K and averaged over frames; depth is
+    the auxiliary proximity loss (mean squared error of the per-cell inverse depth; 0 without a depth head)."""
+    if model.depth_head is not None and inv_depth is not None:
+        pred, mu, logvar, _, depth = model(images, sample=sample, with_depth=True)
+        aux = (depth - inv_depth).pow(2).mean()
+    else:
+        pred, mu, logvar, _ = model(images, sample=sample)
+        aux = torch.zeros(())
     bc = (pred - target).pow(2).sum(-1).mean()
     kl = kl_divergence(mu, logvar).mean()
-    return bc + model.cfg.beta * kl, bc, kl
+    return bc + model.cfg.beta * kl + model.cfg.depth_weight * aux, bc, kl, aux
 
 
 def train(
@@ -82,6 +92,9 @@ def train(
     if len(starts) == 0:
         raise ValueError(f"{data}: episodes are shorter than seq_len={seq}")
     targets = torch.from_numpy(normalise(frames.actions, cfg))
+    if cfg.depth_weight > 0 and frames.inv_depth is None:
+        raise ValueError(f"{data}: depth_weight > 0 needs inv_depth labels; collect the data again with this version")
+    depth_targets = torch.from_numpy(frames.inv_depth) if cfg.depth_weight > 0 else None
     model = VIBPolicy(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     # an epoch shows each frame about once (windows overlap, so there are ~seq_len times more of them)
@@ -93,22 +106,24 @@ def train(
     for epoch in range(tcfg.epochs):
         model.train()
         order = rng.permutation(starts)
-        sums = np.zeros(3)
+        sums = np.zeros(4)
         for i in range(steps_per_epoch):
             idx = order[i * batch : (i + 1) * batch][:, None] + offsets  # [B, T]
             x = to_input(frames.images[idx])
-            loss, bc, kl = vib_loss(model, x, targets[idx])
+            loss, bc, kl, aux = vib_loss(model, x, targets[idx], inv_depth=None if depth_targets is None else depth_targets[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             opt.step()
             sched.step()
-            sums += [loss.item(), bc.item(), kl.item()]
+            sums += [loss.item(), bc.item(), kl.item(), aux.item()]
             if on_step:
-                on_step({"epoch": epoch, "step": i, "steps": steps_per_epoch, "loss": loss.item(), "bc": bc.item(), "kl": kl.item()})
+                on_step({"epoch": epoch, "step": i, "steps": steps_per_epoch, "loss": loss.item(), "bc": bc.item(), "kl": kl.item(),
+                         **({"depth": aux.item()} if depth_targets is not None else {})})
         val = evaluate(model, frames, val_eps) if n_val else {}
         history.append({"epoch": epoch, "loss": sums[0] / steps_per_epoch, "bc": sums[1] / steps_per_epoch,
-                        "kl": sums[2] / steps_per_epoch, **val})
+                        "kl": sums[2] / steps_per_epoch, **({"depth": sums[3] / steps_per_epoch} if depth_targets is not None else {}),
+                        **val})
         if on_step:
             on_step({"epoch_done": epoch, **history[-1]})
         if tcfg.max_minutes and (time.perf_counter() - t0) / 60 > tcfg.max_minutes:

@@ -20,7 +20,7 @@ import numpy as np
 from .pedestrians import Crowd, close_pedestrian
 from .spec import FailureSpec
 from .style import BARRIER_COLOURS
-from .world import Kind, World
+from .world import PEDESTRIAN_RADIUS, ROBOT_RADIUS, Kind, World
 
 BARRIER_HEIGHT = 1.1
 # local-minimum clutter, in route coordinates relative to its site: (ds, lateral offset toward its side, length, width, height)
@@ -92,8 +92,27 @@ class FailureSchedule:
         else:
             place_local_minimum(self.world, s, side)
 
-    def update(self, t: float, s: float, pose: np.ndarray, crowd: Crowd) -> list[FailureEvent]:
-        """Trigger what is due at time ``t`` and route progress ``s``; returns the new events."""
+    def _step_in(self, spec: FailureSpec, speed: float) -> tuple[float, float]:
+        """Where the close pedestrian steps in: the mission's distance and bearing, or seeded draws (0.5-1.5 m,
+        30-60°) — drawn again while the robot, driving straight on at ``speed``, would touch it within
+        ``spec.reaction_s`` (0 by default, the paper's protocol: any draw). Why a mission may want it: no platform
+        stops from 0.7 m/s in less than 0.47 s at 1.5 m/s², so a pedestrian who appears 0.1 s from contact tests
+        nothing the executive can do (campus_300m seed 1: contact 0.2 s after the pedestrian appeared)."""
+        reach = ROBOT_RADIUS + PEDESTRIAN_RADIUS
+        for _ in range(100):
+            distance = spec.distance_m if spec.distance_m is not None else float(self.rng.uniform(0.5, 1.5))
+            bearing = spec.bearing_deg if spec.bearing_deg is not None else float(self.rng.uniform(30.0, 60.0))
+            ahead, aside = distance * np.cos(np.radians(bearing)), distance * np.sin(np.radians(bearing))
+            if aside >= reach or (spec.distance_m is not None and spec.bearing_deg is not None):
+                break
+            gap = ahead - np.sqrt(reach**2 - aside**2)  # straight-line travel to contact
+            if gap > max(speed, 0.0) * spec.reaction_s:
+                break
+        return distance, bearing
+
+    def update(self, t: float, s: float, pose: np.ndarray, crowd: Crowd, speed: float = 0.0) -> list[FailureEvent]:
+        """Trigger what is due at time ``t``, route progress ``s`` (the robot at ``pose``, driving at ``speed``);
+        returns the new events."""
         new: list[FailureEvent] = []
         for spec, at, side in list(self.static_sites):
             if s >= at - spec.ahead_m:
@@ -114,8 +133,7 @@ class FailureSchedule:
                 self._place(spec, at, side)
                 event_side = side if spec.type == "local_minimum" else None
             elif spec.type == "dynamic_obstacle":
-                distance = spec.distance_m if spec.distance_m is not None else float(self.rng.uniform(0.5, 1.5))
-                bearing = spec.bearing_deg if spec.bearing_deg is not None else float(self.rng.uniform(30.0, 60.0))
+                distance, bearing = self._step_in(spec, speed)
                 crowd.add(close_pedestrian(pose, side, distance, bearing, spec.linger_s, self.world.style, self.rng))
                 event_side = side
             elif spec.type == "infeasible_goal":

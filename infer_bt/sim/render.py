@@ -19,6 +19,9 @@ from .world import FloorMap, World
 LIGHT = np.array([np.cos(0.6), np.sin(0.6)])
 
 
+SKY_DEPTH_M = 50.0  # the depth reported for sky pixels (beyond every fog distance)
+
+
 @dataclass(frozen=True)
 class CameraRig:
     """Three forward cameras side by side, together covering ``fov_deg`` horizontally.
@@ -94,6 +97,8 @@ class Renderer:
         self.sky = np.broadcast_to(sky[:, None, :], (hz, 3 * W, 3)).astype(np.float32)
         depth_row = rig.height_m * self.f / self.yc[hz:, 0]
         self.floor_dist = (depth_row[:, None] / self.cos_col[None, :]).astype(np.float32)
+        self.bg_depth = np.concatenate([np.full((hz, 3 * W), SKY_DEPTH_M, np.float32),
+                                        np.broadcast_to(depth_row[:, None], (H - hz, 3 * W)).astype(np.float32)])
         fog = 1.0 - np.exp(-self.floor_dist / self.fog_m)
         self.floor_keep = (1.0 - fog)[..., None].astype(np.float32)
         self.floor_fogc = (fog[..., None] * self.fog_col).astype(np.float32)
@@ -134,6 +139,10 @@ class Renderer:
     # --- rendering ------------------------------------------------------------------------------------------
     def render(self, pose: np.ndarray, dynamic: Dynamic | None = None) -> np.ndarray:
         """Render the three cameras at ``pose = (x, y, yaw)``; returns ``uint8 [3, H, W, 3]``."""
+        return self.render_with_depth(pose, dynamic)[0]
+
+    def render_with_depth(self, pose: np.ndarray, dynamic: Dynamic | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """`render`, plus each pixel's depth along its camera's axis (m; ``SKY_DEPTH_M`` for sky): ``float32 [3, H, W]``."""
         rig = self.rig
         H, W = rig.height, rig.width
         p = np.asarray(pose[:2], float)
@@ -165,7 +174,8 @@ class Renderer:
         R = 3 * W
         K = min(rig.layers, t.shape[1])
         if K == 0:
-            return self._background(p, ang).astype(np.uint8).reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy()
+            img = self._background(p, ang).astype(np.uint8).reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy()
+            return img, self._per_camera(self.bg_depth)
         rows = np.arange(R)[:, None]
         if t.shape[1] > K:
             idx = np.argpartition(t, K - 1, axis=1)[:, :K]
@@ -216,7 +226,11 @@ class Renderer:
 
         img = np.where(covered[..., None], colour, self._background(p, ang))
         img = np.clip(img, 0, 255).astype(np.uint8)
-        return img.reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy()
+        return img.reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy(), self._per_camera(np.where(covered, d_pix, self.bg_depth))
+
+    def _per_camera(self, plane: np.ndarray) -> np.ndarray:
+        H, W = self.rig.height, self.rig.width
+        return np.ascontiguousarray(plane.reshape(H, 3, W).transpose(1, 0, 2), dtype=np.float32)
 
     def _background(self, p: np.ndarray, ang: np.ndarray) -> np.ndarray:
         """Sky above the horizon; below it, the floor material map cast through each pixel, fogged."""

@@ -24,6 +24,17 @@ class Collision:
     xy: tuple[float, float]
 
 
+DEPTH_CELL = 8  # pixels per side of a depth-label cell: 64×48 cameras give the encoder's 8×6 grid
+
+
+def pooled_inverse_depth(depth: np.ndarray, cell: int = DEPTH_CELL) -> np.ndarray:
+    """``[3, H, W]`` depth (m) → mean inverse depth per ``cell × cell`` block ``float16 [3, H/cell, W/cell]``, capped
+    at 2 m⁻¹ (0.5 m): the proximity label an encoder can be taught beside the action (``PolicyConfig.depth_weight``)."""
+    c, h, w = depth.shape
+    inv = np.minimum(1.0 / np.maximum(depth, 1e-3), 2.0)
+    return inv[:, : h - h % cell, : w - w % cell].reshape(c, h // cell, cell, w // cell, cell).mean((2, 4)).astype(np.float16)
+
+
 class SimRobot:
     """A unicycle robot with three forward cameras in a procedurally built world.
 
@@ -75,8 +86,10 @@ class SimRobot:
     # --- Robot interface ------------------------------------------------------------------------------------
     def observe(self) -> Observation:
         pose = self.state.pose.copy()
+        inv_depth = None
         if self.renderer is not None:
-            images = self.renderer.render(pose, self.crowd.dynamic(pose[:2]))
+            images, depth = self.renderer.render_with_depth(pose, self.crowd.dynamic(pose[:2]))
+            inv_depth = pooled_inverse_depth(depth)
             for cam in self.failures.black:
                 images[cam] = 0
         else:
@@ -93,6 +106,7 @@ class SimRobot:
                 "nearest_pedestrian_m": d_close,
                 "goal_feasible": self.failures.goal_feasible,
                 "black_cameras": sorted(self.failures.black),
+                "inv_depth": inv_depth,
             },
         )
 
@@ -149,7 +163,7 @@ class SimRobot:
         self.nominal_clearance_m = min(self.nominal_clearance_m, d_nom)
 
     def _apply_failures(self) -> None:
-        self._new_events += self.failures.update(self.t, self.s, self.state.pose, self.crowd)
+        self._new_events += self.failures.update(self.t, self.s, self.state.pose, self.crowd, self.state.v)
 
     def _hit(self, xy: np.ndarray) -> str | None:
         kind = self.world.collision(xy, ROBOT_RADIUS)

@@ -73,6 +73,10 @@ class FailureSpec(_Strict):
         default=None, ge=0.0, le=65.0, description="dynamic_obstacle: bearing off the heading (default seeded 30-60, inside the side camera)"
     )
     linger_s: float = Field(default=3.0, ge=0.0, le=60.0, description="dynamic_obstacle: time it stands before leaving")
+    reaction_s: float = Field(
+        default=0.0, ge=0.0, le=5.0,
+        description="dynamic_obstacle: a drawn placement that the robot, driving straight on at its speed, would touch "
+                    "sooner than this is drawn again (the pedestrian steps in near the robot, not onto it; 0: any)")
     ahead_m: float = Field(default=2.5, ge=0.5, le=20.0, description="dead_end/local_minimum with t_s: placement ahead")
     cameras: list[int] = Field(default=[0, 1, 2], description="sensor_failure: which cameras go black (0=left)")
 
