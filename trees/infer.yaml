@@ -1,15 +1,16 @@
 # InFeR, informed: the IL-OOD policy leaf guarded by the CP-detection condition; on detection a recovery chosen from
-# where the heatmap is OOD — rotate_left when the right bin is OOD and the left is not, rotate_right when the left is
-# and the right is not; when only the middle is OOD but the heatmap leans to one side, rotate away from that side;
-# otherwise (nothing localised, e.g. a blackout, or both sides) backtrack. Trouble that appeared suddenly in one place
-# (the onset channel: a pedestrian stepping in) is first waited out, since it may move off. A rotation is a sidestep by default (turn,
-# advance, turn back): the IL policy cannot itself steer round what it turned away from. Each attempt is followed by
-# a re-check, retried up to t_max_tries before get_help. Node types: docs/nodes.md (`infer-bt nodes`).
+# where the heatmap is OOD — rotate_left when only the right bin is OOD, rotate_right when only the left is; when the
+# middle is OOD (and not both sides), rotate away from where the trouble sits inside the middle camera; right (left)
+# and middle with no lean: rotate_left (right); otherwise (nothing localised, e.g. a blackout, or both sides) backtrack.
+# Trouble that appeared suddenly beside the robot (the onset channel: a pedestrian stepping in) is first waited out,
+# since it may move off. A rotation is a sidestep by default (turn, advance, turn back, pass): the IL policy cannot
+# itself steer round what it turned away from. Each attempt is followed by a re-check, retried up to t_max_tries
+# before get_help. Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
 parameters:            # defaults; a mission's detection/recovery sections override them
   n_consecutive: 3     # ticks above the band before detection
-  caution_v: 0.25     # m/s cap while ticks are above the band but detection is not yet confirmed
+  caution_v: 0.25     # m/s cap while a sudden onset is seen but detection is not yet confirmed
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
   recheck_s: 0.6       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help

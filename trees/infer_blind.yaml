@@ -4,7 +4,7 @@ name: infer_blind
 description: blind recovery (random macro-action)
 parameters:            # defaults; a mission's detection/recovery sections override them
   n_consecutive: 3     # ticks above the band before detection
-  caution_v: 0.25     # m/s cap while ticks are above the band but detection is not yet confirmed
+  caution_v: 0.25     # m/s cap while a sudden onset is seen but detection is not yet confirmed
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
   recheck_s: 0.6       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help

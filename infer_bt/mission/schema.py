@@ -62,7 +62,7 @@ class RecoverySpec(BaseModel):
     wait_s: float = Field(default=6.0, gt=0.0, le=60.0,
                           description="after a sudden onset beside the robot (a pedestrian stepping in): longest wait for it to clear")
     caution_v: float = Field(default=0.25, ge=0.0, le=1.0,
-                             description="speed cap (m/s) while OOD ticks are seen but detection is not yet confirmed")
+                             description="speed cap (m/s) while a sudden onset is seen but detection is not yet confirmed")
     reset_after_m: float = Field(default=3.0, ge=0.0, le=100.0,
                                  description="policy-driven progress after a recovery that resets the attempt count")
 
