@@ -11,3 +11,27 @@ def world_spec(kind: str = "corridor", length: float = 30.0, peds: float = 0.0, 
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def tiny_trained(tmp_path):
+    """A tiny model trained on 2 short demonstrations, a 6-episode calibration set beside it, and ``save(folder)``
+    that writes its checkpoint there (for `write_calibration` and `OODAwarePolicy.load`)."""
+    from types import SimpleNamespace
+
+    from infer_bt.data.collect import collect
+    from infer_bt.policy.config import PolicyConfig, TrainConfig
+    from infer_bt.policy.train import save_checkpoint, train
+    from infer_bt.sim.render import CameraRig
+
+    rig = CameraRig(width=32, height=24)
+    collect(tmp_path / "tr", episodes=2, seed=0, steps=30, rig=rig, length_m=20.0)
+    collect(tmp_path / "cal", episodes=6, seed=0, steps=40, rig=rig, length_m=20.0, split="calibration")
+    cfg = PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8)
+    model, metrics = train(tmp_path / "tr", cfg, TrainConfig(epochs=1, batch=4, threads=1), seed=0)
+
+    def save(folder):
+        save_checkpoint(folder / "policy.pt", model, tmp_path / "tr", TrainConfig(), 0, metrics)
+        return folder
+
+    return SimpleNamespace(model=model, calib=tmp_path / "cal", save=save)

@@ -85,29 +85,20 @@ def test_policy_flags_a_sudden_onset_under_the_absolute_band_and_reset_clears_it
     assert again.onset == 1.0 and not again.ood and again.t_index == 0  # no level after a reset: nothing to jump from
 
 
-def test_calibrate_fits_the_onset_band_on_windows_that_restart(tmp_path):
-    from infer_bt.data.collect import collect
+def test_calibrate_fits_the_onset_band_on_windows_that_restart(tmp_path, tiny_trained):
     from infer_bt.data.episodes import iter_episodes
     from infer_bt.ood.band import chunk
     from infer_bt.ood.calibrate import calibrate, write_calibration
     from infer_bt.ood.score import frame_scores
-    from infer_bt.policy.config import TrainConfig
-    from infer_bt.policy.train import save_checkpoint, train
-    from infer_bt.sim.render import CameraRig
 
-    rig = CameraRig(width=32, height=24)
-    collect(tmp_path / "tr", episodes=2, seed=0, steps=30, rig=rig, length_m=20.0)
-    collect(tmp_path / "cal", episodes=6, seed=0, steps=40, rig=rig, length_m=20.0, split="calibration")
-    cfg = PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8)
-    model, metrics = train(tmp_path / "tr", cfg, TrainConfig(epochs=1, batch=4, threads=1), seed=0)
-    result = calibrate(model, tmp_path / "cal", alpha=0.2, T=20, score="patch", seed=0, onset_alpha=0.2, onset_history=4)
+    model, calib = tiny_trained.model, tiny_trained.calib
+    result = calibrate(model, calib, alpha=0.2, T=20, score="patch", seed=0, onset_alpha=0.2, onset_history=4)
     r, o = result["report"], result["onset"]
     assert o["history"] == 4 and o["band"]["alpha"] == 0.2 and o["band"]["width"] is not None
     assert 0.0 <= r["onset_false_alarm_rate"] <= r["detector_false_alarm_rate"] <= 1.0
-    save_checkpoint(tmp_path / "m" / "policy.pt", model, tmp_path / "tr", TrainConfig(), 0, metrics)
-    write_calibration(tmp_path / "m", result)
+    write_calibration(tiny_trained.save(tmp_path / "m"), result)
     policy = OODAwarePolicy.load(tmp_path / "m")
-    eps = list(iter_episodes(tmp_path / "cal"))
+    eps = list(iter_episodes(calib))
     series = [frame_scores(model, {"patch": policy.score}, ep.images)["patch"] for ep in eps]
     # the floor is the nominal score's 25th percentile on the fitted episodes; every window's ratios start at 1
     all_s = np.concatenate(series)
@@ -118,5 +109,5 @@ def test_calibrate_fits_the_onset_band_on_windows_that_restart(tmp_path):
     policy.reset()
     stepped = [policy.step(Observation(images=img, pose=np.zeros(3), t=0.0)).onset for img in eps[0].images[:8]]
     np.testing.assert_allclose(stepped, policy.onset.series(series[0][:8]), rtol=1e-4)
-    off = calibrate(model, tmp_path / "cal", alpha=0.2, T=20, score="kl", seed=0, onset_alpha=0.0)
+    off = calibrate(model, calib, alpha=0.2, T=20, score="kl", seed=0, onset_alpha=0.0)
     assert off["onset"] is None and "onset_false_alarm_rate" not in off["report"]

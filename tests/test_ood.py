@@ -229,26 +229,18 @@ def test_mahalanobis_score_flags_what_is_far_from_nominal_and_drives_the_heatmap
     assert p.score != p.kl and np.isfinite(p.score) and p.heatmap.shape == (48, 192)
 
 
-def test_calibrate_writes_a_band_that_loads(tmp_path):
+def test_calibrate_writes_a_band_that_loads(tmp_path, tiny_trained):
     import json
 
-    from infer_bt.data.collect import collect
     from infer_bt.ood.calibrate import calibrate, write_calibration
-    from infer_bt.policy.config import TrainConfig
-    from infer_bt.policy.train import save_checkpoint, train
-    from infer_bt.sim.render import CameraRig
 
-    rig = CameraRig(width=32, height=24)
-    collect(tmp_path / "tr", episodes=2, seed=0, steps=30, rig=rig, length_m=20.0)
-    collect(tmp_path / "cal", episodes=6, seed=0, steps=40, rig=rig, length_m=20.0, split="calibration")
-    cfg = PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8)
-    model, metrics = train(tmp_path / "tr", cfg, TrainConfig(epochs=1, batch=4, threads=1), seed=0)
-    result = calibrate(model, tmp_path / "cal", alpha=0.2, T=20, score="mahalanobis", seed=0)
+    model = tiny_trained.model
+    result = calibrate(model, tiny_trained.calib, alpha=0.2, T=20, score="mahalanobis", seed=0)
     r = result["report"]
     assert r["n_fit_windows"] == 8 and r["n_heldout_windows"] == 4  # 6 episodes x 2 windows, 30 % held out
     assert result["score"]["kind"] == "mahalanobis" and len(result["bins"]["thresholds"]) == 3
     assert set(result["bands"]) == set(result["scores"]) == {"kl", "mahalanobis", "patch"}
-    save_checkpoint(tmp_path / "m" / "policy.pt", model, tmp_path / "tr", TrainConfig(), 0, metrics)
+    tiny_trained.save(tmp_path / "m")
     write_calibration(tmp_path / "m", result)
     json.loads((tmp_path / "m" / "band.json").read_text())  # plain JSON: the patch arrays went to patch.npz
     policy = OODAwarePolicy.load(tmp_path / "m")
@@ -257,14 +249,14 @@ def test_calibrate_writes_a_band_that_loads(tmp_path):
     assert set(policy.calibrated_scores()) == {"kl", "mahalanobis", "patch"}
     # the same data calibrated for the patch score: level bins, arrays beside band.json, and the calibration's own
     # nominal series is what the loaded policy scores
-    result = calibrate(model, tmp_path / "cal", alpha=0.2, T=20, score="patch", seed=0)
+    result = calibrate(model, tiny_trained.calib, alpha=0.2, T=20, score="patch", seed=0)
     assert result["score"]["kind"] == "patch" and result["bins"]["measure"] == "level"
     write_calibration(tmp_path / "m", result)
     policy = OODAwarePolicy.load(tmp_path / "m")
     from infer_bt.data.episodes import iter_episodes
     from infer_bt.ood.score import frame_scores
 
-    ep = next(iter(iter_episodes(tmp_path / "cal")))
+    ep = next(iter(iter_episodes(tiny_trained.calib)))
     batch = frame_scores(model, {"patch": policy.score}, ep.images)["patch"]
     stepped = []
     for img in ep.images[:5]:

@@ -71,7 +71,6 @@ class InDistribution(ServiceBehaviour):
         if streak >= self.n:
             self._set_output("recovering", True)
             self._set_output("detected_at", float(self.services.now))
-            p = self.read("perception")
             why = "above the band" if p is None or not p.onset_flag or p.score > p.bound else "a sudden onset"
             self.services.event("ood_detected", f"{streak} ticks OOD ({why})")
             self.feedback_message = f"OOD: {streak} ticks OOD ({why})"
@@ -148,9 +147,6 @@ class SuddenOnset(ServiceBehaviour):
     moved there — a pedestrian stepping in close — and may move off again, so waiting is worth a try before steering
     round it. A blackout is sudden too but localises nothing, so it never counts. (In the scenario missions, clutter
     and barriers are placed in front of the robot at the failure time, which is sudden too — but in the middle.)
-
-    Args:
-        beside_only: require the one-side-bin pattern; False accepts any single place (one side, or the middle alone).
     """
 
     INPUT_PORTS = {
@@ -159,19 +155,13 @@ class SuddenOnset(ServiceBehaviour):
     }
     OUTPUT_PORTS: dict = {}
     DEFAULT_KEYS = {"detection_onset": "/detection_onset", "detection_bins": "/detection_bins"}
-    STATUSES = "SUCCESS for a sudden onset in the required place, else FAILURE"
-
-    def __init__(self, name: str, services: Services, beside_only: bool = True, **kwargs):
-        super().__init__(name=name, services=services, **kwargs)
-        self.beside_only = beside_only
+    STATUSES = "SUCCESS for a sudden onset beside the robot, else FAILURE"
 
     def update(self) -> Status:
-        bins = self.read("detection_bins", (False, False, False))
-        left, middle, right = (bool(b) for b in bins)
-        placed = beside_only(bins) if self.beside_only else ((left != right) or (middle and not left and not right))
+        beside = beside_only(self.read("detection_bins", (False, False, False)))
         onset = bool(self.read("detection_onset", False))
-        self.feedback_message = f"onset {'yes' if onset else 'no'}, {'in place' if placed else 'not in the required place'}"
-        return Status.SUCCESS if onset and placed else Status.FAILURE
+        self.feedback_message = f"onset {'yes' if onset else 'no'}, {'beside only' if beside else 'not beside only'}"
+        return Status.SUCCESS if onset and beside else Status.FAILURE
 
 
 class AttemptsBelow(ServiceBehaviour):

@@ -38,7 +38,7 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
     what a conformal band should be calibrated on (the policy visits states the expert never does, e.g. at corners).
     ``depth`` also stores the proximity labels (``inv_depth``, for ``PolicyConfig.depth_weight``).
     """
-    robot = SimRobot(spec, seed=world_seed, rig=rig)
+    robot = SimRobot(spec, seed=world_seed, rig=rig, depth_labels=depth)
     expert = Expert(robot.world.route)
     if policy is not None:
         policy.reset()
@@ -77,7 +77,7 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
         lateral=np.array(rows["lateral"], np.float32),
         pedestrian_m=np.array(rows["pedestrian_m"], np.float32),
         meta=meta,
-        inv_depth=np.stack(rows["inv_depth"]) if depth and rows["inv_depth"] and rows["inv_depth"][0] is not None else None,
+        inv_depth=np.stack(rows["inv_depth"]) if depth else None,
     )
 
 

@@ -49,6 +49,8 @@ class SimRobot:
         render: False skips rendering (images are all zero) for fast expert-only runs.
         pedestrians: False leaves the world without nominal pedestrians.
         start_s: route distance to start at.
+        depth_labels: also put each frame's pooled inverse depth in ``Observation.extras["inv_depth"]`` (for
+            `collect --depth`; None otherwise, so missions do not pay for it).
     """
 
     def __init__(
@@ -61,9 +63,11 @@ class SimRobot:
         render: bool = True,
         pedestrians: bool = True,
         start_s: float = 0.0,
+        depth_labels: bool = False,
     ):
         self.world = world if isinstance(world, World) else build_world(world, seed)
         self.seed = seed
+        self.depth_labels = depth_labels
         self.rig = rig or CameraRig()
         self.limits = limits or Limits()
         self.render_enabled = render
@@ -88,8 +92,12 @@ class SimRobot:
         pose = self.state.pose.copy()
         inv_depth = None
         if self.renderer is not None:
-            images, depth = self.renderer.render_with_depth(pose, self.crowd.dynamic(pose[:2]))
-            inv_depth = pooled_inverse_depth(depth)
+            dynamic = self.crowd.dynamic(pose[:2])
+            if self.depth_labels:
+                images, depth = self.renderer.render_with_depth(pose, dynamic)
+                inv_depth = pooled_inverse_depth(depth)
+            else:
+                images = self.renderer.render(pose, dynamic)
             for cam in self.failures.black:
                 images[cam] = 0
         else:
