@@ -110,8 +110,9 @@ def test_tree_run_detects_a_blackout_and_asks_for_help_with_a_reason(tmp_path):
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["tree"] == "infer" and s["policy"] == "default" and s["outcome"] == "help_requested"
     assert s["first_detection_s"] >= s["failures"][0]["t_s"] and s["help_s"] > s["first_detection_s"]
-    assert "recovery attempts" in s["reason"] and "bound" in s["reason"] and "no single side" in s["reason"]
-    assert [e["kind"] for e in s["events"]].count("recovery_action") == 3
+    assert "1 recovery attempt (backtrack)" in s["reason"] and "bound" in s["reason"] and "no single side" in s["reason"]
+    assert "moves with the robot" in s["reason"]  # still OOD everywhere after backing off: no more attempts
+    assert [e["kind"] for e in s["events"]].count("recovery_action") == 1
     rows = [json.loads(x) for x in (tmp_path / "t.jsonl").read_text().splitlines()]
     assert len(rows) == s["ticks"]
     assert all(r["kl"] is not None and r["bound"] is not None for r in rows)

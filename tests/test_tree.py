@@ -110,6 +110,32 @@ def test_attempts_exhausted_asks_for_help_with_a_reason(tree_harness):
     assert len(h.robot.commands) == n and len(h.robot.help_reasons) == 1
 
 
+def test_a_view_still_ood_everywhere_after_a_backtrack_asks_for_help_at_once(tree_harness):
+    h = tree_harness("infer", "ok*5, ood:LMR*400", prefill=DRIVE, params={"t_max_tries": 3, "backtrack_m": 0.5})
+    h.run(60)
+    assert h.macro_actions == ["backtrack"]  # one attempt, not three: what moved with the robot is not the scene
+    assert "1 recovery attempt (backtrack)" in h.help_reason and "moves with the robot" in h.help_reason
+    # the same detection, localised to the middle after the backtrack: the next attempts are made
+    moved = tree_harness("infer", "ok*5, ood:LMR*10, ood:M*400", prefill=DRIVE,
+                         params={"t_max_tries": 3, "backtrack_m": 0.5}).run(300)
+    assert moved.macro_actions == ["backtrack"] * 3 and "moves with the robot" not in moved.help_reason
+    # the blind tree ignores the heatmap, so it makes all its attempts
+    blind = tree_harness("infer_blind", "ok*5, ood:LMR*400", prefill=DRIVE, params={"t_max_tries": 3}).run(400)
+    assert len(blind.macro_actions) == 3 and blind.help_reason is not None
+
+
+def test_backtrack_is_timed_for_the_platforms_reversing_limit(tree_harness):
+    robot = driven_robot()
+    h = tree_harness("infer", "ood*3, ok*60", prefill=DRIVE, robot=robot, params={"backtrack_m": 1.0,
+                                                                                "backtrack_speed": 0.8})
+    h.run(40)
+    sent = [c for c, a in zip(h.tick_commands, h.active) if a == "Backtrack" and c is not None]
+    assert min(v for v, _ in sent) >= robot.limits.v_min - 1e-9  # never asked for more than it can do ...
+    after = driven_robot(h.robot.commands[: len(DRIVE) + 2 + len(sent)])
+    before = driven_robot((DRIVE + [(0.5, 0.0)] * 2)[:-20])
+    assert np.linalg.norm(after.pose[:2] - before.pose[:2]) < 0.02  # ... so the full metre is retraced
+
+
 def test_attempt_count_resets_only_after_real_progress():
     script = "ok*20, ood:R*3, ok*30, ood:R*3, ok*80"
     quick = TreeHarness("infer", script, params={"reset_after_m": 3.0, **TURN}).run(90)

@@ -86,9 +86,9 @@ def test_camera_and_heatmap_images_have_the_camera_strip_shape(blackout_run):
 def test_events_carry_the_help_reason_and_verify(blackout_run):
     rec, recording, _, _, tmp = blackout_run
     texts = [t[0] for _, t in recording.values("events", "TextLog:text")]
-    assert texts[0].startswith("ood_detected") and sum(t.startswith("recovery_action") for t in texts) == 3
+    assert texts[0].startswith("ood_detected") and sum(t.startswith("recovery_action") for t in texts) == 1
     help_line = next(t for t in texts if t.startswith("get_help"))
-    assert rec.reason in help_line and "recovery attempts" in help_line
+    assert rec.reason in help_line and "recovery attempt (backtrack)" in help_line
     rerun = shutil.which("rerun")
     assert rerun, "the rerun-sdk wheel ships the rerun CLI"
     r = subprocess.run([rerun, "rrd", "verify", str(tmp / "run.rrd")], capture_output=True, text=True)

@@ -5,25 +5,28 @@
 # Trouble that appeared suddenly beside the robot (the onset channel: a pedestrian stepping in) is first waited out,
 # since it may move off. A rotation is a sidestep by default (turn, advance, turn back, pass): the IL policy cannot
 # itself steer round what it turned away from. Each attempt is followed by a re-check, retried up to t_max_tries
-# before get_help. Node types: docs/nodes.md (`infer-bt nodes`).
+# before get_help — or sooner when, after an attempt, the whole view is still OOD (it moved with the robot).
+# Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
 parameters:            # defaults; a mission's detection/recovery sections override them
   n_consecutive: 3     # ticks above the band before detection
   caution_v: 0.25     # m/s cap while a sudden onset is seen but detection is not yet confirmed
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
-  recheck_s: 0.6       # how long a re-check waits for them
+  recheck_s: 0.3       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help
   reset_after_m: 3.0   # progress past the first detection after which the attempt count resets (> grace_m)
   rotate_deg: 45.0
-  rotate_rate: 0.8
+  rotate_rate: 1.5
   advance_m: 1.2       # sidestep: straight advance after the turn ...
+  advance_speed: 0.8   # m/s, the advance and the pass
   turn_back: true      # ... and the turn back to the original heading
-  pass_m: 2.5          # ... and a straight pass along the original heading, past what it side-stepped
+  pass_m: 2.0          # ... and a straight pass along the original heading, past what it side-stepped
   wait_s: 6.0          # after a sudden, localised onset: first stand still up to this long for it to clear
   max_sidesteps: 1    # sidesteps per recovery episode; later attempts backtrack (undoing the sidestep first)
   grace_m: 1.5         # after a recovery, OOD only beside the robot does not re-trigger for this long
   backtrack_m: 1.0
+  backtrack_speed: 0.5 # m/s reversing cap
   lean_margin: 0.02    # heatmap centroid offset (-1..1) that counts as leaning
   goal_radius_m: 1.0
 root:
@@ -55,6 +58,12 @@ root:
                           name: Attempt
                           memory: true
                           children:
+                            - Selector:           # a view still OOD everywhere after an attempt moved the robot:
+                                name: WorthATry   # the trouble moves with it (a camera); no attempt will help
+                                memory: true
+                                children:
+                                  - AttemptsBelow: {n: 1}
+                                  - Inverter: {name: NotWholeView, child: {WholeViewOOD: {}}}
                             - Selector:
                                 name: Choose
                                 memory: true
@@ -67,7 +76,7 @@ root:
                                         - SuddenOnset
                                         - Wait: {max_s: $wait_s, k_clear: $k_clear}
                                   - SubTree: {ID: Sidestep}
-                                  - Backtrack: {distance_m: $backtrack_m}
+                                  - Backtrack: {distance_m: $backtrack_m, max_speed: $backtrack_speed}
                             - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
                             - ResumeNavigation: {grace_m: $grace_m}
                   - GetHelp
@@ -90,7 +99,7 @@ subtrees:
                     - BinOOD: {name: RightOOD, bin: right}
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
-                    - RotateLeft: &step_left {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
+                    - RotateLeft: &step_left {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m}
               - Sequence:
                   name: AwayFromLeft
                   memory: true
@@ -98,7 +107,7 @@ subtrees:
                     - BinOOD: {name: LeftOOD, bin: left}
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
-                    - RotateRight: &step_right {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
+                    - RotateRight: &step_right {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m}
               - Sequence:
                   name: AheadLeansRight   # ahead: steer by where it sits inside the middle camera
                   memory: true

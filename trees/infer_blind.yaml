@@ -6,16 +6,18 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   n_consecutive: 3     # ticks above the band before detection
   caution_v: 0.25     # m/s cap while a sudden onset is seen but detection is not yet confirmed
   k_clear: 3           # consecutive in-distribution ticks that end a recovery
-  recheck_s: 0.6       # how long a re-check waits for them
+  recheck_s: 0.3       # how long a re-check waits for them
   t_max_tries: 3       # recovery attempts before get_help
   reset_after_m: 3.0
   rotate_deg: 45.0
-  rotate_rate: 0.8
+  rotate_rate: 1.5
   advance_m: 1.2
+  advance_speed: 0.8
   turn_back: true
-  pass_m: 2.5
+  pass_m: 2.0
   grace_m: 1.5
   backtrack_m: 1.0
+  backtrack_speed: 0.5
   goal_radius_m: 1.0
 root:
   Sequence:
@@ -49,9 +51,9 @@ root:
                             - RandomChoice:
                                 name: Choose
                                 children:
-                                  - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
-                                  - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, turn_back: $turn_back, pass_m: $pass_m}
-                                  - Backtrack: {distance_m: $backtrack_m}
+                                  - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m}
+                                  - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m}
+                                  - Backtrack: {distance_m: $backtrack_m, max_speed: $backtrack_speed}
                             - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
                             - ResumeNavigation: {grace_m: $grace_m}
                   - GetHelp

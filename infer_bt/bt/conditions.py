@@ -164,6 +164,27 @@ class SuddenOnset(ServiceBehaviour):
         return Status.SUCCESS if onset and beside else Status.FAILURE
 
 
+class WholeViewOOD(ServiceBehaviour):
+    """Is the current view OOD in every heatmap bin — nothing localised at all?
+
+    Asked between recovery attempts: once a macro-action has moved the robot, trouble that still fills the whole
+    view has moved with it — a blacked-out or fouled camera, not the scene — and another backtrack will not change
+    it. (At detection a blackout and a barrier right across the path both light every bin; after a 1 m backtrack
+    the barrier is seen in the middle only, the blackout still everywhere.)
+    """
+
+    INPUT_PORTS = {"perception": PortInformation(Perception, description="from Perceive", required=False)}
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"perception": "/perception"}
+    STATUSES = "SUCCESS if this tick's perception is OOD in every bin, else FAILURE"
+
+    def update(self) -> Status:
+        p: Perception | None = self.read("perception")
+        whole = p is not None and p.ood_everywhere
+        self.feedback_message = "the whole view is OOD" if whole else "not the whole view"
+        return Status.SUCCESS if whole else Status.FAILURE
+
+
 class AttemptsBelow(ServiceBehaviour):
     """Have fewer than ``n`` recovery attempts failed in this episode (``attempts`` from ``RecoveryRetry``)?
 

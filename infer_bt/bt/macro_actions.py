@@ -30,13 +30,15 @@ class _Rotate(ServiceBehaviour):
     30-45° but not 60° (it drives off the path), and after a plain turn it steers straight back into what the robot
     turned away from; a 45° / 1.2 m sidestep got round local-minimum clutter in 9 of 10 seeds when the detector saw
     it 1.7 m ahead. The patch score sees it 2-4 m ahead, so the sidestep ends before the clutter; ``pass_m`` carries
-    the robot on past it (2.5 m: 9/10 in the plaza, and a corridor's walls are not reached as with a longer advance).
+    the robot on past it (2.0 m at 0.8 m/s: 10/10 in the plaza, and a corridor's walls are not reached as with a longer
+    advance).
 
     Args:
         angle_deg: how far to turn.
         rate: turn rate (rad/s); it tapers near the end so the turn does not overshoot.
         advance_m: straight advance after the turn (0: none).
-        advance_speed: speed of that advance (m/s).
+        advance_speed: top speed of that advance and of the pass (m/s); trimmed so each covers its distance exactly
+            in whole control ticks.
         turn_back: after the advance, turn back by the same angle.
         pass_m: after turning back, a straight advance along the original heading (0: none) — to carry the robot
             past what it side-stepped, since the policy steers back to the path centre as soon as it drives again.
@@ -61,10 +63,11 @@ class _Rotate(ServiceBehaviour):
             raise ValueError("angle_deg, rate and advance_speed must be positive, advance_m and pass_m at least 0")
         if pass_m > 0 and not turn_back:
             raise ValueError("pass_m needs turn_back: the pass runs along the original heading")
-        self.pass_ticks = int(round(pass_m / advance_speed / CONTROL_DT))
+        # whole ticks at up to advance_speed, the speed trimmed so each straight covers exactly its distance
+        self.advance_ticks, self.advance_v = self._straight_plan(advance_m, advance_speed)
+        self.pass_ticks, self.pass_v = self._straight_plan(pass_m, advance_speed)
         self.angle = math.radians(angle_deg)
         self.rate = rate
-        self.advance_ticks = int(round(advance_m / advance_speed / CONTROL_DT))
         self.advance_speed = advance_speed
         self.turn_back = turn_back
         self.max_ticks = int(math.ceil(3 * self.angle / rate / CONTROL_DT)) + 10
@@ -84,7 +87,7 @@ class _Rotate(ServiceBehaviour):
         if remaining <= math.radians(2.0) and self.phase == "turn":
             self.phase = "advance"
         if self.phase == "advance":
-            if self._straight("advanced", self.advance_ticks, "advancing"):
+            if self._straight("advanced", self.advance_ticks, "advancing", self.advance_v):
                 return Status.RUNNING
             if not self.turn_back:
                 self.feedback_message = f"turned {math.degrees(self.turned):.0f}°"
@@ -94,7 +97,7 @@ class _Rotate(ServiceBehaviour):
         if self.phase == "back" and remaining <= math.radians(2.0):
             self.phase = "pass"
         if self.phase == "pass":
-            if self._straight("passed", self.pass_ticks, "passing"):
+            if self._straight("passed", self.pass_ticks, "passing", self.pass_v):
                 return Status.RUNNING
             self.feedback_message = "side-stepped"
             return Status.SUCCESS
@@ -107,13 +110,18 @@ class _Rotate(ServiceBehaviour):
         self.feedback_message = f"turning {'back' if self.phase == 'back' else self.ACTION[7:]}: {math.degrees(self.turned):.0f}°"
         return Status.RUNNING
 
-    def _straight(self, counter: str, total: int, label: str) -> bool:
-        """One tick of a straight drive counted in ``self.<counter>``; False once ``total`` ticks are done."""
+    @staticmethod
+    def _straight_plan(distance: float, speed: float) -> tuple[int, float]:
+        ticks = int(math.ceil(distance / speed / CONTROL_DT - 1e-9)) if distance > 0 else 0
+        return ticks, (distance / (ticks * CONTROL_DT) if ticks else speed)
+
+    def _straight(self, counter: str, total: int, label: str, v: float) -> bool:
+        """One tick of a straight drive at ``v`` counted in ``self.<counter>``; False once ``total`` ticks are done."""
         done = getattr(self, counter)
         if done >= total:
             return False
         setattr(self, counter, done + 1)
-        self._drive(self.advance_speed, 0.0)
+        self._drive(v, 0.0)
         self.feedback_message = f"{label} {done + 1}/{total}"
         return True
 
@@ -184,7 +192,7 @@ class Backtrack(ServiceBehaviour):
 
     Args:
         distance_m: path length to retrace.
-        max_speed: reversing speed cap (m/s).
+        max_speed: reversing speed cap (m/s); the robot's own reversing limit (``limits.v_min``) caps it too.
     """
 
     INPUT_PORTS = {"action_buffer": PortInformation(ActionBuffer, description="commands of normal navigation")}
@@ -202,7 +210,10 @@ class Backtrack(ServiceBehaviour):
     def initialise(self) -> None:
         buf = self.read("action_buffer")
         undo = buf.take_reverse(max_distance_m=self.distance_m) if buf is not None else []
-        self.plan = retime(undo, self.max_speed)[::-1]  # pop() from the end
+        # timed for what the platform may reverse at: a clamped tick would retrace less than it takes off the buffer
+        limits = getattr(self.robot, "limits", None)
+        speed = min(self.max_speed, -limits.v_min) if limits is not None and limits.v_min < 0 else self.max_speed
+        self.plan = retime(undo, speed)[::-1]  # pop() from the end
         self.total = len(self.plan)
         self.services.event("recovery_action", "backtrack")
 
@@ -366,6 +377,8 @@ class GetHelp(ServiceBehaviour):
         else:  # both sides hot is as unlocalised as none (a black frame lights every bin of a distance map)
             both = "left" in hot and "right" in hot
             parts.append(f"OOD bins: {', '.join(hot)}" + (" (no single side; e.g. a blacked-out view)" if both else ""))
+        if actions and p is not None and p.ood_everywhere:
+            parts.append("the whole view is still OOD after moving: the trouble moves with the robot (a camera?)")
         if start >= 0:
             parts.append(f"{self.services.now - start:.1f} s since detection")
         return "; ".join(parts)

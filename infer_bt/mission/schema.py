@@ -50,15 +50,18 @@ class RecoverySpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
     t_max_tries: int = Field(default=3, ge=1, le=20, description="recovery attempts before get_help")
     k_clear: int = Field(default=3, ge=1, le=50, description="consecutive in-distribution ticks that end a recovery")
-    recheck_s: float = Field(default=0.6, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
+    recheck_s: float = Field(default=0.3, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
     rotate_deg: float = Field(default=45.0, gt=0.0, le=180.0, description="rotate_left/right angle")
-    rotate_rate: float = Field(default=0.8, gt=0.0, le=1.5, description="rotate_left/right rate (rad/s)")
+    rotate_rate: float = Field(default=1.5, gt=0.0, le=1.5, description="rotate_left/right rate (rad/s)")
     advance_m: float = Field(default=1.2, ge=0.0, le=5.0, description="rotate_left/right: straight advance after the turn")
+    advance_speed: float = Field(default=0.8, gt=0.0, le=1.0, description="rotate_left/right: speed of the advance and the pass (m/s)")
     turn_back: bool = Field(default=True, description="rotate_left/right: turn back after the advance (a sidestep)")
-    pass_m: float = Field(default=2.5, ge=0.0, le=10.0,
+    pass_m: float = Field(default=2.0, ge=0.0, le=10.0,
                           description="rotate_left/right: straight pass along the original heading after turning back")
     grace_m: float = Field(default=1.5, ge=0.0, le=20.0, description="after a recovery, OOD only beside the robot is ignored for this long")
     backtrack_m: float = Field(default=1.0, gt=0.0, le=20.0, description="path length a backtrack retraces")
+    backtrack_speed: float = Field(default=0.5, gt=0.0, le=2.0,
+                                   description="backtrack: reversing speed cap (m/s); the platform's reversing limit caps it too")
     wait_s: float = Field(default=6.0, gt=0.0, le=60.0,
                           description="after a sudden onset beside the robot (a pedestrian stepping in): longest wait for it to clear")
     caution_v: float = Field(default=0.25, ge=0.0, le=1.0,

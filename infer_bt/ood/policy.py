@@ -63,6 +63,11 @@ class Perception:
         """True when the onset channel, not (only) the absolute band, is above its bound."""
         return self.onset is not None and self.onset_bound is not None and self.onset > self.onset_bound
 
+    @property
+    def ood_everywhere(self) -> bool:
+        """OOD with every heatmap bin OOD: nothing localised (a blackout lights every bin of a distance map)."""
+        return bool(self.ood) and all(bool(b) for b in self.bin_ood)
+
     def describe(self) -> str:
         """The detector's reading in words: the score against its bound, and the onset channel when there is one."""
         text = f"score {self.score:.1f} {'>' if self.score > self.bound else '<='} bound {self.bound:.1f}"
