@@ -1,4 +1,5 @@
-"""Rebuilding the shipped default model from seeded data: collect → train → calibrate (one command)."""
+"""Rebuilding the shipped default model from seeded data: collect → train → train the proximity net → calibrate
+(one command)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from typing import Callable
 from .data.collect import collect
 from .ood.calibrate import calibrate, write_calibration
 from .ood.policy import ASSETS
+from .ood.proximity import proximity_frames, save_proximity, train_proximity
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
 from .specfile import write_atomic
@@ -19,12 +21,15 @@ RECIPE = {
     "calibration": {"episodes": 60, "seed": 0, "steps": 300},
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
-    "calibrate": {"alpha": 0.05, "T": 100, "score": "patch", "seed": 0, "onset_alpha": 0.02, "onset_history": 10},
+    "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2},
+    "calibrate": {"alpha": 0.05, "T": 100, "score": "proximity", "seed": 0, "onset_alpha": 0.02, "onset_history": 10,
+                  "onset_source": "score"},
 }
 
 
 def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: Callable[[str], None] = print) -> Path:
-    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt``, ``patch.npz`` and ``band.json`` to ``out``."""
+    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt``, ``proximity.pt``, ``patch.npz`` and
+    ``band.json`` to ``out``."""
     work, out = Path(work), Path(out)
     log(f"collect train ({RECIPE['train']['episodes']} episodes) → {work / 'train'}")
     collect(work / "train", RECIPE["train"]["episodes"], RECIPE["train"]["seed"], split="train", steps=RECIPE["train"]["steps"])
@@ -38,13 +43,20 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
                            on_step=lambda m: log(f"  epoch {m['epoch']}: bc {m['bc']:.4f} kl {m['kl']:.1f} "
                                                  f"val |w| {m.get('val_omega_mae', float('nan')):.3f}") if "epoch_done" in m else None)
     save_checkpoint(work / "model" / "policy.pt", model, work / "train", tcfg, RECIPE["training"]["seed"], metrics)
+    px = RECIPE["proximity"]
+    log(f"proximity net ({px['episodes']} worlds with placed objects, {px['epochs']} epochs)")
+    images, labels = proximity_frames(px["episodes"], px["seed"])
+    net, pmetrics = train_proximity(images, labels, epochs=px["epochs"], seed=px["seed"], threads=px["threads"],
+                                    on_epoch=lambda m: log(f"  epoch {m['epoch']}: val mse {m['val_mse']:.4f}"))
+    save_proximity(work / "model" / "proximity.pt", net, pmetrics, {**px, "frames": len(images)})
     log("calibrate")
     c = RECIPE["calibrate"]
     result = calibrate(model, work / "calibration", alpha=c["alpha"], T=c["T"], score=c["score"], seed=c["seed"],
-                       onset_alpha=c["onset_alpha"], onset_history=c["onset_history"])
+                       onset_alpha=c["onset_alpha"], onset_history=c["onset_history"], onset_source=c["onset_source"],
+                       proximity=net)
     write_calibration(work / "model", result)
     out.mkdir(parents=True, exist_ok=True)
-    for f in ("policy.pt", "patch.npz", "band.json"):  # band.json last: it names patch.npz
+    for f in ("policy.pt", "proximity.pt", "patch.npz", "band.json"):  # band.json last: it names the others
         shutil.copyfile(work / "model" / f, out / f)
     write_atomic(out / "RECIPE.json", json.dumps(RECIPE, indent=2))
     log(f"wrote {out}")

@@ -333,18 +333,50 @@ def train(
     out.print(f"wrote {out_dir / 'policy.pt'} ({metrics['train_minutes']:.1f} min, {metrics['frames']} frames)")
 
 
+@app.command("train-proximity")
+def train_proximity_cmd(
+    out_dir: Path = typer.Option(..., "--out", help="model folder to write proximity.pt into (beside policy.pt)"),
+    episodes: int = typer.Option(200, min=1, help="training-split worlds to render frames in (74 frames each)"),
+    epochs: int = typer.Option(16, min=1),
+    seed: int = typer.Option(0, help="fixes the worlds, the placed objects, the split and the training"),
+    threads: int = typer.Option(2, min=1, help="torch threads (results are deterministic for a fixed count)"),
+) -> None:
+    """Train the proximity net (per-cell inverse depth from each camera) on frames rendered with random static
+    objects near the robot; then `infer-bt calibrate` fits the proximity score from it."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from .ood.proximity import proximity_frames, save_proximity, train_proximity
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                  console=console, disable=not console.is_terminal) as bar:
+        task = bar.add_task("render", total=episodes, info="")
+        images, labels = proximity_frames(episodes, seed, on_progress=lambda i, n: bar.update(task, completed=i))
+        task = bar.add_task("train", total=epochs, info="")
+        net, metrics = train_proximity(images, labels, epochs=epochs, seed=seed, threads=threads,
+                                       on_epoch=lambda m: bar.update(task, completed=m["epoch"],
+                                                                     info=f"val mse {m['val_mse']:.4f} corr {m['val_corr']:.3f}"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_proximity(out_dir / "proximity.pt", net, metrics, {"episodes": episodes, "seed": seed, "frames": len(images)})
+    out.print(f"wrote {out_dir / 'proximity.pt'} ({len(images)} frames, {metrics['train_minutes']:.1f} min; "
+              f"validation mse {metrics['val_mse']:.4f}, correlation {metrics['val_corr']:.3f})")
+
+
 @app.command()
 def calibrate(
     model: Path = typer.Option(..., help="folder with policy.pt (from `infer-bt train`)"),
     data: Path = typer.Option(..., help="nominal calibration dataset (collect --split calibration)"),
     alpha: float = typer.Option(0.05, min=0.001, max=0.5, help="significance level"),
     chunk: int = typer.Option(100, "--chunk", min=5, help="T: calibration window length in steps"),
-    score: str = typer.Option("patch", help="detector score: patch (per-cell Gaussian of the encoder features; default), "
-                                            "mahalanobis (of mu) or kl (the paper's); all three are fitted and reported"),
+    score: str = typer.Option("auto", help="detector score: proximity (patch + the proximity net's nearness; needs "
+                                           "proximity.pt in --model), patch (per-cell Gaussian of the encoder features), "
+                                           "mahalanobis (of mu) or kl (the paper's); all are fitted and reported; auto: "
+                                           "proximity when proximity.pt is there, else patch"),
     onset_alpha: float = typer.Option(0.02, min=0.0, max=0.5, help="significance level of the onset channel (the score "
                                       "over the median of its last --onset-history ticks; catches sudden onsets under "
                                       "the band); the detector's nominal false-alarm rate is at most alpha + this; 0: off"),
     onset_history: int = typer.Option(10, min=1, help="ticks the onset channel's recent level is the median of"),
+    onset_source: str = typer.Option("score", help="what the onset ratio is taken of: score (the detector's own) or "
+                                                   "patch (its appearance part, for the proximity score)"),
     seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits"),
 ) -> None:
     """Fit the OOD score, the functional conformal band (plain and modulated), the onset channel and the heatmap
@@ -353,25 +385,32 @@ def calibrate(
 
     from .ood.calibrate import calibrate as do_calibrate
     from .ood.calibrate import write_calibration
+    from .ood.proximity import load_proximity
     from .ood.score import KINDS
     from .policy.train import load_checkpoint
 
+    has_proximity = (model / "proximity.pt").exists()
+    score = ("proximity" if has_proximity else "patch") if score == "auto" else score
     _one_of("--score", score, KINDS)
+    _one_of("--onset-source", onset_source, ("score", "patch"))
     if not (model / "policy.pt").exists():
         _bad_input(f"{model}: no policy.pt; train one with `infer-bt train`")
+    if score == "proximity" and not has_proximity:
+        _bad_input(f"{model}: --score proximity needs proximity.pt there (`infer-bt train-proximity --out {model}`)")
     if not (data / "manifest.json").exists():
         _bad_input(f"{data}: not a dataset (no manifest.json)")
     net, _ = load_checkpoint(model / "policy.pt")
+    proximity = load_proximity(model / "proximity.pt") if has_proximity else None
     with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
                   disable=not console.is_terminal) as bar:
         task = bar.add_task("calibrate", total=None, stage="")
         result = do_calibrate(net, data, alpha=alpha, T=chunk, score=score, seed=seed, onset_alpha=onset_alpha,
-                              onset_history=onset_history,
+                              onset_history=onset_history, onset_source=onset_source, proximity=proximity,
                               on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
     written = write_calibration(model, result)
     r = result["report"]
     out.print(f"wrote {written} (score {score}, {r[score + '_chosen']} band)")
-    for name in KINDS:
+    for name in (k for k in KINDS if k + "_chosen" in r):
         out.print(f"  {name:12s} held-out false-alarm rate: plain {r[name + '_plain_false_alarm_rate']:.3f}, "
                   f"modulated {r[name + '_modulated_false_alarm_rate']:.3f} over {r['n_heldout_windows']} windows (alpha {alpha})")
     if "onset_false_alarm_rate" in r:

@@ -11,12 +11,13 @@ from .conftest import world_spec
 
 def test_shipped_default_loads_and_is_small():
     files = {p.name: p.stat().st_size for p in (ASSETS / "default").iterdir()}
-    assert {"policy.pt", "band.json", "patch.npz", "RECIPE.json"} <= set(files)
+    assert {"policy.pt", "proximity.pt", "band.json", "patch.npz", "RECIPE.json"} <= set(files)
     assert sum(files.values()) <= 10 * 2**20
     policy = OODAwarePolicy.load("default")
     assert policy.model.cfg.arch == "dec" and policy.band.finite
     assert policy.model.fm_shape[-1] >= 4  # at least 4 feature columns per camera for the bins
-    assert policy.score.kind == "patch" and policy.bins.measure == "level"
+    assert policy.score.kind == "proximity" and policy.bins.measure == "level"
+    assert policy.score.proximity.net.grid == policy.model.fm_shape[1:]  # one cell grid for both terms
 
 
 def test_shipped_default_flags_a_blackout_but_not_a_nominal_corridor():

@@ -1,5 +1,6 @@
 """Recovery branches of the shipped trees, ticked against scripted detections (the users' harness)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -110,7 +111,7 @@ def test_attempts_exhausted_asks_for_help_with_a_reason(tree_harness):
     assert len(h.robot.commands) == n and len(h.robot.help_reasons) == 1
 
 
-def test_a_view_still_ood_everywhere_after_a_backtrack_asks_for_help_at_once(tree_harness):
+def test_a_view_ood_everywhere_and_unchanged_after_a_backtrack_asks_for_help_at_once(tree_harness):
     h = tree_harness("infer", "ok*5, ood:LMR*400", prefill=DRIVE, params={"t_max_tries": 3, "backtrack_m": 0.5})
     h.run(60)
     assert h.macro_actions == ["backtrack"]  # one attempt, not three: what moved with the robot is not the scene
@@ -119,6 +120,15 @@ def test_a_view_still_ood_everywhere_after_a_backtrack_asks_for_help_at_once(tre
     moved = tree_harness("infer", "ok*5, ood:LMR*10, ood:M*400", prefill=DRIVE,
                          params={"t_max_tries": 3, "backtrack_m": 0.5}).run(300)
     assert moved.macro_actions == ["backtrack"] * 3 and "moves with the robot" not in moved.help_reason
+    # OOD everywhere but changing as the robot moves (a corner, clutter all round): every attempt is made
+    class Changing(ScriptedPolicy):
+        def step(self, obs):
+            p = super().step(obs)
+            return dataclasses.replace(p, score=p.score * (1 + 0.01 * self.i), bin_scores=p.bin_scores * (1 + 0.01 * self.i))
+
+    changing = tree_harness("infer", Changing("ok*5, ood:LMR*400"), prefill=DRIVE,
+                            params={"t_max_tries": 3, "backtrack_m": 0.5}).run(300)
+    assert changing.macro_actions == ["backtrack"] * 3 and "moves with the robot" not in changing.help_reason
     # the blind tree ignores the heatmap, so it makes all its attempts
     blind = tree_harness("infer_blind", "ok*5, ood:LMR*400", prefill=DRIVE, params={"t_max_tries": 3}).run(400)
     assert len(blind.macro_actions) == 3 and blind.help_reason is not None

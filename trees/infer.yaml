@@ -1,11 +1,11 @@
 # InFeR, informed: the IL-OOD policy leaf guarded by the CP-detection condition; on detection a recovery chosen from
 # where the heatmap is OOD — rotate_left when only the right bin is OOD, rotate_right when only the left is; when the
-# middle is OOD (and not both sides), rotate away from where the trouble sits inside the middle camera; right (left)
-# and middle with no lean: rotate_left (right); otherwise (nothing localised, e.g. a blackout, or both sides) backtrack.
+# middle is OOD (and not both sides), rotate away from where the trouble sits inside the middle camera; otherwise
+# (nothing localised: a blackout, both sides, or trouble centred ahead such as a barrier across the path) backtrack.
 # Trouble that appeared suddenly beside the robot (the onset channel: a pedestrian stepping in) is first waited out,
 # since it may move off. A rotation is a sidestep by default (turn, advance, turn back, pass): the IL policy cannot
 # itself steer round what it turned away from. Each attempt is followed by a re-check, retried up to t_max_tries
-# before get_help — or sooner when, after an attempt, the whole view is still OOD (it moved with the robot).
+# before get_help — or sooner when, after an attempt, the whole view is OOD and unchanged (it moved with the robot).
 # Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
@@ -28,6 +28,7 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   backtrack_m: 1.0
   backtrack_speed: 0.5 # m/s reversing cap
   lean_margin: 0.02    # heatmap centroid offset (-1..1) that counts as leaning
+  middle_lean_margin: 0.15  # ... inside the middle camera: clutter with a gap leans 0.29-0.53, a barrier across < 0.05
   goal_radius_m: 1.0
 root:
   Sequence:
@@ -58,12 +59,9 @@ root:
                           name: Attempt
                           memory: true
                           children:
-                            - Selector:           # a view still OOD everywhere after an attempt moved the robot:
-                                name: WorthATry   # the trouble moves with it (a camera); no attempt will help
-                                memory: true
-                                children:
-                                  - AttemptsBelow: {n: 1}
-                                  - Inverter: {name: NotWholeView, child: {WholeViewOOD: {}}}
+                            - Inverter:           # a view still OOD everywhere and unchanged after an attempt
+                                name: WorthATry   # moved the robot: the trouble moves with it (a camera)
+                                child: {FrozenView: {max_change: 0.05}}
                             - Selector:
                                 name: Choose
                                 memory: true
@@ -116,7 +114,7 @@ subtrees:
                     - Inverter:             # not both sides too: a barrier across the view names no side
                         name: NotBothSides
                         child: {Sequence: {name: BothSides, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {BinOOD: {name: RightOOD, bin: right}}]}}
-                    - HeatmapLeans: {name: MiddleLeansRight, side: right, region: middle, margin: $lean_margin}
+                    - HeatmapLeans: {name: MiddleLeansRight, side: right, region: middle, margin: $middle_lean_margin}
                     - RotateLeft: *step_left
               - Sequence:
                   name: AheadLeansLeft
@@ -126,21 +124,7 @@ subtrees:
                     - Inverter:             # not both sides too: a barrier across the view names no side
                         name: NotBothSides
                         child: {Sequence: {name: BothSides, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {BinOOD: {name: RightOOD, bin: right}}]}}
-                    - HeatmapLeans: {name: MiddleLeansLeft, side: left, region: middle, margin: $lean_margin}
-                    - RotateRight: *step_right
-              - Sequence:
-                  name: AheadAndRight     # ahead and on the right, centred inside the middle camera
-                  memory: true
-                  children:
-                    - BinOOD: {name: RightOOD, bin: right}
-                    - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
-                    - RotateLeft: *step_left
-              - Sequence:
-                  name: AheadAndLeft
-                  memory: true
-                  children:
-                    - BinOOD: {name: LeftOOD, bin: left}
-                    - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+                    - HeatmapLeans: {name: MiddleLeansLeft, side: left, region: middle, margin: $middle_lean_margin}
                     - RotateRight: *step_right
               - Sequence:
                   name: LeansRight        # no bin OOD, but the whole heatmap's mass sits right of centre
@@ -148,6 +132,7 @@ subtrees:
                   children:
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+                    - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - HeatmapLeans: {name: LeansRight, side: right, margin: $lean_margin}
                     - RotateLeft: *step_left
               - Sequence:
@@ -156,5 +141,6 @@ subtrees:
                   children:
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+                    - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - HeatmapLeans: {name: LeansLeft, side: left, margin: $lean_margin}
                     - RotateRight: *step_right

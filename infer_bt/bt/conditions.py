@@ -164,25 +164,46 @@ class SuddenOnset(ServiceBehaviour):
         return Status.SUCCESS if onset and beside else Status.FAILURE
 
 
-class WholeViewOOD(ServiceBehaviour):
-    """Is the current view OOD in every heatmap bin — nothing localised at all?
+class FrozenView(ServiceBehaviour):
+    """Is the whole view still OOD and unchanged since this recovery began, though the robot has moved?
 
-    Asked between recovery attempts: once a macro-action has moved the robot, trouble that still fills the whole
-    view has moved with it — a blacked-out or fouled camera, not the scene — and another backtrack will not change
-    it. (At detection a blackout and a barrier right across the path both light every bin; after a 1 m backtrack
-    the barrier is seen in the middle only, the blackout still everywhere.)
+    Asked at the start of every attempt. At the first it only records the perception (and returns FAILURE); at a
+    later one it succeeds when every bin is still OOD and neither the score nor any bin's score has changed by more
+    than ``max_change`` (relative). Trouble in the scene changes as the robot backs off or turns — a barrier or a
+    corner seen from 1 m further back scores differently — while a blacked-out camera gives the same frame, and the
+    same scores, wherever the robot is: the trouble moved with it, and no further attempt will change it.
+
+    Args:
+        max_change: largest relative change of the score and of each bin's score that still counts as unchanged.
     """
 
-    INPUT_PORTS = {"perception": PortInformation(Perception, description="from Perceive", required=False)}
-    OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"perception": "/perception"}
-    STATUSES = "SUCCESS if this tick's perception is OOD in every bin, else FAILURE"
+    INPUT_PORTS = {
+        "perception": PortInformation(Perception, description="from Perceive", required=False),
+        "attempts": PortInformation(int, description="from RecoveryRetry", default_value=0),
+    }
+    OUTPUT_PORTS = {"view_frozen": PortInformation(bool, description="the verdict, for GetHelp's reason", default_value=False)}
+    DEFAULT_KEYS = {"perception": "/perception", "attempts": "/attempts", "view_frozen": "/view_frozen"}
+    STATUSES = "SUCCESS if the whole view is OOD and unchanged since the first attempt, else FAILURE"
+
+    def __init__(self, name: str, services: Services, max_change: float = 0.05, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if max_change < 0:
+            raise ValueError("max_change must be at least 0")
+        self.max_change = max_change
+        self.reference: np.ndarray | None = None
 
     def update(self) -> Status:
         p: Perception | None = self.read("perception")
-        whole = p is not None and p.ood_everywhere
-        self.feedback_message = "the whole view is OOD" if whole else "not the whole view"
-        return Status.SUCCESS if whole else Status.FAILURE
+        values = None if p is None else np.array([p.score, *p.bin_scores], float)
+        if int(self.read("attempts", 0)) == 0 or self.reference is None or values is None:
+            self.reference = values
+            frozen, self.feedback_message = False, "first attempt: view recorded"
+        else:
+            change = float(np.max(np.abs(values - self.reference) / np.maximum(np.abs(self.reference), 1e-9)))
+            frozen = bool(p.ood_everywhere and change <= self.max_change)
+            self.feedback_message = f"whole view OOD: {p.ood_everywhere}; changed by {change:.1%}"
+        self._set_output("view_frozen", frozen)
+        return Status.SUCCESS if frozen else Status.FAILURE
 
 
 class AttemptsBelow(ServiceBehaviour):

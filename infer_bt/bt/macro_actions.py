@@ -273,7 +273,8 @@ class Wait(ServiceBehaviour):
     def _is_clear(self, p: Perception) -> bool:
         if self.level is None or p.onset_bound is None:
             return not p.ood
-        return p.score <= p.bound and p.score <= self.level * p.onset_bound
+        level_input = p.onset_input if p.onset_input is not None else p.score
+        return p.score <= p.bound and level_input <= self.level * p.onset_bound
 
     def update(self) -> Status:
         p: Perception | None = self.read("perception")
@@ -351,10 +352,11 @@ class GetHelp(ServiceBehaviour):
         "attempts": PortInformation(int, description="from RecoveryRetry", default_value=0),
         "episode_start_s": PortInformation(float, description="from RecoveryRetry", default_value=-1.0),
         "detected_at": PortInformation(float, description="from InDistribution", default_value=-1.0),
+        "view_frozen": PortInformation(bool, description="from FrozenView", default_value=False),
     }
     OUTPUT_PORTS: dict = {}
     DEFAULT_KEYS = {"perception": "/perception", "detection_bins": "/detection_bins", "attempts": "/attempts",
-                    "episode_start_s": "/episode_start_s", "detected_at": "/detected_at"}
+                    "episode_start_s": "/episode_start_s", "detected_at": "/detected_at", "view_frozen": "/view_frozen"}
     STATUSES = "SUCCESS (help requested; the runner ends the mission)"
 
     def __init__(self, name: str, services: Services, **kwargs):
@@ -377,8 +379,8 @@ class GetHelp(ServiceBehaviour):
         else:  # both sides hot is as unlocalised as none (a black frame lights every bin of a distance map)
             both = "left" in hot and "right" in hot
             parts.append(f"OOD bins: {', '.join(hot)}" + (" (no single side; e.g. a blacked-out view)" if both else ""))
-        if actions and p is not None and p.ood_everywhere:
-            parts.append("the whole view is still OOD after moving: the trouble moves with the robot (a camera?)")
+        if actions and self.read("view_frozen", False):
+            parts.append("the whole view is OOD and unchanged after moving: the trouble moves with the robot (a camera?)")
         if start >= 0:
             parts.append(f"{self.services.now - start:.1f} s since detection")
         return "; ".join(parts)

@@ -20,11 +20,11 @@ from .composites import RandomChoice, RecoveryRetry
 from .conditions import (
     AttemptsBelow,
     BinOOD,
+    FrozenView,
     HeatmapLeans,
     InDistribution,
     LegReached,
     SuddenOnset,
-    WholeViewOOD,
 )
 from .macro_actions import Backtrack, GetHelp, Recheck, RotateLeft, RotateRight, Wait
 from .navigation import FollowPolicy, ResumeNavigation
@@ -32,7 +32,7 @@ from .perceive import Perceive
 from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (
-    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, WholeViewOOD, AttemptsBelow, RotateLeft, RotateRight,
+    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, FrozenView, AttemptsBelow, RotateLeft, RotateRight,
     Backtrack, Wait, Recheck,
     ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )

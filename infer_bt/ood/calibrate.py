@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from ..data.episodes import iter_episodes, manifest_digest, read_manifest
-from ..policy.model import VIBPolicy
+from ..policy.model import VIBPolicy, to_input
 from ..robot import Observation
 from ..specfile import write_atomic
 from .band import FunctionalBand, chunk
@@ -18,6 +18,7 @@ from .bins import HeatmapBins, bin_masses
 from .onset import OnsetScore
 from .patch import PatchGaussian
 from .policy import OODAwarePolicy
+from .proximity import ProximityNet, ProximityScore
 from .score import OODScore, frame_scores
 
 PATCH_KEY = "_patch"  # the fitted PatchGaussian in calibrate()'s result: arrays, saved beside band.json
@@ -39,9 +40,11 @@ def calibrate(
     patch_top_k: int = 5,
     onset_alpha: float = 0.02,
     onset_history: int = 10,
+    onset_source: str = "score",
     held_out: float = 0.3,
     seed: int = 0,
     heatmap_every: int = 3,
+    proximity: ProximityNet | None = None,
     on_progress: Callable[[str, int, int], None] | None = None,
 ) -> dict:
     """Fit the scores (KL, Mahalanobis of μ, patch), plain and modulated bands for each, and the bins of ``score``;
@@ -53,6 +56,10 @@ def calibrate(
     ``onset_alpha`` > 0 also fits the onset channel (`OnsetScore`: the chosen score over the median of its last
     ``onset_history`` ticks) with a plain band at that level; the detector then flags when either channel is above
     its bound, so its nominal false-alarm rate is at most ``alpha + onset_alpha``. 0 leaves the onset channel out.
+
+    With a ``proximity`` net the ``proximity`` score (the patch score plus the net's nearness excess,
+    `ProximityScore`) is fitted and reported too; ``score="proximity"`` deploys it. ``onset_source="patch"`` takes
+    the onset ratio of its patch part instead of the fused score (measured: NF3 detected 6/10 against 7/10).
     """
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))
@@ -76,6 +83,21 @@ def calibrate(
         per_score["patch"].append(frame_scores(model, {"patch": patch}, ep.images)["patch"])
         if on_progress:
             on_progress("patch scores", i + 1, len(eps))
+    if proximity is not None:
+        estimates = []
+        for i, ep in enumerate(eps):
+            with torch.no_grad():
+                estimates.append(np.concatenate([proximity.cells(to_input(ep.images[j : j + 256])).numpy()
+                                                 for j in range(0, len(ep.images), 256)]))
+            if on_progress:
+                on_progress("proximity", i + 1, len(eps))
+        prox = ProximityScore.fit(proximity, np.concatenate([estimates[i] for i in fit_idx]),
+                                  np.concatenate([per_score["patch"][i] for i in fit_idx]))
+        scores["proximity"] = OODScore("proximity", patch=patch.patch, proximity=prox)
+        per_score["proximity"] = [prox.fuse(torch.from_numpy(ps), prox.standardise(torch.from_numpy(est))).numpy()
+                                  for ps, est in zip(per_score["patch"], estimates)]
+    if score not in scores:
+        raise ValueError(f"score {score!r} needs {'a proximity net' if score == 'proximity' else 'a known kind'}")
     report: dict = {"alpha": alpha, "T": T, "score": score}
     bands_out: dict = {}
     chosen_band: dict = {}
@@ -99,16 +121,18 @@ def calibrate(
         report[f"{name}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
     onset = None
     if onset_alpha > 0:
-        series = per_score[score]
+        source = onset_source if score in ("patch", "proximity") else "score"
+        series = per_score["patch" if source == "patch" else score]
         floor = float(np.quantile(np.concatenate([series[i] for i in fit_idx]), 0.25))
-        onset = OnsetScore(onset_history, max(floor, 1e-6))
+        onset = OnsetScore(onset_history, max(floor, 1e-6), source=source)
         fit_w, hold_w = (chunk([series[i] for i in idx], T) for idx in (fit_idx, hold_idx))
         ratios = {name: np.array([onset.series(w) for w in wins]).reshape(len(wins), T)
                   for name, wins in (("fit", fit_w), ("hold", hold_w))}
         onset.band = FunctionalBand.fit(ratios["fit"], onset_alpha, rng=np.random.default_rng(seed))
         report["onset_alpha"] = onset_alpha
         report["onset_false_alarm_rate"] = false_alarm_rate(onset.band, ratios["hold"])
-        either = (hold_w > chosen_band[score].bounds()[None]) | (ratios["hold"] > onset.band.bounds()[None])
+        scored = chunk([per_score[score][i] for i in hold_idx], T)
+        either = (scored > chosen_band[score].bounds()[None]) | (ratios["hold"] > onset.band.bounds()[None])
         report["detector_false_alarm_rate"] = float(either.any(1).mean()) if len(hold_w) else float("nan")
     # bins: heatmaps of the chosen score on nominal fit frames
     policy = OODAwarePolicy(model, chosen_band[score], HeatmapBins(), score=scores[score])

@@ -30,11 +30,14 @@ class OnsetScore:
         history: how many past ticks the level is the median of (10 = 1 s at 10 Hz).
         floor: the lowest level a ratio is taken against (calibration sets it to the score's nominal 25th percentile).
         band: the conformal band on the ratio (None until calibrated: then it never flags).
+        source: which score the ratio is taken of: ``score`` (the detector's own) or ``patch`` (its appearance part,
+            when the detector is the proximity score: the proximity term's spikes would make every ratio jumpy).
     """
 
     history: int = 10
     floor: float = 1.0
     band: FunctionalBand | None = None
+    source: str = "score"
     level: float | None = field(init=False, default=None)  # the denominator of the latest ratio (None: first tick)
     _past: deque = field(init=False, repr=False)
 
@@ -43,6 +46,8 @@ class OnsetScore:
             raise ValueError("OnsetScore.history must be at least 1")
         if not self.floor > 0:
             raise ValueError("OnsetScore.floor must be positive")
+        if self.source not in ("score", "patch"):
+            raise ValueError("OnsetScore.source must be score or patch")
         self._past = deque(maxlen=self.history)
 
     def reset(self) -> None:
@@ -59,17 +64,19 @@ class OnsetScore:
 
     def series(self, scores: np.ndarray) -> np.ndarray:
         """Ratios of one score series starting at a reset (calibration: one call per window)."""
-        tracker = OnsetScore(self.history, self.floor)
+        tracker = OnsetScore(self.history, self.floor, source=self.source)
         return np.array([tracker.update(float(s)) for s in np.asarray(scores, float)])
 
     def bound(self, t: int) -> float:
         return self.band.bound(t) if self.band is not None else float("inf")
 
     def to_dict(self) -> dict:
-        return {"history": self.history, "floor": self.floor, "band": self.band.to_dict() if self.band else None}
+        return {"history": self.history, "floor": self.floor, "band": self.band.to_dict() if self.band else None,
+                "source": self.source}
 
     @staticmethod
     def from_dict(d: dict | None) -> "OnsetScore | None":
         if not d:
             return None
-        return OnsetScore(int(d["history"]), float(d["floor"]), FunctionalBand.from_dict(d["band"]) if d.get("band") else None)
+        return OnsetScore(int(d["history"]), float(d["floor"]), FunctionalBand.from_dict(d["band"]) if d.get("band") else None,
+                          d.get("source", "score"))

@@ -30,12 +30,17 @@ def tapped_features(net: nn.Sequential, x: torch.Tensor, grid: tuple[int, int]) 
         (the last block's feature map ``[N, C_last, h, w]``, every block's output pooled to ``grid`` and
         concatenated ``[N, ΣC, h, w]``). A block ends at each activation after a conv.
     """
-    taps = []
+    blocks = []
     for layer in net:
         x = layer(x)
         if not isinstance(layer, nn.Conv2d):
-            taps.append(x if tuple(x.shape[-2:]) == tuple(grid) else F.adaptive_avg_pool2d(x, grid))
-    return x, torch.cat(taps, 1)
+            blocks.append(x)
+    return x, pooled_taps(blocks, grid)
+
+
+def pooled_taps(blocks: list[torch.Tensor], grid: tuple[int, int]) -> torch.Tensor:
+    """Every block's output average-pooled to ``grid`` and concatenated ``[N, ΣC, h, w]``."""
+    return torch.cat([b if tuple(b.shape[-2:]) == tuple(grid) else F.adaptive_avg_pool2d(b, grid) for b in blocks], 1)
 
 
 @dataclass
@@ -71,10 +76,13 @@ class PatchGaussian:
         flat = dmap.flatten(1)
         return flat.topk(min(self.top_k, flat.shape[1]), dim=1).values.mean(1)
 
-    def heatmap(self, dmap: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
+    def heatmap(self, dmap: torch.Tensor, image_hw: tuple[int, int], extra: torch.Tensor | None = None) -> torch.Tensor:
         """One frame's map ``[3, h, w]`` → ``[H, 3W]``: the excess over the distance a nominal cell has on average
-        (``C``, the dimension), cameras side by side, bilinearly upsampled like the Grad-CAM map."""
+        (``C``, the dimension), plus ``extra`` per cell when given (the proximity term), cameras side by side,
+        bilinearly upsampled like the Grad-CAM map."""
         excess = F.relu(dmap - self.dim)  # [3, h, w]
+        if extra is not None:
+            excess = excess + extra
         side = excess.permute(1, 0, 2).reshape(excess.shape[1], -1)
         return F.interpolate(side[None, None], size=(image_hw[0], 3 * image_hw[1]), mode="bilinear",
                              align_corners=False)[0, 0]

@@ -20,7 +20,8 @@ from .band import FunctionalBand
 from .bins import HeatmapBins
 from .gradcam import fused_gradcam
 from .onset import OnsetScore
-from .patch import tapped_features
+from .patch import pooled_taps, tapped_features
+from .proximity import SharedPass
 from .score import OODScore
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
@@ -42,6 +43,8 @@ class Perception:
         t_index: steps since the last reset (the band's time index, before clamping).
         onset, onset_bound: the score over its recent level (`OnsetScore`) and that ratio's bound; None without
             an onset channel. onset_level: that recent level (None on the first tick after a reset, too).
+            onset_input: the score the onset channel read this tick (the patch score when the detector is the
+            proximity score; else the score itself).
     """
 
     action: tuple[float, float]
@@ -57,6 +60,7 @@ class Perception:
     onset: float | None = None
     onset_bound: float | None = None
     onset_level: float | None = None
+    onset_input: float | None = None
 
     @property
     def onset_flag(self) -> bool:
@@ -90,6 +94,7 @@ class OODAwarePolicy:
         self.folder: Path | None = None  # where it was loaded from (None when built in memory)
         self.state: torch.Tensor | None = None
         self.t = 0
+        self._shared: tuple | None = None  # (the ProximityScore it was built for, its SharedPass or None)
         for p in self.model.parameters():
             p.requires_grad_(False)  # only the feature map needs a gradient
 
@@ -112,6 +117,16 @@ class OODAwarePolicy:
                  for name, d in cal.get("scores", {}).items()}
         return found or {self.score.kind: self.score}
 
+    def _shared_pass(self) -> SharedPass | None:
+        """The encoder and the proximity net fused into one conv stack, for a proximity score (built once per score)."""
+        prox = self.score.proximity
+        if prox is None:
+            return None
+        if self._shared is None or self._shared[0] is not prox:
+            fused = SharedPass(self.model.encoder.net, prox.net) if SharedPass.compatible(self.model.encoder.net, prox.net) else None
+            self._shared = (prox, fused)
+        return self._shared[1]
+
     def reset(self) -> None:
         """Reset the recurrent state, the band's time index and the onset channel's recent level (leg start, end of
         recovery)."""
@@ -124,12 +139,21 @@ class OODAwarePolicy:
         x = to_input(obs.images)[None]  # [1, 3, 3, H, W]
         if self.score.from_features:
             with torch.no_grad():
-                fm, taps = tapped_features(self.model.encoder.net, x[0], self.score.patch.grid)
+                shared = self._shared_pass()
+                if shared is not None:  # the proximity net's blocks run in the same conv calls as the encoder's
+                    blocks, estimate = shared(x[0])
+                    fm, taps = blocks[-1], pooled_taps(blocks, self.score.patch.grid)
+                    z = self.score.proximity.standardise(estimate[None])
+                else:
+                    fm, taps = tapped_features(self.model.encoder.net, x[0], self.score.patch.grid)
+                    z = None
                 mu, logvar = self.model.bottleneck(fm[None])
                 kl = kl_divergence(mu, logvar)[0]
                 dmap = self.score.patch.distance_map(taps)
-                score = self.score.patch.score(dmap)[0]
-                heatmap = self.score.patch.heatmap(dmap[0], self.model.cfg.image).numpy()
+                score, extra, patch_score = self.score.features_score(dmap, x, z=z)
+                score, onset_input = score[0], float(patch_score[0])
+                heatmap = self.score.patch.heatmap(dmap[0], self.model.cfg.image,
+                                                   None if extra is None else extra[0]).numpy()
         else:
             with torch.no_grad():
                 fm = self.model.encoder(x)
@@ -148,8 +172,11 @@ class OODAwarePolicy:
         scores, bin_ood, side = self.bins.classify(heatmap)
         t = self.t
         self.t += 1
-        onset = self.onset.update(sv) if self.onset is not None else None
+        if not self.score.from_features or self.onset is None or self.onset.source == "score":
+            onset_input = sv
+        onset = self.onset.update(onset_input) if self.onset is not None else None
         onset_bound = self.onset.bound(t) if self.onset is not None else None
         ood = sv > bound or (onset is not None and onset > onset_bound)
         return Perception((v, w), float(kl.detach()), sv, bound, bool(ood), heatmap, scores, bin_ood, side, t,
-                          onset, onset_bound, self.onset.level if self.onset is not None else None)
+                          onset, onset_bound, self.onset.level if self.onset is not None else None,
+                          onset_input if self.onset is not None else None)

@@ -7,6 +7,8 @@
   where nominal frames put it rises (1.00). Differentiable in μ, so Grad-CAM works as for the KL.
 * ``patch`` — the per-cell Gaussian of the encoder's features before the bottleneck (`PatchGaussian`): it still
   sees what the bottleneck drops (close side pedestrians, clutter), and its distance map is the heatmap.
+* ``proximity`` — the patch score plus how much nearer than usual the proximity net (`ProximityScore`) sees
+  something in any cell: what tells a close pedestrian's legs from the trunks they look like.
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ import torch
 
 from ..policy.model import VIBPolicy, kl_divergence, to_input
 from .patch import PatchGaussian, tapped_features
+from .proximity import ProximityScore
 
-KINDS = ("kl", "mahalanobis", "patch")
+KINDS = ("kl", "mahalanobis", "patch", "proximity")
 
 
 @dataclass
@@ -29,21 +32,35 @@ class OODScore:
     mean: np.ndarray | None = None
     precision: np.ndarray | None = None
     patch: PatchGaussian | None = None
+    proximity: ProximityScore | None = None
     _m: torch.Tensor | None = field(init=False, repr=False, default=None)
     _p: torch.Tensor | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"unknown OOD score {self.kind!r} (one of {', '.join(KINDS)})")
-        if self.kind == "patch" and self.patch is None:
-            raise ValueError("a patch score needs its fitted PatchGaussian")
+        if self.kind in ("patch", "proximity") and self.patch is None:
+            raise ValueError(f"a {self.kind} score needs its fitted PatchGaussian")
+        if self.kind == "proximity" and self.proximity is None:
+            raise ValueError("a proximity score needs its fitted ProximityScore")
         self._m = torch.as_tensor(self.mean, dtype=torch.float32) if self.mean is not None else None
         self._p = torch.as_tensor(self.precision, dtype=torch.float32) if self.precision is not None else None
 
     @property
     def from_features(self) -> bool:
         """True when the score reads the encoder's features (and gives its own heatmap), not the posterior."""
-        return self.kind == "patch"
+        return self.kind in ("patch", "proximity")
+
+    def features_score(self, dmap: torch.Tensor, images: torch.Tensor | None = None,
+                       z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """A features score per frame from the patch distance map ``dmap [N, 3, h, w]``; the proximity score also
+        reads the camera images ``[N, 3, 3, H, W]`` (or a z map already computed from them). Returns (score ``[N]``,
+        the proximity excess per cell ``[N, 3, h, w]`` or None, the patch score ``[N]``)."""
+        patch = self.patch.score(dmap)
+        if self.kind != "proximity":
+            return patch, None, patch
+        z = self.proximity.zmap(images) if z is None else z
+        return self.proximity.fuse(patch, z), self.proximity.excess(z), patch
 
     def __call__(self, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
         """Score per row of ``mu``/``logvar`` ``[N, K]`` (posterior scores only)."""
@@ -66,6 +83,8 @@ class OODScore:
             return {"kind": "kl"}
         if self.kind == "patch":
             return self.patch.to_dict()
+        if self.kind == "proximity":
+            return {**self.patch.to_dict(), "kind": "proximity", "proximity": self.proximity.to_dict()}
         return {"kind": self.kind, "mean": self.mean.tolist(), "precision": self.precision.tolist()}
 
     @staticmethod
@@ -73,10 +92,11 @@ class OODScore:
         """Inverse of `to_dict`; a patch score's arrays are read from ``folder`` (beside band.json)."""
         if not d or d["kind"] == "kl":
             return OODScore("kl")
-        if d["kind"] == "patch":
+        if d["kind"] in ("patch", "proximity"):
             if folder is None:
-                raise ValueError("loading a patch score needs the folder holding its arrays")
-            return OODScore("patch", patch=PatchGaussian.load(d, folder))
+                raise ValueError(f"loading a {d['kind']} score needs the folder holding its arrays")
+            prox = ProximityScore.from_dict(d["proximity"], folder) if d["kind"] == "proximity" else None
+            return OODScore(d["kind"], patch=PatchGaussian.load(d, folder), proximity=prox)
         return OODScore(d["kind"], np.array(d["mean"]), np.array(d["precision"]))
 
 
@@ -98,7 +118,14 @@ def frame_scores(model: VIBPolicy, scores: dict[str, OODScore], images: np.ndarr
         out["mu"].append(mu.numpy())
         if accumulate is not None:
             accumulate.add(taps)
+        dmaps: dict[int, torch.Tensor] = {}  # one distance map per PatchGaussian, however many scores share it
+        z = None
         for name, sc in scores.items():
-            s = sc.patch.score(sc.patch.distance_map(taps)) if sc.from_features else sc(mu, logvar)
-            out[name].append(s.numpy())
+            if not sc.from_features:
+                out[name].append(sc(mu, logvar).numpy())
+                continue
+            dmap = dmaps.setdefault(id(sc.patch), sc.patch.distance_map(taps))
+            if sc.kind == "proximity" and z is None:
+                z = sc.proximity.zmap(x)
+            out[name].append(sc.features_score(dmap, z=z)[0].numpy())
     return {k: np.concatenate(v) for k, v in out.items()}

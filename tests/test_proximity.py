@@ -1,0 +1,123 @@
+"""The proximity net and score: its training frames, that it learns, the fused score, and calibration end to end."""
+
+import numpy as np
+import pytest
+import torch
+
+from infer_bt.ood.proximity import (
+    ProximityConfig,
+    ProximityNet,
+    ProximityScore,
+    proximity_frames,
+    train_proximity,
+)
+from infer_bt.robot import Observation
+from infer_bt.sim.render import CameraRig
+
+RIG = CameraRig(width=32, height=24)
+CFG = ProximityConfig(channels=(8, 8, 8), image=(24, 32))
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return proximity_frames(2, seed=3, steps=60, every=6, length_m=20.0, rig=RIG)
+
+
+def test_frames_pair_each_pose_with_placed_objects_nearby_and_are_seeded(frames):
+    images, labels = frames
+    assert images.shape[1:] == (3, 24, 32, 3) and labels.shape[1:] == (3, 3, 4) and len(images) == len(labels)
+    nominal, placed = labels[0::2].astype(float), labels[1::2].astype(float)
+    # objects dropped 0.35-3 m around the robot make some cell nearer, never farther
+    assert (placed.max(axis=(1, 2, 3)) >= nominal.max(axis=(1, 2, 3)) - 1e-3).all()
+    assert placed.reshape(len(placed), -1).max(1).mean() > nominal.reshape(len(nominal), -1).max(1).mean() + 0.1
+    again = proximity_frames(2, seed=3, steps=60, every=6, length_m=20.0, rig=RIG)
+    assert np.array_equal(again[0], images) and np.array_equal(again[1], labels)
+    other = proximity_frames(1, seed=4, steps=60, every=6, length_m=20.0, rig=RIG)
+    assert not np.array_equal(other[0], images[: len(other[0])])
+
+
+def test_the_net_learns_inverse_depth_and_training_is_deterministic(frames):
+    images, labels = frames
+    net, m = train_proximity(images, labels, CFG, epochs=6, seed=0, batch=16, threads=1, val_frames=4)
+    h = m["history"]
+    assert h[-1]["train_mse"] < h[0]["train_mse"] and np.isfinite(h[-1]["val_mse"])
+    assert net.grid == (3, 4) and net.cells(torch.zeros(2, 3, 3, 24, 32)).shape == (2, 3, 3, 4)
+    again, _ = train_proximity(images, labels, CFG, epochs=6, seed=0, batch=16, threads=1, val_frames=4)
+    for a, b in zip(net.state_dict().values(), again.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_fused_score_adds_only_what_is_nearer_than_usual():
+    net = ProximityNet(CFG)
+    rng = np.random.default_rng(0)
+    est = rng.normal(0.5, 0.1, (400, 3, 3, 4)).astype(np.float32)
+    patch = rng.normal(100, 10, 400)
+    ps = ProximityScore.fit(net, est, patch)
+    z = ps.standardise(torch.from_numpy(est))
+    zmax = z.flatten(1).max(1).values
+    assert ps.offset == pytest.approx(float(zmax.mean()), rel=1e-4)
+    assert ps.weight == pytest.approx(np.std(patch) / float(zmax.std(unbiased=False)), rel=1e-3)
+    fused = ps.fuse(torch.full((400,), 100.0), z)
+    assert torch.all(fused >= 100.0) and torch.all((fused > 100.0) == (zmax > ps.offset))
+    near = z.clone()
+    near[0, 2, 1, 1] = 10.0  # one cell much nearer than any nominal frame
+    assert ps.fuse(torch.tensor([100.0]), near[:1]) == pytest.approx(100.0 + ps.weight * (10.0 - ps.offset), rel=1e-5)
+    excess = ps.excess(near[:1])
+    assert excess[0, 2, 1, 1] == excess.max() and (excess >= 0).all()
+
+
+def test_calibrated_proximity_score_loads_and_the_step_matches_the_batch(tmp_path, tiny_trained, frames):
+    from infer_bt.data.episodes import iter_episodes
+    from infer_bt.ood.calibrate import calibrate, write_calibration
+    from infer_bt.ood.policy import OODAwarePolicy
+    from infer_bt.ood.proximity import save_proximity
+    from infer_bt.ood.score import frame_scores
+
+    net, m = train_proximity(*frames, CFG, epochs=2, seed=0, batch=16, threads=1, val_frames=4)
+    folder = tiny_trained.save(tmp_path / "m")
+    save_proximity(folder / "proximity.pt", net, m, {"episodes": 2, "seed": 3})
+    with pytest.raises(ValueError, match="proximity net"):
+        calibrate(tiny_trained.model, tiny_trained.calib, alpha=0.2, T=20, score="proximity", seed=0)
+    result = calibrate(tiny_trained.model, tiny_trained.calib, alpha=0.2, T=20, score="proximity", seed=0, proximity=net,
+                       onset_source="patch")
+    assert result["score"]["kind"] == "proximity" and set(result["scores"]) == {"kl", "mahalanobis", "patch", "proximity"}
+    write_calibration(folder, result)
+    policy = OODAwarePolicy.load(folder)
+    assert policy.score.kind == "proximity" and set(policy.calibrated_scores()) >= {"patch", "proximity"}
+    assert policy._shared_pass() is not None  # same block shapes: the step runs both nets in one conv stack,
+    ep = next(iter(iter_episodes(tiny_trained.calib)))  # the batch path runs them apart — and they agree
+    scores = frame_scores(tiny_trained.model, policy.calibrated_scores(), ep.images)
+    assert (scores["proximity"] >= scores["patch"] - 1e-4).all()  # the proximity term only adds
+    stepped = []
+    for img in ep.images[:5]:
+        policy.reset()
+        p = policy.step(Observation(images=img, pose=np.zeros(3), t=0.0))
+        stepped.append(p.score)
+        assert p.heatmap.shape == (24, 96) and np.isfinite(p.heatmap).all()
+    np.testing.assert_allclose(stepped, scores["proximity"][:5], rtol=1e-4)
+    # onset_source="patch": the onset channel reads the appearance part (the patch score), not the fused score
+    assert policy.onset is not None and policy.onset.source == "patch"
+    policy.reset()
+    p = policy.step(Observation(images=ep.images[0], pose=np.zeros(3), t=0.0))
+    p = policy.step(Observation(images=ep.images[1], pose=np.zeros(3), t=0.1))
+    assert p.onset_input == pytest.approx(float(scores["patch"][1]), rel=1e-4)
+    assert p.onset == pytest.approx(p.onset_input / max(float(scores["patch"][0]), policy.onset.floor), rel=1e-4)
+
+
+def test_shared_pass_equals_the_two_nets_run_apart():
+    from infer_bt.ood.proximity import SharedPass
+    from infer_bt.policy.config import PolicyConfig
+    from infer_bt.policy.model import VIBPolicy
+
+    torch.manual_seed(0)
+    policy_net = VIBPolicy(PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8)).encoder.net
+    prox = ProximityNet(CFG)
+    x = torch.rand(5, 3, 24, 32)
+    blocks, estimate = SharedPass(policy_net, prox)(x)
+    with torch.no_grad():
+        torch.testing.assert_close(estimate, prox(x), rtol=1e-5, atol=1e-6)
+        y = x
+        for layer in policy_net:
+            y = layer(y)
+        torch.testing.assert_close(blocks[-1], y, rtol=1e-5, atol=1e-6)
+    assert not SharedPass.compatible(policy_net, ProximityNet(ProximityConfig(channels=(8, 8, 16), image=(24, 32))))
