@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .. import __version__
+from ..policy.model import conv_blocks
 from ..specfile import write_atomic
 
 CELL = 8  # pixels per cell side: the patch grid of the default encoder (48 x 64 -> 6 x 8)
@@ -62,13 +63,8 @@ class ProximityNet(nn.Module):
     def __init__(self, cfg: ProximityConfig):
         super().__init__()
         self.cfg = cfg
-        layers: list[nn.Module] = []
-        c_in = 3
-        for i, c in enumerate(cfg.channels):
-            k = 5 if i == 0 else 3
-            layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2), nn.ELU()]
-            c_in = c
-        self.encoder = nn.Sequential(*layers)
+        self.encoder = conv_blocks(cfg.channels)
+        c_in = cfg.channels[-1]
         h = cfg.image[0] // 2 ** len(cfg.channels)
         self.column = nn.Conv2d(c_in, c_in, (h, 1))
         self.head = nn.Sequential(nn.Conv2d(2 * c_in, c_in, 3, padding=1), nn.ELU(), nn.Conv2d(c_in, 1, 1))

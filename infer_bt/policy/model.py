@@ -12,18 +12,24 @@ from torch import nn
 from .config import PolicyConfig
 
 
+def conv_blocks(channels: tuple[int, ...]) -> nn.Sequential:
+    """Stride-2 conv + ELU blocks on RGB input (5×5 first, then 3×3): the per-camera stack of the policy's encoder,
+    and of the proximity net (same shapes, so the two can run as one grouped stack: `SharedPass`)."""
+    layers: list[nn.Module] = []
+    c_in = 3
+    for i, c in enumerate(channels):
+        k = 5 if i == 0 else 3
+        layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2), nn.ELU()]
+        c_in = c
+    return nn.Sequential(*layers)
+
+
 class Encoder(nn.Module):
     """Shared per-camera CNN; returns the last conv feature map ``[B, 3, C, h, w]`` (the Grad-CAM target)."""
 
     def __init__(self, cfg: PolicyConfig):
         super().__init__()
-        layers: list[nn.Module] = []
-        c_in = 3
-        for i, c in enumerate(cfg.channels):
-            k = 5 if i == 0 else 3
-            layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2), nn.ELU()]
-            c_in = c
-        self.net = nn.Sequential(*layers)
+        self.net = conv_blocks(cfg.channels)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         b, cams = images.shape[:2]
