@@ -91,9 +91,9 @@ class SharedPass(nn.Module):
     """The policy encoder's conv blocks and the proximity net's as one stack of grouped convolutions.
 
     Both read the same camera images through blocks of the same shapes, so each block runs as one conv call with
-    both nets' filters (the first on the shared input, the later ones with ``groups=2``) instead of two: on this
-    machine's single thread the per-call cost dominates at this image size. Outputs equal the separate passes up
-    to float rounding.
+    both nets' filters (the first on the shared input, the later ones with ``groups=2``) instead of two. Outputs
+    equal the separate passes up to float rounding. Measured (`infer-bt bench tree`, two runs each): campus
+    real-time factor 19.3-20.1× with it, 16.9-18.8× without; the isolated step gains under 0.1 ms.
     """
 
     def __init__(self, policy_net: nn.Sequential, prox: ProximityNet):
