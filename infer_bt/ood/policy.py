@@ -137,6 +137,7 @@ class OODAwarePolicy:
 
     def step(self, obs: Observation) -> Perception:
         x = to_input(obs.images)[None]  # [1, 3, 3, H, W]
+        patch_sv: float | None = None  # the patch part of a features score (what an onset channel may read)
         if self.score.from_features:
             with torch.no_grad():
                 shared = self._shared_pass()
@@ -151,7 +152,7 @@ class OODAwarePolicy:
                 kl = kl_divergence(mu, logvar)[0]
                 dmap = self.score.patch.distance_map(taps)
                 score, extra, patch_score = self.score.features_score(dmap, x, z=z)
-                score, onset_input = score[0], float(patch_score[0])
+                score, patch_sv = score[0], float(patch_score[0])
                 heatmap = self.score.patch.heatmap(dmap[0], self.model.cfg.image,
                                                    None if extra is None else extra[0]).numpy()
         else:
@@ -172,8 +173,7 @@ class OODAwarePolicy:
         scores, bin_ood, side = self.bins.classify(heatmap)
         t = self.t
         self.t += 1
-        if not self.score.from_features or self.onset is None or self.onset.source == "score":
-            onset_input = sv
+        onset_input = patch_sv if self.onset is not None and self.onset.source == "patch" and patch_sv is not None else sv
         onset = self.onset.update(onset_input) if self.onset is not None else None
         onset_bound = self.onset.bound(t) if self.onset is not None else None
         ood = sv > bound or (onset is not None and onset > onset_bound)
