@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import tempfile
 import time
 from pathlib import Path
@@ -81,6 +82,25 @@ def _import_gradcam_library():
     return GradCAM
 
 
+def _interleaved(runs: dict, reps: int, batch: int = 25) -> dict[str, float]:
+    """Per-call milliseconds of each function, timed in alternating batches and reported as the median batch.
+
+    This machine's speed drifts by 20-30 % over seconds (a shared VM), so timing one function after another skews
+    their ratio; alternating batches gives each the same conditions, and the median drops the slow spells.
+    """
+    for fn in runs.values():
+        for i in range(max(50, reps // 4)):  # warm-up: the first hundred calls run up to 30 % slower
+            fn(i)
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    for r in range(max(1, reps // batch)):
+        for name, fn in runs.items():
+            t0 = time.perf_counter()
+            for i in range(batch):
+                fn(r * batch + i)
+            times[name].append((time.perf_counter() - t0) / batch * 1e3)
+    return {name: float(np.median(t)) for name, t in times.items()}
+
+
 def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | str | None]:
     """Per-step latency on one thread: plain forward, the full OOD-aware step, and pytorch-grad-cam's GradCAM."""
     import torch
@@ -111,14 +131,16 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
         with torch.no_grad():
             act, _, _, state["h"] = net(to_input(frames[i % 16])[None, None], state["h"])
 
-    figures: dict[str, float | str | None] = {"forward_ms": timed(forward), "step_ms": timed(lambda i: policy.step(obs[i % 16])),
+    # the step with every calibrated score (the posterior ones run Grad-CAM for their heatmap), each its own policy
+    steppers = {name: OODAwarePolicy(net, policy.band, policy.bins, score=sc, onset=copy.deepcopy(policy.onset))
+                for name, sc in policy.calibrated_scores().items()}
+    steppers[policy.score.kind] = policy
+    runs = {"forward": forward, **{name: (lambda i, p=p: p.step(obs[i % 16])) for name, p in steppers.items()}}
+    per_call = _interleaved(runs, reps)
+    figures: dict[str, float | str | None] = {"forward_ms": per_call["forward"], "step_ms": per_call[policy.score.kind],
                                               "score": policy.score.kind}
-    # the same step with every other calibrated score (the posterior ones run Grad-CAM for their heatmap)
-    shipped = policy.score
-    for name, sc in policy.calibrated_scores().items():
-        policy.score = sc
-        figures[f"step_{name}_ms"] = timed(lambda i: policy.step(obs[i % 16]))
-    policy.score = shipped
+    figures.update({f"step_{name}_ms": per_call[name] for name in steppers})
+    figures["step_over_forward"] = figures["step_ms"] / figures["forward_ms"]
 
     class KLModel(torch.nn.Module):
         """The policy's encoder + bottleneck, returning the KL as the 'logit' pytorch-grad-cam explains."""
@@ -152,7 +174,7 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
 def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") -> dict[str, float | str | None]:
     """Tree tick overhead with perception excluded (a scripted policy, its own step time subtracted; the robot is the
     recording fake), and the whole-run real-time factor of ``campus_300m`` with the informed tree and the shipped model
-    (no logging) — as shipped, and without its failures (the full 300 m)."""
+    (no logging) — as shipped, and without its failures (the full 300 m); the median of three runs of each."""
     import torch
 
     from .bt.services import tick_once
@@ -175,8 +197,13 @@ def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") ->
         p.step(obs)
     perception = (time.perf_counter() - t0) / ticks
     m = load_mission(mission)
-    rec = MissionRunner(m, "infer", 0).run()
-    nominal = MissionRunner(m.model_copy(update={"failures": []}), "infer", 0).run()
+    # the median of three runs each: one run's factor moves by 10-20 % with this machine's drifting speed
+    recs = [MissionRunner(m, "infer", 0).run() for _ in range(3)]
+    nominals = [MissionRunner(m.model_copy(update={"failures": []}), "infer", 0).run() for _ in range(3)]
+    rtf = [round(r.sim_time_s / r.wall_time_s, 1) for r in recs]
+    rtf_nominal = [round(r.sim_time_s / r.wall_time_s, 1) for r in nominals]
+    rec = recs[int(np.argsort(rtf)[1])]
+    nominal = nominals[int(np.argsort(rtf_nominal)[1])]
     return {
         "tick_overhead_ms": round((per_tick - perception) * 1e3, 4),
         "tick_with_scripted_perception_ms": round(per_tick * 1e3, 4),
@@ -184,7 +211,9 @@ def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") ->
         "campus_outcome": rec.outcome,
         "campus_sim_time_s": round(rec.sim_time_s, 1),
         "campus_wall_time_s": round(rec.wall_time_s, 2),
+        "realtime_factor_runs": rtf,
         "realtime_factor_without_failures": round(nominal.sim_time_s / nominal.wall_time_s, 1),
+        "realtime_factor_without_failures_runs": rtf_nominal,
         "without_failures_outcome": nominal.outcome,
         "without_failures_distance_m": round(nominal.distance_m, 1),
     }

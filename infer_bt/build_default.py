@@ -11,7 +11,12 @@ from typing import Callable
 from .data.collect import collect
 from .ood.calibrate import calibrate, write_calibration
 from .ood.policy import ASSETS
-from .ood.proximity import proximity_frames, save_proximity, train_proximity
+from .ood.proximity import (
+    ProximityConfig,
+    proximity_frames,
+    save_proximity,
+    train_proximity,
+)
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
 from .specfile import write_atomic
@@ -21,7 +26,7 @@ RECIPE = {
     "calibration": {"episodes": 60, "seed": 0, "steps": 300},
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
-    "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2},
+    "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2, "head": "conv3", "downsample": 1},
     "calibrate": {"alpha": 0.05, "T": 100, "score": "proximity", "seed": 0, "onset_alpha": 0.02, "onset_history": 10,
                   "onset_source": "score"},
 }
@@ -46,7 +51,8 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     px = RECIPE["proximity"]
     log(f"proximity net ({px['episodes']} worlds with placed objects, {px['epochs']} epochs)")
     images, labels = proximity_frames(px["episodes"], px["seed"])
-    net, pmetrics = train_proximity(images, labels, epochs=px["epochs"], seed=px["seed"], threads=px["threads"],
+    pcfg = ProximityConfig(head=px["head"], downsample=px["downsample"])
+    net, pmetrics = train_proximity(images, labels, pcfg, epochs=px["epochs"], seed=px["seed"], threads=px["threads"],
                                     on_epoch=lambda m: log(f"  epoch {m['epoch']}: val mse {m['val_mse']:.4f}"))
     save_proximity(work / "model" / "proximity.pt", net, pmetrics, {**px, "frames": len(images)})
     log("calibrate")

@@ -340,19 +340,33 @@ def train_proximity_cmd(
     epochs: int = typer.Option(16, min=1),
     seed: int = typer.Option(0, help="fixes the worlds, the placed objects, the split and the training"),
     threads: int = typer.Option(2, min=1, help="torch threads (results are deterministic for a fixed count)"),
+    head: str = typer.Option("conv3", help="the net's head: conv3 (a 3x3 conv; shipped) or pointwise (1x1 convs: "
+                                           "faster, better per frame, worse in closed loop)"),
+    downsample: int = typer.Option(1, min=1, help="average-pool the camera images by this factor first "
+                                                  "(1 lets the net share the policy encoder's conv calls)"),
 ) -> None:
     """Train the proximity net (per-cell inverse depth from each camera) on frames rendered with random static
     objects near the robot; then `infer-bt calibrate` fits the proximity score from it."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from .ood.proximity import proximity_frames, save_proximity, train_proximity
+    from .ood.proximity import (
+        ProximityConfig,
+        proximity_frames,
+        save_proximity,
+        train_proximity,
+    )
 
+    _one_of("--head", head, ("pointwise", "conv3"))
+    _one_of("--downsample", str(downsample), ("1", "2", "4"))
+    halvings = {1: 0, 2: 1, 4: 2}[downsample]  # each halving of the input drops one stride-2 block: 8-pixel cells stay
+    channels = ProximityConfig().channels[: len(ProximityConfig().channels) - halvings]
+    cfg = ProximityConfig(channels, head=head, downsample=downsample)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                   console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task("render", total=episodes, info="")
         images, labels = proximity_frames(episodes, seed, on_progress=lambda i, n: bar.update(task, completed=i))
         task = bar.add_task("train", total=epochs, info="")
-        net, metrics = train_proximity(images, labels, epochs=epochs, seed=seed, threads=threads,
+        net, metrics = train_proximity(images, labels, cfg, epochs=epochs, seed=seed, threads=threads,
                                        on_epoch=lambda m: bar.update(task, completed=m["epoch"],
                                                                      info=f"val mse {m['val_mse']:.4f} corr {m['val_corr']:.3f}"))
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -194,3 +194,10 @@ def test_mission_detection_must_match_the_calibration(tmp_path):
     assert r.returncode == 2 and r.stderr.strip().startswith(f"{m}:8: detection.alpha: the policy's band is calibrated at alpha=0.05")
     m.write_text(GOOD + "detection:\n  alpha: 0.05\n  chunk: 100\n")
     assert cli("run", m, "--quiet").returncode == 0
+
+
+@pytest.mark.parametrize("option,value", [("--head", "dense"), ("--downsample", "3")])
+def test_train_proximity_rejects_an_unknown_head_or_downsample_before_rendering(tmp_path, option, value):
+    r = cli("train-proximity", "--out", tmp_path / "m", option, value)
+    assert r.returncode == 2 and option in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "m").exists()

@@ -46,18 +46,22 @@ def test_distance_map_is_the_mahalanobis_distance_per_cell_and_the_score_its_top
     x = probe.view(2, 3, 4, 2, 3).permute(0, 1, 3, 4, 2).reshape(2, 18, 4).numpy()
     for n, cell in ((0, 0), (1, 11)):
         diff = x[n, cell] - g.mean[cell]
-        assert float(d.flatten(1)[n, cell]) == pytest.approx(float(diff @ g.precision[cell] @ diff), rel=1e-4)
-    expected = np.sort(d.flatten(1).numpy(), 1)[:, -4:].mean(1)
-    np.testing.assert_allclose(g.score(d).numpy(), expected, rtol=1e-6)
+        assert float(d.reshape(2, -1)[n, cell]) == pytest.approx(float(diff @ g.precision[cell] @ diff), rel=1e-4)
+    expected = np.sort(d.reshape(2, -1), 1)[:, -4:].mean(1)
+    np.testing.assert_allclose(g.score(d), expected, rtol=1e-6)
     # nominal cells average about C (the dimension); a shifted region stands out in the score and in the heatmap
-    nominal = g.distance_map(_taps(rng, 200)).mean().item()
+    nominal = g.distance_map(_taps(rng, 200)).mean()
     assert 3.0 < nominal < 5.5
     shift = np.zeros((1, 3, 4, 2, 3), np.float32)
     shift[0, 2, :, :, 1:] = 4.0  # the right camera, two columns
     hot = g.distance_map(_taps(rng, 1, shift=shift))
     assert g.score(hot)[0] > 3 * nominal
-    heat = g.heatmap(hot[0], (8, 9)).numpy()
+    heat = g.heatmap(hot[0], (8, 9))
     assert heat.shape == (8, 27) and heat[:, 18:].mean() > 5 * heat[:, :9].mean()
+    # the same map as torch's bilinear upsampling (half-pixel centres), the convention of the Grad-CAM heatmap
+    excess = torch.from_numpy(np.maximum(hot[0] - g.dim, 0)).permute(1, 0, 2).reshape(2, 9)
+    ref = torch.nn.functional.interpolate(excess[None, None], size=(8, 27), mode="bilinear", align_corners=False)[0, 0]
+    np.testing.assert_allclose(heat, ref.numpy(), rtol=1e-5, atol=1e-4)
 
 
 def test_tapped_features_end_in_the_encoders_own_feature_map():
@@ -80,7 +84,7 @@ def test_save_and_load_round_trip(tmp_path):
     g.save(tmp_path / "patch.npz")
     back = PatchGaussian.load(g.to_dict(), tmp_path)
     probe = _taps(rng, 3)
-    torch.testing.assert_close(back.score(back.distance_map(probe)), g.score(g.distance_map(probe)))
+    np.testing.assert_allclose(back.score(back.distance_map(probe)), g.score(g.distance_map(probe)), rtol=1e-6)
     assert back.top_k == 3 and back.grid == (2, 3)
 
 

@@ -53,15 +53,15 @@ def test_fused_score_adds_only_what_is_nearer_than_usual():
     est = rng.normal(0.5, 0.1, (400, 3, 3, 4)).astype(np.float32)
     patch = rng.normal(100, 10, 400)
     ps = ProximityScore.fit(net, est, patch)
-    z = ps.standardise(torch.from_numpy(est))
-    zmax = z.flatten(1).max(1).values
+    z = ps.standardise(est)
+    zmax = z.reshape(400, -1).max(1)
     assert ps.offset == pytest.approx(float(zmax.mean()), rel=1e-4)
-    assert ps.weight == pytest.approx(np.std(patch) / float(zmax.std(unbiased=False)), rel=1e-3)
-    fused = ps.fuse(torch.full((400,), 100.0), z)
-    assert torch.all(fused >= 100.0) and torch.all((fused > 100.0) == (zmax > ps.offset))
-    near = z.clone()
+    assert ps.weight == pytest.approx(np.std(patch) / float(zmax.std()), rel=1e-3)
+    fused = ps.fuse(np.full(400, 100.0), z)
+    assert np.all(fused >= 100.0) and np.all((fused > 100.0) == (zmax > ps.offset))
+    near = z.copy()
     near[0, 2, 1, 1] = 10.0  # one cell much nearer than any nominal frame
-    assert ps.fuse(torch.tensor([100.0]), near[:1]) == pytest.approx(100.0 + ps.weight * (10.0 - ps.offset), rel=1e-5)
+    assert ps.fuse(np.array([100.0]), near[:1])[0] == pytest.approx(100.0 + ps.weight * (10.0 - ps.offset), rel=1e-5)
     excess = ps.excess(near[:1])
     assert excess[0, 2, 1, 1] == excess.max() and (excess >= 0).all()
 
@@ -104,14 +104,15 @@ def test_calibrated_proximity_score_loads_and_the_step_matches_the_batch(tmp_pat
     assert p.onset == pytest.approx(p.onset_input / max(float(scores["patch"][0]), policy.onset.floor), rel=1e-4)
 
 
-def test_shared_pass_equals_the_two_nets_run_apart():
+@pytest.mark.parametrize("head", ["pointwise", "conv3"])
+def test_shared_pass_equals_the_two_nets_run_apart(head):
     from infer_bt.ood.proximity import SharedPass
     from infer_bt.policy.config import PolicyConfig
     from infer_bt.policy.model import VIBPolicy
 
     torch.manual_seed(0)
     policy_net = VIBPolicy(PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8)).encoder.net
-    prox = ProximityNet(CFG)
+    prox = ProximityNet(ProximityConfig(channels=(8, 8, 8), image=(24, 32), head=head))
     x = torch.rand(5, 3, 24, 32)
     blocks, estimate = SharedPass(policy_net, prox)(x)
     with torch.no_grad():
@@ -121,3 +122,19 @@ def test_shared_pass_equals_the_two_nets_run_apart():
             y = layer(y)
         torch.testing.assert_close(blocks[-1], y, rtol=1e-5, atol=1e-6)
     assert not SharedPass.compatible(policy_net, ProximityNet(ProximityConfig(channels=(8, 8, 16), image=(24, 32))))
+
+
+def test_a_downsampled_net_keeps_the_cell_grid_and_runs_apart_from_the_encoder():
+    from infer_bt.ood.proximity import SharedPass
+    from infer_bt.policy.config import PolicyConfig
+    from infer_bt.policy.model import VIBPolicy
+
+    half = ProximityNet(ProximityConfig(channels=(8, 8), image=(24, 32), downsample=2))
+    assert half.grid == ProximityNet(CFG).grid == (3, 4)
+    assert half.cells(torch.rand(2, 3, 3, 24, 32)).shape == (2, 3, 3, 4)
+    policy_net = VIBPolicy(PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8), seq_len=8)).encoder.net
+    assert not SharedPass.compatible(policy_net, half)  # same blocks, different input: no shared conv calls
+    with pytest.raises(ValueError, match="head"):
+        ProximityConfig(head="dense")
+    old = ProximityConfig.from_dict({"channels": [16, 32, 32], "image": [48, 64], "cap": 2.0})
+    assert old.head == "conv3" and old.downsample == 1  # checkpoints from before these options load as they were

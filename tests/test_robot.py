@@ -66,3 +66,23 @@ def test_stop_and_request_help():
         r.command(0.8, 0.0)
     r.request_help("blocked")
     assert r.state.v == 0.0 and r.help_reason == "blocked"
+
+
+def test_skipping_substep_checks_on_open_ground_changes_no_collision(monkeypatch):
+    def drive(check_every_substep: bool):
+        r = SimRobot(world_spec("plaza", peds=1.0, clutter=1.0), seed=3, render=False)
+        if check_every_substep:
+            monkeypatch.setattr(r, "_clear_within", lambda xy, travel: False)
+        track = []
+        for i in range(400):  # weave across the path until something is hit
+            r.command(1.0, 1.2 * np.sin(i / 7.0))
+            track.append(r.pose.copy())
+            if r.collision:
+                break
+        return np.array(track), r.collision
+
+    fast, hit_fast = drive(False)
+    every, hit_every = drive(True)
+    assert hit_every is not None  # the drive does reach something, so the skip is exercised on the way there
+    assert hit_fast == hit_every
+    np.testing.assert_array_equal(fast, every)

@@ -28,6 +28,9 @@ def side_of(bin_ood) -> str | None:
 
 def bin_masses(heatmap: np.ndarray) -> np.ndarray:
     """Mean heatmap value in each third of the columns (left, middle, right)."""
+    heatmap = np.asarray(heatmap)
+    if heatmap.shape[1] % 3 == 0:  # three equal camera widths (every rig here): one reduction, not three
+        return heatmap.reshape(heatmap.shape[0], 3, -1).mean((0, 2), dtype=float)
     return np.array([b.mean() for b in np.array_split(np.asarray(heatmap, float), 3, axis=1)])
 
 

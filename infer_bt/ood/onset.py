@@ -14,6 +14,7 @@ The median's floor keeps the ratio meaningful when the recent scores are near ze
 
 from __future__ import annotations
 
+import statistics
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -57,7 +58,7 @@ class OnsetScore:
 
     def update(self, score: float) -> float:
         """The ratio for this tick's ``score``; the score then joins the recent level."""
-        self.level = max(float(np.median(self._past)), self.floor) if self._past else None
+        self.level = max(statistics.median(self._past), self.floor) if self._past else None
         ratio = score / self.level if self.level is not None else 1.0
         self._past.append(float(score))
         return float(ratio)

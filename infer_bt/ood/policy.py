@@ -144,7 +144,7 @@ class OODAwarePolicy:
                 if shared is not None:  # the proximity net's blocks run in the same conv calls as the encoder's
                     blocks, estimate = shared(x[0])
                     fm, taps = blocks[-1], pooled_taps(blocks, self.score.patch.grid)
-                    z = self.score.proximity.standardise(estimate[None])
+                    z = self.score.proximity.standardise(estimate[None].numpy())
                 else:
                     fm, taps = tapped_features(self.model.encoder.net, x[0], self.score.patch.grid)
                     z = None
@@ -153,8 +153,7 @@ class OODAwarePolicy:
                 dmap = self.score.patch.distance_map(taps)
                 score, extra, patch_score = self.score.features_score(dmap, x, z=z)
                 score, patch_sv = score[0], float(patch_score[0])
-                heatmap = self.score.patch.heatmap(dmap[0], self.model.cfg.image,
-                                                   None if extra is None else extra[0]).numpy()
+                heatmap = self.score.patch.heatmap(dmap[0], self.model.cfg.image, None if extra is None else extra[0])
         else:
             with torch.no_grad():
                 fm = self.model.encoder(x)
@@ -168,7 +167,7 @@ class OODAwarePolicy:
             act, self.state = self.model.decode(mu.detach()[:, None], self.state)
         v = float(act[0, 0, 0]) * self.model.cfg.v_scale
         w = float(act[0, 0, 1]) * self.model.cfg.omega_scale
-        sv = float(score.detach())
+        sv = float(score.detach()) if isinstance(score, torch.Tensor) else float(score)
         bound = self.band.bound(self.t)
         scores, bin_ood, side = self.bins.classify(heatmap)
         t = self.t

@@ -39,18 +39,37 @@ CELL = 8  # pixels per cell side: the patch grid of the default encoder (48 x 64
 
 @dataclass
 class ProximityConfig:
-    """The proximity net: per-camera CNN (stride-2 blocks) → inverse depth per cell, capped at ``cap`` m⁻¹."""
+    """The proximity net: per-camera CNN (stride-2 blocks) → inverse depth per cell, capped at ``cap`` m⁻¹.
+
+    Attributes:
+        downsample: the camera image is average-pooled by this factor before the first block (1: full resolution).
+        head: ``conv3`` (shipped: a 3×3 conv over the blocks' output and the column summary) or ``pointwise``
+            (1×1 convs there). Measured with the same data and seed: pointwise scores close pedestrians better frame
+            by frame (`ood-report --seeds 4`: 0.936 / 0.947 against 0.916 / 0.906) and costs 0.1-0.2 ms less per
+            step, but did worse in closed loop (`eval`: campus_300m 6/10 complete against 8-9/10, one run with a
+            false detection; NF3 detected 6/10 against 7/10), so it is an option, not the default.
+    """
 
     channels: tuple[int, ...] = (16, 32, 32)
     image: tuple[int, int] = (48, 64)
     cap: float = 2.0
+    downsample: int = 1
+    head: str = "conv3"
+
+    def __post_init__(self) -> None:
+        if self.head not in ("conv3", "pointwise"):
+            raise ValueError(f"ProximityConfig.head must be conv3 or pointwise, not {self.head!r}")
+        if self.downsample < 1:
+            raise ValueError("ProximityConfig.downsample must be at least 1")
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @staticmethod
     def from_dict(d: dict) -> "ProximityConfig":
-        return ProximityConfig(tuple(d["channels"]), tuple(d["image"]), float(d["cap"]))
+        # checkpoints from before downsample/head existed were full-resolution conv3 nets
+        return ProximityConfig(tuple(d["channels"]), tuple(d["image"]), float(d["cap"]), int(d.get("downsample", 1)),
+                               d.get("head", "conv3"))
 
 
 class ProximityNet(nn.Module):
@@ -65,16 +84,18 @@ class ProximityNet(nn.Module):
         self.cfg = cfg
         self.encoder = conv_blocks(cfg.channels)
         c_in = cfg.channels[-1]
-        h = cfg.image[0] // 2 ** len(cfg.channels)
-        self.column = nn.Conv2d(c_in, c_in, (h, 1))
-        self.head = nn.Sequential(nn.Conv2d(2 * c_in, c_in, 3, padding=1), nn.ELU(), nn.Conv2d(c_in, 1, 1))
+        self.column = nn.Conv2d(c_in, c_in, (self.grid[0], 1))
+        k = 3 if cfg.head == "conv3" else 1
+        self.head = nn.Sequential(nn.Conv2d(2 * c_in, c_in, k, padding=k // 2), nn.ELU(), nn.Conv2d(c_in, 1, 1))
 
     @property
     def grid(self) -> tuple[int, int]:
-        n = 2 ** len(self.cfg.channels)
+        n = self.cfg.downsample * 2 ** len(self.cfg.channels)
         return self.cfg.image[0] // n, self.cfg.image[1] // n
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.cfg.downsample > 1:
+            x = F.avg_pool2d(x, self.cfg.downsample)
         return self.from_features(self.encoder(x))
 
     def from_features(self, a: torch.Tensor) -> torch.Tensor:
@@ -120,7 +141,7 @@ class SharedPass(nn.Module):
         def shape(net):
             return [(m.in_channels, m.out_channels, m.kernel_size, m.stride, m.padding) if isinstance(m, nn.Conv2d)
                     else type(m) for m in net]
-        return shape(policy_net) == shape(prox.encoder)
+        return prox.cfg.downsample == 1 and shape(policy_net) == shape(prox.encoder)
 
     def forward(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
         """``x [N, 3, H, W]`` → (the policy encoder's block outputs, the proximity estimate ``[N, h, w]``)."""
@@ -287,28 +308,29 @@ class ProximityScore:
     offset: float = 0.0
     weight: float = 1.0
     file: str = "proximity.pt"
-    _m: torch.Tensor = field(init=False, repr=False)
-    _s: torch.Tensor = field(init=False, repr=False)
+    _m: np.ndarray = field(init=False, repr=False)
+    _s: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._m = torch.as_tensor(np.asarray(self.mean), dtype=torch.float32)
-        self._s = torch.as_tensor(np.asarray(self.std), dtype=torch.float32).clamp(min=1e-3)
+        self._m = np.asarray(self.mean, np.float32)
+        self._s = np.maximum(np.asarray(self.std, np.float32), np.float32(1e-3))
 
-    def zmap(self, x: torch.Tensor) -> torch.Tensor:
+    def zmap(self, x: torch.Tensor) -> np.ndarray:
         """``[N, 3 cams, 3, H, W]`` images in [0, 1] → per-cell z ``[N, 3, h, w]``."""
-        return self.standardise(self.net.cells(x))
+        with torch.no_grad():
+            return self.standardise(self.net.cells(x).numpy())
 
-    def standardise(self, estimates: torch.Tensor) -> torch.Tensor:
+    def standardise(self, estimates: np.ndarray) -> np.ndarray:
         """The net's estimates ``[N, 3, h, w]`` → per-cell z against the nominal calibration frames."""
         return (estimates - self._m) / self._s
 
-    def excess(self, z: torch.Tensor) -> torch.Tensor:
+    def excess(self, z: np.ndarray) -> np.ndarray:
         """What each cell adds to the score's heatmap (patch-score units)."""
-        return self.weight * F.relu(z - self.offset)
+        return self.weight * np.maximum(z - self.offset, 0.0)
 
-    def fuse(self, patch_score: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def fuse(self, patch_score: np.ndarray, z: np.ndarray) -> np.ndarray:
         """The detector's score ``[N]``: the patch score plus the excess of the frame's largest z."""
-        return patch_score + self.weight * F.relu(z.flatten(1).max(1).values - self.offset)
+        return patch_score + self.weight * np.maximum(z.reshape(len(z), -1).max(1) - self.offset, 0.0)
 
     @staticmethod
     def fit(net: ProximityNet, estimates: np.ndarray, patch_scores: np.ndarray) -> "ProximityScore":

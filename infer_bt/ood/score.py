@@ -51,8 +51,8 @@ class OODScore:
         """True when the score reads the encoder's features (and gives its own heatmap), not the posterior."""
         return self.kind in ("patch", "proximity")
 
-    def features_score(self, dmap: torch.Tensor, images: torch.Tensor | None = None,
-                       z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+    def features_score(self, dmap: np.ndarray, images: torch.Tensor | None = None,
+                       z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """A features score per frame from the patch distance map ``dmap [N, 3, h, w]``; the proximity score also
         reads the camera images ``[N, 3, 3, H, W]`` (or a z map already computed from them). Returns (score ``[N]``,
         the proximity excess per cell ``[N, 3, h, w]`` or None, the patch score ``[N]``)."""
@@ -127,5 +127,5 @@ def frame_scores(model: VIBPolicy, scores: dict[str, OODScore], images: np.ndarr
             dmap = dmaps.setdefault(id(sc.patch), sc.patch.distance_map(taps))
             if sc.kind == "proximity" and z is None:
                 z = sc.proximity.zmap(x)
-            out[name].append(sc.features_score(dmap, z=z)[0].numpy())
+            out[name].append(sc.features_score(dmap, z=z)[0])
     return {k: np.concatenate(v) for k, v in out.items()}

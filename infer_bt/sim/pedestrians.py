@@ -7,6 +7,7 @@ them, and a walker heading straight at the robot pauses. Together these keep eve
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -132,7 +133,7 @@ class Crowd:
         for p in self.visible:
             if kinds is not None and p.kind not in kinds:
                 continue
-            d = float(np.linalg.norm(p.pos - xy))
+            d = math.hypot(p.pos[0] - xy[0], p.pos[1] - xy[1])
             if d < best:
                 best, who = d, p
         return best, who

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -150,13 +151,16 @@ class SimRobot:
             self.state.v, self.state.omega = step_velocity(self.state, v_cmd, omega_cmd, dt, self.limits)
         if self.collision is None and (self.state.v != 0.0 or self.state.omega != 0.0):
             sub = dt / SUBSTEPS
+            # nothing within reach of this tick's travel (an arc of |v|·dt): no substep can touch anything, so skip
+            # their checks — the same outcome for a quarter of the collision tests on open ground
+            clear = self._clear_within(self.state.pose[:2], abs(self.state.v) * dt)
             for _ in range(SUBSTEPS):
                 nxt = integrate(self.state.pose, self.state.v, self.state.omega, sub)
-                kind = self._hit(nxt[:2])
+                kind = None if clear else self._hit(nxt[:2])
                 if kind is not None:
                     self._collide(kind)
                     break
-                self.distance_m += float(np.linalg.norm(nxt[:2] - self.state.pose[:2]))
+                self.distance_m += math.hypot(nxt[0] - self.state.pose[0], nxt[1] - self.state.pose[1])
                 self.state.pose = nxt
         self.crowd.update(dt, self.state.pose[:2], self.s)
         if self.collision is None:
@@ -172,6 +176,12 @@ class SimRobot:
 
     def _apply_failures(self) -> None:
         self._new_events += self.failures.update(self.t, self.s, self.state.pose, self.crowd, self.state.v)
+
+    def _clear_within(self, xy: np.ndarray, travel: float) -> bool:
+        """True when no static obstacle or pedestrian is within ``travel`` of touching the robot disc at ``xy``."""
+        margin = travel + 1e-6
+        return (self.world.collision(xy, ROBOT_RADIUS + margin) is None
+                and self.crowd.nearest(xy)[0] >= ROBOT_RADIUS + PEDESTRIAN_RADIUS + margin)
 
     def _hit(self, xy: np.ndarray) -> str | None:
         kind = self.world.collision(xy, ROBOT_RADIUS)
