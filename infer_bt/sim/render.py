@@ -217,14 +217,16 @@ class Renderer:
         d_pix = depth.ravel().take(flat).astype(np.float32)
         prim = idx.ravel().take(flat)
         z_pix = h - self.yc32 * d_pix / f
-        sp = split.astype(np.float32)[prim]
+        sp = split.astype(np.float32).take(prim, axis=0)  # take: a third of fancy indexing's time on these maps
         band = (z_pix >= sp[..., 0]).astype(np.int64) + (z_pix >= sp[..., 1])
-        colour = col.astype(np.float32)[prim * 3 + band]  # (H, R, 3)
+        colour = col.astype(np.float32).take(prim * 3 + band, axis=0)  # (H, R, 3)
         fog = 1.0 - np.exp(-d_pix / np.float32(self.fog_m))
         gain = shade.astype(np.float32).ravel().take(flat) * (1.0 - fog)
-        colour = colour * gain[..., None] + self.fog_col * fog[..., None]
+        colour *= gain[..., None]
+        colour += self.fog_col * fog[..., None]
 
-        img = np.where(covered[..., None], colour, self._background(p, ang))
+        img = self._background(p, ang)  # a fresh array: covered pixels are written into it
+        np.copyto(img, colour, where=covered[..., None])
         img = np.clip(img, 0, 255).astype(np.uint8)
         return img.reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy(), self._per_camera(np.where(covered, d_pix, self.bg_depth))
 
@@ -240,10 +242,11 @@ class Renderer:
         gx = ((p[0] - fm.origin[0]) / fm.res + self.floor_cells * ca).astype(np.int32)
         gy = ((p[1] - fm.origin[1]) / fm.res + self.floor_cells * sa).astype(np.int32)
         rows, cols = fm.material.shape
-        mat = fm.material[np.clip(gy, 0, rows - 1), np.clip(gx, 0, cols - 1)]
+        # flat `take`s, not 2-D fancy indexing: the same elements in half the time
+        mat = fm.material.take(np.clip(gy, 0, rows - 1).astype(np.intp) * cols + np.clip(gx, 0, cols - 1))
         checker = (((gx // self.tile_cells) + (gy // self.tile_cells)) & 1).astype(bool) & (mat == FloorMap.TILE)
         mat = np.where(checker, 5, mat)
-        noise = self.noise[(gy >> 1) & 255, (gx >> 1) & 255]
-        floor = self.floor_table[mat] + (noise * self.noise_amp[mat])[..., None]
+        noise = self.noise.take(((gy >> 1) & 255) * 256 + ((gx >> 1) & 255))
+        floor = self.floor_table.take(mat, axis=0) + (noise * self.noise_amp.take(mat))[..., None]
         floor = floor * self.floor_keep + self.floor_fogc
         return np.concatenate([self.sky, floor], axis=0)
