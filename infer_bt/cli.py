@@ -359,7 +359,8 @@ def train_proximity_cmd(
     _one_of("--head", head, ("pointwise", "conv3"))
     _one_of("--downsample", str(downsample), ("1", "2", "4"))
     halvings = {1: 0, 2: 1, 4: 2}[downsample]  # each halving of the input drops one stride-2 block: 8-pixel cells stay
-    channels = ProximityConfig().channels[: len(ProximityConfig().channels) - halvings]
+    default = ProximityConfig().channels
+    channels = default[: len(default) - halvings]
     cfg = ProximityConfig(channels, head=head, downsample=downsample)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                   console=console, disable=not console.is_terminal) as bar:

@@ -68,7 +68,6 @@ class _Rotate(ServiceBehaviour):
         self.pass_ticks, self.pass_v = self._straight_plan(pass_m, advance_speed)
         self.angle = math.radians(angle_deg)
         self.rate = rate
-        self.advance_speed = advance_speed
         self.turn_back = turn_back
         self.max_ticks = int(math.ceil(3 * self.angle / rate / CONTROL_DT)) + 10
 

@@ -120,7 +120,7 @@ def calibrate(
         report[f"{name}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
     onset = None
     if onset_alpha > 0:
-        source = onset_source if score in ("patch", "proximity") else "score"
+        source = onset_source if scores[score].from_features else "score"
         series = per_score["patch" if source == "patch" else score]
         floor = float(np.quantile(np.concatenate([series[i] for i in fit_idx]), 0.25))
         onset = OnsetScore(onset_history, max(floor, 1e-6), source=source)

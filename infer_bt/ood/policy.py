@@ -152,7 +152,7 @@ class OODAwarePolicy:
                 kl = kl_divergence(mu, logvar)[0]
                 dmap = self.score.patch.distance_map(taps)
                 score, extra, patch_score = self.score.features_score(dmap, x, z=z)
-                score, patch_sv = score[0], float(patch_score[0])
+                sv, patch_sv = float(score[0]), float(patch_score[0])
                 heatmap = self.score.patch.heatmap(dmap[0], self.model.cfg.image, None if extra is None else extra[0])
         else:
             with torch.no_grad():
@@ -163,11 +163,11 @@ class OODAwarePolicy:
                 kl = kl_divergence(mu, logvar)[0]
                 score = kl if self.score.kind == "kl" else self.score(mu, logvar)[0]
                 heatmap = fused_gradcam(score, fm, self.model.cfg.image).numpy()
+            sv = float(score.detach())
         with torch.no_grad():
             act, self.state = self.model.decode(mu.detach()[:, None], self.state)
         v = float(act[0, 0, 0]) * self.model.cfg.v_scale
         w = float(act[0, 0, 1]) * self.model.cfg.omega_scale
-        sv = float(score.detach()) if isinstance(score, torch.Tensor) else float(score)
         bound = self.band.bound(self.t)
         scores, bin_ood, side = self.bins.classify(heatmap)
         t = self.t

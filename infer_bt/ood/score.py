@@ -118,14 +118,18 @@ def frame_scores(model: VIBPolicy, scores: dict[str, OODScore], images: np.ndarr
         out["mu"].append(mu.numpy())
         if accumulate is not None:
             accumulate.add(taps)
-        dmaps: dict[int, torch.Tensor] = {}  # one distance map per PatchGaussian, however many scores share it
-        z = None
+        dmaps: dict[int, np.ndarray] = {}  # one distance map per PatchGaussian, however many scores share it
+        zmaps: dict[int, np.ndarray] = {}  # and one z map per ProximityScore
         for name, sc in scores.items():
             if not sc.from_features:
                 out[name].append(sc(mu, logvar).numpy())
                 continue
-            dmap = dmaps.setdefault(id(sc.patch), sc.patch.distance_map(taps))
-            if sc.kind == "proximity" and z is None:
-                z = sc.proximity.zmap(x)
-            out[name].append(sc.features_score(dmap, z=z)[0])
+            if id(sc.patch) not in dmaps:
+                dmaps[id(sc.patch)] = sc.patch.distance_map(taps)
+            z = None
+            if sc.kind == "proximity":
+                if id(sc.proximity) not in zmaps:
+                    zmaps[id(sc.proximity)] = sc.proximity.zmap(x)
+                z = zmaps[id(sc.proximity)]
+            out[name].append(sc.features_score(dmaps[id(sc.patch)], z=z)[0])
     return {k: np.concatenate(v) for k, v in out.items()}
