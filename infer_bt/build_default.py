@@ -59,7 +59,7 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     c = RECIPE["calibrate"]
     result = calibrate(model, work / "calibration", alpha=c["alpha"], T=c["T"], score=c["score"], seed=c["seed"],
                        onset_alpha=c["onset_alpha"], onset_history=c["onset_history"], onset_source=c["onset_source"],
-                       proximity=net)
+                       patch_dims=c.get("patch_dims"), proximity=net)
     write_calibration(work / "model", result)
     out.mkdir(parents=True, exist_ok=True)
     for f in ("policy.pt", "proximity.pt", "patch.npz", "band.json"):  # band.json last: it names the others

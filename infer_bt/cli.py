@@ -392,7 +392,10 @@ def calibrate(
     onset_history: int = typer.Option(10, min=1, help="ticks the onset channel's recent level is the median of"),
     onset_source: str = typer.Option("score", help="what the onset ratio is taken of: score (the detector's own) or "
                                                    "patch (its appearance part, for the proximity score)"),
-    seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits"),
+    patch_dims: int = typer.Option(0, min=0, help="feature channels the patch score's per-cell Gaussians keep, drawn "
+                                                  "at random with --seed (PaDiM's reduction: fewer is faster; 40 of the "
+                                                  "default encoder's 80 lost NF3 a detection); 0: all (shipped)"),
+    seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits (and the patch channels)"),
 ) -> None:
     """Fit the OOD score, the functional conformal band (plain and modulated), the onset channel and the heatmap
     bins; writes band.json (and patch.npz for the patch score) beside policy.pt."""
@@ -421,6 +424,7 @@ def calibrate(
         task = bar.add_task("calibrate", total=None, stage="")
         result = do_calibrate(net, data, alpha=alpha, T=chunk, score=score, seed=seed, onset_alpha=onset_alpha,
                               onset_history=onset_history, onset_source=onset_source, proximity=proximity,
+                              patch_dims=patch_dims or None,
                               on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
     written = write_calibration(model, result)
     r = result["report"]

@@ -18,6 +18,9 @@ def test_shipped_default_loads_and_is_small():
     assert policy.model.fm_shape[-1] >= 4  # at least 4 feature columns per camera for the bins
     assert policy.score.kind == "proximity" and policy.bins.measure == "level"
     assert policy.score.proximity.net.grid == policy.model.fm_shape[1:]  # one cell grid for both terms
+    from threadpoolctl import threadpool_info
+
+    assert all(p["num_threads"] == 1 for p in threadpool_info() if p["user_api"] == "blas")  # no second pool
 
 
 def test_shipped_default_flags_a_blackout_but_not_a_nominal_corridor():

@@ -100,3 +100,39 @@ def test_level_bins_name_one_side_only():
     fitted = HeatmapBins.fit(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 3.0]]), quantile=0.5, measure="level")
     assert fitted.thresholds[0] > 0 and fitted.thresholds[2] == pytest.approx(2.0)  # floored, never zero
     assert HeatmapBins.from_dict(fitted.to_dict()).measure == "level"
+
+
+def test_bin_weights_give_the_bin_masses_of_the_upsampled_map():
+    from infer_bt.ood.bins import bin_masses
+    from infer_bt.ood.patch import bin_weights, upsample_cells
+
+    rng = np.random.default_rng(0)
+    for cells_hw, image_hw in (((6, 24), (48, 64)), ((3, 12), (24, 32))):
+        w = bin_weights(cells_hw, image_hw)
+        for _ in range(5):
+            cells = np.maximum(rng.normal(0, 3, cells_hw), 0).astype(np.float32)
+            cells[:, : cells_hw[1] // 3] *= 5  # uneven bins: a wrong weight would show
+            np.testing.assert_allclose(w @ cells.ravel(), bin_masses(upsample_cells(cells, image_hw)), rtol=1e-5, atol=1e-7)
+
+
+def test_a_channel_subset_fits_the_marginal_gaussians_and_survives_a_round_trip(tmp_path):
+    rng = np.random.default_rng(3)
+    taps = _taps(rng, 300, c=6)
+    acc = PatchGaussian.Accumulator()
+    acc.add(taps)
+    sub = PatchGaussian.fit(acc, (2, 3), top_k=2, dims=3, seed=5)
+    assert sub.dim == 3 and list(sub.channels) == sorted(sub.channels) and len(set(sub.channels)) == 3
+    assert list(PatchGaussian.fit(acc, (2, 3), dims=3, seed=5).channels) == list(sub.channels)  # seeded
+    assert PatchGaussian.fit(acc, (2, 3), dims=6).channels is None  # all of them: no subset
+    # the same as fitting on just those channels
+    only = PatchGaussian.Accumulator()
+    only.add(taps[:, sub.channels])
+    ref = PatchGaussian.fit(only, (2, 3), top_k=2)
+    probe = _taps(rng, 2, c=6)
+    np.testing.assert_allclose(sub.distance_map(probe), ref.distance_map(probe[:, sub.channels]), rtol=1e-4)
+    sub.save(tmp_path / "patch.npz")
+    back = PatchGaussian.load(sub.to_dict(), tmp_path)
+    assert list(back.channels) == list(sub.channels)
+    np.testing.assert_allclose(back.distance_map(probe), sub.distance_map(probe), rtol=1e-6)
+    with pytest.raises(ValueError, match="channels"):
+        PatchGaussian((2, 3), sub.mean, sub.precision, channels=np.arange(4))

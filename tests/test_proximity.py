@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from infer_bt.ood.patch import tapped_features
 from infer_bt.ood.proximity import (
     ProximityConfig,
     ProximityNet,
@@ -88,13 +89,15 @@ def test_calibrated_proximity_score_loads_and_the_step_matches_the_batch(tmp_pat
     ep = next(iter(iter_episodes(tiny_trained.calib)))  # the batch path runs them apart — and they agree
     scores = frame_scores(tiny_trained.model, policy.calibrated_scores(), ep.images)
     assert (scores["proximity"] >= scores["patch"] - 1e-4).all()  # the proximity term only adds
-    stepped = []
+    stepped, kls = [], []
     for img in ep.images[:5]:
         policy.reset()
         p = policy.step(Observation(images=img, pose=np.zeros(3), t=0.0))
         stepped.append(p.score)
+        kls.append(p.kl)
         assert p.heatmap.shape == (24, 96) and np.isfinite(p.heatmap).all()
     np.testing.assert_allclose(stepped, scores["proximity"][:5], rtol=1e-4)
+    np.testing.assert_allclose(kls, scores["kl"][:5], rtol=1e-4)  # the step's numpy KL is the model's
     # onset_source="patch": the onset channel reads the appearance part (the patch score), not the fused score
     assert policy.onset is not None and policy.onset.source == "patch"
     policy.reset()
@@ -114,14 +117,42 @@ def test_shared_pass_equals_the_two_nets_run_apart(head):
     policy_net = VIBPolicy(PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8)).encoder.net
     prox = ProximityNet(ProximityConfig(channels=(8, 8, 8), image=(24, 32), head=head))
     x = torch.rand(5, 3, 24, 32)
-    blocks, estimate = SharedPass(policy_net, prox)(x)
+    shared = SharedPass(policy_net, prox)
+    blocks, estimate = shared(x)
     with torch.no_grad():
-        torch.testing.assert_close(estimate, prox(x), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(estimate, prox(x).numpy(), rtol=1e-5, atol=1e-5)
         y = x
         for layer in policy_net:
             y = layer(y)
         torch.testing.assert_close(blocks[-1], y, rtol=1e-5, atol=1e-6)
+        fm, taps, estimate2 = shared.pooled(x, (3, 4))
+        _, separate = tapped_features(policy_net, x, (3, 4))
+        torch.testing.assert_close(taps, separate, rtol=1e-5, atol=1e-6)  # pooled with both nets, then sliced
+        torch.testing.assert_close(fm, y, rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(estimate2, estimate)
+        picked = np.array([1, 2, 9, 17, 23])  # from all three blocks, in the taps' order
+        _, few, _ = shared.pooled(x, (3, 4), picked)
+        torch.testing.assert_close(few, separate[:, picked], rtol=1e-5, atol=1e-6)
     assert not SharedPass.compatible(policy_net, ProximityNet(ProximityConfig(channels=(8, 8, 16), image=(24, 32))))
+
+
+@pytest.mark.parametrize("head", ["pointwise", "conv3"])
+def test_the_numpy_head_equals_the_torch_head(head):
+    from infer_bt.ood.proximity import NumpyHead
+
+    torch.manual_seed(1)
+    net = ProximityNet(ProximityConfig(channels=(8, 8, 8), image=(24, 32), head=head)).eval()
+    numpy_head = NumpyHead(net)
+    for n in (1, 3, 4):  # the buffers follow the batch size
+        a = torch.randn(n, 8, 3, 4)
+        with torch.no_grad():
+            expected = net.from_features(a).numpy()
+        got = numpy_head(a.numpy())
+        assert got.shape == (n, 3, 4) and got.dtype == np.float32
+        np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+    # the ELU is exact at and around zero
+    np.testing.assert_allclose(NumpyHead._elu(np.array([-3.0, -1e-6, 0.0, 1e-6, 2.0], np.float32)),
+                               torch.nn.functional.elu(torch.tensor([-3.0, -1e-6, 0.0, 1e-6, 2.0])).numpy(), rtol=1e-6)
 
 
 def test_a_downsampled_net_keeps_the_cell_grid_and_runs_apart_from_the_encoder():

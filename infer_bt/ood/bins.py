@@ -45,7 +45,10 @@ class HeatmapBins:
 
     def classify(self, heatmap: np.ndarray) -> tuple[np.ndarray, np.ndarray, str | None]:
         """(scores [3], ood [3], side): side is ``left``/``right`` only when exactly that side stands out."""
-        m = bin_masses(heatmap)
+        return self.classify_masses(bin_masses(heatmap))
+
+    def classify_masses(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """`classify` from the bins' masses ``[3]`` (`bin_masses` of the heatmap)."""
         total = m.sum()
         if not np.isfinite(total) or total <= 1e-12:
             return np.zeros(3), np.zeros(3, bool), None

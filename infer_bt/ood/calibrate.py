@@ -38,6 +38,7 @@ def calibrate(
     T: int = 100,
     score: str = "patch",
     patch_top_k: int = 5,
+    patch_dims: int | None = None,
     onset_alpha: float = 0.02,
     onset_history: int = 10,
     onset_source: str = "score",
@@ -74,7 +75,8 @@ def calibrate(
         if on_progress:
             on_progress("features", i + 1, len(eps))
     maha = OODScore.fit_mahalanobis(np.concatenate([first[i]["mu"] for i in fit_idx]))
-    patch = OODScore("patch", patch=PatchGaussian.fit(acc, model.fm_shape[1:], top_k=patch_top_k))
+    patch = OODScore("patch", patch=PatchGaussian.fit(acc, model.fm_shape[1:], top_k=patch_top_k, dims=patch_dims,
+                                                           seed=seed))
     scores = {"kl": OODScore("kl"), "mahalanobis": maha, "patch": patch}
     per_score: dict[str, list[np.ndarray]] = {"kl": [f["kl"] for f in first],
                                               "mahalanobis": [maha(torch.from_numpy(f["mu"]), None).numpy() for f in first],

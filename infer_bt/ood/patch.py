@@ -8,6 +8,10 @@ output (after its activation) is average-pooled to the last block's grid ``h × 
 on nominal frames. The distance map is the Mahalanobis distance per cell; the frame's score is the mean of its
 ``top_k`` largest cells, so one unusual region is enough to score high. The map itself is the heatmap: it is
 already resolved per camera and column, so no gradient is needed to say where the trouble is.
+
+As in PaDiM, the Gaussians may keep a seeded random subset of the ``C`` tapped channels (``channels``): the
+precision matrices are most of the step's memory traffic (3·h·w · C² floats, 3.7 MB at C = 80), and PaDiM found
+random subsets lose little against all channels.
 """
 
 from __future__ import annotations
@@ -22,6 +26,21 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..specfile import write_atomic
+
+
+def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int]) -> np.ndarray:
+    """A cell map ``[h, 3w]`` → ``[H, 3W]`` by OpenCV's linear resize (torch's bilinear half-pixel sampling)."""
+    return cv2.resize(cells, (3 * image_hw[1], image_hw[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def bin_weights(cells_hw: tuple[int, int], image_hw: tuple[int, int]) -> np.ndarray:
+    """``[3, h·3w]``: each cell's share of each bin's mean in the upsampled map (`upsample_cells` is linear), so
+    ``bin_weights @ cells.ravel()`` is `bin_masses` of the upsampled map without upsampling it."""
+    from .bins import bin_masses
+
+    n = cells_hw[0] * cells_hw[1]
+    impulses = np.eye(n, dtype=np.float32).reshape(n, *cells_hw)
+    return np.stack([bin_masses(upsample_cells(m, image_hw)) for m in impulses], 1)
 
 
 def tapped_features(net: nn.Sequential, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -41,10 +60,10 @@ def tapped_features(net: nn.Sequential, x: torch.Tensor, grid: tuple[int, int]) 
 
 def pooled_taps(blocks: list[torch.Tensor], grid: tuple[int, int]) -> torch.Tensor:
     """Every block's output average-pooled to ``grid`` and concatenated ``[N, ΣC, h, w]``."""
-    return torch.cat([_pool_to(b, grid) for b in blocks], 1)
+    return torch.cat([pool_to(b, grid) for b in blocks], 1)
 
 
-def _pool_to(b: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+def pool_to(b: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
     h, w = b.shape[-2:]
     if (h, w) == tuple(grid):
         return b
@@ -62,28 +81,38 @@ class PatchGaussian:
     precision: np.ndarray
     top_k: int = 5
     shrinkage: float = 0.01
-    _m: torch.Tensor = field(init=False, repr=False)
-    _p: torch.Tensor = field(init=False, repr=False)
+    channels: np.ndarray | None = None  # the tapped channels the Gaussians keep (None: all), in increasing order
+    _m: np.ndarray = field(init=False, repr=False)
+    _p: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.grid = tuple(int(g) for g in self.grid)
-        self._m = torch.as_tensor(np.asarray(self.mean), dtype=torch.float32)
-        self._p = torch.as_tensor(np.asarray(self.precision), dtype=torch.float32)
+        self._m = np.ascontiguousarray(self.mean, np.float32)
+        self._p = np.ascontiguousarray(self.precision, np.float32)
+        if self.channels is not None:
+            self.channels = np.asarray(self.channels, np.int64)
+            if len(self.channels) != self._m.shape[1]:
+                raise ValueError(f"PatchGaussian keeps {len(self.channels)} channels but its mean has {self._m.shape[1]}")
 
     @property
     def dim(self) -> int:
         return int(self._m.shape[1])
 
     def distance_map(self, taps: torch.Tensor) -> np.ndarray:
-        """``taps [N·3, C, h, w]`` (cameras in order) → squared Mahalanobis distance per cell ``[N, 3, h, w]``.
+        """``taps [N·3, C, h, w]`` (cameras in order; every tapped channel, or only the kept ``channels``) →
+        squared Mahalanobis distance per cell ``[N, 3, h, w]``.
 
         From here on the maps are numpy: on one frame each torch call on these few cells costs more than its
         arithmetic (the step's score, fusion, heatmap and bins take a fifth of the time in numpy).
         """
-        n3, c, h, w = taps.shape
-        x = taps.view(n3 // 3, 3, c, h, w).permute(1, 3, 4, 0, 2).reshape(3 * h * w, n3 // 3, c) - self._m[:, None]
-        d = (torch.bmm(x, self._p) * x).sum(-1)  # one batched matmul per cell: half einsum's time on one frame
-        return d.T.reshape(n3 // 3, 3, h, w).numpy()
+        t = taps.numpy()
+        if self.channels is not None and t.shape[1] != self.dim:  # all tapped channels: keep ours
+            t = t[:, self.channels]
+        n3, c, h, w = t.shape
+        x = t.reshape(n3 // 3, 3, c, h, w).transpose(1, 3, 4, 0, 2).reshape(3 * h * w, n3 // 3, c) - self._m[:, None]
+        # one matmul per cell (numpy's stacked matmul: torch.bmm's time on one thread)
+        d = np.einsum("lnc,lnc->ln", np.matmul(x, self._p), x)
+        return d.T.reshape(n3 // 3, 3, h, w)
 
     def score(self, dmap: np.ndarray) -> np.ndarray:
         """Mean of the ``top_k`` largest cells per frame ``[N]``."""
@@ -95,11 +124,14 @@ class PatchGaussian:
         """One frame's map ``[3, h, w]`` → ``[H, 3W]``: the excess over the distance a nominal cell has on average
         (``C``, the dimension), plus ``extra`` per cell when given (the proximity term), cameras side by side,
         bilinearly upsampled like the Grad-CAM map (OpenCV's linear resize: the same half-pixel sampling)."""
+        return upsample_cells(self.cell_map(dmap, extra), image_hw)
+
+    def cell_map(self, dmap: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
+        """The heatmap before upsampling: ``[h, 3w]``, cameras side by side."""
         excess = np.maximum(dmap - self.dim, 0.0, dtype=np.float32)  # [3, h, w]
         if extra is not None:
             excess += extra
-        side = np.ascontiguousarray(excess.transpose(1, 0, 2).reshape(excess.shape[1], -1))
-        return cv2.resize(side, (3 * image_hw[1], image_hw[0]), interpolation=cv2.INTER_LINEAR)
+        return np.ascontiguousarray(excess.transpose(1, 0, 2).reshape(excess.shape[1], -1))
 
     # -- fitting -------------------------------------------------------------------------------------------
 
@@ -123,30 +155,43 @@ class PatchGaussian:
 
     @staticmethod
     def fit(acc: "PatchGaussian.Accumulator", grid: tuple[int, int], top_k: int = 5,
-            shrinkage: float = 0.01) -> "PatchGaussian":
-        """Mean and shrunk covariance per cell: ``(1−λ)Σ + λ·tr(Σ)/C·I`` keeps every precision well conditioned."""
+            shrinkage: float = 0.01, dims: int | None = None, seed: int = 0) -> "PatchGaussian":
+        """Mean and shrunk covariance per cell: ``(1−λ)Σ + λ·tr(Σ)/C·I`` keeps every precision well conditioned.
+
+        ``dims`` below the tapped channel count keeps that many channels, drawn at random with ``seed`` (PaDiM's
+        random dimensionality reduction); the Gaussians are then those channels' marginals."""
         if acc.n < 2:
             raise ValueError("PatchGaussian.fit needs at least two frames")
         mean = acc.s / acc.n
         cov = acc.ss / acc.n - torch.einsum("lc,ld->lcd", mean, mean)
+        channels = None
+        if dims is not None and dims < cov.shape[-1]:
+            if dims < 1:
+                raise ValueError("PatchGaussian.fit: dims must be at least 1")
+            channels = np.sort(np.random.default_rng(seed).choice(cov.shape[-1], dims, replace=False))
+            idx = torch.from_numpy(channels)
+            mean, cov = mean[:, idx], cov[:, idx][:, :, idx]
         c = cov.shape[-1]
         scale = torch.diagonal(cov, dim1=1, dim2=2).sum(-1) / c
         cov = (1 - shrinkage) * cov + shrinkage * scale[:, None, None] * torch.eye(c, dtype=cov.dtype)
-        return PatchGaussian(grid, mean.float().numpy(), torch.linalg.inv(cov).float().numpy(), top_k, shrinkage)
+        return PatchGaussian(grid, mean.float().numpy(), torch.linalg.inv(cov).float().numpy(), top_k, shrinkage, channels)
 
     # -- storage (the arrays are megabytes: an .npz beside band.json, not JSON) ------------------------------
 
     def to_dict(self, file: str = "patch.npz") -> dict:
-        return {"kind": "patch", "file": file, "grid": list(self.grid), "top_k": self.top_k, "shrinkage": self.shrinkage}
+        return {"kind": "patch", "file": file, "grid": list(self.grid), "top_k": self.top_k, "shrinkage": self.shrinkage,
+                "dims": self.dim}
 
     def save(self, path: str | Path) -> None:
         import io
 
         buf = io.BytesIO()
-        np.savez(buf, mean=self.mean.astype(np.float32), precision=self.precision.astype(np.float32))
+        extra = {} if self.channels is None else {"channels": self.channels}
+        np.savez(buf, mean=self.mean.astype(np.float32), precision=self.precision.astype(np.float32), **extra)
         write_atomic(Path(path), buf.getvalue())
 
     @staticmethod
     def load(d: dict, folder: str | Path) -> "PatchGaussian":
         with np.load(Path(folder) / d["file"]) as z:
-            return PatchGaussian(tuple(d["grid"]), z["mean"], z["precision"], int(d["top_k"]), float(d["shrinkage"]))
+            return PatchGaussian(tuple(d["grid"]), z["mean"], z["precision"], int(d["top_k"]), float(d["shrinkage"]),
+                                 z["channels"] if "channels" in z.files else None)

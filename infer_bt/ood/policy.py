@@ -17,14 +17,31 @@ from ..policy.model import VIBPolicy, kl_divergence, to_input
 from ..policy.train import load_checkpoint
 from ..robot import Observation
 from .band import FunctionalBand
-from .bins import HeatmapBins
+from .bins import HeatmapBins, bin_masses
 from .gradcam import fused_gradcam
 from .onset import OnsetScore
-from .patch import pooled_taps, tapped_features
+from .patch import bin_weights, tapped_features, upsample_cells
 from .proximity import SharedPass
 from .score import OODScore
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
+
+
+def one_blas_thread() -> None:
+    """Limit numpy's BLAS to one thread for the whole process (idempotent).
+
+    The step's numpy matmuls are tiny, and OpenBLAS's own thread pool spins against torch's for the same cores: a
+    scenario run took 7.3 s with both pools on this 2-core machine, 3.7 s with one BLAS thread (the same track).
+    """
+    global _BLAS_LIMITED
+    if not _BLAS_LIMITED:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1, user_api="blas")  # stays in force: the object is not used as a context manager
+        _BLAS_LIMITED = True
+
+
+_BLAS_LIMITED = False
 
 
 @dataclass(frozen=True)
@@ -86,6 +103,7 @@ class OODAwarePolicy:
     def __init__(self, model: VIBPolicy, band: FunctionalBand, bins: HeatmapBins, name: str = "custom",
                  score: OODScore | None = None, onset: OnsetScore | None = None):
         self.model = model.eval()
+        one_blas_thread()
         self.onset = onset
         self.band = band
         self.bins = bins
@@ -95,6 +113,7 @@ class OODAwarePolicy:
         self.state: torch.Tensor | None = None
         self.t = 0
         self._shared: tuple | None = None  # (the ProximityScore it was built for, its SharedPass or None)
+        self._weights: tuple | None = None  # (cell grid, its `bin_weights`)
         for p in self.model.parameters():
             p.requires_grad_(False)  # only the feature map needs a gradient
 
@@ -127,6 +146,11 @@ class OODAwarePolicy:
             self._shared = (prox, fused)
         return self._shared[1]
 
+    def _bin_weights(self, cells_hw: tuple[int, int]) -> np.ndarray:
+        if self._weights is None or self._weights[0] != cells_hw:
+            self._weights = (cells_hw, bin_weights(cells_hw, self.model.cfg.image))
+        return self._weights[1]
+
     def reset(self) -> None:
         """Reset the recurrent state, the band's time index and the onset channel's recent level (leg start, end of
         recovery)."""
@@ -142,40 +166,44 @@ class OODAwarePolicy:
             with torch.no_grad():
                 shared = self._shared_pass()
                 if shared is not None:  # the proximity net's blocks run in the same conv calls as the encoder's
-                    blocks, estimate = shared(x[0])
-                    fm, taps = blocks[-1], pooled_taps(blocks, self.score.patch.grid)
-                    z = self.score.proximity.standardise(estimate[None].numpy())
+                    fm, taps, estimate = shared.pooled(x[0], self.score.patch.grid, self.score.patch.channels)
+                    z = self.score.proximity.standardise(estimate[None])
                 else:
                     fm, taps = tapped_features(self.model.encoder.net, x[0], self.score.patch.grid)
                     z = None
                 mu, logvar = self.model.bottleneck(fm[None])
-                kl = kl_divergence(mu, logvar)[0]
+                m, lv = mu.numpy()[0], logvar.numpy()[0]  # the KL of 64 numbers: numpy's few calls, not torch's six
+                kl = 0.5 * float((m * m + np.exp(lv) - 1.0 - lv).sum())
                 dmap = self.score.patch.distance_map(taps)
                 score, extra, patch_score = self.score.features_score(dmap, x, z=z)
                 sv, patch_sv = float(score[0]), float(patch_score[0])
-                heatmap = self.score.patch.heatmap(dmap[0], self.model.cfg.image, None if extra is None else extra[0])
+                cells = self.score.patch.cell_map(dmap[0], None if extra is None else extra[0])
+                heatmap = upsample_cells(cells, self.model.cfg.image)
+                bin_mass = self._bin_weights(cells.shape) @ cells.ravel()  # the heatmap's bin means, from its cells
         else:
             with torch.no_grad():
                 fm = self.model.encoder(x)
             fm.requires_grad_(True)  # the retained feature map: the score's gradient stops here
             with torch.enable_grad():
                 mu, logvar = self.model.bottleneck(fm)
-                kl = kl_divergence(mu, logvar)[0]
-                score = kl if self.score.kind == "kl" else self.score(mu, logvar)[0]
+                kl_t = kl_divergence(mu, logvar)[0]
+                score = kl_t if self.score.kind == "kl" else self.score(mu, logvar)[0]
                 heatmap = fused_gradcam(score, fm, self.model.cfg.image).numpy()
-            sv = float(score.detach())
+            sv, kl = float(score.detach()), float(kl_t.detach())
+            bin_mass = bin_masses(heatmap)
         with torch.no_grad():
             act, self.state = self.model.decode(mu.detach()[:, None], self.state)
-        v = float(act[0, 0, 0]) * self.model.cfg.v_scale
-        w = float(act[0, 0, 1]) * self.model.cfg.omega_scale
+        a = act.numpy()[0, 0]
+        v = float(a[0]) * self.model.cfg.v_scale
+        w = float(a[1]) * self.model.cfg.omega_scale
         bound = self.band.bound(self.t)
-        scores, bin_ood, side = self.bins.classify(heatmap)
+        scores, bin_ood, side = self.bins.classify_masses(bin_mass)
         t = self.t
         self.t += 1
         onset_input = patch_sv if self.onset is not None and self.onset.source == "patch" and patch_sv is not None else sv
         onset = self.onset.update(onset_input) if self.onset is not None else None
         onset_bound = self.onset.bound(t) if self.onset is not None else None
         ood = sv > bound or (onset is not None and onset > onset_bound)
-        return Perception((v, w), float(kl.detach()), sv, bound, bool(ood), heatmap, scores, bin_ood, side, t,
+        return Perception((v, w), kl, sv, bound, bool(ood), heatmap, scores, bin_ood, side, t,
                           onset, onset_bound, self.onset.level if self.onset is not None else None,
                           onset_input if self.onset is not None else None)

@@ -33,6 +33,7 @@ from torch import nn
 from .. import __version__
 from ..policy.model import conv_blocks
 from ..specfile import write_atomic
+from .patch import pool_to
 
 CELL = 8  # pixels per cell side: the patch grid of the default encoder (48 x 64 -> 6 x 8)
 
@@ -44,10 +45,11 @@ class ProximityConfig:
     Attributes:
         downsample: the camera image is average-pooled by this factor before the first block (1: full resolution).
         head: ``conv3`` (shipped: a 3×3 conv over the blocks' output and the column summary) or ``pointwise``
-            (1×1 convs there). Measured with the same data and seed: pointwise scores close pedestrians better frame
-            by frame (`ood-report --seeds 4`: 0.936 / 0.947 against 0.916 / 0.906) and costs 0.1-0.2 ms less per
-            step, but did worse in closed loop (`eval`: campus_300m 6/10 complete against 8-9/10, one run with a
-            false detection; NF3 detected 6/10 against 7/10), so it is an option, not the default.
+            (1×1 convs there). Measured twice with the same data and seed: pointwise scores close pedestrians
+            better frame by frame (`ood-report --seeds 4`: 0.935-0.936 / 0.946-0.947 against 0.903-0.916) and its
+            step is about 0.2 ms cheaper, but it did worse in closed loop both times (`eval`: NF3 detected 6/10 and
+            5/10 with one collision, against 7/10; dead ends 8.5-8.8 s against 6.9 s; campus_300m 6/10 complete the
+            first time), so it is an option, not the default.
     """
 
     channels: tuple[int, ...] = (16, 32, 32)
@@ -108,6 +110,66 @@ class ProximityNet(nn.Module):
         return self(x.flatten(0, 1)).view(x.shape[0], x.shape[1], *self.grid)
 
 
+class NumpyHead:
+    """The proximity net's head (full-height column conv, k×k conv, 1×1 conv) as numpy matmuls, for one frame's
+    three cameras at inference.
+
+    On a 6 × 8 grid each torch conv costs more in call overhead than in arithmetic (through oneDNN the 3×3 conv
+    took 120-140 µs and the 6×1 column conv 65 µs on 3 × 64 × 6 × 8 inputs). The k×k conv reads the conv
+    features and the column summary, which is the same down every row: its features half runs as one matmul on
+    an im2col buffer, its column half once per column and kernel row, and each output row sums the kernel rows
+    that fall inside the grid (zero padding). Equal to `ProximityNet.from_features` up to float rounding (tested);
+    weights are read once, so build it after training.
+    """
+
+    def __init__(self, net: "ProximityNet"):
+        col, conv, out = net.column, net.head[0], net.head[2]
+        o, c, h, _ = col.weight.shape
+        k = conv.kernel_size[0]
+        self.k = k
+        self.col_w = np.ascontiguousarray(col.weight.detach().numpy()[..., 0].reshape(o, c * h).T)  # [C·h, C]
+        self.col_b = col.bias.detach().numpy().copy()
+        w = conv.weight.detach().numpy()  # [O, 2C, k, k]: the features' C channels, then the column's
+        # im2col order (kernel row, kernel column, channel) -> O
+        self.feat_w = np.ascontiguousarray(w[:, :c].transpose(2, 3, 1, 0).reshape(k * k * c, -1))
+        # (kernel column, channel) -> (kernel row, O): one matmul gives every kernel row's column term
+        self.col_conv_w = np.ascontiguousarray(w[:, c:].transpose(3, 1, 2, 0).reshape(k * c, k * w.shape[0]))
+        r = np.arange(h)[:, None] + np.arange(k)[None] - k // 2
+        self.rows = ((r >= 0) & (r < h)).astype(np.float32)  # [h, k]: kernel rows inside the grid per output row
+        self.conv_b = conv.bias.detach().numpy().copy()
+        self.out_w = np.ascontiguousarray(out.weight.detach().numpy()[:, :, 0, 0].T)  # [O, 1]
+        self.out_b = np.float32(out.bias.detach().numpy()[0])
+        self._buffers: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # zero-bordered, reused per batch size
+
+    @staticmethod
+    def _elu(x: np.ndarray) -> np.ndarray:
+        neg = np.expm1(np.minimum(x, 0.0))  # max(x, 0) + expm1(min(x, 0)) is ELU exactly
+        return np.maximum(x, 0.0, out=x).__iadd__(neg)
+
+    def __call__(self, a: np.ndarray) -> np.ndarray:
+        """The conv blocks' output ``a [N, C, h, w]`` (float32) → the estimate per cell ``[N, h, w]``."""
+        n, c, h, w = a.shape
+        k, r = self.k, self.k // 2
+        if self._buffers is None or self._buffers[0].shape[0] != n:
+            self._buffers = (np.zeros((n, h + 2 * r, w + 2 * r, c), np.float32), np.empty((n, h, w, k, k, c), np.float32),
+                             np.zeros((n, w + 2 * r, c), np.float32))
+        pad, cols, col_pad = self._buffers
+        col = self._elu(a.transpose(0, 3, 1, 2).reshape(n * w, c * h) @ self.col_w + self.col_b)  # [N·w, C]
+        col_pad[:, r : r + w] = col.reshape(n, w, c)
+        col_win = np.stack([col_pad[:, j : j + w] for j in range(k)], 2).reshape(n * w, k * c)
+        per_row = (col_win @ self.col_conv_w).reshape(n, w, k, -1)  # [N, w, kernel row, O]
+        col_term = np.matmul(self.rows, per_row).transpose(0, 2, 1, 3)  # [N, h, w, O]
+        pad[:, r : r + h, r : r + w] = a.transpose(0, 2, 3, 1)
+        for i in range(k):
+            for j in range(k):
+                cols[:, :, :, i, j] = pad[:, i : i + h, j : j + w]
+        hidden = (cols.reshape(n * h * w, -1) @ self.feat_w).reshape(n, h, w, -1)
+        hidden += col_term
+        hidden += self.conv_b
+        hidden = self._elu(hidden.reshape(n * h * w, -1))
+        return (hidden @ self.out_w).reshape(n, h, w) + self.out_b
+
+
 class SharedPass(nn.Module):
     """The policy encoder's conv blocks and the proximity net's as one stack of grouped convolutions.
 
@@ -133,6 +195,8 @@ class SharedPass(nn.Module):
                 conv.bias.copy_(torch.cat([ca.bias, cb.bias], 0))
             self.convs.append(conv)
         self.prox = prox
+        self.head = NumpyHead(prox)
+        self._picked: tuple | None = None  # (the channels asked for, per-block indices)
         for p in self.parameters():
             p.requires_grad_(False)
 
@@ -143,13 +207,40 @@ class SharedPass(nn.Module):
                     else type(m) for m in net]
         return prox.cfg.downsample == 1 and shape(policy_net) == shape(prox.encoder)
 
-    def forward(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
-        """``x [N, 3, H, W]`` → (the policy encoder's block outputs, the proximity estimate ``[N, h, w]``)."""
-        blocks = []
-        for conv, c in zip(self.convs, self.split):
+    def _blocks(self, x: torch.Tensor) -> list[torch.Tensor]:
+        out = []
+        for conv in self.convs:
             x = F.elu(conv(x), inplace=True)  # the conv's fresh output: no second buffer
-            blocks.append(x[:, :c])
-        return blocks, self.prox.from_features(x[:, self.split[-1]:])
+            out.append(x)
+        return out
+
+    def _estimate(self, last: torch.Tensor) -> np.ndarray:
+        return self.head(last[:, self.split[-1]:].numpy())
+
+    def forward(self, x: torch.Tensor) -> tuple[list[torch.Tensor], np.ndarray]:
+        """``x [N, 3, H, W]`` → (the policy encoder's block outputs, the proximity estimate ``[N, h, w]``)."""
+        both = self._blocks(x)
+        return [b[:, :c] for b, c in zip(both, self.split)], self._estimate(both[-1])
+
+    def pooled(self, x: torch.Tensor, grid: tuple[int, int],
+               channels: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+        """``x [N, 3, H, W]`` → (the policy encoder's last feature map, its blocks pooled to ``grid`` as
+        `pooled_taps` gives them — only the tapped ``channels`` when given, in that order — and the proximity
+        estimate ``[N, h, w]``). Only what is kept is pooled: a patch score on 40 of 80 channels pools in a third
+        of the time of pooling every block and picking after."""
+        both = self._blocks(x)
+        taps = torch.cat([pool_to(b.index_select(1, i), grid) for b, i in zip(both, self._picks(channels))], 1)
+        return both[-1][:, : self.split[-1]], taps, self._estimate(both[-1])
+
+    def _picks(self, channels: np.ndarray | None) -> list[torch.Tensor]:
+        """Per block, the indices of its outputs that are tapped channels (all of the policy's when None)."""
+        key = None if channels is None else tuple(int(c) for c in channels)
+        if self._picked is None or self._picked[0] != key:
+            wanted = np.arange(sum(self.split)) if channels is None else np.asarray(channels)
+            start = np.cumsum([0, *self.split])
+            self._picked = (key, [torch.from_numpy(wanted[(wanted >= a) & (wanted < b)] - a)
+                                  for a, b in zip(start[:-1], start[1:])])
+        return self._picked[1]
 
 
 # -- training data ---------------------------------------------------------------------------------------------
