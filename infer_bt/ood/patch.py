@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..specfile import write_atomic
+from .bins import bin_masses
 
 
 def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int]) -> np.ndarray:
@@ -36,8 +37,6 @@ def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int]) -> np.ndarray:
 def bin_weights(cells_hw: tuple[int, int], image_hw: tuple[int, int]) -> np.ndarray:
     """``[3, h·3w]``: each cell's share of each bin's mean in the upsampled map (`upsample_cells` is linear), so
     ``bin_weights @ cells.ravel()`` is `bin_masses` of the upsampled map without upsampling it."""
-    from .bins import bin_masses
-
     n = cells_hw[0] * cells_hw[1]
     impulses = np.eye(n, dtype=np.float32).reshape(n, *cells_hw)
     return np.stack([bin_masses(upsample_cells(m, image_hw)) for m in impulses], 1)

@@ -98,7 +98,10 @@ class Perception:
 
 
 class OODAwarePolicy:
-    """A trained VIB policy wrapped with its conformal band and heatmap bins."""
+    """A trained VIB policy wrapped with its conformal band and heatmap bins.
+
+    Building one holds numpy's BLAS to one thread for the process (`one_blas_thread`).
+    """
 
     def __init__(self, model: VIBPolicy, band: FunctionalBand, bins: HeatmapBins, name: str = "custom",
                  score: OODScore | None = None, onset: OnsetScore | None = None):
