@@ -118,18 +118,15 @@ def test_shared_pass_equals_the_two_nets_run_apart(head):
     prox = ProximityNet(ProximityConfig(channels=(8, 8, 8), image=(24, 32), head=head))
     x = torch.rand(5, 3, 24, 32)
     shared = SharedPass(policy_net, prox)
-    blocks, estimate = shared(x)
     with torch.no_grad():
+        fm, taps, estimate = shared.pooled(x, (3, 4))
         np.testing.assert_allclose(estimate, prox(x).numpy(), rtol=1e-5, atol=1e-5)
         y = x
         for layer in policy_net:
             y = layer(y)
-        torch.testing.assert_close(blocks[-1], y, rtol=1e-5, atol=1e-6)
-        fm, taps, estimate2 = shared.pooled(x, (3, 4))
+        torch.testing.assert_close(fm, y, rtol=1e-5, atol=1e-6)
         _, separate = tapped_features(policy_net, x, (3, 4))
         torch.testing.assert_close(taps, separate, rtol=1e-5, atol=1e-6)  # pooled with both nets, then sliced
-        torch.testing.assert_close(fm, y, rtol=1e-5, atol=1e-6)
-        np.testing.assert_array_equal(estimate2, estimate)
         picked = np.array([1, 2, 9, 17, 23])  # from all three blocks, in the taps' order
         _, few, _ = shared.pooled(x, (3, 4), picked)
         torch.testing.assert_close(few, separate[:, picked], rtol=1e-5, atol=1e-6)

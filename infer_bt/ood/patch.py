@@ -178,8 +178,7 @@ class PatchGaussian:
     # -- storage (the arrays are megabytes: an .npz beside band.json, not JSON) ------------------------------
 
     def to_dict(self, file: str = "patch.npz") -> dict:
-        return {"kind": "patch", "file": file, "grid": list(self.grid), "top_k": self.top_k, "shrinkage": self.shrinkage,
-                "dims": self.dim}
+        return {"kind": "patch", "file": file, "grid": list(self.grid), "top_k": self.top_k, "shrinkage": self.shrinkage}
 
     def save(self, path: str | Path) -> None:
         import io

@@ -175,8 +175,7 @@ class OODAwarePolicy:
                     fm, taps = tapped_features(self.model.encoder.net, x[0], self.score.patch.grid)
                     z = None
                 mu, logvar = self.model.bottleneck(fm[None])
-                m, lv = mu.numpy()[0], logvar.numpy()[0]  # the KL of 64 numbers: numpy's few calls, not torch's six
-                kl = 0.5 * float((m * m + np.exp(lv) - 1.0 - lv).sum())
+                kl = float(kl_divergence(mu, logvar)[0])
                 dmap = self.score.patch.distance_map(taps)
                 score, extra, patch_score = self.score.features_score(dmap, x, z=z)
                 sv, patch_sv = float(score[0]), float(patch_score[0])

@@ -196,7 +196,7 @@ class SharedPass(nn.Module):
             self.convs.append(conv)
         self.prox = prox
         self.head = NumpyHead(prox)
-        self._picked: tuple | None = None  # (the channels asked for, per-block indices)
+        self._picked: tuple | None = None  # (the channels array asked for, per-block indices)
         for p in self.parameters():
             p.requires_grad_(False)
 
@@ -217,11 +217,6 @@ class SharedPass(nn.Module):
     def _estimate(self, last: torch.Tensor) -> np.ndarray:
         return self.head(last[:, self.split[-1]:].numpy())
 
-    def forward(self, x: torch.Tensor) -> tuple[list[torch.Tensor], np.ndarray]:
-        """``x [N, 3, H, W]`` → (the policy encoder's block outputs, the proximity estimate ``[N, h, w]``)."""
-        both = self._blocks(x)
-        return [b[:, :c] for b, c in zip(both, self.split)], self._estimate(both[-1])
-
     def pooled(self, x: torch.Tensor, grid: tuple[int, int],
                channels: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
         """``x [N, 3, H, W]`` → (the policy encoder's last feature map, its blocks pooled to ``grid`` as
@@ -234,12 +229,11 @@ class SharedPass(nn.Module):
 
     def _picks(self, channels: np.ndarray | None) -> list[torch.Tensor]:
         """Per block, the indices of its outputs that are tapped channels (all of the policy's when None)."""
-        key = None if channels is None else tuple(int(c) for c in channels)
-        if self._picked is None or self._picked[0] != key:
+        if self._picked is None or self._picked[0] is not channels:  # the same PatchGaussian's array every tick
             wanted = np.arange(sum(self.split)) if channels is None else np.asarray(channels)
             start = np.cumsum([0, *self.split])
-            self._picked = (key, [torch.from_numpy(wanted[(wanted >= a) & (wanted < b)] - a)
-                                  for a, b in zip(start[:-1], start[1:])])
+            self._picked = (channels, [torch.from_numpy(wanted[(wanted >= a) & (wanted < b)] - a)
+                                       for a, b in zip(start[:-1], start[1:])])
         return self._picked[1]
 
 
