@@ -20,7 +20,8 @@ def test_shipped_default_loads_and_is_small():
     assert policy.score.proximity.net.grid == policy.model.fm_shape[1:]  # one cell grid for both terms
     from threadpoolctl import threadpool_info
 
-    assert all(p["num_threads"] == 1 for p in threadpool_info() if p["user_api"] == "blas")  # no second pool
+    blas = [(p["filepath"], p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"]
+    assert all(n == 1 for _, n in blas), blas  # no second pool
 
 
 def test_shipped_default_flags_a_blackout_but_not_a_nominal_corridor():

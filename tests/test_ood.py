@@ -35,6 +35,8 @@ def test_closed_form_kl_matches_monte_carlo():
     p = torch.distributions.Normal(torch.zeros(8), torch.ones(8))
     mc = (q.log_prob(z) - p.log_prob(z)).sum(-1).mean(0)
     torch.testing.assert_close(kl_divergence(mu, logvar), mc, rtol=0.02, atol=0.02)
+    # the same formula on numpy arrays (the features step) gives the same numbers
+    np.testing.assert_allclose(kl_divergence(mu.numpy(), logvar.numpy()), kl_divergence(mu, logvar).numpy(), rtol=1e-6)
 
 
 def test_fused_gradcam_equals_a_hooks_reference():

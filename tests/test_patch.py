@@ -47,6 +47,15 @@ def test_distance_map_is_the_mahalanobis_distance_per_cell_and_the_score_its_top
     for n, cell in ((0, 0), (1, 11)):
         diff = x[n, cell] - g.mean[cell]
         assert float(d.reshape(2, -1)[n, cell]) == pytest.approx(float(diff @ g.precision[cell] @ diff), rel=1e-4)
+    # every cell of every frame: the packed upper-triangle pass is the full quadratic form
+    diff = x.astype(np.float64) - g.mean[None]
+    full = np.einsum("nlc,lcd,nld->nl", diff, g.precision.astype(np.float64), diff)
+    np.testing.assert_allclose(d.reshape(2, -1), full, rtol=1e-5)
+    # a non-finite feature is not hidden: its cell's distance is NaN (the step's safety check reads it)
+    bad = probe.clone()
+    bad[4, 1, 0, 2] = float("nan")  # frame 1, camera 1, cell (0, 2)
+    d_bad = g.distance_map(bad)
+    assert np.isnan(d_bad[1, 1, 0, 2]) and np.isfinite(np.delete(d_bad.ravel(), 18 + 6 * 1 + 2)).all()
     expected = np.sort(d.reshape(2, -1), 1)[:, -4:].mean(1)
     np.testing.assert_allclose(g.score(d), expected, rtol=1e-6)
     # nominal cells average about C (the dimension); a shifted region stands out in the score and in the heatmap

@@ -58,11 +58,11 @@ def test_fused_score_adds_only_what_is_nearer_than_usual():
     zmax = z.reshape(400, -1).max(1)
     assert ps.offset == pytest.approx(float(zmax.mean()), rel=1e-4)
     assert ps.weight == pytest.approx(np.std(patch) / float(zmax.std()), rel=1e-3)
-    fused = ps.fuse(np.full(400, 100.0), z)
+    fused = ps.fuse(np.full(400, 100.0), ps.excess(z))
     assert np.all(fused >= 100.0) and np.all((fused > 100.0) == (zmax > ps.offset))
     near = z.copy()
     near[0, 2, 1, 1] = 10.0  # one cell much nearer than any nominal frame
-    assert ps.fuse(np.array([100.0]), near[:1])[0] == pytest.approx(100.0 + ps.weight * (10.0 - ps.offset), rel=1e-5)
+    assert ps.fuse(np.array([100.0]), ps.excess(near[:1]))[0] == pytest.approx(100.0 + ps.weight * (10.0 - ps.offset), rel=1e-5)
     excess = ps.excess(near[:1])
     assert excess[0, 2, 1, 1] == excess.max() and (excess >= 0).all()
 
@@ -119,7 +119,8 @@ def test_shared_pass_equals_the_two_nets_run_apart(head):
     x = torch.rand(5, 3, 24, 32)
     shared = SharedPass(policy_net, prox)
     with torch.no_grad():
-        fm, taps, estimate = shared.pooled(x, (3, 4))
+        fm, taps, prox_features = shared.pooled(x, (3, 4))
+        estimate = shared.estimate(prox_features)
         np.testing.assert_allclose(estimate, prox(x).numpy(), rtol=1e-5, atol=1e-5)
         y = x
         for layer in policy_net:
@@ -127,9 +128,6 @@ def test_shared_pass_equals_the_two_nets_run_apart(head):
         torch.testing.assert_close(fm, y, rtol=1e-5, atol=1e-6)
         _, separate = tapped_features(policy_net, x, (3, 4))
         torch.testing.assert_close(taps, separate, rtol=1e-5, atol=1e-6)  # pooled with both nets, then sliced
-        picked = np.array([1, 2, 9, 17, 23])  # from all three blocks, in the taps' order
-        _, few, _ = shared.pooled(x, (3, 4), picked)
-        torch.testing.assert_close(few, separate[:, picked], rtol=1e-5, atol=1e-6)
     assert not SharedPass.compatible(policy_net, ProximityNet(ProximityConfig(channels=(8, 8, 16), image=(24, 32))))
 
 

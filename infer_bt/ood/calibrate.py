@@ -98,7 +98,7 @@ def calibrate(
         prox = ProximityScore.fit(proximity, np.concatenate([estimates[i] for i in fit_idx]),
                                   np.concatenate([per_score["patch"][i] for i in fit_idx]))
         scores["proximity"] = OODScore("proximity", patch=patch.patch, proximity=prox)
-        per_score["proximity"] = [prox.fuse(ps, prox.standardise(est)) for ps, est in zip(per_score["patch"], estimates)]
+        per_score["proximity"] = [prox.fuse(ps, prox.excess(prox.standardise(est))) for ps, est in zip(per_score["patch"], estimates)]
     if score not in scores:
         raise ValueError(f"score {score!r} needs {'a proximity net' if score == 'proximity' else 'a known kind'}")
     report: dict = {"alpha": alpha, "T": T, "score": score}

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -71,6 +72,48 @@ def pool_to(b: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
     return F.adaptive_avg_pool2d(b, grid)
 
 
+# Compiled when this module is imported (an explicit signature; cached beside it), not at the first step: numba's
+# first compile loads SciPy's BLAS, and `one_blas_thread` must see that library to hold it to one thread.
+@numba.njit("void(float32[:, :, :, ::1], int64[::1], float32[:, ::1], float32[:, ::1], float32[:, :, :, ::1])",
+            cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})  # no nnan/ninf: NaN propagates
+def _packed_mahalanobis(taps, channels, mean_t, packed_t, out):  # pragma: no cover - compiled
+    """Squared Mahalanobis distance per cell, reading each symmetric precision matrix's upper triangle only.
+
+    ``taps [N·3, C_all, h, w]``, ``channels [C]`` (which of ``C_all`` the Gaussians keep), ``mean_t [C, L]``,
+    ``packed_t [C(C+1)/2, L]`` (row-major upper triangles, off-diagonal entries doubled) → ``out [N, 3, h, w]``.
+    Cells are the innermost axis, so every loop is a contiguous run of L = 3·h·w lanes.
+    """
+    n3, _, h, w = taps.shape
+    c, cells = mean_t.shape
+    hw = h * w
+    y = np.empty((c, cells), np.float32)
+    acc = np.empty(cells, np.float32)
+    row = np.empty(cells, np.float32)
+    for f in range(n3 // 3):
+        for i in range(c):
+            for cam in range(3):
+                src = taps[f * 3 + cam, channels[i]]
+                for r in range(h):
+                    for col in range(w):
+                        y[i, cam * hw + r * w + col] = src[r, col] - mean_t[i, cam * hw + r * w + col]
+        acc[:] = 0.0
+        k = 0
+        for i in range(c):
+            row[:] = 0.0
+            for j in range(i, c):
+                pk, yj = packed_t[k], y[j]
+                for m in range(cells):
+                    row[m] += pk[m] * yj[m]
+                k += 1
+            yi = y[i]
+            for m in range(cells):
+                acc[m] += yi[m] * row[m]
+        for cam in range(3):
+            for r in range(h):
+                for col in range(w):
+                    out[f, cam, r, col] = acc[cam * hw + r * w + col]
+
+
 @dataclass
 class PatchGaussian:
     """Per-cell Gaussians over pooled multi-layer features; ``mean [L, C]``, ``precision [L, C, C]``, L = 3·h·w."""
@@ -82,16 +125,23 @@ class PatchGaussian:
     shrinkage: float = 0.01
     channels: np.ndarray | None = None  # the tapped channels the Gaussians keep (None: all), in increasing order
     _m: np.ndarray = field(init=False, repr=False)
-    _p: np.ndarray = field(init=False, repr=False)
+    _mean_t: np.ndarray = field(init=False, repr=False)
+    _packed_t: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.grid = tuple(int(g) for g in self.grid)
         self._m = np.ascontiguousarray(self.mean, np.float32)
-        self._p = np.ascontiguousarray(self.precision, np.float32)
+        p = np.asarray(self.precision, np.float32)
+        # The precision matrices are symmetric: their upper triangles (off-diagonals doubled) hold the same
+        # quadratic form in 53 % of the memory, and that memory is what the step's distance map costs.
+        iu, ju = np.triu_indices(p.shape[-1])
+        self._packed_t = np.ascontiguousarray((p[:, iu, ju] * np.where(iu == ju, 1.0, 2.0).astype(np.float32)).T)
+        self._mean_t = np.ascontiguousarray(self._m.T)
         if self.channels is not None:
             self.channels = np.asarray(self.channels, np.int64)
             if len(self.channels) != self._m.shape[1]:
                 raise ValueError(f"PatchGaussian keeps {len(self.channels)} channels but its mean has {self._m.shape[1]}")
+        self._own = np.arange(self.dim, dtype=np.int64)
 
     @property
     def dim(self) -> int:
@@ -102,22 +152,25 @@ class PatchGaussian:
         squared Mahalanobis distance per cell ``[N, 3, h, w]``.
 
         From here on the maps are numpy: on one frame each torch call on these few cells costs more than its
-        arithmetic (the step's score, fusion, heatmap and bins take a fifth of the time in numpy).
+        arithmetic (the step's score, fusion, heatmap and bins take a fifth of the time in numpy). The distances
+        are one compiled pass over the precision matrices' upper triangles (`_packed_mahalanobis`): 60-130 µs a
+        frame against 170-260 for a stacked matmul over the full matrices, which also left the rest of the step
+        running from a cold cache.
         """
-        t = taps.numpy()
-        if self.channels is not None and t.shape[1] != self.dim:  # all tapped channels: keep ours
-            t = t[:, self.channels]
-        n3, c, h, w = t.shape
-        x = t.reshape(n3 // 3, 3, c, h, w).transpose(1, 3, 4, 0, 2).reshape(3 * h * w, n3 // 3, c) - self._m[:, None]
-        # one matmul per cell (numpy's stacked matmul: torch.bmm's time on one thread)
-        d = np.einsum("lnc,lnc->ln", np.matmul(x, self._p), x)
-        return d.T.reshape(n3 // 3, 3, h, w)
+        t = np.ascontiguousarray(taps.numpy() if isinstance(taps, torch.Tensor) else taps, np.float32)
+        picked = self.channels if self.channels is not None and t.shape[1] != self.dim else self._own
+        n3, _, h, w = t.shape
+        out = np.empty((n3 // 3, 3, h, w), np.float32)
+        _packed_mahalanobis(t, picked, self._mean_t, self._packed_t, out)
+        return out
 
     def score(self, dmap: np.ndarray) -> np.ndarray:
         """Mean of the ``top_k`` largest cells per frame ``[N]``."""
         flat = dmap.reshape(len(dmap), -1)
         k = min(self.top_k, flat.shape[1])
-        return np.partition(flat, flat.shape[1] - k, axis=1)[:, -k:].mean(1)
+        # a sort of 144 cells, not np.partition: in the step, after the distance pass, partition + mean ran from a
+        # cold cache in 36 µs against 11 µs for the sort
+        return np.sort(flat, axis=1)[:, -k:].sum(1) / np.float32(k)
 
     def heatmap(self, dmap: np.ndarray, image_hw: tuple[int, int], extra: np.ndarray | None = None) -> np.ndarray:
         """One frame's map ``[3, h, w]`` → ``[H, 3W]``: the excess over the distance a nominal cell has on average
@@ -127,10 +180,13 @@ class PatchGaussian:
 
     def cell_map(self, dmap: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
         """The heatmap before upsampling: ``[h, 3w]``, cameras side by side."""
-        excess = np.maximum(dmap - self.dim, 0.0, dtype=np.float32)  # [3, h, w]
+        cams, h, w = dmap.shape
+        out = np.empty((h, cams, w), np.float32)  # written in the side-by-side order: no copy after
+        np.subtract(dmap.transpose(1, 0, 2), np.float32(self.dim), out=out)
+        np.maximum(out, 0.0, out=out)
         if extra is not None:
-            excess += extra
-        return np.ascontiguousarray(excess.transpose(1, 0, 2).reshape(excess.shape[1], -1))
+            out += extra.transpose(1, 0, 2)
+        return out.reshape(h, cams * w)
 
     # -- fitting -------------------------------------------------------------------------------------------
 

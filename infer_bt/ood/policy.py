@@ -166,22 +166,25 @@ class OODAwarePolicy:
         x = to_input(obs.images)[None]  # [1, 3, 3, H, W]
         patch_sv: float | None = None  # the patch part of a features score (what an onset channel may read)
         if self.score.from_features:
+            # The torch calls run first and the distance map last: its 3.7 MB of precision matrices evict the core's
+            # 2 MB of L2, and whatever runs after it starts cold (the GRU took 250-400 µs there, 210 in the forward;
+            # in this order the step is about 0.15 ms cheaper, outputs unchanged).
             with torch.no_grad():
                 shared = self._shared_pass()
                 if shared is not None:  # the proximity net's blocks run in the same conv calls as the encoder's
-                    fm, taps, estimate = shared.pooled(x[0], self.score.patch.grid, self.score.patch.channels)
-                    z = self.score.proximity.standardise(estimate[None])
+                    fm, taps, prox_features = shared.pooled(x[0], self.score.patch.grid)
                 else:
                     fm, taps = tapped_features(self.model.encoder.net, x[0], self.score.patch.grid)
-                    z = None
                 mu, logvar = self.model.bottleneck(fm[None])
-                kl = float(kl_divergence(mu, logvar)[0])
-                dmap = self.score.patch.distance_map(taps)
-                score, extra, patch_score = self.score.features_score(dmap, x, z=z)
-                sv, patch_sv = float(score[0]), float(patch_score[0])
-                cells = self.score.patch.cell_map(dmap[0], None if extra is None else extra[0])
-                heatmap = upsample_cells(cells, self.model.cfg.image)
-                bin_mass = self._bin_weights(cells.shape) @ cells.ravel()  # the heatmap's bin means, from its cells
+                act, self.state = self.model.decode(mu[:, None], self.state)
+            kl = float(kl_divergence(mu.numpy()[0], logvar.numpy()[0]))
+            z = self.score.proximity.standardise(shared.estimate(prox_features)[None]) if shared is not None else None
+            dmap = self.score.patch.distance_map(taps)
+            score, extra, patch_score = self.score.features_score(dmap, x, z=z)
+            sv, patch_sv = float(score[0]), float(patch_score[0])
+            cells = self.score.patch.cell_map(dmap[0], None if extra is None else extra[0])
+            heatmap = upsample_cells(cells, self.model.cfg.image)
+            bin_mass = self._bin_weights(cells.shape) @ cells.ravel()  # the heatmap's bin means, from its cells
         else:
             with torch.no_grad():
                 fm = self.model.encoder(x)
@@ -193,8 +196,8 @@ class OODAwarePolicy:
                 heatmap = fused_gradcam(score, fm, self.model.cfg.image).numpy()
             sv, kl = float(score.detach()), float(kl_t.detach())
             bin_mass = bin_masses(heatmap)
-        with torch.no_grad():
-            act, self.state = self.model.decode(mu.detach()[:, None], self.state)
+            with torch.no_grad():
+                act, self.state = self.model.decode(mu.detach()[:, None], self.state)
         a = act.numpy()[0, 0]
         v = float(a[0]) * self.model.cfg.v_scale
         w = float(a[1]) * self.model.cfg.omega_scale

@@ -196,7 +196,6 @@ class SharedPass(nn.Module):
             self.convs.append(conv)
         self.prox = prox
         self.head = NumpyHead(prox)
-        self._picked: tuple | None = None  # (the channels array asked for, per-block indices)
         for p in self.parameters():
             p.requires_grad_(False)
 
@@ -214,27 +213,21 @@ class SharedPass(nn.Module):
             out.append(x)
         return out
 
-    def _estimate(self, last: torch.Tensor) -> np.ndarray:
-        return self.head(last[:, self.split[-1]:].numpy())
-
-    def pooled(self, x: torch.Tensor, grid: tuple[int, int],
-               channels: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    def pooled(self, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``x [N, 3, H, W]`` → (the policy encoder's last feature map, its blocks pooled to ``grid`` as
-        `pooled_taps` gives them — only the tapped ``channels`` when given, in that order — and the proximity
-        estimate ``[N, h, w]``). Only what is kept is pooled: a patch score on 40 of 80 channels pools in a third
-        of the time of pooling every block and picking after."""
-        both = self._blocks(x)
-        taps = torch.cat([pool_to(b.index_select(1, i), grid) for b, i in zip(both, self._picks(channels))], 1)
-        return both[-1][:, : self.split[-1]], taps, self._estimate(both[-1])
+        `pooled_taps` gives them, and the proximity net's last block, for `estimate`).
 
-    def _picks(self, channels: np.ndarray | None) -> list[torch.Tensor]:
-        """Per block, the indices of its outputs that are tapped channels (all of the policy's when None)."""
-        if self._picked is None or self._picked[0] is not channels:  # the same PatchGaussian's array every tick
-            wanted = np.arange(sum(self.split)) if channels is None else np.asarray(channels)
-            start = np.cumsum([0, *self.split])
-            self._picked = (channels, [torch.from_numpy(wanted[(wanted >= a) & (wanted < b)] - a)
-                                       for a, b in zip(start[:-1], start[1:])])
-        return self._picked[1]
+        Each block is pooled with both nets' channels and the policy's sliced off after: picking channels before
+        pooling (``index_select``) copied every block and cost six times as long (170-300 against 34 µs a frame).
+        The head is left to `estimate` so the caller can run it with its other numpy work.
+        """
+        both = self._blocks(x)
+        taps = torch.cat([pool_to(b, grid)[:, :c] for b, c in zip(both, self.split)], 1)
+        return both[-1][:, : self.split[-1]], taps, both[-1][:, self.split[-1]:]
+
+    def estimate(self, prox_features: torch.Tensor) -> np.ndarray:
+        """The proximity net's estimate ``[N, h, w]`` from its last block (`pooled`'s third output)."""
+        return self.head(prox_features.numpy())
 
 
 # -- training data ---------------------------------------------------------------------------------------------
@@ -410,12 +403,13 @@ class ProximityScore:
         return (estimates - self._m) / self._s
 
     def excess(self, z: np.ndarray) -> np.ndarray:
-        """What each cell adds to the score's heatmap (patch-score units)."""
+        """What each cell adds to the score's heatmap (patch-score units): ``weight · max(0, z − offset)``."""
         return self.weight * np.maximum(z - self.offset, 0.0)
 
-    def fuse(self, patch_score: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """The detector's score ``[N]``: the patch score plus the excess of the frame's largest z."""
-        return patch_score + self.weight * np.maximum(z.reshape(len(z), -1).max(1) - self.offset, 0.0)
+    def fuse(self, patch_score: np.ndarray, excess: np.ndarray) -> np.ndarray:
+        """The detector's score ``[N]``: the patch score plus the excess (`excess`) of the frame's nearest cell,
+        which is ``weight · max(0, z_max − offset)`` since the excess is monotone in z."""
+        return patch_score + excess.reshape(len(excess), -1).max(1)
 
     @staticmethod
     def fit(net: ProximityNet, estimates: np.ndarray, patch_scores: np.ndarray) -> "ProximityScore":

@@ -59,8 +59,8 @@ class OODScore:
         patch = self.patch.score(dmap)
         if self.kind != "proximity":
             return patch, None, patch
-        z = self.proximity.zmap(images) if z is None else z
-        return self.proximity.fuse(patch, z), self.proximity.excess(z), patch
+        extra = self.proximity.excess(self.proximity.zmap(images) if z is None else z)
+        return self.proximity.fuse(patch, extra), extra, patch
 
     def __call__(self, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
         """Score per row of ``mu``/``logvar`` ``[N, K]`` (posterior scores only)."""

@@ -6,6 +6,7 @@ function of the current frame only, and Grad-CAM of the KL needs gradients throu
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -94,9 +95,14 @@ class VIBPolicy(nn.Module):
         return (*out, depth)
 
 
-def kl_divergence(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
-    """Closed-form KL[N(μ, diag σ²) ‖ N(0, I)], summed over the latent dimension."""
-    return 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(-1)
+def kl_divergence(mu, logvar):
+    """Closed-form KL[N(μ, diag σ²) ‖ N(0, I)], summed over the latent dimension.
+
+    Takes torch tensors (training, Grad-CAM) or numpy arrays (the features step, where the six torch calls on 64
+    numbers cost about 80 µs a tick and numpy's about 10): the same formula either way.
+    """
+    exp = torch.exp if isinstance(logvar, torch.Tensor) else np.exp
+    return 0.5 * (mu * mu + exp(logvar) - 1.0 - logvar).sum(-1)
 
 
 def to_input(images, device=None) -> torch.Tensor:
