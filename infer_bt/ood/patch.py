@@ -114,6 +114,19 @@ def _packed_mahalanobis(taps, channels, mean_t, packed_t, out):  # pragma: no co
                     out[f, cam, r, col] = acc[cam * hw + r * w + col]
 
 
+@numba.njit("float32[::1](float32[:, ::1], int64)", cache=True, nogil=True)
+def _top_k_means(rows, k):  # pragma: no cover - compiled
+    """Mean of the ``k`` largest values of each row."""
+    out = np.empty(rows.shape[0], np.float32)
+    for i in range(rows.shape[0]):
+        ordered = np.sort(rows[i])
+        total = np.float32(0.0)
+        for j in range(rows.shape[1] - k, rows.shape[1]):
+            total += ordered[j]
+        out[i] = total / np.float32(k)
+    return out
+
+
 @dataclass
 class PatchGaussian:
     """Per-cell Gaussians over pooled multi-layer features; ``mean [L, C]``, ``precision [L, C, C]``, L = 3·h·w."""
@@ -166,11 +179,10 @@ class PatchGaussian:
 
     def score(self, dmap: np.ndarray) -> np.ndarray:
         """Mean of the ``top_k`` largest cells per frame ``[N]``."""
-        flat = dmap.reshape(len(dmap), -1)
-        k = min(self.top_k, flat.shape[1])
-        # a sort of 144 cells, not np.partition: in the step, after the distance pass, partition + mean ran from a
-        # cold cache in 36 µs against 11 µs for the sort
-        return np.sort(flat, axis=1)[:, -k:].sum(1) / np.float32(k)
+        flat = np.ascontiguousarray(dmap.reshape(len(dmap), -1), np.float32)
+        # compiled: in the step, after the distance pass, np.partition + mean ran from a cold cache in 36 µs, and
+        # this call is 0.06× the forward cheaper than numpy's sort (bench policy, alternating batches)
+        return _top_k_means(flat, min(self.top_k, flat.shape[1]))
 
     def heatmap(self, dmap: np.ndarray, image_hw: tuple[int, int], extra: np.ndarray | None = None) -> np.ndarray:
         """One frame's map ``[3, h, w]`` → ``[H, 3W]``: the excess over the distance a nominal cell has on average

@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 import torch
 import torch.nn.functional as F
+from numpy.lib.stride_tricks import as_strided
 from torch import nn
 
 from .. import __version__
@@ -130,42 +131,49 @@ class NumpyHead:
         self.col_w = np.ascontiguousarray(col.weight.detach().numpy()[..., 0].reshape(o, c * h).T)  # [C·h, C]
         self.col_b = col.bias.detach().numpy().copy()
         w = conv.weight.detach().numpy()  # [O, 2C, k, k]: the features' C channels, then the column's
-        # im2col order (kernel row, kernel column, channel) -> O
-        self.feat_w = np.ascontiguousarray(w[:, :c].transpose(2, 3, 1, 0).reshape(k * k * c, -1))
+        # im2col order (kernel row, kernel column, channel) -> O, then the conv's bias against a column of ones
+        self.feat_w = np.concatenate([w[:, :c].transpose(2, 3, 1, 0).reshape(k * k * c, -1), conv.bias.detach().numpy()[None]])
         # (kernel column, channel) -> (kernel row, O): one matmul gives every kernel row's column term
         self.col_conv_w = np.ascontiguousarray(w[:, c:].transpose(3, 1, 2, 0).reshape(k * c, k * w.shape[0]))
         r = np.arange(h)[:, None] + np.arange(k)[None] - k // 2
         self.rows = ((r >= 0) & (r < h)).astype(np.float32)  # [h, k]: kernel rows inside the grid per output row
-        self.conv_b = conv.bias.detach().numpy().copy()
         self.out_w = np.ascontiguousarray(out.weight.detach().numpy()[:, :, 0, 0].T)  # [O, 1]
         self.out_b = np.float32(out.bias.detach().numpy()[0])
-        self._buffers: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # zero-bordered, reused per batch size
+        self._buffers: tuple | None = None  # per batch size: zero-bordered inputs and their window views
 
     @staticmethod
     def _elu(x: np.ndarray) -> np.ndarray:
         neg = np.expm1(np.minimum(x, 0.0))  # max(x, 0) + expm1(min(x, 0)) is ELU exactly
         return np.maximum(x, 0.0, out=x).__iadd__(neg)
 
+    def _buffers_for(self, n: int, c: int, h: int, w: int) -> tuple:
+        """Zero-bordered buffers for the features and the column summary, with strided views of every k×k
+        (k×1) window: filling the im2col buffer is then one copy, not k² (each numpy call in the step starts
+        from a cold cache; the head took 180 against 230-285 µs so)."""
+        if self._buffers is None or self._buffers[0].shape[0] != n:
+            k, r = self.k, self.k // 2
+            pad = np.zeros((n, h + 2 * r, w + 2 * r, c), np.float32)
+            cols = np.ones((n, h, w, k * k * c + 1), np.float32)  # the last column stays 1 (the bias)
+            col_pad = np.zeros((n, w + 2 * r, c), np.float32)
+            s, cs = pad.strides, col_pad.strides
+            windows = as_strided(pad, (n, h, w, k, k, c), (s[0], s[1], s[2], s[1], s[2], s[3]), writeable=False)
+            col_windows = as_strided(col_pad, (n, w, k, c), (cs[0], cs[1], cs[1], cs[2]), writeable=False)
+            self._buffers = (pad, cols, col_pad, windows, col_windows)
+        return self._buffers
+
     def __call__(self, a: np.ndarray) -> np.ndarray:
         """The conv blocks' output ``a [N, C, h, w]`` (float32) → the estimate per cell ``[N, h, w]``."""
         n, c, h, w = a.shape
         k, r = self.k, self.k // 2
-        if self._buffers is None or self._buffers[0].shape[0] != n:
-            self._buffers = (np.zeros((n, h + 2 * r, w + 2 * r, c), np.float32), np.empty((n, h, w, k, k, c), np.float32),
-                             np.zeros((n, w + 2 * r, c), np.float32))
-        pad, cols, col_pad = self._buffers
+        pad, cols, col_pad, windows, col_windows = self._buffers_for(n, c, h, w)
         col = self._elu(a.transpose(0, 3, 1, 2).reshape(n * w, c * h) @ self.col_w + self.col_b)  # [N·w, C]
         col_pad[:, r : r + w] = col.reshape(n, w, c)
-        col_win = np.stack([col_pad[:, j : j + w] for j in range(k)], 2).reshape(n * w, k * c)
-        per_row = (col_win @ self.col_conv_w).reshape(n, w, k, -1)  # [N, w, kernel row, O]
+        per_row = (col_windows.reshape(n * w, k * c) @ self.col_conv_w).reshape(n, w, k, -1)  # [N, w, kernel row, O]
         col_term = np.matmul(self.rows, per_row).transpose(0, 2, 1, 3)  # [N, h, w, O]
         pad[:, r : r + h, r : r + w] = a.transpose(0, 2, 3, 1)
-        for i in range(k):
-            for j in range(k):
-                cols[:, :, :, i, j] = pad[:, i : i + h, j : j + w]
+        cols[..., :-1].reshape(n, h, w, k, k, c)[...] = windows  # splitting the last axis: a view of cols
         hidden = (cols.reshape(n * h * w, -1) @ self.feat_w).reshape(n, h, w, -1)
         hidden += col_term
-        hidden += self.conv_b
         hidden = self._elu(hidden.reshape(n * h * w, -1))
         return (hidden @ self.out_w).reshape(n, h, w) + self.out_b
 
