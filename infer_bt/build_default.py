@@ -28,7 +28,7 @@ RECIPE = {
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
     "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2, "head": "conv3", "downsample": 1},
     "calibrate": {"alpha": 0.05, "T": 100, "score": "proximity", "seed": 0, "onset_alpha": 0.02, "onset_history": 10,
-                  "onset_source": "score"},
+                  "onset_source": "score", "debounce": 3},
 }
 
 
@@ -59,7 +59,7 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     c = RECIPE["calibrate"]
     result = calibrate(model, work / "calibration", alpha=c["alpha"], T=c["T"], score=c["score"], seed=c["seed"],
                        onset_alpha=c["onset_alpha"], onset_history=c["onset_history"], onset_source=c["onset_source"],
-                       patch_dims=c.get("patch_dims"), proximity=net)
+                       patch_dims=c.get("patch_dims"), debounce=c.get("debounce", 1), proximity=net)
     write_calibration(work / "model", result)
     out.mkdir(parents=True, exist_ok=True)
     for f in ("policy.pt", "proximity.pt", "patch.npz", "band.json"):  # band.json last: it names the others

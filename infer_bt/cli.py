@@ -392,6 +392,9 @@ def calibrate(
     onset_history: int = typer.Option(10, min=1, help="ticks the onset channel's recent level is the median of"),
     onset_source: str = typer.Option("score", help="what the onset ratio is taken of: score (the detector's own) or "
                                                    "patch (its appearance part, for the proximity score)"),
+    debounce: int = typer.Option(1, min=1, max=50, help="fit the band and the onset channel for a detector that waits "
+                                 "for this many consecutive ticks above a bound (run missions with detection."
+                                 "n_consecutive at least this); 1: every tick above is an alarm (the paper's band)"),
     patch_dims: int = typer.Option(0, min=0, help="feature channels the patch score's per-cell Gaussians keep, drawn "
                                                   "at random with --seed (PaDiM's reduction: fewer is faster; 40 of the "
                                                   "default encoder's 80 lost NF3 a detection); 0: all (shipped)"),
@@ -424,7 +427,7 @@ def calibrate(
         task = bar.add_task("calibrate", total=None, stage="")
         result = do_calibrate(net, data, alpha=alpha, T=chunk, score=score, seed=seed, onset_alpha=onset_alpha,
                               onset_history=onset_history, onset_source=onset_source, proximity=proximity,
-                              patch_dims=patch_dims or None,
+                              patch_dims=patch_dims or None, debounce=debounce,
                               on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
     written = write_calibration(model, result)
     r = result["report"]
@@ -435,6 +438,9 @@ def calibrate(
     if "onset_false_alarm_rate" in r:
         out.print(f"  onset channel held-out false-alarm rate {r['onset_false_alarm_rate']:.3f} (alpha {onset_alpha}); "
                   f"detector (either channel) {r['detector_false_alarm_rate']:.3f}")
+    if debounce > 1:
+        out.print(f"  an alarm is {debounce} consecutive ticks above a bound: run missions with "
+                  f"detection.n_consecutive >= {debounce}")
 
 
 @app.command("ood-report")

@@ -194,6 +194,10 @@ def test_mission_detection_must_match_the_calibration(tmp_path):
     assert r.returncode == 2 and r.stderr.strip().startswith(f"{m}:8: detection.alpha: the policy's band is calibrated at alpha=0.05")
     m.write_text(GOOD + "detection:\n  alpha: 0.05\n  chunk: 100\n")
     assert cli("run", m, "--quiet").returncode == 0
+    m.write_text(GOOD + "detection:\n  n_consecutive: 2\n")  # the shipped band counts alarms of 3 ticks
+    r = cli("run", m, "--quiet")
+    assert r.returncode == 2 and r.stderr.strip().startswith(f"{m}:8: detection.n_consecutive: the policy's band is "
+                                                             "calibrated for alarms of 3 consecutive ticks")
 
 
 @pytest.mark.parametrize("option,value", [("--head", "dense"), ("--downsample", "3")])

@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from infer_bt.ood.band import FunctionalBand, chunk, conformal_rank, conformal_width
+from infer_bt.ood.band import FunctionalBand, chunk, conformal_rank, conformal_width, sustained
 from infer_bt.ood.bins import HeatmapBins, bin_masses
 from infer_bt.ood.policy import OODAwarePolicy
 from infer_bt.policy.config import PolicyConfig
@@ -163,6 +163,44 @@ def test_band_coverage_on_a_known_process():
     assert np.mean(covered) >= 1 - alpha - 0.05  # conformal: coverage ≥ 1 − α up to sampling error
     mod = FunctionalBand.fit(draw(60), alpha, modulated=True, rng=rng)
     assert mod.kind == "modulated" and np.isfinite(mod.bounds()).all()
+
+
+def test_sustained_counts_only_runs_of_n_ticks():
+    flags = np.array([[1, 1, 0, 1, 1, 1, 0], [1, 0, 1, 0, 1, 0, 1]], bool)
+    np.testing.assert_array_equal(sustained(flags, 1), flags)
+    np.testing.assert_array_equal(sustained(flags, 3), [[0, 0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 0, 0]])
+    assert sustained(flags, 2).any(1).tolist() == [True, False]
+
+
+def test_debounced_band_covers_the_debounced_detector_and_is_tighter():
+    rng = np.random.default_rng(1)
+    T, alpha, run = 30, 0.1, 3
+
+    def draw(n):  # AR(1) noise around a time-varying mean
+        e = np.zeros((n, T))
+        for i in range(1, T):
+            e[:, i] = 0.6 * e[:, i - 1] + rng.normal(0, 1, n)
+        return 3 + np.cos(np.arange(T) / 4.0) + e
+
+    alarms, tighter = [], []
+    for _ in range(200):
+        cal = draw(60)
+        band = FunctionalBand.fit(cal, alpha, rng=np.random.default_rng(0), run=run)
+        plain = FunctionalBand.fit(cal, alpha, rng=np.random.default_rng(0))
+        tighter.append(band.width <= plain.width)
+        alarms.append(bool(band.alarms(draw(1))[0]))
+    assert all(tighter) and np.mean(alarms) <= alpha + 0.05  # the guarantee is for alarms of `run` ticks
+    # a window a single tick over the bound is no alarm for it, `run` ticks over are
+    w = np.tile(band.bounds() - 1.0, (2, 1))
+    w[0, 10] += 2.0
+    w[1, 10:13] += 2.0
+    assert band.alarms(w).tolist() == [False, True] and band.run == run
+    back = FunctionalBand.from_dict(band.to_dict())
+    assert back.run == run and back.width == band.width
+    legacy = {k: v for k, v in band.to_dict().items() if k != "run"}
+    assert FunctionalBand.from_dict(legacy).run == 1  # band files from before debouncing: every tick an alarm
+    with pytest.raises(ValueError, match="run"):
+        FunctionalBand.fit(draw(10), alpha, run=0)
 
 
 def test_chunking_restarts_the_time_index():

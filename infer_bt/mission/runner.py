@@ -57,6 +57,11 @@ def check_detection(mission: MissionSpec, policy) -> None:
     if det.chunk is not None and det.chunk != band.T:
         raise mission.error(("detection", "chunk"), f"the policy's band has T={band.T}; recalibrate with "
                             f"--chunk {det.chunk} or drop the field")
+    run = getattr(band, "run", 1)
+    if det.n_consecutive < run:  # a shorter debounce than the band was fitted for would void its false-alarm rate
+        raise mission.error(("detection", "n_consecutive"), f"the policy's band is calibrated for alarms of {run} "
+                            f"consecutive ticks; set n_consecutive to at least {run} or recalibrate with --debounce "
+                            f"{det.n_consecutive}")
 
 
 class MissionRunner:

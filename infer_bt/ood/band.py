@@ -34,9 +34,30 @@ def conformal_width(scores: np.ndarray, alpha: float) -> float:
     return float(scores[k - 1]) if 1 <= k <= len(scores) else math.inf
 
 
+def sustained(flags: np.ndarray, n: int) -> np.ndarray:
+    """``flags [W, T]`` → True where a tick and the ``n − 1`` before it are all True: the alarms of a detector that
+    waits for ``n`` consecutive ticks (the tree's ``n_consecutive``)."""
+    return _running_min(np.asarray(flags, float), n) > 0.5
+
+
+def _running_min(x: np.ndarray, n: int) -> np.ndarray:
+    """``x [W, T]`` → the minimum of each tick and the ``n − 1`` before it (−inf where fewer than n ticks exist)."""
+    out = np.full(x.shape, -np.inf)
+    for t in range(n - 1, x.shape[1]):
+        out[:, t] = x[:, t - n + 1 : t + 1].min(1)
+    return out
+
+
 @dataclass
 class FunctionalBand:
-    """An upper band ``mu[t] + width * mod[t]`` over T steps."""
+    """An upper band ``mu[t] + width * mod[t]`` over T steps.
+
+    ``run`` is the number of consecutive ticks above the band that count as one alarm: the width is the conformal
+    quantile of each calibration window's largest deviation held for ``run`` ticks, so a detector that waits for
+    ``run`` (or more) consecutive ticks raises a false alarm in at most a fraction α of nominal windows. With
+    ``run = 1`` (the paper's band) every tick above it is an alarm, and a debounced detector is more conservative
+    than α.
+    """
 
     mu: np.ndarray
     width: float
@@ -45,6 +66,7 @@ class FunctionalBand:
     n_mu: int
     n_w: int
     kind: str = "plain"
+    run: int = 1
 
     @property
     def T(self) -> int:
@@ -61,12 +83,21 @@ class FunctionalBand:
     def bounds(self) -> np.ndarray:
         return self.mu + self.width * self.mod
 
+    def alarms(self, windows: np.ndarray) -> np.ndarray:
+        """``windows [W, ≤T]`` of scores → whether each holds ``run`` consecutive ticks above the band."""
+        windows = np.asarray(windows, float)
+        return sustained(windows > self.bounds()[None, : windows.shape[1]], self.run).any(1)
+
     @staticmethod
-    def fit(trajectories: np.ndarray, alpha: float, modulated: bool = False, rng: np.random.Generator | None = None) -> "FunctionalBand":
-        """Fit from ``trajectories [n, T]`` of nominal scores; a random half (seeded) goes to C_μ, the rest to C_w."""
+    def fit(trajectories: np.ndarray, alpha: float, modulated: bool = False, rng: np.random.Generator | None = None,
+            run: int = 1) -> "FunctionalBand":
+        """Fit from ``trajectories [n, T]`` of nominal scores; a random half (seeded) goes to C_μ, the rest to C_w.
+        ``run``: consecutive ticks above the band that make one alarm (see the class)."""
         x = np.asarray(trajectories, float)
         if x.ndim != 2 or len(x) < 2:
             raise ValueError("need at least 2 calibration trajectories of equal length")
+        if not 1 <= run <= x.shape[1]:
+            raise ValueError(f"FunctionalBand.fit: run must be between 1 and the window length {x.shape[1]}, not {run}")
         rng = rng or np.random.default_rng(0)
         perm = rng.permutation(len(x))
         half = len(x) // 2
@@ -77,17 +108,19 @@ class FunctionalBand:
             mod = mod / mod.mean()
         else:
             mod = np.ones_like(mu)
-        dev = ((c_w - mu) / mod).max(1)
-        return FunctionalBand(mu, conformal_width(dev, alpha), mod, alpha, len(c_mu), len(c_w), "modulated" if modulated else "plain")
+        dev = _running_min((c_w - mu) / mod, run).max(1)
+        return FunctionalBand(mu, conformal_width(dev, alpha), mod, alpha, len(c_mu), len(c_w),
+                              "modulated" if modulated else "plain", run)
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "alpha": self.alpha, "width": self.width if self.finite else None,
-                "mu": self.mu.tolist(), "mod": self.mod.tolist(), "n_mu": self.n_mu, "n_w": self.n_w}
+                "mu": self.mu.tolist(), "mod": self.mod.tolist(), "n_mu": self.n_mu, "n_w": self.n_w, "run": self.run}
 
     @staticmethod
     def from_dict(d: dict) -> "FunctionalBand":
         w = d["width"]
-        return FunctionalBand(np.array(d["mu"]), math.inf if w is None else float(w), np.array(d["mod"]), d["alpha"], d["n_mu"], d["n_w"], d["kind"])
+        return FunctionalBand(np.array(d["mu"]), math.inf if w is None else float(w), np.array(d["mod"]), d["alpha"],
+                              d["n_mu"], d["n_w"], d["kind"], int(d.get("run", 1)))
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         write_atomic(path, json.dumps({**self.to_dict(), **(extra or {})}, indent=1))

@@ -13,7 +13,7 @@ from ..data.episodes import iter_episodes, manifest_digest, read_manifest
 from ..policy.model import VIBPolicy, to_input
 from ..robot import Observation
 from ..specfile import write_atomic
-from .band import FunctionalBand, chunk
+from .band import FunctionalBand, chunk, sustained
 from .bins import HeatmapBins, bin_masses
 from .onset import OnsetScore
 from .patch import PatchGaussian
@@ -25,10 +25,10 @@ PATCH_KEY = "_patch"  # the fitted PatchGaussian in calibrate()'s result: arrays
 
 
 def false_alarm_rate(band: FunctionalBand, windows: np.ndarray) -> float:
-    """Fraction of nominal windows in which any step is above the bound."""
+    """Fraction of nominal windows with an alarm: ``band.run`` consecutive steps above the bound."""
     if len(windows) == 0:
         return float("nan")
-    return float(np.mean((windows > band.bounds()[None, : windows.shape[1]]).any(1)))
+    return float(np.mean(band.alarms(windows)))
 
 
 def calibrate(
@@ -42,6 +42,7 @@ def calibrate(
     onset_alpha: float = 0.02,
     onset_history: int = 10,
     onset_source: str = "score",
+    debounce: int = 1,
     held_out: float = 0.3,
     seed: int = 0,
     heatmap_every: int = 3,
@@ -61,6 +62,9 @@ def calibrate(
     With a ``proximity`` net the ``proximity`` score (the patch score plus the net's nearness excess,
     `ProximityScore`) is fitted and reported too; ``score="proximity"`` deploys it. ``onset_source="patch"`` takes
     the onset ratio of its patch part instead of the fused score (measured: NF3 detected 6/10 against 7/10).
+    ``debounce`` fits both bands for a detector that waits for that many consecutive ticks above a bound
+    (`FunctionalBand.run`; deploy with ``detection.n_consecutive`` at least that); the held-out rates count such
+    sustained alarms.
     ``patch_dims`` keeps that many of the patch score's tapped channels (a seeded random subset, `PatchGaussian.fit`);
     None keeps all (measured at 40 of 80: the step 0.1-0.15 ms cheaper, NF3 detected 6/10 against 7/10).
     """
@@ -111,7 +115,8 @@ def calibrate(
         report["n_fit_windows"], report["n_heldout_windows"] = len(fit_w), len(hold_w)
         fitted = {}
         for kind in ("plain", "modulated"):
-            band = FunctionalBand.fit(fit_w, alpha, modulated=(kind == "modulated"), rng=np.random.default_rng(seed))
+            band = FunctionalBand.fit(fit_w, alpha, modulated=(kind == "modulated"), rng=np.random.default_rng(seed),
+                                      run=debounce)
             fitted[kind] = band
             report[f"{name}_{kind}_false_alarm_rate"] = false_alarm_rate(band, hold_w)
             report[f"{name}_{kind}_mean_bound"] = float(band.bounds().mean())
@@ -131,12 +136,13 @@ def calibrate(
         fit_w, hold_w = (chunk([series[i] for i in idx], T) for idx in (fit_idx, hold_idx))
         ratios = {name: np.array([onset.series(w) for w in wins]).reshape(len(wins), T)
                   for name, wins in (("fit", fit_w), ("hold", hold_w))}
-        onset.band = FunctionalBand.fit(ratios["fit"], onset_alpha, rng=np.random.default_rng(seed))
+        onset.band = FunctionalBand.fit(ratios["fit"], onset_alpha, rng=np.random.default_rng(seed), run=debounce)
         report["onset_alpha"] = onset_alpha
         report["onset_false_alarm_rate"] = false_alarm_rate(onset.band, ratios["hold"])
         scored = chunk([per_score[score][i] for i in hold_idx], T)
         either = (scored > chosen_band[score].bounds()[None]) | (ratios["hold"] > onset.band.bounds()[None])
-        report["detector_false_alarm_rate"] = float(either.any(1).mean()) if len(hold_w) else float("nan")
+        report["detector_false_alarm_rate"] = float(sustained(either, debounce).any(1).mean()) if len(hold_w) else float("nan")
+    report["debounce"] = debounce
     # bins: heatmaps of the chosen score on nominal fit frames
     policy = OODAwarePolicy(model, chosen_band[score], HeatmapBins(), score=scores[score])
     masses = []

@@ -24,7 +24,7 @@ from ..sim.pedestrians import Crowd, close_pedestrian
 from ..sim.render import CameraRig
 from ..sim.robot import SimRobot
 from ..sim.style import FAMILIAR_STYLES, NOVEL_STYLES
-from .band import chunk
+from .band import chunk, sustained
 from .policy import OODAwarePolicy
 from .score import frame_scores
 
@@ -166,9 +166,9 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     heaviest = [int(np.argmax(r[2])) == SIDE_BIN[r[0]] for r in detected if np.max(r[2]) > 0]
     strict = [r[3] == r[0] for r in detected]
     windows, flags = nominal_windows(policy, max(2, seeds // 2), policy.band.T, rig)
-    bounds = policy.band.bounds()[None, : windows.shape[1]]
-    far_band = float(np.mean((windows > bounds).any(1))) if len(windows) else float("nan")
-    far = float(np.mean(flags.any(1))) if len(flags) else float("nan")
+    # alarms as the band was calibrated for: band.run consecutive ticks (1 for the paper's band)
+    far_band = float(np.mean(policy.band.alarms(windows))) if len(windows) else float("nan")
+    far = float(np.mean(sustained(flags, policy.band.run).any(1))) if len(flags) else float("nan")
     report = {
         "model": policy.name,
         "alpha": policy.band.alpha,
@@ -185,7 +185,7 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
         "bin_accuracy": float(np.mean(heaviest)) if heaviest else float("nan"),
         "side_accuracy": float(np.mean(strict)) if strict else float("nan"),
         "detected_side_frames": len(detected),
-        "band": {"kind": policy.band.kind, "T": policy.band.T, "steady_bound": threshold},
+        "band": {"kind": policy.band.kind, "T": policy.band.T, "steady_bound": threshold, "run": policy.band.run},
         "n": {f"{g}/{t}": len(v) for (g, t), v in scores.items()} | {"nominal_windows": int(len(windows))},
     }
     return report, {"scores": arr, "kl": kl_arr, "examples": examples}
