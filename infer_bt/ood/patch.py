@@ -140,6 +140,7 @@ class PatchGaussian:
     _m: np.ndarray = field(init=False, repr=False)
     _mean_t: np.ndarray = field(init=False, repr=False)
     _packed_t: np.ndarray = field(init=False, repr=False)
+    _own: np.ndarray = field(init=False, repr=False)  # indices 0..dim-1: taps that hold only the kept channels
 
     def __post_init__(self) -> None:
         self.grid = tuple(int(g) for g in self.grid)
