@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .ood.bins import side_of
-from .ood.policy import Perception
+from .ood.perception import Perception
 from .robot import CONTROL_DT, Observation
 from .sim.kinematics import Limits, integrate
 

@@ -7,7 +7,13 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from infer_bt.ood.band import FunctionalBand, chunk, conformal_rank, conformal_width, sustained
+from infer_bt.ood.band import (
+    FunctionalBand,
+    chunk,
+    conformal_rank,
+    conformal_width,
+    sustained,
+)
 from infer_bt.ood.bins import HeatmapBins, bin_masses
 from infer_bt.ood.policy import OODAwarePolicy
 from infer_bt.policy.config import PolicyConfig

@@ -342,3 +342,13 @@ def test_an_onset_that_stays_is_waited_for_max_s_then_side_stepped(tree_harness)
 def test_only_a_sudden_onset_beside_the_robot_is_waited_for(tree_harness, script, first):
     h = tree_harness("infer", script, params=TURN).run(60)
     assert h.macro_actions[0] == first
+
+
+def test_the_tree_and_its_harness_load_without_torch():
+    # trees, missions and the harness are validated and unit-tested without the model's stack (validate: 0.8 s)
+    import subprocess
+    import sys
+
+    code = ("import sys, infer_bt.bt.loader, infer_bt.testing, infer_bt.mission.schema; "
+            "sys.exit(int('torch' in sys.modules or 'numba' in sys.modules))")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0

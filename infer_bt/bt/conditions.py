@@ -8,7 +8,7 @@ from py_trees.common import Status
 from py_trees.ports import PortInformation
 
 from ..ood.bins import BIN_NAMES
-from ..ood.policy import Perception
+from ..ood.perception import Perception
 from .base import ServiceBehaviour
 from .macro_actions import beside_only
 from .services import Services

@@ -4,7 +4,7 @@
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
-from ..ood.policy import Perception
+from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
 from ..robot import CONTROL_DT
 from .base import ServiceBehaviour

@@ -7,7 +7,7 @@ import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
-from ..ood.policy import Perception
+from ..ood.perception import Perception
 from .base import ServiceBehaviour
 from .services import Services
 

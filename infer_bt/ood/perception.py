@@ -1,0 +1,64 @@
+"""`Perception`: what the OOD-aware policy makes of one observation — the record the tree reads from the blackboard.
+
+Its own module, with numpy only, so the tree's behaviours (and `infer-bt validate`, `schema`, `nodes`) load without
+torch or the compiled detector.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Perception:
+    """What the policy makes of one observation.
+
+    Attributes:
+        action: (v, ω) the policy would send.
+        kl: KL[q(z|o) ‖ N(0, I)] (the paper's score, always reported).
+        score: the detector's score (the KL, the Mahalanobis distance of μ, or the patch score, as calibrated).
+        bound: the band's upper bound on ``score`` at this time index.
+        ood: score > bound, or the onset ratio above its own bound (when the calibration has an onset channel).
+        heatmap: ``[H, 3W]`` where the score comes from, over the three cameras side by side (the patch score's
+            distance map, or Grad-CAM of a posterior score).
+        bin_scores, bin_ood: per bin (left, middle, right); side: the one side that stands out, or None.
+        t_index: steps since the last reset (the band's time index, before clamping).
+        onset, onset_bound: the score over its recent level (`OnsetScore`) and that ratio's bound; None without
+            an onset channel. onset_level: that recent level (None on the first tick after a reset, too).
+            onset_input: the score the onset channel read this tick (the patch score when the detector is the
+            proximity score; else the score itself).
+    """
+
+    action: tuple[float, float]
+    kl: float
+    score: float
+    bound: float
+    ood: bool
+    heatmap: np.ndarray
+    bin_scores: np.ndarray
+    bin_ood: np.ndarray
+    side: str | None
+    t_index: int
+    onset: float | None = None
+    onset_bound: float | None = None
+    onset_level: float | None = None
+    onset_input: float | None = None
+
+    @property
+    def onset_flag(self) -> bool:
+        """True when the onset channel, not (only) the absolute band, is above its bound."""
+        return self.onset is not None and self.onset_bound is not None and self.onset > self.onset_bound
+
+    @property
+    def ood_everywhere(self) -> bool:
+        """OOD with every heatmap bin OOD: nothing localised (a blackout lights every bin of a distance map)."""
+        return bool(self.ood) and all(bool(b) for b in self.bin_ood)
+
+    def describe(self) -> str:
+        """The detector's reading in words: the score against its bound, and the onset channel when there is one."""
+        text = f"score {self.score:.1f} {'>' if self.score > self.bound else '<='} bound {self.bound:.1f}"
+        if self.onset is not None:
+            text += f", onset {self.onset:.2f} {'>' if self.onset_flag else '<='} {self.onset_bound:.2f}"
+        return text
