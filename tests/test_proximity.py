@@ -164,3 +164,25 @@ def test_a_downsampled_net_keeps_the_cell_grid_and_runs_apart_from_the_encoder()
         ProximityConfig(head="dense")
     old = ProximityConfig.from_dict({"channels": [16, 32, 32], "image": [48, 64], "cap": 2.0})
     assert old.head == "conv3" and old.downsample == 1  # checkpoints from before these options load as they were
+
+
+def test_the_compiled_frame_tail_equals_the_numpy_composition():
+    from infer_bt.ood.patch import PatchGaussian, bin_weights
+
+    rng = np.random.default_rng(4)
+    net = ProximityNet(CFG)
+    ps = ProximityScore.fit(net, rng.normal(0.5, 0.1, (300, 3, 3, 4)).astype(np.float32), rng.normal(100, 10, 300))
+    g = PatchGaussian((3, 4), np.zeros((36, 6), np.float32), np.tile(np.eye(6, dtype=np.float32), (36, 1, 1)), top_k=5)
+    weights = bin_weights((3, 12), (24, 48))
+    for near in (False, True):
+        dmap = rng.gamma(6.0, 1.0, (1, 3, 3, 4)).astype(np.float32)
+        est = rng.normal(0.5, 0.1, (1, 3, 3, 4)).astype(np.float32)
+        if near:
+            est[0, 2, 1, 1] = 3.0  # one cell much nearer than any nominal frame
+        fused, patch, cells, masses = ps.frame(dmap[0], est[0], g.top_k, g.dim, weights)
+        excess = ps.excess(ps.standardise(est))
+        assert patch == g.score(dmap)[0] and fused == ps.fuse(g.score(dmap), excess)[0]
+        if near:
+            assert fused > patch + ps.weight  # the near cell's excess is in the fused score
+        np.testing.assert_array_equal(cells, g.cell_map(dmap[0], excess[0]))
+        np.testing.assert_allclose(masses, weights @ cells.ravel(), rtol=1e-12)

@@ -125,13 +125,18 @@ class OODAwarePolicy:
                 mu, logvar = self.model.bottleneck(fm[None])
                 act, self.state = self.model.decode(mu[:, None], self.state)
             kl = float(kl_divergence(mu.numpy()[0], logvar.numpy()[0]))
-            z = self.score.proximity.standardise(shared.estimate(prox_features)[None]) if shared is not None else None
-            dmap = self.score.patch.distance_map(taps)
-            score, extra, patch_score = self.score.features_score(dmap, x, z=z)
-            sv, patch_sv = float(score[0]), float(patch_score[0])
-            cells = self.score.patch.cell_map(dmap[0], None if extra is None else extra[0])
+            patch = self.score.patch
+            dmap = patch.distance_map(taps)
+            weights = self._bin_weights((patch.grid[0], 3 * patch.grid[1]))  # the heatmap's bin means, from its cells
+            if shared is not None:  # the proximity score: its tail in one compiled call
+                sv, patch_sv, cells, bin_mass = self.score.proximity.frame(dmap[0], shared.estimate(prox_features),
+                                                                          patch.top_k, patch.dim, weights)
+            else:
+                score, extra, patch_score = self.score.features_score(dmap, x)
+                sv, patch_sv = float(score[0]), float(patch_score[0])
+                cells = patch.cell_map(dmap[0], None if extra is None else extra[0])
+                bin_mass = weights @ cells.ravel()
             heatmap = upsample_cells(cells, self.model.cfg.image)
-            bin_mass = self._bin_weights(cells.shape) @ cells.ravel()  # the heatmap's bin means, from its cells
         else:
             with torch.no_grad():
                 fm = self.model.encoder(x)
