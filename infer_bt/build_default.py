@@ -10,7 +10,7 @@ from typing import Callable
 
 from .data.collect import collect
 from .ood.calibrate import calibrate, write_calibration
-from .ood.policy import ASSETS
+from .ood.model_folder import ASSETS
 from .ood.proximity import (
     ProximityConfig,
     proximity_frames,

@@ -489,12 +489,12 @@ def ood_report(
 
 
 def _load_policy(model: str):
-    from .ood.policy import ASSETS, OODAwarePolicy
+    from .ood.model_folder import missing_files, policy_folder
+    from .ood.policy import OODAwarePolicy
 
-    folder = ASSETS / model if (ASSETS / model).is_dir() else Path(model)
-    for f in ("policy.pt", "band.json"):
-        if not (folder / f).exists():
-            _bad_input(f"{folder}: no {f} (train with `infer-bt train`, then `infer-bt calibrate`)")
+    folder = policy_folder(model)
+    for f in missing_files(folder)[:1]:
+        _bad_input(f"{folder}: no {f} (train with `infer-bt train`, then `infer-bt calibrate`)")
     return OODAwarePolicy.load(model)
 
 
@@ -527,7 +527,7 @@ def build_default_cmd(
 ) -> None:
     """Rebuild the shipped default model from seeded data: collect → train → calibrate (about 20 minutes on 2 cores)."""
     from .build_default import build_default
-    from .ood.policy import ASSETS
+    from .ood.model_folder import ASSETS
 
     build_default(work, out_dir or ASSETS / "default", log=lambda s: console.print(s, highlight=False))
 
@@ -536,9 +536,11 @@ def build_default_cmd(
 def validate(paths: list[Path] = typer.Argument(..., help="mission or tree files (YAML; trees also BT.CPP XML)")) -> None:
     """Check mission and tree files; one line per bad file (file:line: field: message), exit 2 if any is bad.
 
-    A mission is checked with the tree it names (its detection/recovery values filled into the tree's parameters).
+    A mission is checked with the tree it names (its detection/recovery values filled into the tree's parameters)
+    and against the calibration of the policy it names (its band.json: alpha, chunk, the debounce).
     """
     from .bt.loader import check_tree, find_tree, read_tree
+    from .mission.runner import check_policy
     from .mission.schema import load_mission
     from .specfile import read_yaml
 
@@ -552,6 +554,7 @@ def validate(paths: list[Path] = typer.Argument(..., help="mission or tree files
                 continue
             m = load_mission(p)
             check_tree(read_tree(find_tree(m.tree)), m.tree_parameters())
+            check_policy(m)
             out.print(f"{p}: ok")
         except SpecError as e:
             console.print(str(e), highlight=False, soft_wrap=True)

@@ -195,9 +195,19 @@ def test_mission_detection_must_match_the_calibration(tmp_path):
     m.write_text(GOOD + "detection:\n  alpha: 0.05\n  chunk: 100\n")
     assert cli("run", m, "--quiet").returncode == 0
     m.write_text(GOOD + "detection:\n  n_consecutive: 2\n")  # the shipped band counts alarms of 3 ticks
-    r = cli("run", m, "--quiet")
-    assert r.returncode == 2 and r.stderr.strip().startswith(f"{m}:8: detection.n_consecutive: the policy's band is "
-                                                             "calibrated for alarms of 3 consecutive ticks")
+    for command in ("run", "validate"):  # validate reads the policy's band.json too
+        r = cli(command, m, *(("--quiet",) if command == "run" else ()))
+        assert r.returncode == 2 and r.stderr.strip().startswith(f"{m}:8: detection.n_consecutive: the policy's band "
+                                                                 "is calibrated for alarms of 3 consecutive ticks")
+
+
+def test_a_mission_naming_a_missing_model_is_bad_input(tmp_path):
+    m = tmp_path / "m.yaml"
+    m.write_text(GOOD + "policy: nope\n")
+    for command in ("run", "validate"):
+        r = cli(command, m, *(("--quiet",) if command == "run" else ()))
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+        assert ": policy: no model 'nope'" in r.stderr and "policy.pt and band.json" in r.stderr
 
 
 @pytest.mark.parametrize("option,value", [("--head", "dense"), ("--downsample", "3")])

@@ -45,9 +45,27 @@ def load_policy(name: str):
     return OODAwarePolicy.load(name)
 
 
-def check_detection(mission: MissionSpec, policy) -> None:
-    """The band is calibrated with the policy; a mission may restate its α/T but not change them silently."""
-    band = getattr(policy, "band", None)
+def check_policy(mission: MissionSpec):
+    """The mission's policy names a complete model folder; returns its calibrated band (read without torch).
+
+    Raises:
+        SpecError: naming the mission's ``policy`` field, when the model is not there.
+    """
+    from ..ood.model_folder import calibrated_band, missing_files, policy_folder
+
+    folder = policy_folder(mission.policy)
+    missing = missing_files(folder)
+    if missing:
+        raise mission.error(("policy",), f"no model {mission.policy!r}: {folder} lacks {' and '.join(missing)} (a shipped "
+                            "name such as 'default', or a folder from infer-bt train and infer-bt calibrate)")
+    band = calibrated_band(folder)
+    check_detection(mission, band)
+    return band
+
+
+def check_detection(mission: MissionSpec, band) -> None:
+    """The band is calibrated with the policy; a mission may restate its α/T but not change them silently, nor
+    debounce less than the band counts an alarm (``band.run``). ``band`` None (a scripted policy) checks nothing."""
     det = mission.detection
     if band is None:
         return
@@ -72,8 +90,12 @@ class MissionRunner:
         self.mission = mission
         self.seed = mission.seed if seed is None else seed
         self.tree_name = str(tree or mission.tree)
-        self.policy = policy if policy is not None else load_policy(mission.policy)
-        check_detection(mission, self.policy)
+        if policy is None:
+            check_policy(mission)  # bad input (exit 2) before anything is loaded: the model and its band
+            policy = load_policy(mission.policy)
+        else:
+            check_detection(mission, getattr(policy, "band", None))
+        self.policy = policy
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
         self.robot = SimRobot(mission.world, seed=self.seed, failures=mission.failures, rig=rig, render=render)
         self.ends_m = leg_ends_m(mission, self.robot.world.route)

@@ -18,13 +18,12 @@ from ..robot import Observation
 from .band import FunctionalBand
 from .bins import HeatmapBins, bin_masses
 from .gradcam import fused_gradcam
+from .model_folder import ASSETS, policy_folder  # noqa: F401 - ASSETS re-exported
 from .onset import OnsetScore
 from .patch import bin_weights, tapped_features, upsample_cells
 from .perception import Perception
 from .proximity import SharedPass
 from .score import OODScore
-
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
 
 
 def one_blas_thread() -> None:
@@ -70,7 +69,7 @@ class OODAwarePolicy:
     @staticmethod
     def load(name_or_dir: str | Path = "default") -> "OODAwarePolicy":
         """Load ``default`` (shipped in package data) or a folder holding ``policy.pt`` and ``band.json``."""
-        folder = ASSETS / str(name_or_dir) if (ASSETS / str(name_or_dir)).is_dir() else Path(name_or_dir)
+        folder = policy_folder(name_or_dir)
         model, _ = load_checkpoint(folder / "policy.pt")
         cal = json.loads((folder / "band.json").read_text())
         policy = OODAwarePolicy(model, FunctionalBand.from_dict(cal["band"]), HeatmapBins.from_dict(cal["bins"]),
