@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from infer_bt.ood.policy import ASSETS, OODAwarePolicy
+from infer_bt.ood.model_folder import ASSETS
+from infer_bt.ood.policy import OODAwarePolicy
 from infer_bt.robot import Observation
 from infer_bt.sim.robot import SimRobot
 

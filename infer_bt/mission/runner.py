@@ -45,8 +45,9 @@ def load_policy(name: str):
     return OODAwarePolicy.load(name)
 
 
-def check_policy(mission: MissionSpec):
-    """The mission's policy names a complete model folder; returns its calibrated band (read without torch).
+def check_policy(mission: MissionSpec) -> None:
+    """The mission's policy names a complete model folder, and the mission's detection fields fit its calibrated
+    band (`check_detection`; band.json is read without torch).
 
     Raises:
         SpecError: naming the mission's ``policy`` field, when the model is not there.
@@ -58,9 +59,7 @@ def check_policy(mission: MissionSpec):
     if missing:
         raise mission.error(("policy",), f"no model {mission.policy!r}: {folder} lacks {' and '.join(missing)} (a shipped "
                             "name such as 'default', or a folder from infer-bt train and infer-bt calibrate)")
-    band = calibrated_band(folder)
-    check_detection(mission, band)
-    return band
+    check_detection(mission, calibrated_band(folder))
 
 
 def check_detection(mission: MissionSpec, band) -> None:

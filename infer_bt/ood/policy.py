@@ -18,7 +18,7 @@ from ..robot import Observation
 from .band import FunctionalBand
 from .bins import HeatmapBins, bin_masses
 from .gradcam import fused_gradcam
-from .model_folder import ASSETS, policy_folder  # noqa: F401 - ASSETS re-exported
+from .model_folder import policy_folder
 from .onset import OnsetScore
 from .patch import bin_weights, tapped_features, upsample_cells
 from .perception import Perception

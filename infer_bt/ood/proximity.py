@@ -35,7 +35,7 @@ from torch import nn
 from .. import __version__
 from ..policy.model import conv_blocks
 from ..specfile import write_atomic
-from .patch import pool_to
+from .patch import _top_k_means, pool_to
 
 CELL = 8  # pixels per cell side: the patch grid of the default encoder (48 x 64 -> 6 x 8)
 
@@ -384,14 +384,10 @@ def load_proximity(path: str | Path) -> ProximityNet:
 def _frame_tail(dmap, estimate, mean, std, offset, weight, k, dim, bin_w, cells, masses):  # pragma: no cover - compiled
     """One frame's proximity score, heatmap cells and bin masses in one compiled pass: what `PatchGaussian.score`,
     `standardise`, `excess`, `fuse`, `PatchGaussian.cell_map` and ``bin_weights @ cells`` give, in that order of
-    float32 operations (tested equal). Returns (fused score, patch score); fills ``cells [h, 3w]`` and
+    float32 operations (tested equal to them: they stay the batch path's). Returns (fused score, patch score); fills ``cells [h, 3w]`` and
     ``masses [3]``."""
     cams, h, w = dmap.shape
-    ordered = np.sort(dmap.ravel())
-    total = np.float32(0.0)
-    for j in range(ordered.size - k, ordered.size):
-        total += ordered[j]
-    patch = total / np.float32(k)
+    patch = _top_k_means(dmap.reshape((1, dmap.size)), k)[0]  # `PatchGaussian.score`'s own compiled function
     nearest = np.float32(0.0)
     for c in range(cams):
         for r in range(h):
@@ -407,8 +403,6 @@ def _frame_tail(dmap, estimate, mean, std, offset, weight, k, dim, bin_w, cells,
             m += bin_w[b, j] * flat[j]
         masses[b] = m
     return patch + nearest, patch
-
-
 
 
 @dataclass
