@@ -171,7 +171,7 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
     return figures
 
 
-def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") -> dict[str, float | str | None]:
+def bench_tree(ticks: int = 3000, mission: str = "campus_300m") -> dict[str, float | str | None]:
     """Tree tick overhead with perception excluded (a scripted policy, its own step time subtracted; the robot is the
     recording fake), and the whole-run real-time factor of ``campus_300m`` with the informed tree and the shipped model
     (no logging) — as shipped, and without its failures (the full 300 m); the median of three runs of each."""
@@ -219,7 +219,7 @@ def bench_tree(ticks: int = 3000, mission: str = "missions/campus_300m.yaml") ->
     }
 
 
-def bench_run(mission: str = "missions/campus_300m.yaml", tree: str = "infer") -> dict[str, float | str | None]:
+def bench_run(mission: str = "campus_300m", tree: str = "infer") -> dict[str, float | str | None]:
     """Real-time factor of one run of ``mission`` with the shipped model: no observers, recording to an .rrd, and
     with the live view (drawn to a discarded terminal). Also the same three over the full route without failures
     with the plain policy (il_only), so the figure covers 300 m whatever the detector does."""

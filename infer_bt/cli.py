@@ -6,16 +6,20 @@ Exit codes (contract): 0 done (a mission that ended in collision or help_request
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Iterator, Optional
 
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
+from typer.exceptions import TyperException
 
-from .specfile import SpecError, write_atomic
+from .specfile import SpecError, check_output, write_atomic
 
 app = typer.Typer(
     help="InFeR failure-resilient visual navigation: simulator, policy, behaviour-tree executive.",
@@ -29,9 +33,45 @@ console = Console(stderr=True)
 out = Console()
 
 
-def _bad_input(msg: str) -> None:
-    console.print(f"[red]error:[/red] {msg}", highlight=False, soft_wrap=True)
+def say(line: str, style: str | None = None, prefix: str = "") -> None:
+    """One line on stderr, printed literally: file names and messages may hold ``[``, ``:name:`` or markup."""
+    console.print(Text.assemble((prefix, style or ""), line), highlight=False, soft_wrap=True, emoji=False)
+
+
+def _bad_input(msg: str) -> typer.Exit:
+    say(msg, "red", "error: ")
     raise typer.Exit(2)
+
+
+def _outputs(inputs: tuple, **paths: Path | None) -> None:
+    """Check every output path before the work starts (writable, a regular file, none of the inputs, no two alike)."""
+    seen: dict[str, str] = {}
+    for option, path in paths.items():
+        if path is None:
+            continue
+        flag = "--" + option.replace("_", "-")
+        check_output(path, flag, inputs)
+        key = str(Path(path).resolve())
+        if key in seen:
+            _bad_input(f"{path}: given to both {seen[key]} and {flag}")
+        seen[key] = flag
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM (a supervisor stopping the run) ends it the way Ctrl-C does: robot stopped, summary written."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _one_of(option: str, value: str, allowed) -> str:
@@ -42,13 +82,19 @@ def _one_of(option: str, value: str, allowed) -> str:
 
 
 def _mission(target: str, style: str | None = None):
+    """A mission file (a path always wins), a built-in mission by name, or a built-in world as a one-leg mission."""
     from .mission.schema import BUILTIN_WORLDS, builtin_mission, load_mission
+    from .shipped import MISSION_SUFFIXES, missions, resolve
 
-    if target in BUILTIN_WORLDS:
-        return builtin_mission(target, style or "campus")
-    if not Path(target).exists():
-        _bad_input(f"{target}: no such file, and not a built-in world ({', '.join(BUILTIN_WORLDS)})")
-    mission = load_mission(target)
+    path = resolve(target, "mission", MISSION_SUFFIXES)
+    if path is None:
+        if target in BUILTIN_WORLDS:
+            return builtin_mission(target, style or "campus")
+        _bad_input(f"{target}: no such file, built-in mission ({', '.join(missions())}) or built-in world "
+                   f"({', '.join(BUILTIN_WORLDS)})")
+    if not path.exists():
+        _bad_input(f"{path}: no such file")
+    mission = load_mission(path)
     if style:
         mission.world.style = style
     return mission
@@ -135,8 +181,9 @@ def collect(
 
 @app.command()
 def run(
-    mission_path: str = typer.Argument(..., metavar="MISSION", help="mission YAML (or a built-in world name)"),
-    tree: Optional[str] = typer.Option(None, help="tree to tick: a name in trees/ (infer, infer_blind, il_only) or a "
+    mission_path: str = typer.Argument(..., metavar="MISSION", help="a mission YAML path, a built-in mission "
+                                       "(campus_300m, nf1_sensor_failure, …) or a built-in world (corridor, plaza, park, campus)"),
+    tree: Optional[str] = typer.Option(None, help="tree to tick: a built-in tree (infer, infer_blind, il_only) or a "
                                        "YAML/XML path; default: the mission's"),
     driver: str = typer.Option("tree", help="who drives: tree (the executive with the mission's policy) or expert "
                                "(the privileged reference driver, no failure handling)"),
@@ -160,17 +207,29 @@ def run(
     1 for an internal error.
     """
     _one_of("--driver", driver, ("tree", "expert"))
+    if seed is not None and not 0 <= seed < 2**32:
+        _bad_input(f"--seed: {seed} is not between 0 and 2^32 - 1")
     mission = _mission(mission_path)
     if without_failures:
         mission = mission.model_copy(update={"failures": []})
+    inputs = tuple(p for p in (Path(mission._source[0]) if mission._source[0] else None,
+                               Path(tree) if tree and Path(tree).exists() else None) if p is not None)
+    _outputs(inputs, json=json_out, trace=trace, preview=preview_png, rerun=rerun_file)
     trajectory: list = []
     if driver == "expert":
         from .mission.expert_run import run_expert
 
-        rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
+        with _terminate_as_interrupt():
+            rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
     else:
-        from .mission.runner import MissionRunner
+        from .mission.runner import MissionRunner, mission_tree
 
+        src, dropped = mission_tree(mission, tree)  # bad input (exit 2) before a recording or a view is opened
+        for line in src.warnings:
+            say(line, "yellow")
+        if dropped:
+            say(f"{src.path}: tree {src.name!r} does not declare {', '.join(dropped)}; the mission's values for them "
+                "are not used", "yellow", "note: ")
         observers: list = []
         if rerun_file or rerun_serve or rerun_connect:
             from .viz.rerun_log import RerunLogger
@@ -183,7 +242,8 @@ def run(
 
             observers.append(LiveView(console=out))
         runner = MissionRunner(mission, tree, seed, trace=trace, observers=observers)
-        rec, robot = runner.run(), runner.robot
+        with _terminate_as_interrupt():
+            rec, robot = runner.run(), runner.robot
         trajectory = [p[:2] for p in rec.track["pose"]]
     summary = rec.as_dict()
     if json_out:
@@ -217,9 +277,10 @@ def run(
 
 @app.command("eval")
 def eval_cmd(
-    missions: Optional[list[Path]] = typer.Argument(None, help="scenario missions (default: missions/nf*.yaml)"),
+    missions: Optional[list[str]] = typer.Argument(None, help="scenario missions: paths or built-in names (default: "
+                                                   "the built-in scenario missions nf1_… nf3_…)"),
     trees: str = typer.Option("infer,infer_blind,il_only", help="comma-separated trees to compare"),
-    seeds: int = typer.Option(10, help="seeds per mission and tree (0..N-1)"),
+    seeds: int = typer.Option(10, min=1, help="seeds per mission and tree (0..N-1)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write every run's summary and the table (JSON)"),
     without_failures: bool = typer.Option(False, "--without-failures", help="drop the missions' failures (nominal runs)"),
 ) -> None:
@@ -230,21 +291,26 @@ def eval_cmd(
     from rich.progress import Progress
 
     from .evaluation.scenarios import evaluate, table_rows
-    from .mission.runner import load_policy
-    from .mission.schema import load_mission
+    from .mission.runner import check_policy, load_policy, mission_tree
+    from .shipped import scenario_missions
 
-    paths = missions or sorted(Path("missions").glob("nf*.yaml"))
-    if not paths:
-        _bad_input("no missions given and none found as missions/nf*.yaml")
-    specs = [load_mission(p) for p in paths]
+    specs = [_mission(str(p)) for p in (missions or scenario_missions())]
+    if not specs:
+        _bad_input("no missions given, and no built-in scenario missions are installed")
+    _outputs(tuple(Path(m._source[0]) for m in specs if m._source[0]), json=json_out)
     if without_failures:
         specs = [m.model_copy(update={"failures": []}) for m in specs]
     names = [t.strip() for t in trees.split(",") if t.strip()]
-    from .bt.loader import check_tree, find_tree, read_tree
-
-    for t in names:
-        check_tree(read_tree(find_tree(t)), specs[0].tree_parameters())
-    policies = {m.policy: load_policy(m.policy) for m in specs}
+    if not names:
+        _bad_input("--trees: give at least one tree")
+    for m in specs:  # every (mission, tree) pair is checked before the first run starts
+        for t in names:
+            src, dropped = mission_tree(m, t)
+            check_policy(m, src)
+            if dropped:
+                say(f"{m._source[0] or m.name}: tree {t!r} does not declare {', '.join(dropped)}; those values are not "
+                    "used in its runs", "yellow", "note: ")
+    policies = {m.policy: load_policy(m.policy, m) for m in specs}
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("runs", total=len(specs) * len(names) * seeds)
         result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task))
@@ -532,35 +598,92 @@ def build_default_cmd(
     build_default(work, out_dir or ASSETS / "default", log=lambda s: console.print(s, highlight=False))
 
 
+def _is_tree_file(p: Path) -> bool:
+    """A tree file (XML, or YAML with a root) rather than a mission; read errors surface as `SpecError`."""
+    from .specfile import read_yaml
+
+    if p.suffix == ".xml":
+        return True
+    data = read_yaml(p)[0]
+    return isinstance(data, dict) and ("root" in data or not {"world", "legs"} & data.keys())
+
+
+def _check_builds(src) -> None:
+    """Build a checked tree with no robot or policy attached: whatever `run` would refuse to build, validate refuses."""
+    import py_trees
+
+    from .bt.loader import build_tree
+    from .bt.services import Services
+
+    py_trees.blackboard.Blackboard.clear()
+    try:
+        build_tree(src, Services(None, None))  # type: ignore[arg-type]
+    finally:
+        py_trees.blackboard.Blackboard.clear()
+
+
 @app.command()
 def validate(paths: list[Path] = typer.Argument(..., help="mission or tree files (YAML; trees also BT.CPP XML)")) -> None:
     """Check mission and tree files; one line per bad file (file:line: field: message), exit 2 if any is bad.
 
-    A mission is checked with the tree it names (its detection/recovery values filled into the tree's parameters)
-    and against the calibration of the policy it names (its band.json: alpha, chunk, the debounce).
+    A mission is checked with the tree it names (its detection/recovery values override the tree's parameters, and
+    each must be one the tree declares), and against the policy it names (the model files are there and whole; its
+    band.json is finite and fits the mission's alpha, chunk and debounce). Trees are built, and a node that must run
+    every tick under a composite with memory gets a warning.
     """
-    from .bt.loader import check_tree, find_tree, read_tree
-    from .mission.runner import check_policy
+    from .bt.loader import check_tree, read_tree
+    from .mission.runner import check_policy, mission_tree
     from .mission.schema import load_mission
-    from .specfile import read_yaml
 
     bad = 0
     for p in paths:
         try:
-            data = read_yaml(p)[0] if p.suffix != ".xml" else None
-            if p.suffix == ".xml" or (isinstance(data, dict) and ("root" in data or not {"world", "legs"} & data.keys())):
+            if _is_tree_file(p):
                 src = check_tree(read_tree(p))
-                out.print(f"{p}: ok (tree {src.name}, {sum(1 for _ in src.bt_index[src.main_id].iter()) - 1} nodes)")
-                continue
-            m = load_mission(p)
-            check_tree(read_tree(find_tree(m.tree)), m.tree_parameters())
-            check_policy(m)
-            out.print(f"{p}: ok")
+                _check_builds(src)
+                what = f"tree {src.name}, {sum(1 for _ in src.bt_index[src.main_id].iter()) - 1} nodes"
+            else:
+                m = load_mission(p)
+                src, _ = mission_tree(m)
+                _check_builds(src)
+                check_policy(m, src)
+                what = f"tree {src.name}, policy {m.policy}"
+            for line in src.warnings:
+                say(line, "yellow")
+            out.print(Text(f"{p}: ok ({what})"), highlight=False, emoji=False)
         except SpecError as e:
-            console.print(str(e), highlight=False, soft_wrap=True)
+            say(str(e))
             bad += 1
     if bad:
         raise typer.Exit(2)
+
+
+@app.command()
+def params(
+    mission_path: str = typer.Argument(..., metavar="MISSION", help="a mission path or a built-in mission"),
+    tree: Optional[str] = typer.Option(None, help="another tree than the mission's (a name or a path)"),
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object: name -> {value, source, file, line}"),
+) -> None:
+    """The tree parameters a mission runs with, and where each value comes from: the tree's defaults, or the
+    mission's detection / recovery sections."""
+    from .mission.runner import mission_tree
+
+    mission = _mission(mission_path)
+    src, dropped = mission_tree(mission, tree)
+    rows = {k: {"value": v.value, "source": v.source, "file": v.path, "line": v.line, "field": v.field}
+            for k, v in src.effective.items()}
+    if json_flag:
+        print(json.dumps({"mission": mission.name, "tree": src.name, "tree_file": str(src.path), "parameters": rows,
+                          "not_declared": dropped}))
+        return
+    t = Table(title=f"{mission.name} · tree {src.name} ({src.path})")
+    for c in ("parameter", "value", "from", "where"):
+        t.add_column(c)
+    for k, r in rows.items():
+        t.add_row(k, str(r["value"]), r["source"], f"{r['file']}:{r['line']}", style="bold" if r["source"] == "mission" else None)
+    out.print(t)
+    if dropped:
+        say(f"the mission sets {', '.join(dropped)}, which tree {src.name!r} does not declare", "yellow", "note: ")
 
 
 @app.command()
@@ -572,17 +695,24 @@ def plot(
     events — from the run summary or from its Rerun recording."""
     from .viz.plot import RunPicture, plot_run
 
+    _outputs((summary,), out=out_png)
+    if not summary.is_file():
+        _bad_input(f"{summary}: no such file")
     try:
         if summary.suffix == ".rrd":
-            if not summary.is_file():
-                _bad_input(f"{summary}: no such recording")
             pic = RunPicture.from_recording(summary)
         else:
-            pic = RunPicture.from_summary(json.loads(summary.read_text()))
-    except (OSError, json.JSONDecodeError, ValueError, KeyError, TypeError) as e:
-        _bad_input(f"{summary}: not a readable run summary or recording ({type(e).__name__}: {e})")
+            data = json.loads(summary.read_text())
+            if not isinstance(data, dict):
+                raise ValueError("a run summary is a JSON object")
+            pic = RunPicture.from_summary(data)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # a damaged file can fail anywhere in its reader (rerun's raises a Rust panic)
+        first = (str(e).splitlines() or [""])[0][:200]
+        _bad_input(f"{summary}: not a readable run summary or recording ({type(e).__name__}: {first})")
     plot_run(pic, out_png)
-    out.print(f"wrote {out_png}")
+    out.print(Text(f"wrote {out_png}"))
 
 
 @app.command()
@@ -597,7 +727,7 @@ def nodes(markdown: bool = typer.Option(False, "--markdown", help="print the Mar
     for c in ("type", "kind", "parameters", "ports"):
         t.add_column(c)
     for n in PALETTE.values():
-        t.add_row(n.tag, n.kind, ", ".join(f"{k}={'?' if p.required else p.default!r}" for k, p in n.params.items()),
+        t.add_row(n.tag, n.kind, ", ".join(k + (" (required)" if p.required else f"={p.default!r}") for k, p in n.params.items()),
                   ", ".join(f"{k}({p.direction})" for k, p in n.ports.items()))
     out.print(t)
 
@@ -649,7 +779,7 @@ def bench_tree(
 @bench_app.command("run")
 def bench_run(
     json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
-    mission: Path = typer.Option(Path("missions/campus_300m.yaml"), help="the mission to time"),
+    mission: str = typer.Option("campus_300m", help="the mission to time (a built-in name or a path)"),
 ) -> None:
     """Real-time factor of a whole run without observers, with a Rerun recording, and with the live view."""
     from .bench import bench_run as run_bench
@@ -670,27 +800,29 @@ def _print_figures(title: str, figures: dict, json_flag: bool) -> None:
 
 
 def main() -> None:
+    """The entry point: exit 0 done, 2 bad input (one line), 1 internal error (one line), 130 interrupted."""
     try:
-        rc = app(standalone_mode=False)  # click returns an Exit's code instead of raising it in this mode
+        rc = app(standalone_mode=False)  # returns an Exit's code instead of raising it in this mode
         sys.exit(rc if isinstance(rc, int) else 0)
     except SpecError as e:
-        console.print(str(e), highlight=False, soft_wrap=True)
+        say(str(e))
         sys.exit(2)
     except typer.Exit as e:
         sys.exit(e.exit_code)
+    except typer.Abort:
+        sys.exit(130)
+    except TyperException as e:  # usage errors: an unknown option, a missing argument, a bad value
+        ctx = getattr(e, "ctx", None)
+        command = ctx.command_path if ctx is not None else "infer-bt"
+        say(f"{command}: {e.format_message()} (see {command} --help)", "red", "usage error: ")
+        sys.exit(getattr(e, "exit_code", 2) or 2)
     except SystemExit:
         raise
     except KeyboardInterrupt:
         sys.exit(130)
     except Exception as e:  # noqa: BLE001 - the contract: internal errors are exit 1 with one line
-        import click
-
-        if isinstance(e, click.exceptions.UsageError):
-            e.show()
-            sys.exit(2)
-        if isinstance(e, click.exceptions.Abort):
-            sys.exit(130)
-        console.print(f"internal error: {type(e).__name__}: {e}", highlight=False)
+        first = (str(e).splitlines() or [""])[0]
+        say(f"{type(e).__name__}: {first}", "red", "internal error: ")
         sys.exit(1)
 
 

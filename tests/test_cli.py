@@ -134,8 +134,8 @@ root:
   Sequence:
     memory: false
     children:
-      - Perceive
-      - RotateLeft: {angle_deg: 30}
+      - Perceive: {window: 3}
+      - RotateLeft: {angle_deg: 30, rate: 1.0, advance_m: 0, advance_speed: 0.5, turn_back: false, pass_m: 0}
 """
 
 
@@ -146,9 +146,9 @@ root:
         (TREE.replace("angle_deg: 30", "angle: 30"), 7, "Sequence/RotateLeft.angle"),           # unknown parameter
         (TREE.replace("angle_deg: 30", "angle_deg: wide"), 7, "Sequence/RotateLeft.angle_deg"), # wrong type
         (TREE.replace("angle_deg: 30", "angle_deg: $turn"), 7, "Sequence/RotateLeft.angle_deg"),# unknown $parameter
-        (TREE.replace("      - RotateLeft: {angle_deg: 30}", "      - Retry: {child: Perceive}"), 7, "Sequence/Retry.num_failures"),
-        (TREE.replace("      - RotateLeft: {angle_deg: 30}", "      - Inverter"), 7, "Sequence/Inverter"),  # no child
-        (TREE.replace("      - Perceive\n", "      - Perceive: {children: [FollowPolicy]}\n"), 6, "Sequence/Perceive"),
+        (TREE.replace("      - RotateLeft: {angle_deg: 30, rate: 1.0, advance_m: 0, advance_speed: 0.5, turn_back: false, pass_m: 0}", "      - Retry: {child: {Perceive: {window: 3}}}"), 7, "Sequence/Retry.num_failures"),
+        (TREE.replace("      - RotateLeft: {angle_deg: 30, rate: 1.0, advance_m: 0, advance_speed: 0.5, turn_back: false, pass_m: 0}", "      - Inverter"), 7, "Sequence/Inverter"),  # no child
+        (TREE.replace("      - Perceive: {window: 3}\n", "      - Perceive: {window: 3, children: [FollowPolicy]}\n"), 6, "Sequence/Perceive"),
         (TREE.replace("root:", "roots:"), 2, "roots"),                                           # unknown key
         (TREE.replace("memory: false", "memory: [false"), None, None),                           # YAML syntax
     ],
@@ -168,10 +168,11 @@ def test_bad_tree_is_one_line_with_file_line_node_and_exit_2(tmp_path, text, lin
 def test_bad_xml_tree_names_its_line(tmp_path):
     p = tmp_path / "t.xml"
     p.write_text('<root BTCPP_format="4" main_tree_to_execute="Main">\n  <BehaviorTree ID="Main">\n'
-                 '    <Sequence>\n      <Perceive/>\n      <Rotate angle_deg="30"/>\n    </Sequence>\n'
+                 '    <ReactiveSequence>\n      <Perceive window="3"/>\n      <Rotate angle_deg="30" rate="1.0" advance_m="0" advance_speed="0.5" '
+                 'turn_back="false" pass_m="0"/>\n    </ReactiveSequence>\n'
                  '  </BehaviorTree>\n</root>\n')
     r = cli("validate", p)
-    assert r.returncode == 2 and r.stderr.strip().startswith(f"{p}:5: Main/Sequence/Rotate: unknown node type 'Rotate'")
+    assert r.returncode == 2 and r.stderr.strip().startswith(f"{p}:5: Main/ReactiveSequence/Rotate: unknown node type 'Rotate'")
     p.write_text(p.read_text().replace("<Rotate ", "<RotateLeft "))
     r = cli("validate", p)
     assert r.returncode == 0, r.stderr

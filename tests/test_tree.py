@@ -69,7 +69,7 @@ def test_sidestep_pass_carries_the_robot_on_along_the_original_heading(tree_harn
     assert passed.macro_actions == ["rotate_left"] and passed.events[-1][1] == "recovered"
     with pytest.raises(ValueError, match="turn_back"):
         from infer_bt.bt.macro_actions import RotateLeft
-        RotateLeft("r", services=None, pass_m=1.0, turn_back=False)
+        RotateLeft("r", services=None, angle_deg=45, rate=1.0, advance_m=0.0, advance_speed=0.5, pass_m=1.0, turn_back=False)
 
 
 def test_only_one_sidestep_per_episode_then_backtrack(tree_harness):
@@ -232,7 +232,7 @@ def test_yaml_and_exported_xml_build_the_same_tree(tmp_path):
 def test_remapped_ports_wire_to_other_keys(tmp_path):
     tree = tmp_path / "t.yaml"
     tree.write_text("root:\n  Sequence:\n    memory: false\n    children:\n"
-                    "      - Perceive: {detection_bins: '{bins_seen}'}\n"
+                    "      - Perceive: {window: 3, detection_bins: '{bins_seen}'}\n"
                     "      - BinOOD: {bin: right, detection_bins: '{bins_seen}'}\n")
     h = TreeHarness(tree, "ood:R*3, ok*3").run(6)
     assert py_trees.blackboard.Blackboard.get("/bins_seen") == (False, False, False)

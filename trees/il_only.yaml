@@ -3,13 +3,14 @@
 name: il_only
 description: the plain IL policy, no detection
 parameters:
+  n_consecutive: 3     # ticks of the perception's bins and lean window (traced; nothing acts on it)
   goal_radius_m: 1.0
 root:
   Sequence:
     name: Tick
     memory: false
     children:
-      - Perceive
+      - Perceive: {window: $n_consecutive}
       - Selector:
           name: Mission
           memory: false

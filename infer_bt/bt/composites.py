@@ -7,6 +7,7 @@ import py_trees
 from py_trees.common import Status
 from py_trees.ports import PortInformation, PortsMixin
 
+from .params import Count, Metres
 from .services import Services
 
 
@@ -37,8 +38,8 @@ class RecoveryRetry(PortsMixin, py_trees.decorators.Decorator):
     DEFAULT_KEYS = {"odometer_m": "/odometer_m", "attempts": "/attempts", "episode_start_s": "/episode_start_s"}
     STATUSES = "RUNNING while attempting (and after a failed attempt); SUCCESS when an attempt succeeds; FAILURE on the last failure"
 
-    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, services: Services, num_failures: int = 3,
-                 reset_after_m: float = 3.0, **kwargs: typing.Any):
+    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, services: Services, num_failures: Count,
+                 reset_after_m: Metres, **kwargs: typing.Any):
         super().__init__(name=name, child=child, **kwargs)
         if num_failures < 1:
             raise ValueError("num_failures must be at least 1")

@@ -10,6 +10,7 @@ from py_trees.ports import PortInformation
 from ..ood.bins import BIN_NAMES
 from ..ood.perception import Perception
 from .base import ServiceBehaviour
+from .params import Count, Fraction, PositiveMetres
 from .macro_actions import beside_only
 from .services import Services
 
@@ -46,7 +47,7 @@ class InDistribution(ServiceBehaviour):
                     "perception": "/perception", "suspect": "/suspect"}
     STATUSES = "SUCCESS while in distribution; FAILURE from detection until ResumeNavigation clears the latch"
 
-    def __init__(self, name: str, services: Services, n_consecutive: int = 3, **kwargs):
+    def __init__(self, name: str, services: Services, n_consecutive: Count, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if n_consecutive < 1:
             raise ValueError("n_consecutive must be at least 1")
@@ -91,7 +92,7 @@ class BinOOD(ServiceBehaviour):
     DEFAULT_KEYS = {"detection_bins": "/detection_bins"}
     STATUSES = "SUCCESS if the bin is OOD, else FAILURE"
 
-    def __init__(self, name: str, services: Services, bin: Literal["left", "middle", "right"] = "left", **kwargs):
+    def __init__(self, name: str, services: Services, bin: Literal["left", "middle", "right"], **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if bin not in BIN_NAMES:
             raise ValueError(f"bin must be one of {', '.join(BIN_NAMES)}")
@@ -123,7 +124,7 @@ class HeatmapLeans(ServiceBehaviour):
     DEFAULT_KEYS = {"heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle"}
     STATUSES = "SUCCESS if the heatmap leans that way, else FAILURE"
 
-    def __init__(self, name: str, services: Services, side: Literal["left", "right"] = "left", margin: float = 0.02,
+    def __init__(self, name: str, services: Services, side: Literal["left", "right"], margin: Fraction,
                  region: Literal["all", "middle"] = "all", **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if side not in ("left", "right"):
@@ -185,7 +186,7 @@ class FrozenView(ServiceBehaviour):
     DEFAULT_KEYS = {"perception": "/perception", "attempts": "/attempts", "view_frozen": "/view_frozen"}
     STATUSES = "SUCCESS if the whole view is OOD and unchanged since the first attempt, else FAILURE"
 
-    def __init__(self, name: str, services: Services, max_change: float = 0.05, **kwargs):
+    def __init__(self, name: str, services: Services, max_change: Fraction, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if max_change < 0:
             raise ValueError("max_change must be at least 0")
@@ -221,7 +222,7 @@ class AttemptsBelow(ServiceBehaviour):
     DEFAULT_KEYS = {"attempts": "/attempts"}
     STATUSES = "SUCCESS if fewer than n attempts failed, else FAILURE"
 
-    def __init__(self, name: str, services: Services, n: int = 1, **kwargs):
+    def __init__(self, name: str, services: Services, n: Count, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.n = n
 
@@ -251,7 +252,7 @@ class LegReached(ServiceBehaviour):
     DEFAULT_KEYS = {"pose": "/pose", "goal": "/goal", "leg_reached": "/leg_reached"}
     STATUSES = "SUCCESS once reached (and leg_reached set), else FAILURE"
 
-    def __init__(self, name: str, services: Services, radius_m: float = 1.0, width_m: float = 4.0, **kwargs):
+    def __init__(self, name: str, services: Services, radius_m: PositiveMetres, width_m: PositiveMetres = 4.0, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.radius_m, self.width_m = radius_m, width_m
 

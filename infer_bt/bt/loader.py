@@ -39,13 +39,17 @@ from xml.parsers import expat
 import py_trees
 from py_trees.parsers import behaviour_tree_xml as btxml
 
-from ..specfile import SpecError, read_yaml
+from pydantic import ConfigDict, TypeAdapter, ValidationError
+
+from ..shipped import TREE_SUFFIXES, resolve, trees
+from ..specfile import MAX_DEPTH, Setting, SpecError, read_text, read_yaml
 from .palette import PALETTE, NodeType, node_registry
 from .services import Services
 
 SUBTREE_TAGS = ("SubTree", "SubTreePlus")
 TREE_KEYS = ("name", "description", "parameters", "root", "subtrees")
-TREES_DIR = Path(__file__).resolve().parents[2] / "trees"
+MAIN_ID = "__main__"
+MAX_NODES = 5000  # nodes in the built tree, subtrees expanded: far above any real tree, far below a hang
 
 
 @dataclass
@@ -56,23 +60,20 @@ class TreeSource:
     main_id: str
     bt_index: dict[str, ET.Element]
     lines: dict[int, int] = field(default_factory=dict)  # id(element) -> line
-    parameters: dict[str, Any] = field(default_factory=dict)
+    parameters: dict[str, Setting] = field(default_factory=dict)
     name: str = ""
     description: str = ""
+    warnings: list[str] = field(default_factory=list)  # file:line: message, filled by check_tree
+    effective: dict[str, Setting] = field(default_factory=dict)  # the parameters after a mission's overrides
 
 
 def find_tree(name_or_path: str | Path) -> Path:
-    """A tree file: a path, or a name looked up as ``trees/NAME.yaml`` / ``.xml`` (here, then in the project)."""
-    p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml", ".xml"):
-        return p
-    for folder in (Path("trees"), TREES_DIR):
-        for ext in (".yaml", ".yml", ".xml"):
-            if (folder / f"{p}{ext}").is_file():
-                return folder / f"{p}{ext}"
-    known = sorted({f.stem for d in (Path("trees"), TREES_DIR) if d.is_dir() for f in d.iterdir()
-                    if f.suffix in (".yaml", ".yml", ".xml")})
-    raise SpecError(p, None, None, f"no tree named {str(p)!r} (known: {', '.join(known) or 'none'})")
+    """A tree file: a path (it always wins), or the name of a built-in tree (``infer``, ``infer_blind``, ``il_only``)."""
+    p = resolve(name_or_path, "tree", TREE_SUFFIXES)
+    if p is None:
+        raise SpecError(name_or_path, None, None, f"no tree named {str(name_or_path)!r} "
+                        f"(built-in: {', '.join(trees()) or 'none'}; or give a .yaml/.xml path)")
+    return p
 
 
 # --- reading --------------------------------------------------------------------------------------------------
@@ -123,32 +124,46 @@ def read_yaml_tree(path: Path) -> TreeSource:
     if "root" not in data:
         raise SpecError(path, 1, "root", "required field is missing")
     params = data.get("parameters") or {}
-    if not isinstance(params, dict) or any(isinstance(v, (dict, list)) for v in params.values()):
+    if not isinstance(params, dict):
         raise SpecError(path, lines.get(("parameters",)), "parameters", "must map names to single values")
-    src = TreeSource(path, "__main__", {}, parameters=dict(params), name=str(data.get("name", path.stem)),
+    settings = {}
+    for k, v in params.items():
+        where = f"parameters.{k}"
+        if not isinstance(k, str) or not k.isidentifier():
+            raise SpecError(path, lines.get(("parameters", k)), where, f"{k!r} is not a valid parameter name")
+        if isinstance(v, (dict, list)) or v is None:
+            raise SpecError(path, lines.get(("parameters", k)), where, "must be a single value (a number, true/false or a word)")
+        settings[k] = Setting(v, str(path), lines.get(("parameters", k)), where, "tree")
+    for k in ("name", "description"):
+        if k in data and not isinstance(data[k], (str, int, float)):
+            raise SpecError(path, lines.get((k,)), k, "must be a single line of text")
+    src = TreeSource(path, MAIN_ID, {}, parameters=settings, name=str(data.get("name", path.stem)),
                      description=str(data.get("description", "")))
     subtrees = data.get("subtrees") or {}
     if not isinstance(subtrees, dict):
         raise SpecError(path, lines.get(("subtrees",)), "subtrees", "must map subtree IDs to nodes")
-    for bt_id, node, key in [("__main__", data["root"], ("root",))] + [(str(k), v, ("subtrees", k)) for k, v in subtrees.items()]:
+    for k in subtrees:
+        if str(k) == MAIN_ID or not str(k).strip():
+            raise SpecError(path, lines.get(("subtrees", k)), f"subtrees.{k}", f"{str(k)!r} is not a usable subtree ID "
+                            f"({MAIN_ID} is the root's)")
+    for bt_id, node, key in [(MAIN_ID, data["root"], ("root",))] + [(str(k), v, ("subtrees", k)) for k, v in subtrees.items()]:
         bt = ET.Element("BehaviorTree", ID=bt_id)
-        bt.append(_yaml_node(src, node, key, lines, bt_id if bt_id != "__main__" else "root"))
+        bt.append(_yaml_node(src, node, key, lines, bt_id if bt_id != MAIN_ID else "root"))
         src.bt_index[bt_id] = bt
     return src
 
 
 def read_xml_tree(path: Path) -> TreeSource:
     """Parse BT.CPP XML keeping each element's line (ElementTree drops them)."""
-    try:
-        text = path.read_bytes()
-    except OSError as e:
-        raise SpecError(path, None, None, f"cannot read: {e.strerror or e}") from None
+    text = read_text(path)
     lines: dict[int, int] = {}
     stack: list[ET.Element] = []
     top: list[ET.Element] = []
     parser = expat.ParserCreate()
 
     def start(tag: str, attrs: dict) -> None:
+        if len(stack) >= MAX_DEPTH:
+            raise SpecError(path, parser.CurrentLineNumber, tag, f"nested deeper than {MAX_DEPTH} levels")
         el = ET.Element(tag, attrs)
         lines[id(el)] = parser.CurrentLineNumber
         (stack[-1].append(el) if stack else top.append(el))
@@ -160,6 +175,8 @@ def read_xml_tree(path: Path) -> TreeSource:
         parser.Parse(text, True)
     except expat.ExpatError as e:
         raise SpecError(path, e.lineno, None, f"XML syntax: {expat.ErrorString(e.code)}") from None
+    if not top:
+        raise SpecError(path, 1, None, "no XML element")
     root = top[0]
     bts = [el for el in root if el.tag == "BehaviorTree"] if root.tag != "BehaviorTree" else [root]
     if not bts:
@@ -167,10 +184,16 @@ def read_xml_tree(path: Path) -> TreeSource:
     for bt in bts:
         if "ID" not in bt.attrib:
             raise SpecError(path, lines[id(bt)], "BehaviorTree", "ID attribute is missing")
+        if bt.get("ID") == MAIN_ID or not bt.get("ID", "").strip():
+            raise SpecError(path, lines[id(bt)], "BehaviorTree.ID", f"{bt.get('ID')!r} is not a usable tree ID")
         kids = list(bt)
         if len(kids) != 1:
             raise SpecError(path, lines[id(bt)], bt.get("ID"), f"a BehaviorTree has exactly one root node, found {len(kids)}")
-    index = {bt.get("ID"): bt for bt in bts}
+    index: dict[str, ET.Element] = {}
+    for bt in bts:
+        if bt.get("ID") in index:
+            raise SpecError(path, lines[id(bt)], "BehaviorTree.ID", f"two trees have the ID {bt.get('ID')!r}")
+        index[str(bt.get("ID"))] = bt
     main = root.get("main_tree_to_execute") or bts[0].get("ID")
     if main not in index:
         raise SpecError(path, lines[id(root)], "main_tree_to_execute", f"no BehaviorTree with ID {main!r}")
@@ -183,42 +206,45 @@ def read_tree(path: str | Path) -> TreeSource:
 
 
 # --- checking -------------------------------------------------------------------------------------------------
+_ADAPTERS: dict[int, TypeAdapter] = {}
+_FINITE = ConfigDict(allow_inf_nan=False)
+
+
 def _convert(value: str, tp: Any) -> Any:
-    """A string parameter as ``tp``; ValueError when it is not one."""
-    if typing.get_origin(tp) is Literal:
-        if value not in typing.get_args(tp):
-            raise ValueError(f"expected one of {', '.join(map(str, typing.get_args(tp)))}")
+    """A string parameter as ``tp`` (an annotated, range-checked type or a plain one); ValueError when it is not."""
+    if tp is str:
         return value
-    if tp is bool:
-        if value.lower() not in ("true", "false"):
-            raise ValueError("expected true or false")
-        return value.lower() == "true"
-    if tp is int:
-        try:
-            return int(value)
-        except ValueError:
-            raise ValueError("expected an integer") from None
-    if tp is float:
-        try:
-            return float(value)
-        except ValueError:
-            raise ValueError("expected a number") from None
-    return value
+    if tp is bool or (typing.get_origin(tp) is Literal):  # pydantic would take yes/on/1: keep the files explicit
+        allowed = typing.get_args(tp) if tp is not bool else ("true", "false")
+        if value.lower() not in allowed if tp is bool else value not in allowed:
+            raise ValueError(f"expected one of {', '.join(map(str, allowed))}")
+        return value.lower() == "true" if tp is bool else value
+    adapter = _ADAPTERS.get(id(tp))
+    if adapter is None:
+        adapter = _ADAPTERS[id(tp)] = TypeAdapter(tp, config=_FINITE)
+    try:
+        return adapter.validate_python(value)
+    except ValidationError as e:
+        err = e.errors()[0]
+        raise ValueError(err["msg"].replace("Input should be", "expected").replace("Value error, ", "")) from None
+
+
+def _null_child() -> py_trees.behaviour.Behaviour:
+    return py_trees.behaviours.Success(name="child")
 
 
 class _Checker:
-    def __init__(self, src: TreeSource, overrides: dict[str, Any]):
+    def __init__(self, src: TreeSource, params: dict[str, Setting]):
         self.src = src
-        self.params = {**src.parameters, **overrides}
+        self.params = params
         self.default_keys: dict[str, set[str]] = {}  # BehaviorTree ID -> default key names it uses
+        self.sizes: dict[str, int] = {}  # BehaviorTree ID -> nodes, subtrees expanded
+        self.size = 0  # nodes counted so far in the BehaviorTree being checked
 
     def fail(self, el: ET.Element, where: str, msg: str) -> typing.NoReturn:
         raise SpecError(self.src.path, self.src.lines.get(id(el)), where, msg)
 
     def run(self) -> None:
-        for k in self.params:
-            if not isinstance(k, str) or not k.isidentifier():
-                raise SpecError(self.src.path, None, "parameters", f"{k!r} is not a valid parameter name")
         done: set[str] = set()
         order = [self.src.main_id] + [i for i in self.src.bt_index if i != self.src.main_id]
         for bt_id in order:
@@ -230,17 +256,31 @@ class _Checker:
                             f"subtree cycle: {' -> '.join(stack + (bt_id,))}")
         if bt_id in done:
             return self.default_keys[bt_id]
+        if len(stack) >= MAX_DEPTH:
+            raise SpecError(self.src.path, self.src.lines.get(id(self.src.bt_index[bt_id])), bt_id,
+                            f"subtrees nested deeper than {MAX_DEPTH} levels")
         bt = self.src.bt_index[bt_id]
         keys: set[str] = set()
         root = list(bt)[0]
-        self.node(root, bt_id if bt_id != "__main__" else "", keys, stack + (bt_id,), done)
+        outer, self.size = self.size, 0
+        self.node(root, bt_id if bt_id != MAIN_ID else "", keys, stack + (bt_id,), done, (), 0)
+        self.sizes[bt_id] = self.size
+        self.size = outer
         done.add(bt_id)
         self.default_keys[bt_id] = keys
         return keys
 
-    def node(self, el: ET.Element, parent: str, keys: set[str], stack: tuple, done: set[str]) -> None:
+    def count(self, el: ET.Element, where: str, n: int) -> None:
+        self.size += n
+        if self.size > MAX_NODES:
+            self.fail(el, where, f"the tree has more than {MAX_NODES} nodes with its subtrees expanded")
+
+    def node(self, el: ET.Element, parent: str, keys: set[str], stack: tuple, done: set[str],
+             memory: tuple[str, ...], depth: int) -> None:
         tag = el.tag
         where = f"{parent}/{el.get('name', tag)}" if parent else el.get("name", tag)
+        if depth >= MAX_DEPTH:
+            self.fail(el, where, f"nested deeper than {MAX_DEPTH} levels")
         if tag in SUBTREE_TAGS:
             sid = el.get("ID")
             if sid not in self.src.bt_index:
@@ -249,10 +289,15 @@ class _Checker:
                 self.fail(el, where, "a SubTree takes no children")
             if "name" not in el.attrib:
                 el.set("name", sid)
-            for k in self.tree(sid, done, stack):
+            sub_keys = self.tree(sid, done, stack)
+            self.count(el, where, 1 + self.sizes[sid])
+            for k in sub_keys:
                 el.attrib.setdefault(k, "{" + k + "}")
                 keys.add(k)
+            if memory and self.every_tick_inside(sid):
+                self.warn(el, where, f"subtree {sid} holds a node that must run every tick", memory[-1])
             return
+        self.count(el, where, 1)
         nt = PALETTE.get(tag)
         if nt is None:
             close = difflib.get_close_matches(tag, list(PALETTE) + list(SUBTREE_TAGS), 1)
@@ -265,10 +310,14 @@ class _Checker:
             self.fail(el, where, f"{tag} is a decorator and takes exactly one child (a `child:`), found {n}")
         if nt.kind == "composite" and n == 0:
             self.fail(el, where, f"{tag} is a composite and needs at least one child")
-        self.attributes(el, nt, where, keys)
+        values = self.attributes(el, nt, where, keys)
+        if getattr(nt.cls, "EVERY_TICK", False) and memory:
+            self.warn(el, where, f"{tag} must run every tick", memory[-1])
         if tag in ("ReactiveSequence", "ReactiveFallback"):
             el.tag = "Sequence" if tag == "ReactiveSequence" else "Selector"
             el.set("memory", "false")
+        elif nt.kind == "composite" and values.get("memory", nt.params.get("memory") and nt.params["memory"].default) is True:
+            memory = memory + (f"{where} ({tag} with memory)",)
         names: dict[str, int] = {}
         for child in el:
             base = child.get("name") or (child.get("ID") if child.tag in SUBTREE_TAGS else None) or child.tag
@@ -277,40 +326,68 @@ class _Checker:
                 child.set("name", base if names[base] == 1 else f"{base}_{names[base]}")
             elif names[base] > 1:
                 self.fail(child, where, f"two children are named {base!r}")
-            self.node(child, where, keys, stack, done)
+            self.node(child, where, keys, stack, done, memory, depth + 1)
         if "name" not in el.attrib:
             el.set("name", tag)
 
-    def attributes(self, el: ET.Element, nt: NodeType, where: str, keys: set[str]) -> None:
+    def every_tick_inside(self, bt_id: str, seen: set[str] | None = None) -> bool:
+        seen = set() if seen is None else seen
+        seen.add(bt_id)
+        for e in self.src.bt_index[bt_id].iter():
+            if e.tag in SUBTREE_TAGS and e.get("ID") in self.src.bt_index and e.get("ID") not in seen:
+                if self.every_tick_inside(str(e.get("ID")), seen):
+                    return True
+            elif e.tag in PALETTE and getattr(PALETTE[e.tag].cls, "EVERY_TICK", False):
+                return True
+        return False
+
+    def warn(self, el: ET.Element, where: str, what: str, under: str) -> None:
+        line = self.src.lines.get(id(el))
+        self.src.warnings.append(
+            f"{self.src.path}:{line}: {where}: warning: {what}, but it sits under {under}, which resumes its running "
+            "child and skips the nodes before it, so this runs once and then no more; use ReactiveSequence / "
+            "ReactiveFallback (in YAML: memory: false) above it")
+
+    def value(self, el: ET.Element, where: str, k: str, v: str, tp: Any, what: str) -> Any:
+        """Convert one attribute; a ``$name`` value's error names where the parameter was set."""
+        setting = None
+        if v.startswith("$"):
+            pname = v[1:]
+            setting = self.params.get(pname)
+            if setting is None:
+                self.fail(el, f"{where}.{k}", f"unknown tree parameter ${pname} (parameters: {', '.join(self.params) or 'none'})")
+            v = _scalar(setting.value)
+            el.set(k, v)
+        if tp is None:
+            return v
+        try:
+            return _convert(v, tp)
+        except ValueError as e:
+            if setting is not None:
+                raise setting.error(f"{v!r}: {e} (for {where}.{k})") from None
+            self.fail(el, f"{where}.{k}", f"{what}{v!r}: {e}")
+
+    def attributes(self, el: ET.Element, nt: NodeType, where: str, keys: set[str]) -> dict[str, Any]:
+        values: dict[str, Any] = {}
         for k, v in list(el.attrib.items()):
             if k == "name":
                 continue
-            if v.startswith("$"):
-                pname = v[1:]
-                if pname not in self.params:
-                    self.fail(el, f"{where}.{k}", f"unknown tree parameter ${pname} (parameters: {', '.join(self.params) or 'none'})")
-                v = _scalar(self.params[pname])
-                el.set(k, v)
             if k in nt.ports:
+                if v.startswith("$"):
+                    v = self.value(el, where, k, v, None, "")
                 try:
                     key = btxml.is_key(v)
                 except ValueError as e:
                     self.fail(el, f"{where}.{k}", str(e))
                 if not key:
-                    try:
-                        _convert(v, nt.ports[k].type)
-                    except ValueError as e:
-                        self.fail(el, f"{where}.{k}", f"constant {v!r} for this port: {e}")
+                    self.value(el, where, k, v, nt.ports[k].type, "constant for this port: ")
                 continue
             if k not in nt.params:
                 known = [*nt.params, *nt.ports]
                 close = difflib.get_close_matches(k, known, 1)
                 self.fail(el, f"{where}.{k}", f"{nt.tag} has no parameter {k!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
                           + f"; it takes: {', '.join(known) or 'nothing'}")
-            try:
-                _convert(v, nt.params[k].type)
-            except ValueError as e:
-                self.fail(el, f"{where}.{k}", f"{v!r}: {e}")
+            values[k] = self.value(el, where, k, v, nt.params[k].type, "")
         for k, p in nt.params.items():
             if p.required and k not in el.attrib:
                 self.fail(el, f"{where}.{k}", f"required parameter of {nt.tag} is missing")
@@ -319,11 +396,44 @@ class _Checker:
                 name = port.key.lstrip("/")
                 el.set(k, "{" + name + "}")
                 keys.add(name)
+        self.construct(el, nt, where, values)
+        return values
+
+    def construct(self, el: ET.Element, nt: NodeType, where: str, values: dict[str, Any]) -> None:
+        """Build the node alone with these values, so a constraint between parameters fails here, with the line."""
+        if not nt.project and nt.kind != "decorator":
+            return  # py_trees' composites: the parser turns their string parameters into objects
+        kwargs: dict[str, Any] = dict(values)
+        if nt.project:
+            kwargs["services"] = None
+        if nt.kind == "decorator":
+            kwargs["child"] = _null_child()
+        try:
+            nt.cls(name="check", **kwargs)
+        except (ValueError, TypeError) as e:
+            self.fail(el, where, f"{nt.tag}: {e}")
+
+
+def effective_parameters(src: TreeSource, overrides: dict[str, Any] | None = None) -> dict[str, Setting]:
+    """The tree's parameters with a mission's overrides (`Setting` values, or plain values from Python callers such
+    as the test harness); an override of a parameter the tree does not declare is bad input at its own line."""
+    out = dict(src.parameters)
+    for k, s in (overrides or {}).items():
+        if not isinstance(s, Setting):
+            s = Setting(s, "params", None, str(k), "caller")
+        if k not in src.parameters:
+            raise s.error(f"tree {src.name or src.path.stem!r} ({src.path}) has no parameter {k!r} "
+                          f"(it declares: {', '.join(src.parameters) or 'none'})")
+        out[k] = s
+    return out
 
 
 def check_tree(src: TreeSource, overrides: dict[str, Any] | None = None) -> TreeSource:
-    """Validate against the palette and prepare for building (in place); raises `SpecError`."""
-    _Checker(src, dict(overrides or {})).run()
+    """Validate against the palette and prepare for building (in place); raises `SpecError`. Warnings (a per-tick
+    node under a composite with memory) go to ``src.warnings``."""
+    src.effective = effective_parameters(src, overrides)
+    src.warnings = []
+    _Checker(src, src.effective).run()
     return src
 
 
@@ -353,10 +463,10 @@ def load_tree(name_or_path: str | Path, services: Services, overrides: dict[str,
 
 def to_xml(src: TreeSource) -> str:
     """A checked tree as BT.CPP XML (for Groot2): the main tree and its subtrees, ports wired explicitly."""
-    root = ET.Element("root", BTCPP_format="4", main_tree_to_execute=src.main_id if src.main_id != "__main__" else (src.name or "main"))
+    root = ET.Element("root", BTCPP_format="4", main_tree_to_execute=src.main_id if src.main_id != MAIN_ID else (src.name or "main"))
     for bt_id, bt in src.bt_index.items():
         el = ET.fromstring(ET.tostring(bt))
-        if bt_id == "__main__":
+        if bt_id == MAIN_ID:
             el.set("ID", src.name or "main")
         root.append(el)
     ET.indent(root)

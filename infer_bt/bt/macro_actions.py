@@ -16,6 +16,7 @@ from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
 from ..robot import CONTROL_DT
 from .base import ServiceBehaviour
+from .params import Count, Degrees, Metres, PositiveMetres, Seconds, Speed, TurnRate
 from .services import Services
 
 
@@ -55,9 +56,8 @@ class _Rotate(ServiceBehaviour):
     DEFAULT_KEYS = {"pose": "/pose", "action_buffer": "/action_buffer"}
     STATUSES = "RUNNING while turning; SUCCESS when turned; FAILURE if the robot could not turn (in 3× the time)"
 
-    def __init__(self, name: str, services: Services, angle_deg: float = 45.0, rate: float = 0.8,
-                 advance_m: float = 0.0, advance_speed: float = 0.4, turn_back: bool = False, pass_m: float = 0.0,
-                 **kwargs):
+    def __init__(self, name: str, services: Services, angle_deg: Degrees, rate: TurnRate, advance_m: Metres,
+                 advance_speed: Speed, turn_back: bool, pass_m: Metres, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if angle_deg <= 0 or rate <= 0 or advance_m < 0 or advance_speed <= 0 or pass_m < 0:
             raise ValueError("angle_deg, rate and advance_speed must be positive, advance_m and pass_m at least 0")
@@ -200,7 +200,7 @@ class Backtrack(ServiceBehaviour):
     DEFAULT_KEYS = {"action_buffer": "/action_buffer", "odometer_m": "/odometer_m"}
     STATUSES = "RUNNING while reversing; SUCCESS when retraced; FAILURE when there is nothing to retrace"
 
-    def __init__(self, name: str, services: Services, distance_m: float = 1.5, max_speed: float = 0.5, **kwargs):
+    def __init__(self, name: str, services: Services, distance_m: PositiveMetres, max_speed: Speed, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if distance_m <= 0 or max_speed <= 0:
             raise ValueError("distance_m and max_speed must be positive")
@@ -257,7 +257,7 @@ class Wait(ServiceBehaviour):
     DEFAULT_KEYS = {"perception": "/perception"}
     STATUSES = "RUNNING while waiting; SUCCESS once clear; FAILURE if still OOD after max_s"
 
-    def __init__(self, name: str, services: Services, max_s: float = 6.0, k_clear: int = 3, **kwargs):
+    def __init__(self, name: str, services: Services, max_s: Seconds, k_clear: Count, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if max_s <= 0 or k_clear < 1:
             raise ValueError("max_s must be positive and k_clear at least 1")
@@ -313,8 +313,8 @@ class Recheck(ServiceBehaviour):
     DEFAULT_KEYS = {"ok_streak": "/ok_streak", "detection_bins": "/detection_bins"}
     STATUSES = "RUNNING while waiting; SUCCESS once clear (or beside only); FAILURE at the timeout (still OOD)"
 
-    def __init__(self, name: str, services: Services, k_clear: int = 3, timeout_s: float = 1.0,
-                 accept_beside: bool = False, **kwargs):
+    def __init__(self, name: str, services: Services, k_clear: Count, timeout_s: Seconds, accept_beside: bool = False,
+                 **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if k_clear < 1:
             raise ValueError("k_clear must be at least 1")

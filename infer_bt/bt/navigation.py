@@ -8,6 +8,7 @@ from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
 from ..robot import CONTROL_DT
 from .base import ServiceBehaviour
+from .params import CautionSpeed, Metres
 
 
 class FollowPolicy(ServiceBehaviour):
@@ -34,7 +35,7 @@ class FollowPolicy(ServiceBehaviour):
                     "suspect": "/suspect"}
     STATUSES = "RUNNING (navigating) every tick; FAILURE if no perception is available"
 
-    def __init__(self, name: str, services, caution_v: float | None = None, **kwargs):
+    def __init__(self, name: str, services, caution_v: CautionSpeed | None = None, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if caution_v is not None and caution_v < 0:
             raise ValueError("caution_v must be >= 0")
@@ -78,7 +79,7 @@ class ResumeNavigation(ServiceBehaviour):
     DEFAULT_KEYS = {"recovering": "/recovering", "odometer_m": "/odometer_m", "grace_until_m": "/grace_until_m"}
     STATUSES = "SUCCESS"
 
-    def __init__(self, name: str, services, grace_m: float = 0.0, **kwargs):
+    def __init__(self, name: str, services, grace_m: Metres, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.grace_m = grace_m
 

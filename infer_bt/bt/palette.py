@@ -8,6 +8,7 @@ the parameters their constructors take; the project's behaviours add typed black
 from __future__ import annotations
 
 import inspect
+import types
 import typing
 from dataclasses import dataclass, field
 from functools import partial
@@ -53,9 +54,18 @@ class Param:
         return self.default is REQUIRED
 
     def type_name(self) -> str:
-        if typing.get_origin(self.type) is Literal:
-            return " | ".join(repr(a) for a in typing.get_args(self.type))
-        return getattr(self.type, "__name__", str(self.type))
+        tp = self.type
+        if typing.get_origin(tp) is typing.Annotated:
+            base, *meta = typing.get_args(tp)
+            bounds = [f"{op} {getattr(m, attr)}" for m in meta for attr, op in
+                      (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+                      for m in getattr(m, "metadata", [m]) if getattr(m, attr, None) is not None]
+            return f"{base.__name__} ({', '.join(bounds)})" if bounds else base.__name__
+        if typing.get_origin(tp) is Literal:
+            return " | ".join(repr(a) for a in typing.get_args(tp))
+        if typing.get_origin(tp) in (typing.Union, types.UnionType):
+            return " | ".join(Param(a).type_name() for a in typing.get_args(tp))
+        return getattr(tp, "__name__", str(tp))
 
 
 @dataclass(frozen=True)
@@ -82,13 +92,30 @@ class NodeType:
         return self.cls in PROJECT_NODES
 
 
+def _plain(tp: Any) -> Any:
+    """``Annotated[float, Field(...)]`` as ``float`` (also inside ``X | None``)."""
+    if typing.get_origin(tp) is typing.Annotated:
+        return typing.get_args(tp)[0]
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = tuple(_plain(a) for a in typing.get_args(tp))
+        return typing.Union[args] if args else tp
+    return tp
+
+
 def _params(cls: type) -> dict[str, Param]:
-    hints = typing.get_type_hints(cls.__init__)
+    """A class's constructor parameters with their checked types (``bt/params.py``). py_trees' XML parser converts
+    attribute strings by the constructor's signature and does not read ``Annotated``, so the class is given a
+    signature with the plain types; the loader checks the ranges before building."""
+    hints = typing.get_type_hints(cls.__init__, include_extras=True)
     out = {}
-    for p in inspect.signature(cls.__init__).parameters.values():
+    sig = inspect.signature(cls.__init__)
+    for p in sig.parameters.values():
         if p.name in _SKIP or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
             continue
         out[p.name] = Param(hints.get(p.name, str), REQUIRED if p.default is p.empty else p.default)
+    if cls in PROJECT_NODES:
+        plain = [q.replace(annotation=_plain(hints[q.name])) if q.name in hints else q for q in sig.parameters.values()]
+        cls.__init__.__signature__ = sig.replace(parameters=plain)  # type: ignore[attr-defined]
     return out
 
 

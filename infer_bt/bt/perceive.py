@@ -9,6 +9,7 @@ from py_trees.ports import PortInformation
 
 from ..ood.perception import Perception
 from .base import ServiceBehaviour
+from .params import Count
 from .services import Services
 
 
@@ -63,8 +64,9 @@ class Perceive(ServiceBehaviour):
                     "ok_streak": "/ok_streak", "detection_bins": "/detection_bins",
                     "heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle", "detection_onset": "/detection_onset", "recovering": "/recovering"}
     STATUSES = "SUCCESS every tick; FAILURE on a perception fault (robot stopped, reason in services.fault)"
+    EVERY_TICK = True  # the tree's eyes: a composite with memory above it would skip it (validate warns)
 
-    def __init__(self, name: str, services: Services, window: int = 3, **kwargs):
+    def __init__(self, name: str, services: Services, window: Count, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if window < 1:
             raise ValueError("window must be at least 1")

@@ -75,9 +75,9 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
     for m in missions:
         for tree in trees:
             for seed in range(seeds):
-                rec = MissionRunner(m, tree, seed, policy=policies[m.policy]).run()
-                d = rec.as_dict()
-                d["score"] = score_run(d, n=m.detection.n_consecutive)
+                runner = MissionRunner(m, tree, seed, policy=policies[m.policy])
+                d = runner.run().as_dict()
+                d["score"] = score_run(d, n=runner.n_consecutive or 1)
                 runs.append(d)
                 if on_run:
                     on_run(d)

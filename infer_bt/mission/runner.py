@@ -19,11 +19,12 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
-from ..bt.loader import load_tree
+from ..bt.loader import TreeSource, build_tree, check_tree, find_tree, read_tree
 from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
 from ..recovery.action_buffer import ActionBuffer
 from ..sim.robot import SimRobot
 from ..sim.route import Route
+from ..specfile import SpecError
 from .schema import MissionSpec
 from .summary import RunRecord, TraceWriter
 
@@ -39,35 +40,78 @@ def leg_ends_m(mission: MissionSpec, route: Route) -> list[float]:
     return ends
 
 
-def load_policy(name: str):
+def mission_tree(mission: MissionSpec, tree: str | Path | None = None) -> tuple[TreeSource, list[str]]:
+    """Read and check the tree a mission runs, its parameters set from the tree's defaults and the mission's overrides.
+
+    The mission's own tree must declare every key the mission sets. A tree given in its place (``--tree``, ``eval
+    --trees``) takes the overrides it declares; the names of those it does not are returned, to say so.
+
+    Raises:
+        SpecError: at the mission's line for an unknown tree or a key its tree does not declare; at the line where a
+            value was set when the tree cannot use it.
+    """
+    own = tree is None or str(tree) == mission.tree
+    try:
+        src = read_tree(find_tree(mission.tree if tree is None else tree))
+    except SpecError as e:
+        if own:
+            raise mission.error(("tree",), e.message if e.path == mission.tree else str(e)) from None
+        raise
+    overrides = mission.tree_parameters()
+    dropped = [] if own else [k for k in overrides if k not in src.parameters]
+    check_tree(src, {k: v for k, v in overrides.items() if k not in dropped})
+    return src, dropped
+
+
+def n_consecutive(src: TreeSource) -> int | None:
+    """The detection debounce a checked tree runs with (None when the tree has no such parameter)."""
+    s = src.effective.get("n_consecutive")
+    return None if s is None else int(s.value)
+
+
+def load_policy(name: str, mission: MissionSpec | None = None):
+    """Load an OODAwarePolicy; a folder that passed `check_policy` and still fails to load (a checkpoint whose
+    contents do not fit the model) is bad input at the mission's ``policy`` field, not an internal error."""
     from ..ood.policy import OODAwarePolicy
 
-    return OODAwarePolicy.load(name)
+    try:
+        return OODAwarePolicy.load(name)
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError, EOFError) as e:
+        msg = f"model {name!r} cannot be loaded: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+        if mission is None:
+            raise SpecError(name, None, "model", msg) from None
+        raise mission.error(("policy",), msg) from None
 
 
-def check_policy(mission: MissionSpec) -> None:
-    """The mission's policy names a complete model folder, and the mission's detection fields fit its calibrated
-    band (`check_detection`; band.json is read without torch).
+def check_policy(mission: MissionSpec, src: TreeSource) -> None:
+    """The mission's policy names a complete model folder, and the mission's detection fields (with the debounce of
+    its checked tree ``src``) fit its calibrated band (`check_detection`; band.json is read without torch).
 
     Raises:
         SpecError: naming the mission's ``policy`` field, when the model is not there.
     """
-    from ..ood.model_folder import calibrated_band, missing_files, policy_folder
+    from ..ood.band import FunctionalBand
+    from ..ood.model_folder import ModelFolderError, check_folder, missing_files, policy_folder
 
     folder = policy_folder(mission.policy)
     missing = missing_files(folder)
     if missing:
         raise mission.error(("policy",), f"no model {mission.policy!r}: {folder} lacks {' and '.join(missing)} (a shipped "
                             "name such as 'default', or a folder from infer-bt train and infer-bt calibrate)")
-    check_detection(mission, calibrated_band(folder))
+    try:
+        cal = check_folder(folder)
+    except ModelFolderError as e:
+        raise mission.error(("policy",), f"model {mission.policy!r} cannot be used: {e}") from None
+    check_detection(mission, src, FunctionalBand.from_dict(cal["band"]))
 
 
-def check_detection(mission: MissionSpec, band) -> None:
+def check_detection(mission: MissionSpec, src: TreeSource, band) -> None:
     """The band is calibrated with the policy; a mission may restate its α/T but not change them silently, nor
     debounce less than the band counts an alarm (``band.run``). ``band`` None (a scripted policy) checks nothing."""
     det = mission.detection
     if band is None:
         return
+    n = n_consecutive(src)
     if det.alpha is not None and abs(det.alpha - band.alpha) > 1e-9:
         raise mission.error(("detection", "alpha"), f"the policy's band is calibrated at alpha={band.alpha:g}; "
                             f"recalibrate (infer-bt calibrate --alpha {det.alpha:g}) or drop the field")
@@ -75,10 +119,10 @@ def check_detection(mission: MissionSpec, band) -> None:
         raise mission.error(("detection", "chunk"), f"the policy's band has T={band.T}; recalibrate with "
                             f"--chunk {det.chunk} or drop the field")
     run = getattr(band, "run", 1)
-    if det.n_consecutive < run:  # a shorter debounce than the band was fitted for would void its false-alarm rate
-        raise mission.error(("detection", "n_consecutive"), f"the policy's band is calibrated for alarms of {run} "
-                            f"consecutive ticks; set n_consecutive to at least {run} or recalibrate with --debounce "
-                            f"{det.n_consecutive}")
+    if n is not None and n < run:  # a shorter debounce than the band was fitted for would void its false-alarm rate
+        setting = src.effective["n_consecutive"]
+        raise setting.error(f"the policy's band is calibrated for alarms of {run} consecutive ticks; set "
+                            f"n_consecutive to at least {run} or recalibrate with --debounce {n}")
 
 
 class MissionRunner:
@@ -89,18 +133,21 @@ class MissionRunner:
         self.mission = mission
         self.seed = mission.seed if seed is None else seed
         self.tree_name = str(tree or mission.tree)
+        self.source, self.dropped_parameters = mission_tree(mission, tree)
+        self.n_consecutive = n_consecutive(self.source)
         if policy is None:
-            check_policy(mission)  # bad input (exit 2) before anything is loaded: the model and its band
-            policy = load_policy(mission.policy)
+            check_policy(mission, self.source)  # bad input (exit 2) before anything is loaded: the model and its band
+            policy = load_policy(mission.policy, mission)
         else:
-            check_detection(mission, getattr(policy, "band", None))
+            check_detection(mission, self.source, getattr(policy, "band", None))
         self.policy = policy
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
         self.robot = SimRobot(mission.world, seed=self.seed, failures=mission.failures, rig=rig, render=render)
         self.ends_m = leg_ends_m(mission, self.robot.world.route)
         self.guard = GuardedRobot(self.robot)
         self.services = Services(self.guard, self.policy, rng=np.random.default_rng([self.seed, 11]), on_event=self._event)
-        self.root, self.source = load_tree(self.tree_name, self.services, mission.tree_parameters())
+        py_trees.blackboard.Blackboard.clear()  # process-global: no key of an earlier tree leaks into this run
+        self.root = build_tree(self.source, self.services)
         self.tree = py_trees.trees.BehaviourTree(self.root)
         self.snapshot = py_trees.visitors.SnapshotVisitor()
         self.tree.visitors.append(self.snapshot)

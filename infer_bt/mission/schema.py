@@ -14,18 +14,23 @@ from pydantic import (
     model_validator,
 )
 
+from ..shipped import MISSION_SUFFIXES, resolve
 from ..sim.spec import FailureSpec, WorldSpec
-from ..specfile import SpecError, read_yaml, validate
+from ..specfile import Setting, SpecError, read_yaml, validate
+
+MAX_LEG_S = 36_000.0  # ten hours of simulated time per leg: a run always ends
+PLACED = ("dead_end", "local_minimum")  # failures that put geometry on the route
+MIN_PLACED_M = 2.0
 
 
 class LegSpec(BaseModel):
     """One leg of the route, ending at a route distance (``end_m``) or at a waypoint on the route (``waypoint``)."""
 
-    model_config = ConfigDict(extra="forbid")
-    name: str
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    name: str = Field(min_length=1, max_length=100)
     end_m: float | None = Field(default=None, gt=0.0, description="route distance (from the start) where the leg ends")
     waypoint: tuple[float, float] | None = Field(default=None, description="[x, y] where the leg ends (projected on the route)")
-    time_budget_s: float = Field(gt=0.0, description="the leg times out after this long")
+    time_budget_s: float = Field(gt=0.0, le=MAX_LEG_S, description="the leg times out after this long (simulated s)")
 
     @model_validator(mode="after")
     def _one_end(self) -> "LegSpec":
@@ -37,48 +42,58 @@ class LegSpec(BaseModel):
 class DetectionSpec(BaseModel):
     """How the executive reads the detector (the band itself is calibrated with the policy)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     alpha: float | None = Field(default=None, gt=0.0, lt=1.0,
                                 description="the band's miscoverage; must match the policy's calibration (default: as calibrated)")
-    chunk: int | None = Field(default=None, ge=1, description="the band's T; must match the calibration (default: as calibrated)")
-    n_consecutive: int = Field(default=3, ge=1, le=50, description="ticks above the band before detection")
+    chunk: int | None = Field(default=None, ge=1, le=100_000,
+                              description="the band's T; must match the calibration (default: as calibrated)")
+    n_consecutive: int | None = Field(default=None, ge=1, le=50,
+                                      description="ticks above the band before detection (default: the tree's)")
 
 
 class RecoverySpec(BaseModel):
-    """Recovery parameters, passed to the tree as its ``$parameters``."""
+    """Overrides of the tree's ``parameters:``; a key left out keeps the tree's default (`infer-bt params`)."""
 
-    model_config = ConfigDict(extra="forbid")
-    t_max_tries: int = Field(default=3, ge=1, le=20, description="recovery attempts before get_help")
-    k_clear: int = Field(default=3, ge=1, le=50, description="consecutive in-distribution ticks that end a recovery")
-    recheck_s: float = Field(default=0.3, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
-    rotate_deg: float = Field(default=45.0, gt=0.0, le=180.0, description="rotate_left/right angle")
-    rotate_rate: float = Field(default=1.5, gt=0.0, le=1.5, description="rotate_left/right rate (rad/s)")
-    advance_m: float = Field(default=1.2, ge=0.0, le=5.0, description="rotate_left/right: straight advance after the turn")
-    advance_speed: float = Field(default=0.8, gt=0.0, le=1.0, description="rotate_left/right: speed of the advance and the pass (m/s)")
-    turn_back: bool = Field(default=True, description="rotate_left/right: turn back after the advance (a sidestep)")
-    pass_m: float = Field(default=2.0, ge=0.0, le=10.0,
-                          description="rotate_left/right: straight pass along the original heading after turning back")
-    grace_m: float = Field(default=1.5, ge=0.0, le=20.0, description="after a recovery, OOD only beside the robot is ignored for this long")
-    backtrack_m: float = Field(default=1.0, gt=0.0, le=20.0, description="path length a backtrack retraces")
-    backtrack_speed: float = Field(default=0.5, gt=0.0, le=2.0,
-                                   description="backtrack: reversing speed cap (m/s); the platform's reversing limit caps it too")
-    wait_s: float = Field(default=6.0, gt=0.0, le=60.0,
-                          description="after a sudden onset beside the robot (a pedestrian stepping in): longest wait for it to clear")
-    caution_v: float = Field(default=0.25, ge=0.0, le=1.0,
-                             description="speed cap (m/s) while a sudden onset is seen but detection is not yet confirmed")
-    reset_after_m: float = Field(default=3.0, ge=0.0, le=100.0,
-                                 description="policy-driven progress after a recovery that resets the attempt count")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    t_max_tries: int | None = Field(default=None, ge=1, le=20, description="recovery attempts before get_help")
+    k_clear: int | None = Field(default=None, ge=1, le=50, description="consecutive in-distribution ticks that end a recovery")
+    recheck_s: float | None = Field(default=None, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
+    rotate_deg: float | None = Field(default=None, gt=0.0, le=180.0, description="rotate_left/right angle")
+    rotate_rate: float | None = Field(default=None, ge=0.05, le=1.5, description="rotate_left/right rate (rad/s)")
+    advance_m: float | None = Field(default=None, ge=0.0, le=5.0, description="rotate_left/right: straight advance after the turn")
+    advance_speed: float | None = Field(default=None, ge=0.05, le=1.0,
+                                        description="rotate_left/right: speed of the advance and the pass (m/s)")
+    turn_back: bool | None = Field(default=None, description="rotate_left/right: turn back after the advance (a sidestep)")
+    pass_m: float | None = Field(default=None, ge=0.0, le=10.0,
+                                 description="rotate_left/right: straight pass along the original heading after turning back")
+    max_sidesteps: int | None = Field(default=None, ge=1, le=20, description="sidesteps per recovery episode; later attempts backtrack")
+    grace_m: float | None = Field(default=None, ge=0.0, le=20.0,
+                                  description="after a recovery, OOD only beside the robot is ignored for this long")
+    backtrack_m: float | None = Field(default=None, gt=0.0, le=20.0, description="path length a backtrack retraces")
+    backtrack_speed: float | None = Field(default=None, ge=0.05, le=2.0,
+                                          description="backtrack: reversing speed cap (m/s); the platform's reversing limit caps it too")
+    wait_s: float | None = Field(default=None, gt=0.0, le=60.0,
+                                 description="after a sudden onset beside the robot (a pedestrian stepping in): longest wait for it to clear")
+    caution_v: float | None = Field(default=None, ge=0.0, le=1.0,
+                                    description="speed cap (m/s) while a sudden onset is seen but detection is not yet confirmed")
+    reset_after_m: float | None = Field(default=None, ge=0.0, le=100.0,
+                                        description="policy-driven progress after a recovery that resets the attempt count")
+    lean_margin: float | None = Field(default=None, ge=0.0, le=1.0,
+                                      description="heatmap centroid offset (-1..1) that counts as leaning to a side")
+    middle_lean_margin: float | None = Field(default=None, ge=0.0, le=1.0,
+                                             description="the same inside the middle camera, for trouble ahead")
+    goal_radius_m: float | None = Field(default=None, gt=0.0, le=20.0, description="distance at which a leg's goal counts as reached")
 
 
 class MissionSpec(BaseModel):
     """A mission: a world, a route split into legs, and failures to inject."""
 
-    model_config = ConfigDict(extra="forbid")
-    name: str
-    seed: int = 0
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    name: str = Field(min_length=1, max_length=100)
+    seed: int = Field(default=0, ge=0, le=2**32 - 1, description="fixes the world, the pedestrians and every seeded draw")
     world: WorldSpec
-    legs: list[LegSpec] = Field(min_length=1)
-    failures: list[FailureSpec] = Field(default_factory=list)
+    legs: list[LegSpec] = Field(min_length=1, max_length=100)
+    failures: list[FailureSpec] = Field(default_factory=list, max_length=100)
     tree: str = Field(default="infer", description="behaviour tree to run (trees/NAME.yaml)")
     policy: str = Field(default="default", description="OOD-aware policy to load")
     detection: DetectionSpec = Field(default_factory=DetectionSpec)
@@ -91,9 +106,32 @@ class MissionSpec(BaseModel):
         line = next((lines[field[:n]] for n in range(len(field), -1, -1) if field[:n] in lines), None)
         return SpecError(path or self.name, line, ".".join(map(str, field)), message)
 
-    def tree_parameters(self) -> dict:
-        """The values a tree's ``$parameters`` take in this mission."""
-        return {"n_consecutive": self.detection.n_consecutive, **self.recovery.model_dump()}
+    def tree_parameters(self) -> dict[str, Setting]:
+        """What this mission sets of its tree's ``parameters:`` (detection.n_consecutive and the recovery section),
+        each with the file and line it was set at; everything else keeps the tree's default."""
+        path, lines = self._source
+        out: dict[str, Setting] = {}
+        for section, spec in (("detection", self.detection), ("recovery", self.recovery)):
+            for k in spec.model_fields_set:
+                v = getattr(spec, k)
+                if v is None or (section == "detection" and k != "n_consecutive"):
+                    continue
+                at = (section, k)
+                line = next((lines[at[:n]] for n in range(2, -1, -1) if at[:n] in lines), None)
+                out[k] = Setting(v, path or self.name, line, f"{section}.{k}", "mission")
+        return out
+
+    @field_validator("failures")
+    @classmethod
+    def _failures_on_route(cls, failures: list[FailureSpec], info: ValidationInfo) -> list[FailureSpec]:
+        world = info.data.get("world")
+        for i, f in enumerate(failures):
+            if f.at_m is not None and world is not None and f.at_m > world.length_m:
+                raise ValueError(f"failure {i} is at {f.at_m} m but the world is only {world.length_m} m long")
+            if f.at_m is not None and f.type in PLACED and f.at_m < MIN_PLACED_M:
+                raise ValueError(f"failure {i}: a {f.type} is placed on the route; at_m must be at least {MIN_PLACED_M} m, "
+                                 "clear of the start pose")
+        return failures
 
     @field_validator("legs")
     @classmethod
@@ -120,7 +158,9 @@ BUILTIN_WORLDS = {
 
 
 def load_mission(path: str | Path) -> MissionSpec:
-    """Load a mission file, or a world-only file (``world:`` and optional ``failures:``) as a one-leg mission."""
+    """Load a mission file (or a built-in mission by name), or a world-only file (``world:`` and optional
+    ``failures:``) as a one-leg mission."""
+    path = resolve(path, "mission", MISSION_SUFFIXES) or Path(path)
     data, lines = read_yaml(path)
     if isinstance(data, dict) and "world" in data and "legs" not in data and "name" not in data:
         world = validate(WorldSpec, data.get("world"), path, {k[1:]: v for k, v in lines.items() if k[:1] == ("world",)})

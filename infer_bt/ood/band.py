@@ -118,9 +118,18 @@ class FunctionalBand:
 
     @staticmethod
     def from_dict(d: dict) -> "FunctionalBand":
+        """Inverse of `to_dict`. A band that is not finite (a NaN would never fire) is a ValueError, not a band."""
         w = d["width"]
-        return FunctionalBand(np.array(d["mu"]), math.inf if w is None else float(w), np.array(d["mod"]), d["alpha"],
-                              d["n_mu"], d["n_w"], d["kind"], int(d.get("run", 1)))
+        mu, mod = np.asarray(d["mu"], float), np.asarray(d["mod"], float)
+        width = math.inf if w is None else float(w)
+        alpha, run = float(d["alpha"]), int(d.get("run", 1))
+        if mu.ndim != 1 or mu.shape != mod.shape or len(mu) == 0:
+            raise ValueError("band: mu and mod must be lists of the same, non-zero length")
+        if not (np.isfinite(mu).all() and np.isfinite(mod).all() and (mod > 0).all()):
+            raise ValueError("band: mu and mod must be finite (and mod positive)")
+        if math.isnan(width) or width < 0 or not 0 < alpha < 1 or not 1 <= run <= len(mu):
+            raise ValueError("band: width must be a number >= 0 or null, alpha in (0, 1), run between 1 and T")
+        return FunctionalBand(mu, width, mod, alpha, int(d["n_mu"]), int(d["n_w"]), str(d["kind"]), run)
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         write_atomic(path, json.dumps({**self.to_dict(), **(extra or {})}, indent=1))

@@ -8,7 +8,10 @@ fields against the calibration in well under a second.
 from __future__ import annotations
 
 import json
+import math
+import zipfile
 from pathlib import Path
+from typing import Any
 
 from .band import FunctionalBand
 
@@ -27,6 +30,71 @@ def missing_files(folder: Path) -> list[str]:
     return [f for f in REQUIRED if not (folder / f).is_file()]
 
 
-def calibrated_band(folder: Path) -> FunctionalBand:
-    """The band the policy in ``folder`` was calibrated with (its ``band.json``)."""
-    return FunctionalBand.from_dict(json.loads((folder / "band.json").read_text())["band"])
+class ModelFolderError(ValueError):
+    """A model folder that cannot be used: a file missing, damaged, or a calibration that is not finite."""
+
+
+def _no_constant(name: str) -> Any:
+    raise ModelFolderError(f"band.json holds {name}: a calibration must be finite numbers")
+
+
+def read_calibration(folder: Path) -> dict:
+    """``band.json`` parsed and checked: a mapping with a finite band and bins (no NaN or Infinity anywhere)."""
+    try:
+        cal = json.loads((folder / "band.json").read_text(), parse_constant=_no_constant)
+    except (OSError, UnicodeDecodeError) as e:
+        raise ModelFolderError(f"{folder / 'band.json'}: cannot read ({e})") from None
+    except json.JSONDecodeError as e:
+        raise ModelFolderError(f"{folder / 'band.json'}: not valid JSON (line {e.lineno}: {e.msg}); recalibrate with "
+                               "`infer-bt calibrate`") from None
+    except ModelFolderError as e:
+        raise ModelFolderError(f"{folder / 'band.json'}: {e}") from None
+    if not isinstance(cal, dict):
+        raise ModelFolderError(f"{folder / 'band.json'}: not a calibration (a JSON object is expected)")
+    for key in ("band", "bins"):
+        if not isinstance(cal.get(key), dict):
+            raise ModelFolderError(f"{folder / 'band.json'}: no {key!r} section; recalibrate with `infer-bt calibrate`")
+    try:
+        FunctionalBand.from_dict(cal["band"])
+        if cal.get("onset") and cal["onset"].get("band"):
+            FunctionalBand.from_dict(cal["onset"]["band"])
+        thresholds = cal["bins"]["thresholds"]
+        if len(thresholds) != 3 or not all(isinstance(t, (int, float)) and math.isfinite(t) and t > 0 for t in thresholds):
+            raise ValueError("bins.thresholds must be three finite positive numbers")
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelFolderError(f"{folder / 'band.json'}: bad calibration ({type(e).__name__}: {e}); recalibrate with "
+                               "`infer-bt calibrate`") from None
+    return cal
+
+
+def _check_archive(path: Path) -> None:
+    """A torch checkpoint or an .npz is a zip archive: complete, with every member's checksum right."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+    except (OSError, zipfile.BadZipFile, EOFError, ValueError) as e:
+        raise ModelFolderError(f"{path}: damaged or not a model file ({e})") from None
+    if bad is not None:
+        raise ModelFolderError(f"{path}: damaged (member {bad} fails its checksum)")
+
+
+def check_folder(folder: Path) -> dict:
+    """Everything a policy load will read, checked without torch: the files are there and whole, and the calibration
+    is finite. Returns the calibration (band.json).
+
+    Raises:
+        ModelFolderError: naming the file and what is wrong with it.
+    """
+    missing = missing_files(folder)
+    if missing:
+        raise ModelFolderError(f"{folder} lacks {' and '.join(missing)}")
+    cal = read_calibration(folder)
+    files = ["policy.pt"]
+    score = cal.get("score") or {}
+    if isinstance(score, dict):
+        files += [f for f in (score.get("file"), (score.get("proximity") or {}).get("file")) if isinstance(f, str)]
+    for f in files:
+        if not (folder / f).is_file():
+            raise ModelFolderError(f"{folder} lacks {f} (band.json's score reads it)")
+        _check_archive(folder / f)
+    return cal

@@ -17,8 +17,11 @@ FailureType = Literal["sensor_failure", "dead_end", "local_minimum", "dynamic_ob
 Side = Literal["left", "right"]
 
 
+MAX_WORLD_M = 20_000.0  # a whole route; longer ones take minutes to build and draw
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class SegmentSpec(_Strict):
@@ -39,7 +42,15 @@ class WorldSpec(_Strict):
     """A procedurally built world: an ordered list of segments in one visual style."""
 
     style: str = Field(default="campus", description=f"one of: {', '.join(STYLES)}")
-    segments: list[SegmentSpec] = Field(min_length=1)
+    segments: list[SegmentSpec] = Field(min_length=1, max_length=100)
+
+    @field_validator("segments")
+    @classmethod
+    def _not_too_long(cls, v: list[SegmentSpec]) -> list[SegmentSpec]:
+        total = sum(s.length_m for s in v)
+        if total > MAX_WORLD_M:
+            raise ValueError(f"the segments add up to {total:g} m; a world is at most {MAX_WORLD_M:g} m long")
+        return v
 
     @field_validator("style")
     @classmethod
@@ -61,8 +72,8 @@ class FailureSpec(_Strict):
     """
 
     type: FailureType
-    at_m: float | None = Field(default=None, ge=0.0, description="trigger at this route distance")
-    t_s: float | None = Field(default=None, ge=0.0, description="trigger at this time")
+    at_m: float | None = Field(default=None, ge=0.0, le=MAX_WORLD_M, description="trigger at this route distance")
+    t_s: float | None = Field(default=None, ge=0.0, le=360_000.0, description="trigger at this time")
     side: Side | None = Field(
         default=None, description="dynamic_obstacle: side the pedestrian steps in from; local_minimum: side the clutter sits on"
     )
@@ -78,7 +89,8 @@ class FailureSpec(_Strict):
         description="dynamic_obstacle: a drawn placement that the robot, driving straight on at its speed, would touch "
                     "sooner than this is drawn again (the pedestrian steps in near the robot, not onto it; 0: any)")
     ahead_m: float = Field(default=2.5, ge=0.5, le=20.0, description="dead_end/local_minimum with t_s: placement ahead")
-    cameras: list[int] = Field(default=[0, 1, 2], description="sensor_failure: which cameras go black (0=left)")
+    cameras: list[int] = Field(default=[0, 1, 2], min_length=1, max_length=3,
+                               description="sensor_failure: which cameras go black (0=left)")
 
     @model_validator(mode="after")
     def _one_trigger(self) -> "FailureSpec":
