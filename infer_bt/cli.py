@@ -39,7 +39,8 @@ def say(line: str, style: str | None = None, prefix: str = "") -> None:
 
 
 def _bad_input(msg: str) -> typer.Exit:
-    say(msg, "red", "error: ")
+    """Bad input: one line (the file or option first, as every `SpecError` prints) and exit 2."""
+    say(msg)
     raise typer.Exit(2)
 
 

@@ -35,3 +35,26 @@ def tiny_trained(tmp_path):
         return folder
 
     return SimpleNamespace(model=model, calib=tmp_path / "cal", save=save)
+
+
+@pytest.fixture
+def run_cli(capsys, monkeypatch):
+    """Call ``infer-bt ARGS`` in this process, as its entry point does: returns (exit code, stdout, stderr)."""
+    import sys
+
+    from infer_bt import cli
+
+    def call(*args):
+        monkeypatch.setattr(sys, "argv", ["infer-bt", *map(str, args)])
+        monkeypatch.setattr(cli.console, "file", sys.stderr)
+        monkeypatch.setattr(cli.out, "file", sys.stdout)
+        capsys.readouterr()
+        try:
+            cli.main()
+            code = 0
+        except SystemExit as e:
+            code = e.code
+        o, e = capsys.readouterr()
+        return code, o, e
+
+    return call

@@ -348,7 +348,8 @@ class _Checker:
             "child and skips the nodes before it, so this runs once and then no more; use ReactiveSequence / "
             "ReactiveFallback (in YAML: memory: false) above it")
 
-    def value(self, el: ET.Element, where: str, k: str, v: str, tp: Any, what: str) -> Any:
+    def value(self, el: ET.Element, where: str, k: str, v: str, tp: Any, what: str,
+              sources: dict[str, Setting] | None = None) -> Any:
         """Convert one attribute; a ``$name`` value's error names where the parameter was set."""
         setting = None
         if v.startswith("$"):
@@ -356,6 +357,8 @@ class _Checker:
             setting = self.params.get(pname)
             if setting is None:
                 self.fail(el, f"{where}.{k}", f"unknown tree parameter ${pname} (parameters: {', '.join(self.params) or 'none'})")
+            if sources is not None:
+                sources[k] = setting
             v = _scalar(setting.value)
             el.set(k, v)
         if tp is None:
@@ -369,6 +372,7 @@ class _Checker:
 
     def attributes(self, el: ET.Element, nt: NodeType, where: str, keys: set[str]) -> dict[str, Any]:
         values: dict[str, Any] = {}
+        sources: dict[str, Setting] = {}
         for k, v in list(el.attrib.items()):
             if k == "name":
                 continue
@@ -387,7 +391,7 @@ class _Checker:
                 close = difflib.get_close_matches(k, known, 1)
                 self.fail(el, f"{where}.{k}", f"{nt.tag} has no parameter {k!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
                           + f"; it takes: {', '.join(known) or 'nothing'}")
-            values[k] = self.value(el, where, k, v, nt.params[k].type, "")
+            values[k] = self.value(el, where, k, v, nt.params[k].type, "", sources)
         for k, p in nt.params.items():
             if p.required and k not in el.attrib:
                 self.fail(el, f"{where}.{k}", f"required parameter of {nt.tag} is missing")
@@ -396,11 +400,13 @@ class _Checker:
                 name = port.key.lstrip("/")
                 el.set(k, "{" + name + "}")
                 keys.add(name)
-        self.construct(el, nt, where, values)
+        self.construct(el, nt, where, values, sources)
         return values
 
-    def construct(self, el: ET.Element, nt: NodeType, where: str, values: dict[str, Any]) -> None:
-        """Build the node alone with these values, so a constraint between parameters fails here, with the line."""
+    def construct(self, el: ET.Element, nt: NodeType, where: str, values: dict[str, Any],
+                  sources: dict[str, Setting]) -> None:
+        """Build the node alone with these values, so a constraint between parameters fails here, with the line: a
+        mission's, when one of the values came from the mission, else the node's."""
         if not nt.project and nt.kind != "decorator":
             return  # py_trees' composites: the parser turns their string parameters into objects
         kwargs: dict[str, Any] = dict(values)
@@ -411,6 +417,9 @@ class _Checker:
         try:
             nt.cls(name="check", **kwargs)
         except (ValueError, TypeError) as e:
+            given = [s for s in sources.values() if s.source != "tree"]
+            if given:
+                raise given[0].error(f"{where} cannot use this value: {e}") from None
             self.fail(el, where, f"{nt.tag}: {e}")
 
 
