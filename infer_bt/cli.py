@@ -59,10 +59,11 @@ def _outputs(inputs: tuple, **paths: Path | None) -> None:
 
 
 @contextlib.contextmanager
-def _terminate_as_interrupt() -> Iterator[None]:
-    """SIGTERM (a supervisor stopping the run) ends it the way Ctrl-C does: robot stopped, summary written."""
+def _on_terminate(stop) -> Iterator[None]:
+    """SIGTERM (a supervisor stopping the run) calls ``stop(reason)``: the run ends the way Ctrl-C ends it, robot
+    stopped and summary written."""
     def handler(signum, frame):
-        raise KeyboardInterrupt
+        stop("terminated (SIGTERM)")
 
     try:
         previous = signal.signal(signal.SIGTERM, handler)
@@ -73,6 +74,10 @@ def _terminate_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(reason: str) -> None:
+    raise KeyboardInterrupt(reason)
 
 
 def _one_of(option: str, value: str, allowed) -> str:
@@ -220,7 +225,7 @@ def run(
     if driver == "expert":
         from .mission.expert_run import run_expert
 
-        with _terminate_as_interrupt():
+        with _on_terminate(_interrupt):
             rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
     else:
         from .mission.runner import MissionRunner, mission_tree
@@ -243,7 +248,7 @@ def run(
 
             observers.append(LiveView(console=out))
         runner = MissionRunner(mission, tree, seed, trace=trace, observers=observers)
-        with _terminate_as_interrupt():
+        with _on_terminate(runner.request_stop):
             rec, robot = runner.run(), runner.robot
         trajectory = [p[:2] for p in rec.track["pose"]]
     summary = rec.as_dict()

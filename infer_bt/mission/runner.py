@@ -161,6 +161,7 @@ class MissionRunner:
         self.leg_i = 0
         self.leg_t0 = 0.0
         self.done = False
+        self.stop_reason: str | None = None  # set by request_stop (a signal handler): the loop ends the run
 
     # --- events ---------------------------------------------------------------------------------------------
     def _event(self, ev: Event) -> None:
@@ -233,6 +234,11 @@ class MissionRunner:
             self._finish("timeout", f"leg {leg.name!r} exceeded its {leg.time_budget_s:g} s budget", "timeout")
         self._notify("on_tick", self)  # after the checks, so observers see every event of this tick
 
+    def request_stop(self, reason: str) -> None:
+        """End the run before the next tick, as Ctrl-C does (robot stopped, summary complete); safe from a signal
+        handler, since the loop acts on it between ticks."""
+        self.stop_reason = reason
+
     def perception(self):
         """This tick's Perception (None before the first)."""
         return self.bb.get("perception") if self.bb.exists("perception") else None
@@ -256,10 +262,12 @@ class MissionRunner:
             self._notify("on_start", self)
             self._start_leg()
             while not self.done:
+                if self.stop_reason is not None:
+                    raise KeyboardInterrupt(self.stop_reason)
                 self.step()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as e:
             self.robot.stop()
-            self._finish("aborted", "interrupted by the user", "aborted")
+            self._finish("aborted", str(e) or "interrupted by the user", "aborted")
         except Exception as e:  # noqa: BLE001 - an internal error still stops the robot and writes the summary
             self.robot.stop()
             self._finish("error", f"internal error: {type(e).__name__}: {e}", "error")

@@ -28,6 +28,9 @@ from torch import nn
 
 from ..specfile import write_atomic
 from .bins import bin_masses
+from .compile_cache import cache_for
+
+CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
 
 
 def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int]) -> np.ndarray:
@@ -75,7 +78,7 @@ def pool_to(b: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
 # Compiled when this module is imported (an explicit signature; cached beside it), not at the first step: numba's
 # first compile loads SciPy's BLAS, and `one_blas_thread` must see that library to hold it to one thread.
 @numba.njit("void(float32[:, :, :, ::1], int64[::1], float32[:, ::1], float32[:, ::1], float32[:, :, :, ::1])",
-            cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})  # no nnan/ninf: NaN propagates
+            cache=CACHE, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})  # no nnan/ninf: NaN propagates
 def _packed_mahalanobis(taps, channels, mean_t, packed_t, out):  # pragma: no cover - compiled
     """Squared Mahalanobis distance per cell, reading each symmetric precision matrix's upper triangle only.
 
@@ -114,7 +117,7 @@ def _packed_mahalanobis(taps, channels, mean_t, packed_t, out):  # pragma: no co
                     out[f, cam, r, col] = acc[cam * hw + r * w + col]
 
 
-@numba.njit("float32[::1](float32[:, ::1], int64)", cache=True, nogil=True)
+@numba.njit("float32[::1](float32[:, ::1], int64)", cache=CACHE, nogil=True)
 def _top_k_means(rows, k):  # pragma: no cover - compiled
     """Mean of the ``k`` largest values of each row."""
     out = np.empty(rows.shape[0], np.float32)

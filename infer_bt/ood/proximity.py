@@ -36,6 +36,9 @@ from .. import __version__
 from ..policy.model import conv_blocks
 from ..specfile import write_atomic
 from .patch import _top_k_means, pool_to
+from .compile_cache import cache_for
+
+CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
 
 CELL = 8  # pixels per cell side: the patch grid of the default encoder (48 x 64 -> 6 x 8)
 
@@ -380,7 +383,7 @@ def load_proximity(path: str | Path) -> ProximityNet:
 
 # Compiled at import, like the patch score's kernels (`ood.patch`): see the note there on SciPy's BLAS.
 @numba.njit("UniTuple(float32, 2)(float32[:, :, ::1], float32[:, :, ::1], float32[:, :, ::1], float32[:, :, ::1], "
-            "float32, float32, int64, float32, float64[:, ::1], float32[:, ::1], float64[::1])", cache=True, nogil=True)
+            "float32, float32, int64, float32, float64[:, ::1], float32[:, ::1], float64[::1])", cache=CACHE, nogil=True)
 def _frame_tail(dmap, estimate, mean, std, offset, weight, k, dim, bin_w, cells, masses):  # pragma: no cover - compiled
     """One frame's proximity score, heatmap cells and bin masses in one compiled pass: what `PatchGaussian.score`,
     `standardise`, `excess`, `fuse`, `PatchGaussian.cell_map` and ``bin_weights @ cells`` give, in that order of
