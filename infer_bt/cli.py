@@ -27,7 +27,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-bench_app = typer.Typer(help="Benchmarks: print a table, or one JSON object with --json. They never fail on a number.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks: print a table, or one JSON object with --json. They never fail on a number.",
+                        no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 console = Console(stderr=True)
 out = Console()
@@ -91,7 +92,10 @@ def _mission(target: str, style: str | None = None):
     """A mission file (a path always wins), a built-in mission by name, or a built-in world as a one-leg mission."""
     from .mission.schema import BUILTIN_WORLDS, builtin_mission, load_mission
     from .shipped import MISSION_SUFFIXES, missions, resolve
+    from .sim.style import STYLES
 
+    if style is not None and style not in STYLES:
+        _bad_input(f"--style: unknown style {style!r}; known: {', '.join(STYLES)}")
     path = resolve(target, "mission", MISSION_SUFFIXES)
     if path is None:
         if target in BUILTIN_WORLDS:
@@ -181,7 +185,7 @@ def collect(
             _bad_input(str(e))
         except KeyboardInterrupt:
             console.print(f"interrupted: {out_dir} keeps the finished episodes; run the same command to resume")
-            raise typer.Exit(130)
+            raise typer.Exit(130) from None
     out.print(f"{out_dir}: {manifest['counts']['episodes']} episodes, {manifest['counts']['frames']} frames")
 
 
@@ -629,7 +633,8 @@ def _check_builds(src) -> None:
 
 
 @app.command()
-def validate(paths: list[Path] = typer.Argument(..., help="mission or tree files (YAML; trees also BT.CPP XML)")) -> None:
+def validate(paths: list[str] = typer.Argument(..., help="mission or tree files (YAML; trees also BT.CPP XML), or the "
+                                              "names of built-in missions and trees")) -> None:
     """Check mission and tree files; one line per bad file (file:line: field: message), exit 2 if any is bad.
 
     A mission is checked with the tree it names (its detection/recovery values override the tree's parameters, and
@@ -640,9 +645,11 @@ def validate(paths: list[Path] = typer.Argument(..., help="mission or tree files
     from .bt.loader import check_tree, read_tree
     from .mission.runner import check_policy, mission_tree
     from .mission.schema import load_mission
+    from .shipped import MISSION_SUFFIXES, TREE_SUFFIXES, resolve
 
     bad = 0
-    for p in paths:
+    for name in paths:
+        p = resolve(name, "mission", MISSION_SUFFIXES) or resolve(name, "tree", TREE_SUFFIXES) or Path(name)
         try:
             if _is_tree_file(p):
                 src = check_tree(read_tree(p))
@@ -656,7 +663,7 @@ def validate(paths: list[Path] = typer.Argument(..., help="mission or tree files
                 what = f"tree {src.name}, policy {m.policy}"
             for line in src.warnings:
                 say(line, "yellow")
-            out.print(Text(f"{p}: ok ({what})"), highlight=False, emoji=False)
+            out.print(Text(f"{p}: ok ({what})"), highlight=False, emoji=False, soft_wrap=True)
         except SpecError as e:
             say(str(e))
             bad += 1
@@ -714,7 +721,7 @@ def plot(
             pic = RunPicture.from_summary(data)
     except (KeyboardInterrupt, SystemExit):
         raise
-    except BaseException as e:  # a damaged file can fail anywhere in its reader (rerun's raises a Rust panic)
+    except BaseException as e:  # noqa: BLE001 - a damaged file can fail anywhere in its reader (rerun raises a Rust panic)
         first = (str(e).splitlines() or [""])[0][:200]
         _bad_input(f"{summary}: not a readable run summary or recording ({type(e).__name__}: {first})")
     plot_run(pic, out_png)

@@ -129,6 +129,7 @@ def test_il_only_drives_into_the_dead_end(tmp_path):
     assert r.returncode == 0 and s["outcome"] == "collision" and "barrier" in s["reason"] and s["first_detection_s"] is None
 
 
+ROT = "angle_deg: 30, rate: 1.0, advance_m: 0, advance_speed: 0.5, turn_back: false, pass_m: 0"
 TREE = """name: t
 root:
   Sequence:
@@ -146,9 +147,10 @@ root:
         (TREE.replace("angle_deg: 30", "angle: 30"), 7, "Sequence/RotateLeft.angle"),           # unknown parameter
         (TREE.replace("angle_deg: 30", "angle_deg: wide"), 7, "Sequence/RotateLeft.angle_deg"), # wrong type
         (TREE.replace("angle_deg: 30", "angle_deg: $turn"), 7, "Sequence/RotateLeft.angle_deg"),# unknown $parameter
-        (TREE.replace("      - RotateLeft: {angle_deg: 30, rate: 1.0, advance_m: 0, advance_speed: 0.5, turn_back: false, pass_m: 0}", "      - Retry: {child: {Perceive: {window: 3}}}"), 7, "Sequence/Retry.num_failures"),
-        (TREE.replace("      - RotateLeft: {angle_deg: 30, rate: 1.0, advance_m: 0, advance_speed: 0.5, turn_back: false, pass_m: 0}", "      - Inverter"), 7, "Sequence/Inverter"),  # no child
-        (TREE.replace("      - Perceive: {window: 3}\n", "      - Perceive: {window: 3, children: [FollowPolicy]}\n"), 6, "Sequence/Perceive"),
+        (TREE.replace("      - RotateLeft: {" + ROT + "}", "      - Retry: {child: {Perceive: {window: 3}}}"), 7,
+         "Sequence/Retry.num_failures"),
+        (TREE.replace("      - RotateLeft: {" + ROT + "}", "      - Inverter"), 7, "Sequence/Inverter"),  # no child
+        (TREE.replace("{window: 3}\n", "{window: 3, children: [FollowPolicy]}\n"), 6, "Sequence/Perceive"),
         (TREE.replace("root:", "roots:"), 2, "roots"),                                           # unknown key
         (TREE.replace("memory: false", "memory: [false"), None, None),                           # YAML syntax
     ],
@@ -168,8 +170,9 @@ def test_bad_tree_is_one_line_with_file_line_node_and_exit_2(tmp_path, text, lin
 def test_bad_xml_tree_names_its_line(tmp_path):
     p = tmp_path / "t.xml"
     p.write_text('<root BTCPP_format="4" main_tree_to_execute="Main">\n  <BehaviorTree ID="Main">\n'
-                 '    <ReactiveSequence>\n      <Perceive window="3"/>\n      <Rotate angle_deg="30" rate="1.0" advance_m="0" advance_speed="0.5" '
-                 'turn_back="false" pass_m="0"/>\n    </ReactiveSequence>\n'
+                 '    <ReactiveSequence>\n      <Perceive window="3"/>\n'
+                 '      <Rotate angle_deg="30" rate="1.0" advance_m="0" advance_speed="0.5" turn_back="false" pass_m="0"/>\n'
+                 '    </ReactiveSequence>\n'
                  '  </BehaviorTree>\n</root>\n')
     r = cli("validate", p)
     assert r.returncode == 2 and r.stderr.strip().startswith(f"{p}:5: Main/ReactiveSequence/Rotate: unknown node type 'Rotate'")

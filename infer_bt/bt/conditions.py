@@ -10,8 +10,8 @@ from py_trees.ports import PortInformation
 from ..ood.bins import BIN_NAMES
 from ..ood.perception import Perception
 from .base import ServiceBehaviour
-from .params import Count, Fraction, PositiveMetres
 from .macro_actions import beside_only
+from .params import Count, Fraction, PositiveMetres
 from .services import Services
 
 
@@ -196,7 +196,7 @@ class FrozenView(ServiceBehaviour):
     def update(self) -> Status:
         p: Perception | None = self.read("perception")
         values = None if p is None else np.array([p.score, *p.bin_scores], float)
-        if int(self.read("attempts", 0)) == 0 or self.reference is None or values is None:
+        if int(self.read("attempts", 0)) == 0 or self.reference is None or values is None or p is None:
             self.reference = values
             frozen, self.feedback_message = False, "first attempt: view recorded"
         else:

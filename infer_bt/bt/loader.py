@@ -38,7 +38,6 @@ from xml.parsers import expat
 
 import py_trees
 from py_trees.parsers import behaviour_tree_xml as btxml
-
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from ..shipped import TREE_SUFFIXES, resolve, trees
@@ -85,6 +84,7 @@ def _scalar(v: Any) -> str:
 
 def _yaml_node(src: TreeSource, data: Any, path: tuple, lines: dict, where: str) -> ET.Element:
     line = lines.get(path)
+    body: Any
     if isinstance(data, str):
         tag, body = data, {}
     elif isinstance(data, dict) and len(data) == 1:

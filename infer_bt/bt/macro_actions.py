@@ -367,7 +367,7 @@ class GetHelp(ServiceBehaviour):
         bins = self.read("detection_bins", (False, False, False))
         start = self.read("episode_start_s", -1.0)
         start = start if start >= 0 else self.read("detected_at", -1.0)
-        actions = [e.detail for e in self.services.events_since(start, "recovery_action")] if start >= 0 else []
+        actions = [e.detail or "" for e in self.services.events_since(start, "recovery_action")] if start >= 0 else []
         parts = [f"OOD persists after {len(actions)} recovery attempt{'s' * (len(actions) != 1)}"
                  + (f" ({', '.join(actions)})" if actions else "")]
         if p is not None:

@@ -33,9 +33,8 @@ from .perceive import Perceive
 from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (
-    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, FrozenView, AttemptsBelow, RotateLeft, RotateRight,
-    Backtrack, Wait, Recheck,
-    ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
+    Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, FrozenView, AttemptsBelow,
+    RotateLeft, RotateRight, Backtrack, Wait, Recheck, ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )
 # py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).
 BUILTIN_DECORATORS = ("Inverter", "Retry", "Repeat", "SuccessIsFailure", "FailureIsSuccess", "FailureIsRunning",
@@ -102,7 +101,7 @@ def _plain(tp: Any) -> Any:
     return tp
 
 
-def _params(cls: type) -> dict[str, Param]:
+def _params(cls: Any) -> dict[str, Param]:
     """A class's constructor parameters with their checked types (``bt/params.py``). py_trees' XML parser converts
     attribute strings by the constructor's signature and does not read ``Annotated``, so the class is given a
     signature with the plain types; the loader checks the ranges before building."""
@@ -115,11 +114,11 @@ def _params(cls: type) -> dict[str, Param]:
         out[p.name] = Param(hints.get(p.name, str), REQUIRED if p.default is p.empty else p.default)
     if cls in PROJECT_NODES:
         plain = [q.replace(annotation=_plain(hints[q.name])) if q.name in hints else q for q in sig.parameters.values()]
-        cls.__init__.__signature__ = sig.replace(parameters=plain)  # type: ignore[attr-defined]
+        cls.__init__.__signature__ = sig.replace(parameters=plain)
     return out
 
 
-def _ports(cls: type) -> dict[str, Port]:
+def _ports(cls: Any) -> dict[str, Port]:
     keys = port_keys(cls)
     out = {}
     for direction, ports in (("in", cls.INPUT_PORTS), ("out", cls.OUTPUT_PORTS)):

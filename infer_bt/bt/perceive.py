@@ -62,7 +62,8 @@ class Perceive(ServiceBehaviour):
     }
     DEFAULT_KEYS = {"perception": "/perception", "pose": "/pose", "ood_streak": "/ood_streak",
                     "ok_streak": "/ok_streak", "detection_bins": "/detection_bins",
-                    "heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle", "detection_onset": "/detection_onset", "recovering": "/recovering"}
+                    "heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle",
+                    "detection_onset": "/detection_onset", "recovering": "/recovering"}
     STATUSES = "SUCCESS every tick; FAILURE on a perception fault (robot stopped, reason in services.fault)"
     EVERY_TICK = True  # the tree's eyes: a composite with memory above it would skip it (validate warns)
 

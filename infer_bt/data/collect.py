@@ -20,7 +20,8 @@ SPLIT_STREAM = {"train": 0, "calibration": 1, "test": 2}
 KINDS = ("corridor", "plaza", "park")
 
 
-def episode_world(seed: int, split: str, index: int, style: str | None, length_m: float, pedestrians_per_100m: float) -> tuple[WorldSpec, int]:
+def episode_world(seed: int, split: str, index: int, style: str | None, length_m: float,
+                  pedestrians_per_100m: float) -> tuple[WorldSpec, int]:
     """The world of one episode: kind, style and layout seed drawn from (seed, split, index)."""
     rng = np.random.default_rng([seed, SPLIT_STREAM[split], index])
     kind = KINDS[index % len(KINDS)]  # balanced over segment kinds
@@ -114,7 +115,8 @@ def collect(
         config["depth"] = True  # likewise: collections without depth labels are byte-identical to earlier ones
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
-        same = (manifest["seed"], manifest["split"], manifest["style"], manifest["config"]) == (seed, split, style, json.loads(json.dumps(config)))
+        same = (manifest["seed"], manifest["split"], manifest["style"], manifest["config"]) == \
+            (seed, split, style, json.loads(json.dumps(config)))
         if not same:
             raise ValueError(f"{out} holds a different collection (seed/split/style/config); choose another --out")
     else:

@@ -31,7 +31,7 @@ from .summary import RunRecord, TraceWriter
 
 def leg_ends_m(mission: MissionSpec, route: Route) -> list[float]:
     """Route distance at which each leg ends (waypoints projected on the route); checked to increase."""
-    ends = []
+    ends: list[float] = []
     for i, leg in enumerate(mission.legs):
         s = leg.end_m if leg.end_m is not None else float(route.project(np.asarray(leg.waypoint, float))[1])
         if ends and s <= ends[-1]:
@@ -211,7 +211,9 @@ class MissionRunner:
         if self.writer:
             self.writer.write(self.trace_row(p))
         if self.root.status == Status.FAILURE and self.guard.help_reason is None:
-            reason = self.services.fault or f"the tree failed at {self.active() or self.root.name}: {self.root.tip().feedback_message if self.root.tip() else ''}"
+            tip = self.root.tip()
+            reason = self.services.fault or \
+                f"the tree failed at {self.active() or self.root.name}: {tip.feedback_message if tip else ''}"
             self.robot.request_help(reason)
             self.guard.help_reason = reason
             self._emit("get_help", reason)

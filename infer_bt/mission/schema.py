@@ -73,7 +73,8 @@ class RecoverySpec(BaseModel):
     backtrack_speed: float | None = Field(default=None, ge=0.05, le=2.0,
                                           description="backtrack: reversing speed cap (m/s); the platform's reversing limit caps it too")
     wait_s: float | None = Field(default=None, gt=0.0, le=60.0,
-                                 description="after a sudden onset beside the robot (a pedestrian stepping in): longest wait for it to clear")
+                                 description="after a sudden onset beside the robot (a pedestrian stepping in): "
+                                             "longest wait for it to clear")
     caution_v: float | None = Field(default=None, ge=0.0, le=1.0,
                                     description="speed cap (m/s) while a sudden onset is seen but detection is not yet confirmed")
     reset_after_m: float | None = Field(default=None, ge=0.0, le=100.0,
@@ -174,10 +175,6 @@ def load_mission(path: str | Path) -> MissionSpec:
 
 def builtin_mission(name: str, style: str = "campus") -> MissionSpec:
     """A one-leg mission through a built-in world (``corridor``, ``plaza``, ``park``, ``campus``)."""
-    segments = BUILTIN_WORLDS[name]
-    length = sum(s["length_m"] for s in segments)
-    return MissionSpec(
-        name=name,
-        world=WorldSpec(style=style, segments=segments),
-        legs=[{"name": name, "end_m": length, "time_budget_s": length * 4}],
-    )
+    world = WorldSpec.model_validate({"style": style, "segments": BUILTIN_WORLDS[name]})
+    length = world.length_m
+    return MissionSpec(name=name, world=world, legs=[LegSpec(name=name, end_m=length, time_budget_s=length * 4)])

@@ -35,8 +35,8 @@ from torch import nn
 from .. import __version__
 from ..policy.model import conv_blocks
 from ..specfile import write_atomic
-from .patch import _top_k_means, pool_to
 from .compile_cache import cache_for
+from .patch import _top_k_means, pool_to
 
 CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
 

@@ -81,7 +81,8 @@ class FailureSpec(_Strict):
         default=None, ge=0.45, le=3.0, description="dynamic_obstacle: distance to the robot (default seeded in 0.5-1.5)"
     )
     bearing_deg: float | None = Field(
-        default=None, ge=0.0, le=65.0, description="dynamic_obstacle: bearing off the heading (default seeded 30-60, inside the side camera)"
+        default=None, ge=0.0, le=65.0, description="dynamic_obstacle: bearing off the heading (default seeded 30-60, inside the side "
+                                                 "camera)"
     )
     linger_s: float = Field(default=3.0, ge=0.0, le=60.0, description="dynamic_obstacle: time it stands before leaving")
     reaction_s: float = Field(

@@ -3,7 +3,8 @@
 Entities (timelines ``tick`` and ``sim_time``):
 
 ===========================  ====================================================================================
-``cameras/rgb``              the three cameras side by side (JPEG), ``cameras/heatmap`` the heatmap (distance map or Grad-CAM) overlaid on them
+``cameras/rgb``              the three cameras side by side (JPEG), ``cameras/heatmap`` the heatmap (distance map or
+                             Grad-CAM) overlaid on them
 ``detector/score``, ``/bound``, ``/kl``, ``/ood``   the detector's score against the band, the paper's KL, the flag
 ``detector/onset``, ``/onset_bound``   the onset channel: the score over its recent level, against its own bound
 ``detector/bins/{left,middle,right}``   bin scores (a bin is OOD above 1)
