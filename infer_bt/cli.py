@@ -290,7 +290,8 @@ def eval_cmd(
     missions: Optional[list[str]] = typer.Argument(None, help="scenario missions: paths or built-in names (default: "
                                                    "the built-in scenario missions nf1_… nf3_…)"),
     trees: str = typer.Option("infer,infer_blind,il_only", help="comma-separated trees to compare"),
-    seeds: int = typer.Option(10, min=1, help="seeds per mission and tree (0..N-1)"),
+    seeds: int = typer.Option(10, min=1, help="seeds per mission and tree (the first N of the split's stream)"),
+    split: str = typer.Option("dev", help="seed stream: dev (seeds 0.., to tune on) or test (seeds 100000.., to report)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write every run's summary and the table (JSON)"),
     without_failures: bool = typer.Option(False, "--without-failures", help="drop the missions' failures (nominal runs)"),
 ) -> None:
@@ -300,10 +301,11 @@ def eval_cmd(
     (--without-failures) is handled when it completes."""
     from rich.progress import Progress
 
-    from .evaluation.scenarios import evaluate, table_rows
+    from .evaluation.scenarios import SPLIT_FIRST_SEED, evaluate, table_rows
     from .mission.runner import check_policy, load_policy, mission_tree
     from .shipped import scenario_missions
 
+    _one_of("--split", split, tuple(SPLIT_FIRST_SEED))
     specs = [_mission(str(p)) for p in (missions or scenario_missions())]
     if not specs:
         _bad_input("no missions given, and no built-in scenario missions are installed")
@@ -323,8 +325,8 @@ def eval_cmd(
     policies = {m.policy: load_policy(m.policy, m) for m in specs}
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("runs", total=len(specs) * len(names) * seeds)
-        result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task))
-    t = Table(title=f"scenario missions · {seeds} seeds")
+        result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task), split=split)
+    t = Table(title=f"scenario missions · {seeds} {split} seeds (from {result['first_seed']})")
     for c in ("failure", "tree", "Det. SR", "Han. SR", "time (s)", "false det.", "outcomes"):
         t.add_column(c)
     for row in table_rows(result):
@@ -473,7 +475,7 @@ def calibrate(
                                  "n_consecutive at least this); 1: every tick above is an alarm (the paper's band)"),
     patch_dims: int = typer.Option(0, min=0, help="feature channels the patch score's per-cell Gaussians keep, drawn "
                                                   "at random with --seed (PaDiM's reduction: fewer is faster; 40 of the "
-                                                  "default encoder's 80 lost NF3 a detection); 0: all (shipped)"),
+                                                  "default encoder's 80 lost close-pedestrian detections); 0: all (shipped)"),
     seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits (and the patch channels)"),
 ) -> None:
     """Fit the OOD score, the functional conformal band (plain and modulated), the onset channel and the heatmap

@@ -1,7 +1,7 @@
 # The long-range run (in the spirit of the paper's 300 m route): indoor corridor, cluttered plaza, park path,
 # with recoverable failures along the way. Route distances are metres from the start along the centreline.
 name: campus_300m
-seed: 4   # the main job's run; `infer-bt eval` runs seeds 0-9 (8 of 10 complete: README, Measured)
+seed: 4   # the main job's run; `infer-bt eval campus_300m` runs other seeds
 tree: infer
 policy: default
 world:

@@ -271,10 +271,11 @@ def test_the_readme_example_passes_through_the_installed_pytest_plugin(tmp_path)
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     start = readme.index("```python\ndef test_trouble_on_the_right_turns_left") + len("```python\n")
-    (tmp_path / "test_user.py").write_text(readme[start : readme.index("```", start)])
+    block = readme[start : readme.index("```", start)]
+    (tmp_path / "test_user.py").write_text(block)
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path / "test_user.py")],
                        capture_output=True, text=True, cwd=tmp_path)
-    assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout + r.stderr
+    assert r.returncode == 0 and f"{block.count('def test_')} passed" in r.stdout, r.stdout + r.stderr
 
 
 def test_false_detections_are_counted_before_the_failure_only():

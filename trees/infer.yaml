@@ -28,7 +28,7 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   backtrack_m: 1.0
   backtrack_speed: 0.5 # m/s reversing cap
   lean_margin: 0.02    # heatmap centroid offset (-1..1) that counts as leaning
-  middle_lean_margin: 0.15  # ... inside the middle camera: clutter with a gap leans 0.29-0.53, a barrier across < 0.05
+  middle_lean_margin: 0.15  # ... inside the middle camera: a barrier right across the path sits centred, clutter with a gap leans
   goal_radius_m: 1.0
 root:
   Sequence:

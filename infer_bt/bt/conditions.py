@@ -63,8 +63,7 @@ class InDistribution(ServiceBehaviour):
         passing = in_grace and beside_only(self.read("detection_bins", (False,) * 3))
         p = self.read("perception")
         # only a sudden onset slows the robot: a score creeping over the band beside nominal clutter would, slowed,
-        # stay there long enough to be confirmed (campus_300m without failures: 4/10 runs with a false detection with
-        # every OOD tick slowing, 2/10 with none)
+        # stay there long enough to be confirmed
         self._set_output("suspect", 0 < streak < self.n and not passing and p is not None and p.onset_flag)
         if streak >= self.n and passing:
             self.feedback_message = "OOD beside only, passing it (grace)"
@@ -108,9 +107,8 @@ class HeatmapLeans(ServiceBehaviour):
     """Does the heatmap's mass lean to one side (``heat_lean``, or ``heat_lean_middle``, beyond ``margin``)?
 
     Finer than the bins: it tells which side of the middle camera the trouble is on when the middle bin is OOD.
-    ``region: middle`` looks inside the middle camera only — measured on campus_300m seed 0, a box close in the left
-    camera lit the left bin beside the clutter ahead (centre-right), and the whole map's lean and the bins both
-    said "left".
+    ``region: middle`` looks inside the middle camera only: a box close in a side camera can light that side's bin
+    beside clutter ahead, and then the whole map's lean and the bins would both name the wrong side.
 
     Args:
         side: ``left`` or ``right``.

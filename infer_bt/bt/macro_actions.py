@@ -27,12 +27,10 @@ class _Rotate(ServiceBehaviour):
     driven and a later backtrack first turns back, then reverses along it — through known safe states.
 
     With ``advance_m`` the turn is followed by a straight advance along the new heading, and with ``turn_back`` by a
-    turn back to the original heading: a sidestep. Measured on the shipped policy: it corrects heading errors up to
-    30-45° but not 60° (it drives off the path), and after a plain turn it steers straight back into what the robot
-    turned away from; a 45° / 1.2 m sidestep got round local-minimum clutter in 9 of 10 seeds when the detector saw
-    it 1.7 m ahead. The patch score sees it 2-4 m ahead, so the sidestep ends before the clutter; ``pass_m`` carries
-    the robot on past it (2.0 m at 0.8 m/s: 10/10 in the plaza, and a corridor's walls are not reached as with a longer
-    advance).
+    turn back to the original heading: a sidestep. The shipped policy corrects moderate heading errors but not large
+    ones, and after a plain turn it steers straight back into what the robot turned away from; a detector that sees
+    clutter a few metres ahead ends the sidestep before it, so ``pass_m`` carries the robot on past it along the
+    original heading (a longer advance instead would reach a corridor's walls). docs/results.md has the figures.
 
     Args:
         angle_deg: how far to turn.
@@ -244,8 +242,8 @@ class Wait(ServiceBehaviour):
     channel, clear means in distribution.
 
     SUCCESS once clear; FAILURE if still OOD after ``max_s`` — so in a selector the next option (a sidestep) follows
-    in the same attempt. Measured on NF3 (`infer-bt eval`): turning away from a pedestrian 0.5-1.5 m beside the robot
-    side-steps towards the path edge (hedges, walls); the pedestrian stands 3 s, then walks off.
+    in the same attempt. Turning away from a pedestrian close beside the robot would side-step towards the path edge
+    (hedges, walls), while a pedestrian who stepped in usually walks off again.
 
     Args:
         max_s: longest wait.

@@ -30,7 +30,7 @@ class Perceive(ServiceBehaviour):
     ``window`` OOD ticks — one tick's heatmap is noisy, the side chosen for a recovery should not be.
     ``heat_lean`` is where the heatmap's mass sits across the three cameras (its column centroid, −1 = far left,
     +1 = far right), averaged over the same ticks: clutter right of centre inside the middle camera lights no side bin
-    but still leans right (measured: the lean's sign matched the clutter's side in 16 of 16 local-minimum runs).
+    but still leans right.
     ``heat_lean_middle`` is that centroid inside the middle camera alone (−1 its left edge, +1 its right): where
     trouble ahead sits, undisturbed by something hot in a side camera.
     ``detection_onset`` says whether the onset channel (a sudden jump of the score) flagged most of those ticks.

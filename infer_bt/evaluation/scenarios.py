@@ -10,6 +10,8 @@ from ..mission.runner import MissionRunner
 from ..mission.schema import MissionSpec
 
 RECOVERABLE = {"local_minimum", "dynamic_obstacle"}
+# Seed streams: tune on dev, report on test. The test stream starts far from every seed the project tuned on.
+SPLIT_FIRST_SEED = {"dev": 0, "test": 100_000}
 
 
 def nominal_flags(d: dict, n: int = 3, clear_m: float = 6.0) -> list[float]:
@@ -70,11 +72,13 @@ def score_run(d: dict, n: int = 3, clear_m: float = 6.0) -> dict:
 
 
 def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies: dict,
-             on_run: Callable[[dict], None] | None = None) -> dict:
+             on_run: Callable[[dict], None] | None = None, split: str = "dev") -> dict:
+    """Every (mission, tree, seed) run, in that order, on ``seeds`` seeds of the ``split`` stream, and the table."""
     runs = []
+    first = SPLIT_FIRST_SEED[split]
     for m in missions:
         for tree in trees:
-            for seed in range(seeds):
+            for seed in range(first, first + seeds):
                 runner = MissionRunner(m, tree, seed, policy=policies[m.policy])
                 d = runner.run().as_dict()
                 d["score"] = score_run(d, n=runner.n_consecutive or 1)
@@ -92,7 +96,7 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
                           "han_sr": round(float(np.mean([r["score"]["handled"] for r in rs])), 2),
                           "time_s": round(float(np.mean(times)), 2) if times else None, "outcomes": outcomes,
                           "runs_with_false_detection": sum(r["score"]["false_detections"] > 0 for r in rs)})
-    return {"seeds": seeds, "trees": trees, "table": table, "runs": runs}
+    return {"seeds": seeds, "split": split, "first_seed": first, "trees": trees, "table": table, "runs": runs}
 
 
 def table_rows(result: dict) -> list[tuple[str, ...]]:

@@ -1,6 +1,6 @@
 """Running a mission with the privileged expert as the driver (the simulator's reference run).
 
-This is what the policy is measured against, and what the README's main job ran before the executive existed.
+This is the reference the policy is measured against: what a driver that sees the world's geometry does.
 """
 
 from __future__ import annotations

@@ -61,12 +61,12 @@ def calibrate(
 
     With a ``proximity`` net the ``proximity`` score (the patch score plus the net's nearness excess,
     `ProximityScore`) is fitted and reported too; ``score="proximity"`` deploys it. ``onset_source="patch"`` takes
-    the onset ratio of its patch part instead of the fused score (measured: NF3 detected 6/10 against 7/10).
+    the onset ratio of its patch part instead of the fused score.
     ``debounce`` fits both bands for a detector that waits for that many consecutive ticks above a bound
     (`FunctionalBand.run`; deploy with ``detection.n_consecutive`` at least that); the held-out rates count such
     sustained alarms.
     ``patch_dims`` keeps that many of the patch score's tapped channels (a seeded random subset, `PatchGaussian.fit`);
-    None keeps all (measured at 40 of 80: the step 0.1-0.15 ms cheaper, NF3 detected 6/10 against 7/10).
+    None keeps all (fewer is faster and detects less: docs/results.md).
     """
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))

@@ -1,13 +1,13 @@
 """`OnsetScore`: the detector's score over its own recent level — a second channel for sudden onsets.
 
 Why beside the absolute band: the band's width is set by the worst nominal windows (corridors with boxes close to
-one side camera), so it sits far above a quiet park's scores. A pedestrian stepping in close to a side camera in
-the park lifts the patch score 2-4× within one tick, yet often stays under that bound (`infer-bt eval`: NF3
-detected 0/10 by the absolute band alone). Nominal scores change as the scene does — gradually while driving past
-things — so the ratio of a score to the median of the previous ``history`` ticks rarely jumps. The ratio has its
-own functional conformal band, calibrated on the same nominal windows (each restarting at a reset, as at
-deployment), at its own ``alpha``; the detector flags when either channel is above its bound, so its nominal
-false-alarm rate is at most the sum of the two alphas (union bound; ``ood-report`` measures it).
+one side camera), so it sits far above a quiet park's scores. A pedestrian stepping in close to a side camera in the
+park lifts the score several-fold within one tick, yet often stays under that bound. Nominal scores change as the
+scene does — gradually while driving past things — so the ratio of a score to the median of the previous ``history``
+ticks rarely jumps. The ratio has its own functional conformal band, calibrated on the same nominal windows (each
+restarting at a reset, as at deployment), at its own ``alpha``; the detector flags when either channel is above its
+bound, so its nominal false-alarm rate is at most the sum of the two alphas (union bound; ``ood-report`` measures
+it).
 
 The median's floor keeps the ratio meaningful when the recent scores are near zero: a jump from 5 to 40 is not news.
 """

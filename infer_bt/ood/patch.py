@@ -1,8 +1,8 @@
 """`PatchGaussian`: a per-location Gaussian of the encoder's multi-layer features (PaDiM, Defard et al. 2020).
 
 Why beside the paper's KL: the bottleneck keeps only what changes the action, so a close pedestrian in a side
-camera, or clutter the expert would have driven round, barely moves μ (KL AUROC 0.42–0.55, Mahalanobis of μ
-0.65–0.81 in `infer-bt ood-report`). The conv features before the bottleneck still see them. Every conv block's
+camera, or clutter the expert would have driven round, barely moves μ (`infer-bt ood-report` compares the
+scores). The conv features before the bottleneck still see them. Every conv block's
 output (after its activation) is average-pooled to the last block's grid ``h × w`` and concatenated, giving a
 ``C``-vector per camera and cell; each of the ``3·h·w`` cells has its own mean and (shrunk) covariance, fitted
 on nominal frames. The distance map is the Mahalanobis distance per cell; the frame's score is the mean of its

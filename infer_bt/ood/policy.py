@@ -112,9 +112,8 @@ class OODAwarePolicy:
         x = to_input(obs.images)[None]  # [1, 3, 3, H, W]
         patch_sv: float | None = None  # the patch part of a features score (what an onset channel may read)
         if self.score.from_features:
-            # The torch calls run first and the distance map last: its precision matrices (1.9 MB packed, 3.7 MB
-            # when this order was measured) stream through the core's 2 MB of L2, and whatever runs after them starts
-            # cold (the GRU took 250-400 µs there, 210 in the forward; this order saved about 0.15 ms a step).
+            # The torch calls run first and the distance map last: its precision matrices stream through the core's
+            # L2, and whatever runs after them starts cold.
             with torch.no_grad():
                 shared = self._shared_pass()
                 if shared is not None:  # the proximity net's blocks run in the same conv calls as the encoder's

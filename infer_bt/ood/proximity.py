@@ -1,11 +1,10 @@
 """Proximity: a small CNN that reads how near things are in each camera cell, and the score it adds to the detector.
 
 Why beside the patch score: a pedestrian 0.5-1.5 m from a side camera shows only its legs, and in the park two
-trouser colours are close to the trunk colour — the encoder's features put the legs where trunks 2 m away sit
-(patch AUROC 0.77-0.83 on park frames). What does differ is distance: nominal driving never has anything that close
-in the inner columns of a side camera (ground-truth inverse depth per cell separates them at AUROC 0.997-0.999).
-The policy's encoder, taught depth beside the action, did not learn it (`PolicyConfig.depth_weight`: 0.84 / 0.83),
-because nominal demonstrations hold nothing that close. This net is trained for depth alone, on frames from
+trouser colours are close to the trunk colour — the encoder's features put the legs where trunks 2 m away sit.
+What does differ is distance: nominal driving never has anything that close in the inner columns of a side camera.
+The policy's encoder, taught depth beside the action (`PolicyConfig.depth_weight`), did not learn it, because
+nominal demonstrations hold nothing that close. This net is trained for depth alone, on frames from
 training worlds with random static objects (cylinders and boxes in the style's non-pedestrian colours, or random
 ones) dropped 0.35-3 m around the robot, with colour jitter so it reads geometry rather than the palette. No
 pedestrian and no failure is ever in its training data.
@@ -50,11 +49,8 @@ class ProximityConfig:
     Attributes:
         downsample: the camera image is average-pooled by this factor before the first block (1: full resolution).
         head: ``conv3`` (shipped: a 3×3 conv over the blocks' output and the column summary) or ``pointwise``
-            (1×1 convs there). Measured twice with the same data and seed: pointwise scores close pedestrians
-            better frame by frame (`ood-report --seeds 4`: 0.935-0.936 / 0.946-0.947 against 0.903-0.916) and its
-            step is about 0.2 ms cheaper, but it did worse in closed loop both times (`eval`: NF3 detected 6/10 and
-            5/10 with one collision, against 7/10; dead ends 8.5-8.8 s against 6.9 s; campus_300m 6/10 complete the
-            first time), so it is an option, not the default.
+            (1×1 convs there): cheaper and better frame by frame, worse in closed loop (docs/results.md), so an
+            option, not the default.
     """
 
     channels: tuple[int, ...] = (16, 32, 32)
@@ -153,7 +149,7 @@ class NumpyHead:
     def _buffers_for(self, n: int, c: int, h: int, w: int) -> tuple:
         """Zero-bordered buffers for the features and the column summary, with strided views of every k×k
         (k×1) window: filling the im2col buffer is then one copy, not k² (each numpy call in the step starts
-        from a cold cache; the head took 180 against 230-285 µs so)."""
+        from a cold cache, so fewer calls is faster)."""
         if self._buffers is None or self._buffers[0].shape[0] != n:
             k, r = self.k, self.k // 2
             pad = np.zeros((n, h + 2 * r, w + 2 * r, c), np.float32)
@@ -230,7 +226,7 @@ class SharedPass(nn.Module):
         `pooled_taps` gives them, and the proximity net's last block, for `estimate`).
 
         Each block is pooled with both nets' channels and the policy's sliced off after: picking channels before
-        pooling (``index_select``) copied every block and cost six times as long (170-300 against 34 µs a frame).
+        pooling (``index_select``) copied every block and cost several times as long.
         The head is left to `estimate` so the caller can run it with its other numpy work.
         """
         both = self._blocks(x)

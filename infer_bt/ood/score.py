@@ -2,9 +2,9 @@
 
 * ``kl`` — the paper's score, KL[q(z|o) ‖ N(0, I)] of the bottleneck posterior.
 * ``mahalanobis`` — (μ − m)ᵀ P (μ − m) with m, P the mean and (shrunk) precision of μ on nominal calibration
-  frames. Measured here, the KL *falls* for inputs that carry less information than usual (a black frame leaves
-  bias activations only, so μ sits near the prior: AUROC 0.0 for sensor failure), while the distance of μ from
-  where nominal frames put it rises (1.00). Differentiable in μ, so Grad-CAM works as for the KL.
+  frames. The KL *falls* for inputs that carry less information than usual (a black frame leaves bias activations
+  only, so μ sits near the prior), while the distance of μ from where nominal frames put it rises. Differentiable
+  in μ, so Grad-CAM works as for the KL.
 * ``patch`` — the per-cell Gaussian of the encoder's features before the bottleneck (`PatchGaussian`): it still
   sees what the bottleneck drops (close side pedestrians, clutter), and its distance map is the heatmap.
 * ``proximity`` — the patch score plus how much nearer than usual the proximity net (`ProximityScore`) sees

@@ -97,7 +97,7 @@ class FailureSchedule:
         30-60°) — drawn again while the robot, driving straight on at ``speed``, would touch it within
         ``spec.reaction_s`` (0 by default, the paper's protocol: any draw). Why a mission may want it: no platform
         stops from 0.7 m/s in less than 0.47 s at 1.5 m/s², so a pedestrian who appears 0.1 s from contact tests
-        nothing the executive can do (campus_300m seed 1: contact 0.2 s after the pedestrian appeared)."""
+        nothing the executive can do."""
         reach = ROBOT_RADIUS + PEDESTRIAN_RADIUS
         for _ in range(100):
             distance = spec.distance_m if spec.distance_m is not None else float(self.rng.uniform(0.5, 1.5))
