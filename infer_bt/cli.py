@@ -31,7 +31,7 @@ bench_app = typer.Typer(help="Benchmarks: print a table, or one JSON object with
                         no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 console = Console(stderr=True)
-out = Console()
+out = Console() if sys.stdout.isatty() else Console(width=160)  # piped to a file: tables are not squeezed to 80 columns
 
 
 def say(line: str, style: str | None = None, prefix: str = "") -> None:
