@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .threads import hold_threads
+
 
 def bench_sim(frames: int = 400) -> dict[str, float]:
     """Render rate (three cameras per frame) at two resolutions, and end-to-end collection throughput."""
@@ -17,6 +19,7 @@ def bench_sim(frames: int = 400) -> dict[str, float]:
     from .sim.render import CameraRig, Renderer
     from .sim.world import build_world
 
+    hold_threads(1)
     figures: dict[str, float] = {}
     spec = builtin_mission("campus").world
     t0 = time.perf_counter()
@@ -109,7 +112,7 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
     from .policy.model import kl_divergence, to_input
     from .robot import Observation
 
-    torch.set_num_threads(1)
+    hold_threads(1)  # what every CLI entry point holds
     policy = OODAwarePolicy.load(model)
     net = policy.model
     h, w = net.cfg.image
@@ -175,14 +178,13 @@ def bench_tree(ticks: int = 3000, mission: str = "campus_300m") -> dict[str, flo
     """Tree tick overhead with perception excluded (a scripted policy, its own step time subtracted; the robot is the
     recording fake), and the whole-run real-time factor of ``campus_300m`` with the informed tree and the shipped model
     (no logging) — as shipped, and without its failures (the full 300 m); the median of three runs of each."""
-    import torch
 
     from .bt.services import tick_once
     from .mission.runner import MissionRunner
     from .mission.schema import load_mission
     from .testing import ScriptedPolicy, TreeHarness
 
-    torch.set_num_threads(1)
+    hold_threads(1)  # what every CLI entry point holds
     script = "ok*200, ood:R*3, ok*60, ood:M*3, ok*100"
     h = TreeHarness("infer", ScriptedPolicy(", ".join([script] * (ticks // 366 + 1))), prefill=[(0.5, 0.0)] * 100,
                     params={"t_max_tries": 1000})
@@ -225,7 +227,6 @@ def bench_run(mission: str = "campus_300m", tree: str = "infer") -> dict[str, fl
     with the plain policy (il_only), so the figure covers 300 m whatever the detector does."""
     import io
 
-    import torch
     from rich.console import Console
 
     from .mission.runner import MissionRunner, load_policy
@@ -233,7 +234,7 @@ def bench_run(mission: str = "campus_300m", tree: str = "infer") -> dict[str, fl
     from .viz.live import LiveView
     from .viz.rerun_log import RerunLogger
 
-    torch.set_num_threads(1)
+    hold_threads(1)  # what every CLI entry point holds
     m = load_mission(mission)
     policy = load_policy(m.policy)
     out: dict[str, float | str | None] = {}
@@ -242,10 +243,41 @@ def bench_run(mission: str = "campus_300m", tree: str = "infer") -> dict[str, fl
             for key, make in (("realtime_factor", lambda: []),
                               ("realtime_factor_rerun", lambda: [RerunLogger(save=Path(tmp) / "run.rrd")]),
                               ("realtime_factor_live", lambda: [LiveView(Console(file=io.StringIO(), force_terminal=True))])):
-                rec = MissionRunner(spec, tr, 0, policy=policy, observers=make()).run()
+                rec = MissionRunner(spec, tr, 0, policy=policy, observers=make()).run()  # as `infer-bt run` does
                 out[key + label] = round(rec.sim_time_s / rec.wall_time_s, 1)
                 if key == "realtime_factor_rerun":
                     out["rrd_mb" + label] = round((Path(tmp) / "run.rrd").stat().st_size / 1e6, 1)
             out["sim_time_s" + label] = round(rec.sim_time_s, 1)
             out["outcome" + label] = rec.outcome
+    out.update(bench_busy())
     return out
+
+
+def cli_wall_time(mission: str, extra: tuple[str, ...] = (), busy: bool = False) -> float:
+    """The run loop's wall time (the summary's ``wall_time_s``) of ``infer-bt run MISSION`` in a fresh process — the
+    CLI's own code path and thread settings — optionally with another process keeping one core busy."""
+    import json
+    import subprocess
+    import sys
+
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "s.json"
+            subprocess.run([sys.executable, "-m", "infer_bt.cli", "run", mission, "--quiet", "--json", str(out), *extra],
+                           check=True, capture_output=True)
+            return float(json.loads(out.read_text())["wall_time_s"])
+    finally:
+        if spinner is not None:
+            spinner.kill()
+            spinner.wait()
+
+
+def bench_busy(mission: str = "nf2_local_minimum", reps: int = 2) -> dict[str, float]:
+    """The CLI's run with one other core kept busy against a quiet run (alternating, median of ``reps`` each)."""
+    quiet, busy = [], []
+    for _ in range(reps):
+        quiet.append(cli_wall_time(mission))
+        busy.append(cli_wall_time(mission, busy=True))
+    q, b = float(np.median(quiet)), float(np.median(busy))
+    return {"cli_wall_s_quiet": round(q, 2), "cli_wall_s_one_core_busy": round(b, 2), "busy_over_quiet": round(b / q, 2)}

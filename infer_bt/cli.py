@@ -145,6 +145,9 @@ def collect(
     model: str = typer.Option("default", help="with --driver policy: `default` or a model folder"),
     depth: bool = typer.Option(False, "--depth", help="also store per-cell inverse depth labels (for training with "
                                                       "depth_weight > 0: an auxiliary proximity head)"),
+    workers: int = typer.Option(1, min=1, help="local worker processes recording episodes (the same dataset for any "
+                                "number)"),
+    threads: int = typer.Option(1, min=1, help="torch and BLAS threads per worker"),
 ) -> None:
     """Collect expert demonstrations (DART noise on the executed action, clean labels), or rollouts of a trained policy
     (`--driver policy`): the deployed policy's own nominal trajectories, to calibrate its band on."""
@@ -173,14 +176,15 @@ def collect(
         task = bar.add_task("collect", total=episodes, frames=0)
         frames = [0]
 
-        def tick(i, ep):
-            frames[0] += len(ep)
+        def tick(i, entry):
+            frames[0] += entry["frames"]
             bar.update(task, advance=1, frames=frames[0])
 
         try:
             manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps,
                                   rig=policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height),
-                                  on_episode=tick, policy=policy, driver=f"policy:{model}", depth=depth)
+                                  on_episode=tick, policy=policy, driver=f"policy:{model}", depth=depth,
+                                  workers=workers, threads=threads)
         except ValueError as e:
             _bad_input(str(e))
         except KeyboardInterrupt:
@@ -208,6 +212,7 @@ def run(
                                                 "rerun+http://127.0.0.1:9876/proxy"),
     live: bool = typer.Option(False, "--live", help="a live terminal view: tree statuses, leg progress, score vs band, events"),
     quiet: bool = typer.Option(False, help="print nothing but errors"),
+    threads: int = typer.Option(1, min=1, help="torch and BLAS threads (the benchmarks' setting is 1)"),
 ) -> None:
     """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
     machine allows, and summarise the run.
@@ -225,6 +230,9 @@ def run(
     inputs = tuple(p for p in (Path(mission._source[0]) if mission._source[0] else None,
                                Path(tree) if tree and Path(tree).exists() else None) if p is not None)
     _outputs(inputs, json=json_out, trace=trace, preview=preview_png, rerun=rerun_file)
+    from .threads import hold_threads
+
+    hold_threads(threads)
     trajectory: list = []
     if driver == "expert":
         from .mission.expert_run import run_expert
@@ -294,16 +302,22 @@ def eval_cmd(
     split: str = typer.Option("dev", help="seed stream: dev (seeds 0.., to tune on) or test (seeds 100000.., to report)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write every run's summary and the table (JSON)"),
     without_failures: bool = typer.Option(False, "--without-failures", help="drop the missions' failures (nominal runs)"),
+    workers: int = typer.Option(1, min=1, help="local worker processes (each loads the model once); the results are "
+                                "the same for any number"),
+    ray: Optional[str] = typer.Option(None, help="run on Ray instead: auto (a running cluster, else a local instance), "
+                                      "local, or a cluster address (needs pip install 'infer-bt[ray]')"),
+    threads: int = typer.Option(1, min=1, help="torch and BLAS threads per run (the benchmarks' setting is 1)"),
 ) -> None:
     """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
     paper's Table II protocol), over seeds of the scenario missions with the mission's policy; and how many runs had a
     false detection (n ticks above the band before any failure took effect). A mission without failures
     (--without-failures) is handled when it completes."""
-    from rich.progress import Progress
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from .evaluation.scenarios import SPLIT_FIRST_SEED, evaluate, table_rows
     from .mission.runner import check_policy, load_policy, mission_tree
     from .shipped import scenario_missions
+    from .threads import hold_threads
 
     _one_of("--split", split, tuple(SPLIT_FIRST_SEED))
     specs = [_mission(str(p)) for p in (missions or scenario_missions())]
@@ -322,16 +336,25 @@ def eval_cmd(
             if dropped:
                 say(f"{m._source[0] or m.name}: tree {t!r} does not declare {', '.join(dropped)}; those values are not "
                     "used in its runs", "yellow", "note: ")
-    policies = {m.policy: load_policy(m.policy, m) for m in specs}
-    with Progress(console=console, transient=True) as bar:
+    hold_threads(threads)
+    policies = {m.policy: load_policy(m.policy, m) for m in specs} if workers == 1 and ray is None else {}
+    with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=console, transient=True) as bar:
         task = bar.add_task("runs", total=len(specs) * len(names) * seeds)
-        result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task), split=split)
+        try:
+            result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task), split=split,
+                              workers=workers, ray=ray, threads=threads)
+        except ValueError as e:  # --ray without Ray, or no cluster at the address
+            _bad_input(str(e))
     t = Table(title=f"scenario missions · {seeds} {split} seeds (from {result['first_seed']})")
     for c in ("failure", "tree", "Det. SR", "Han. SR", "time (s)", "false det.", "outcomes"):
         t.add_column(c)
     for row in table_rows(result):
         t.add_row(*row)
     out.print(t)
+    for r in result["runs"]:
+        if r["outcome"] == "error":
+            say(f"{r['mission']} · {r['tree']} · seed {r['seed']}: {r['reason']}", "red", "run failed: ")
     if json_out:
         write_atomic(json_out, json.dumps(result, indent=1))
 
@@ -567,8 +590,12 @@ def ood_report(
 
 
 def _load_policy(model: str):
+    """The policy a command's --model names, with the measured thread settings held (`hold_threads`)."""
     from .ood.model_folder import missing_files, policy_folder
     from .ood.policy import OODAwarePolicy
+    from .threads import hold_threads
+
+    hold_threads()
 
     folder = policy_folder(model)
     for f in missing_files(folder)[:1]:
@@ -796,7 +823,8 @@ def bench_run(
     json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
     mission: str = typer.Option("campus_300m", help="the mission to time (a built-in name or a path)"),
 ) -> None:
-    """Real-time factor of a whole run without observers, with a Rerun recording, and with the live view."""
+    """Real-time factor of a whole run without observers, with a Rerun recording, and with the live view; and the
+    `infer-bt run` process's run time with one other core kept busy against a quiet one (busy_over_quiet)."""
     from .bench import bench_run as run_bench
 
     _print_figures("bench run", run_bench(str(mission)), json_flag)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -14,6 +14,7 @@ from ..sim.render import CameraRig
 from ..sim.robot import SimRobot
 from ..sim.spec import SegmentSpec, WorldSpec
 from ..sim.style import FAMILIAR_STYLES
+from ..workers import JobError, run_jobs
 from .episodes import FORMAT_VERSION, Episode, read_manifest, save_episode, write_manifest
 
 SPLIT_STREAM = {"train": 0, "calibration": 1, "test": 2}
@@ -82,6 +83,41 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
     )
 
 
+_POLICIES: dict[str, object] = {}  # per process: a rollout driver's policy, loaded once by name
+
+
+@dataclass(frozen=True)
+class _EpisodeJob:
+    index: int
+    seed: int
+    split: str
+    style: str | None
+    steps: int
+    rig: CameraRig
+    length_m: float
+    pedestrians_per_100m: float
+    depth: bool
+    out: str
+    driver: str | None  # "policy:NAME" for rollouts, None for the expert
+
+
+def record_job(job: _EpisodeJob) -> dict:
+    """Record and save one episode (a `workers.run_jobs` job); returns its manifest entry."""
+    policy = None
+    if job.driver is not None:
+        if job.driver not in _POLICIES:
+            from ..ood.policy import OODAwarePolicy
+
+            _POLICIES[job.driver] = OODAwarePolicy.load(job.driver.split(":", 1)[1])
+        policy = _POLICIES[job.driver]
+    spec, world_seed = episode_world(job.seed, job.split, job.index, job.style, job.length_m, job.pedestrians_per_100m)
+    ep = record_episode(spec, world_seed, job.steps, job.rig, policy=policy, depth=job.depth)
+    name = f"episodes/ep_{job.index:06d}.npz"
+    digest = save_episode(Path(job.out) / name, ep)
+    return {"index": job.index, "file": name, "seed": world_seed, "style": spec.style, "kind": spec.segments[0].kind,
+            "frames": len(ep), "sha256": digest}
+
+
 def collect(
     out: str | Path,
     episodes: int,
@@ -92,14 +128,18 @@ def collect(
     rig: CameraRig | None = None,
     length_m: float = 28.0,
     pedestrians_per_100m: float = 20.0,
-    on_episode: Callable[[int, Episode], None] | None = None,
+    on_episode: Callable[[int, dict], None] | None = None,
     policy=None,
     driver: str = "expert",
     depth: bool = False,
+    workers: int = 1,
+    threads: int = 1,
 ) -> dict:
     """Collect ``episodes`` demonstrations into ``out``; resumes a matching interrupted collection.
 
     ``policy`` (with ``driver`` naming it, e.g. ``policy:default``) collects rollouts of that policy instead.
+    ``workers`` local processes record episodes in parallel (`workers.run_jobs`); the dataset is the same byte for
+    byte. ``on_episode(index, entry)`` is called with each episode's manifest entry as it is saved.
 
     Returns the final manifest.
     """
@@ -122,17 +162,20 @@ def collect(
     else:
         manifest = {"format_version": FORMAT_VERSION, "seed": seed, "split": split, "style": style, "config": config, "episodes": []}
     done = {e["index"] for e in manifest["episodes"]}
-    for i in range(episodes):
-        if i in done:
-            continue
-        spec, world_seed = episode_world(seed, split, i, style, length_m, pedestrians_per_100m)
-        ep = record_episode(spec, world_seed, steps, rig, policy=policy, depth=depth)
-        name = f"episodes/ep_{i:06d}.npz"
-        digest = save_episode(out / name, ep)
-        manifest["episodes"].append({"index": i, "file": name, "seed": world_seed, "style": spec.style,
-                                     "kind": spec.segments[0].kind, "frames": len(ep), "sha256": digest})
+    jobs = [_EpisodeJob(i, seed, split, style, steps, rig, length_m, pedestrians_per_100m, depth, str(out),
+                        driver if policy is not None else None) for i in range(episodes) if i not in done]
+    if policy is not None:
+        _POLICIES[driver] = policy  # this process's runs use the loaded policy; workers load it by name
+
+    def finished(k: int, entry) -> None:
+        if isinstance(entry, JobError):
+            raise RuntimeError(f"episode {jobs[k].index}: {entry}") from None
+        manifest["episodes"].append(entry)
+        manifest["episodes"].sort(key=lambda e: e["index"])  # the same manifest whatever order workers finish in
         write_manifest(out, manifest)
         if on_episode:
-            on_episode(i, ep)
+            on_episode(entry["index"], entry)
+
+    run_jobs(record_job, jobs, workers=workers, threads=threads, on_done=finished)
     write_manifest(out, manifest)
     return manifest

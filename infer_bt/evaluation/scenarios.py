@@ -71,24 +71,56 @@ def score_run(d: dict, n: int = 3, clear_m: float = 6.0) -> dict:
             "time_s": round(end - det, 2) if handled and end is not None else None, "false_detections": len(false)}
 
 
-def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies: dict,
-             on_run: Callable[[dict], None] | None = None, split: str = "dev") -> dict:
-    """Every (mission, tree, seed) run, in that order, on ``seeds`` seeds of the ``split`` stream, and the table."""
-    runs = []
+_POLICIES: dict[str, object] = {}  # per process: each worker loads a mission's policy once, for all its runs
+
+
+def _policy(name: str):
+    if name not in _POLICIES:
+        from ..mission.runner import load_policy
+
+        _POLICIES[name] = load_policy(name)
+    return _POLICIES[name]
+
+
+def run_scenario(job: tuple[MissionSpec, str, int]) -> dict:
+    """One evaluation run (a `workers.run_jobs` job): the run summary, judged (``score``)."""
+    mission, tree, seed = job
+    runner = MissionRunner(mission, tree, seed, policy=_policy(mission.policy))
+    d = runner.run().as_dict()
+    d["score"] = score_run(d, n=runner.n_consecutive or 1)
+    return d
+
+
+def failed_run(mission: MissionSpec, tree: str, seed: int, error: object) -> dict:
+    """The row of a run that could not be run at all (its worker failed): outcome ``error``, never handled."""
+    return {"mission": mission.name, "tree": tree, "seed": seed, "outcome": "error", "reason": str(error), "events": [],
+            "failures": [], "legs": [], "score": {"type": mission.failures[0].type if mission.failures else None,
+                                                  "detected": False, "handled": False, "time_s": None,
+                                                  "false_detections": 0}}
+
+
+def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies: dict | None = None,
+             on_run: Callable[[dict], None] | None = None, split: str = "dev", workers: int = 1,
+             ray: str | None = None, threads: int = 1) -> dict:
+    """Every (mission, tree, seed) run on ``seeds`` seeds of the ``split`` stream, and the table. The runs go to
+    ``workers`` local processes or to Ray (`workers.run_jobs`); the result is the same, in the same order, for any
+    number of workers. ``policies`` are already-loaded policies by name, used by runs in this process."""
+    from ..workers import JobError, run_jobs
+
+    _POLICIES.update(policies or {})
     first = SPLIT_FIRST_SEED[split]
-    for m in missions:
-        for tree in trees:
-            for seed in range(first, first + seeds):
-                runner = MissionRunner(m, tree, seed, policy=policies[m.policy])
-                d = runner.run().as_dict()
-                d["score"] = score_run(d, n=runner.n_consecutive or 1)
-                runs.append(d)
-                if on_run:
-                    on_run(d)
+    jobs = [(m, tree, seed) for m in missions for tree in trees for seed in range(first, first + seeds)]
+
+    def done(i: int, r) -> None:
+        if on_run:
+            on_run(r if not isinstance(r, JobError) else failed_run(*jobs[i], r))
+
+    results = run_jobs(run_scenario, jobs, workers=workers, ray=ray, threads=threads, on_done=done)
+    runs = [failed_run(*job, r) if isinstance(r, JobError) else r for job, r in zip(jobs, results)]
     table = []
     for m in missions:
         for tree in trees:
-            rs = [r for r in runs if r["mission"] == m.name and r["tree"] == tree]
+            rs = [r for (jm, jt, _), r in zip(jobs, runs) if jm is m and jt == tree]
             times = [r["score"]["time_s"] for r in rs if r["score"]["time_s"] is not None]
             outcomes = {o: sum(r["outcome"] == o for r in rs) for o in sorted({r["outcome"] for r in rs})}
             table.append({"mission": m.name, "failure": m.failures[0].type if m.failures else None, "tree": tree, "n": len(rs),
