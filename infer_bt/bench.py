@@ -16,7 +16,7 @@ def bench_sim(frames: int = 400) -> dict[str, float]:
     """Render rate (three cameras per frame) at two resolutions, and end-to-end collection throughput."""
     from .data.collect import collect
     from .mission.schema import builtin_mission
-    from .sim.render import CameraRig, Renderer
+    from .sim.render import CameraRig, make_renderer
     from .sim.world import build_world
 
     hold_threads(1)
@@ -29,12 +29,22 @@ def bench_sim(frames: int = 400) -> dict[str, float]:
     route = world.route
     poses = [route.pose_at(s) for s in np.linspace(0.0, route.length, frames)]
     for w, h in ((64, 48), (96, 72)):
-        renderer = Renderer(world, CameraRig(width=w, height=h))
-        renderer.render(poses[0])
-        t0 = time.perf_counter()
-        for p in poses:
-            renderer.render(p)
-        figures[f"render_fps_3x{w}x{h}"] = frames / (time.perf_counter() - t0)
+        # the compiled renderer (what robots draw with) and the numpy reference, in alternating batches of a
+        # fifth of the poses each: this machine's speed drifts, and alternating keeps the ratio honest
+        renderers = {"": make_renderer(world, CameraRig(width=w, height=h), "compiled"),
+                     "_numpy": make_renderer(world, CameraRig(width=w, height=h), "numpy")}
+        spent = {k: 0.0 for k in renderers}
+        for r in renderers.values():
+            r.render(poses[0])
+        for batch in np.array_split(np.arange(frames), 5):
+            for k, r in renderers.items():
+                t0 = time.perf_counter()
+                for i in batch:
+                    r.render(poses[i])
+                spent[k] += time.perf_counter() - t0
+        for k in renderers:
+            figures[f"render_fps_3x{w}x{h}{k}"] = frames / spent[k]
+        figures[f"render_speedup_3x{w}x{h}"] = spent["_numpy"] / spent[""]
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         manifest = collect(d, episodes=3, seed=0, steps=200)
@@ -199,10 +209,15 @@ def bench_tree(ticks: int = 3000, mission: str = "campus_300m") -> dict[str, flo
         p.step(obs)
     perception = (time.perf_counter() - t0) / ticks
     m = load_mission(mission)
-    # the median of three runs each: one run's factor moves by 10-20 % with this machine's drifting speed
-    recs = [MissionRunner(m, "infer", 0).run() for _ in range(3)]
+    # the median of three runs each: one run's factor moves by 10-20 % with this machine's drifting speed; the
+    # numpy renderer's runs alternate with the compiled one's
+    recs, recs_numpy = [], []
+    for _ in range(3):
+        recs.append(MissionRunner(m, "infer", 0).run())
+        recs_numpy.append(MissionRunner(m, "infer", 0, renderer="numpy").run())
     nominals = [MissionRunner(m.model_copy(update={"failures": []}), "infer", 0).run() for _ in range(3)]
     rtf = [round(r.sim_time_s / r.wall_time_s, 1) for r in recs]
+    rtf_numpy = [round(r.sim_time_s / r.wall_time_s, 1) for r in recs_numpy]
     rtf_nominal = [round(r.sim_time_s / r.wall_time_s, 1) for r in nominals]
     rec = recs[int(np.argsort(rtf)[1])]
     nominal = nominals[int(np.argsort(rtf_nominal)[1])]
@@ -214,6 +229,8 @@ def bench_tree(ticks: int = 3000, mission: str = "campus_300m") -> dict[str, flo
         "campus_sim_time_s": round(rec.sim_time_s, 1),
         "campus_wall_time_s": round(rec.wall_time_s, 2),
         "realtime_factor_runs": rtf,
+        "realtime_factor_numpy_renderer": float(np.median(rtf_numpy)),
+        "realtime_factor_numpy_renderer_runs": rtf_numpy,
         "realtime_factor_without_failures": round(nominal.sim_time_s / nominal.wall_time_s, 1),
         "realtime_factor_without_failures_runs": rtf_nominal,
         "without_failures_outcome": nominal.outcome,

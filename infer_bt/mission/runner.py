@@ -129,7 +129,8 @@ class MissionRunner:
     """One run of a mission with a tree. Build it, then `run()`; attributes stay readable for observers."""
 
     def __init__(self, mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
-                 render: bool = True, trace: str | Path | None = None, observers: list | None = None):
+                 render: bool = True, trace: str | Path | None = None, observers: list | None = None,
+                 renderer: str = "compiled"):
         self.mission = mission
         self.seed = mission.seed if seed is None else seed
         self.tree_name = str(tree or mission.tree)
@@ -142,7 +143,8 @@ class MissionRunner:
             check_detection(mission, self.source, getattr(policy, "band", None))
         self.policy = policy
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
-        self.robot = SimRobot(mission.world, seed=self.seed, failures=mission.failures, rig=rig, render=render)
+        self.robot = SimRobot(mission.world, seed=self.seed, failures=mission.failures, rig=rig, render=render,
+                              renderer=renderer)
         self.ends_m = leg_ends_m(mission, self.robot.world.route)
         self.guard = GuardedRobot(self.robot)
         self.services = Services(self.guard, self.policy, rng=np.random.default_rng([self.seed, 11]), on_event=self._event)

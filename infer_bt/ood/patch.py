@@ -26,9 +26,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..compile_cache import cache_for
 from ..specfile import write_atomic
 from .bins import bin_masses
-from .compile_cache import cache_for
 
 CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
 

@@ -32,9 +32,9 @@ from numpy.lib.stride_tricks import as_strided
 from torch import nn
 
 from .. import __version__
+from ..compile_cache import cache_for
 from ..policy.model import conv_blocks
 from ..specfile import write_atomic
-from .compile_cache import cache_for
 from .patch import _top_k_means, pool_to
 
 CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache

@@ -4,7 +4,7 @@ Per frame: one ray per image column (3·W rays), intersected with the nearby wal
 ``layers`` nearest hits per column are kept, and each pixel takes the colour of the nearest hit whose vertical
 extent covers it (so a low box in front of a wall shows the wall above it). Pixels no object covers are floor
 (cast through a rasterised material map, with tile / grass textures) or sky. Exponential distance fog on both.
-Pure numpy and deterministic to the byte.
+Pure numpy and deterministic to the byte; `render_compiled.CompiledRenderer` draws the same bytes faster.
 """
 
 from __future__ import annotations
@@ -145,13 +145,26 @@ class Renderer:
         """`render`, plus each pixel's depth along its camera's axis (m; ``SKY_DEPTH_M`` for sky): ``float32 [3, H, W]``."""
         rig = self.rig
         H, W = rig.height, rig.width
+        p, ang, dirs, prims = self._visible(pose, dynamic)
+        sa, sb = prims[0], prims[1]
+        t_cyl = ray_circle_hits(p, dirs, prims[7], prims[8])
+        K = min(rig.layers, len(sa) + t_cyl.shape[1])
+        if K == 0:
+            img = self._background(p, ang).astype(np.uint8).reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy()
+            return img, self._per_camera(self.bg_depth)
+        idx, tk, u_sel = self._nearest(p, dirs, sa, sb, t_cyl, K)
+        layers = self._layers(p, dirs, prims, idx, tk, u_sel)
+        return self._pixels(p, ang, layers)
+
+    def _visible(self, pose: np.ndarray, dynamic: Dynamic | None):
+        """The robot's position, each column's ray angle and direction, and the primitives in front of it:
+        ``(seg_a, seg_b, seg_z, seg_col, seg_split, seg_len, seg_shade, cyl_c, cyl_r, cyl_z, cyl_col, cyl_split)``."""
         p = np.asarray(pose[:2], float)
         yaw = float(pose[2])
         self._local(p)
         ang = yaw + self.col_ang
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         fwd = np.array([np.cos(yaw), np.sin(yaw)])
-
         sa, sb, sz, scol, ssplit, slen, sshade = self._seg
         front = ((sa - p) @ fwd > 0.0) | ((sb - p) @ fwd > 0.0)  # segments wholly behind are outside a 140° view
         sa, sb, sz, scol, ssplit, slen, sshade = (x[front] for x in (sa, sb, sz, scol, ssplit, slen, sshade))
@@ -162,20 +175,15 @@ class Renderer:
             cz = np.concatenate([cz, dynamic.z])
             ccol = np.concatenate([ccol, dynamic.col])
             csplit = np.concatenate([csplit, dynamic.split])
+        return p, ang, dirs, (sa, sb, sz, scol, ssplit, slen, sshade, cc, cr, cz, ccol, csplit)
 
+    def _nearest(self, p: np.ndarray, dirs: np.ndarray, sa: np.ndarray, sb: np.ndarray, t_cyl: np.ndarray,
+                 K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``K`` nearest hits of every ray, nearest first: primitive index (segments first, then cylinders),
+        distance, and the hit's position along a segment (``(K, R)`` each)."""
         t_seg, u_seg = ray_segment_hits(p, dirs, sa, sb)
-        t_cyl = ray_circle_hits(p, dirs, cc, cr)
         t = np.concatenate([t_seg, t_cyl], axis=1)
-        n_seg = len(sa)
-        z = np.concatenate([sz, cz])
-        col = np.concatenate([scol, ccol]).reshape(-1, 3)  # (N*3, 3): band rows per primitive
-        split = np.concatenate([ssplit, csplit])
-
-        R = 3 * W
-        K = min(rig.layers, t.shape[1])
-        if K == 0:
-            img = self._background(p, ang).astype(np.uint8).reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy()
-            return img, self._per_camera(self.bg_depth)
+        R = t.shape[0]
         rows = np.arange(R)[:, None]
         if t.shape[1] > K:
             idx = np.argpartition(t, K - 1, axis=1)[:, :K]
@@ -185,16 +193,29 @@ class Renderer:
         order = np.argsort(tk, axis=1)
         idx = idx[rows, order].T  # (K, R) nearest first
         tk = tk[rows, order].T
+        u_sel = u_seg[np.broadcast_to(np.arange(R), idx.shape), np.where(idx < len(sa), idx, 0)] if len(sa) else \
+            np.zeros(idx.shape)
+        return idx, tk, u_sel
+
+    def _layers(self, p: np.ndarray, dirs: np.ndarray, prims: tuple, idx: np.ndarray, tk: np.ndarray,
+                u_sel: np.ndarray) -> tuple:
+        """Per hit (``(K, R)``): valid, depth along the camera axis, shading, the rows its primitive covers (top,
+        bottom), and the tables the pixels read: primitive index, z bands' splits and colours."""
+        rig = self.rig
+        sa, sb, sz, scol, ssplit, slen, sshade, cc, cr, cz, ccol, csplit = prims
+        n_seg = len(sa)
+        z = np.concatenate([sz, cz])
+        col = np.concatenate([scol, ccol]).reshape(-1, 3)  # (N*3, 3): band rows per primitive
+        split = np.concatenate([ssplit, csplit])
         valid = np.isfinite(tk)
         depth = np.where(valid, np.maximum(tk * self.cos_col[None, :], 0.05), 1.0)
 
         # per-hit shading: face orientation and panel edges for segments, the normal for cylinders
         is_seg = idx < n_seg
-        cols_r = np.broadcast_to(np.arange(R), idx.shape)
         seg_i = np.where(is_seg, idx, 0)
         shade = np.ones(idx.shape)
         if n_seg:
-            u_len = u_seg[cols_r, seg_i] * slen[seg_i]
+            u_len = u_sel * slen[seg_i]
             edge = (u_len < 0.04) | (u_len > slen[seg_i] - 0.04)
             shade = np.where(is_seg, sshade[seg_i] * np.where(edge, 0.7, 1.0), shade)
         if len(cc):
@@ -204,9 +225,19 @@ class Renderer:
             shade = np.where(is_seg, shade, 0.7 + 0.3 * np.clip(nrm @ LIGHT, 0.0, 1.0))
 
         zk = z[idx]  # (K, R, 2)
-        h, f = rig.height_m, self.f
+        h, f, H = rig.height_m, self.f, rig.height
         top = H / 2.0 - f * (zk[..., 1] - h) / depth
         bot = H / 2.0 + f * (h - zk[..., 0]) / depth
+        return valid, depth, shade, top, bot, idx, split, col
+
+    def _pixels(self, p: np.ndarray, ang: np.ndarray, layers: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """Each pixel takes its nearest covering hit's colour (its z band's, shaded and fogged), else the floor or
+        sky; returns the images ``uint8 [3, H, W, 3]`` and the depth planes ``float32 [3, H, W]``."""
+        valid, depth, shade, top, bot, idx, split, col = layers
+        rig = self.rig
+        H, W = rig.height, rig.width
+        K, R = idx.shape
+        h, f = rig.height_m, self.f
         yc = self.yc_abs
         owner = np.full((H, R), -1, np.int64)
         for k in range(K - 1, -1, -1):  # paint far to near: each pixel ends up owned by its nearest cover
@@ -250,3 +281,21 @@ class Renderer:
         floor = self.floor_table.take(mat, axis=0) + (noise * self.noise_amp.take(mat))[..., None]
         floor = floor * self.floor_keep + self.floor_fogc
         return np.concatenate([self.sky, floor], axis=0)
+
+
+RENDERERS = ("compiled", "numpy")
+
+
+def make_renderer(world: World, rig: CameraRig | None = None, kind: str = "compiled") -> Renderer:
+    """The renderer a robot draws with: ``compiled`` (`render_compiled.CompiledRenderer`, the default) or ``numpy``
+    (this module's reference). Both give the same bytes; the compiled one falls back to numpy where numba cannot
+    be imported."""
+    if kind not in RENDERERS:
+        raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, not {kind!r}")
+    if kind == "compiled":
+        try:
+            from .render_compiled import CompiledRenderer
+        except ImportError:  # no numba on this platform: the reference draws the same images
+            return Renderer(world, rig)
+        return CompiledRenderer(world, rig)
+    return Renderer(world, rig)

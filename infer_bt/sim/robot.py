@@ -11,7 +11,7 @@ from ..robot import CONTROL_DT, Observation
 from .failures import FailureEvent, FailureSchedule
 from .kinematics import Limits, UnicycleState, integrate, step_velocity
 from .pedestrians import Crowd, nominal_crowd
-from .render import CameraRig, Renderer
+from .render import CameraRig, make_renderer
 from .spec import FailureSpec, WorldSpec
 from .world import PEDESTRIAN_RADIUS, ROBOT_RADIUS, World, build_world
 
@@ -48,6 +48,8 @@ class SimRobot:
         failures: failures to inject.
         rig: camera configuration.
         render: False skips rendering (images are all zero) for fast expert-only runs.
+        renderer: ``compiled`` (the default: `CompiledRenderer`) or ``numpy`` (the reference `Renderer`); the
+            images are the same bytes.
         pedestrians: False leaves the world without nominal pedestrians.
         start_s: route distance to start at.
         depth_labels: also put each frame's pooled inverse depth in ``Observation.extras["inv_depth"]`` (for
@@ -65,6 +67,7 @@ class SimRobot:
         pedestrians: bool = True,
         start_s: float = 0.0,
         depth_labels: bool = False,
+        renderer: str = "compiled",
     ):
         self.world = world if isinstance(world, World) else build_world(world, seed)
         self.seed = seed
@@ -72,7 +75,7 @@ class SimRobot:
         self.rig = rig or CameraRig()
         self.limits = limits or Limits()
         self.render_enabled = render
-        self.renderer = Renderer(self.world, self.rig) if render else None
+        self.renderer = make_renderer(self.world, self.rig, renderer) if render else None
         route = self.world.route
         self.crowd = nominal_crowd(route, self.world.style, np.random.default_rng([seed, 2])) if pedestrians else Crowd()
         self.failures = FailureSchedule(list(failures or []), self.world, seed)

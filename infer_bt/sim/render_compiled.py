@@ -1,0 +1,138 @@
+"""`CompiledRenderer`: the numpy `Renderer` with its two hot steps compiled (numba), the same images byte for byte.
+
+The nearest hits of every ray (ray–segment intersection and the K nearest, which numpy does with dense ``[R, N]``
+arrays and a partition) and the per-pixel work (painting, z bands, fog, the floor cast) run as loops. Everything
+else — culling, cylinder hits, per-hit shading, and every transcendental function (``cos``, ``exp``, whose SIMD
+versions round differently from the C library's) — is the reference's own numpy code, so each pixel is computed
+from the same numbers in the same precision and order. The numpy `Renderer` stays the reference and the fallback;
+tests compare the two on every segment kind and style.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..compile_cache import cache_for
+from .geometry import ray_circle_hits
+from .render import Dynamic, Renderer
+from .world import FloorMap
+
+CACHE = cache_for(__file__)
+_EPS = 1e-9  # as geometry.ray_segment_hits
+
+
+@numba.njit(cache=CACHE, nogil=True)
+def _nearest_hits(p: np.ndarray, dirs: np.ndarray, sa: np.ndarray, sb: np.ndarray, t_cyl: np.ndarray, K: int):
+    """Per ray the K nearest hits among segments then cylinders: index, distance, position along the segment
+    (``(K, R)``, nearest first; slots without a hit hold distance inf and index 0). Each ``t`` and ``u`` is
+    computed as `geometry.ray_segment_hits` computes it."""
+    R, S, C = dirs.shape[0], sa.shape[0], t_cyl.shape[1]
+    idx = np.zeros((K, R), np.int64)
+    tk = np.full((K, R), np.inf)
+    us = np.zeros((K, R))
+    for r in range(R):
+        dx, dy = dirs[r, 0], dirs[r, 1]
+        for j in range(S + C):
+            if j < S:
+                e0, e1 = sb[j, 0] - sa[j, 0], sb[j, 1] - sa[j, 1]
+                w0, w1 = sa[j, 0] - p[0], sa[j, 1] - p[1]
+                denom = dx * e1 - dy * e0
+                cross_we = w0 * e1 - w1 * e0
+                u = w0 * dy - w1 * dx
+                if abs(denom) < _EPS:
+                    continue
+                t = cross_we / denom
+                u = u / denom
+                if t <= 0.0 or u < 0.0 or u > 1.0:
+                    continue
+            else:
+                t = t_cyl[r, j - S]
+                u = 0.0
+            if not t < tk[K - 1, r]:
+                continue
+            k = K - 1
+            while k > 0 and t < tk[k - 1, r]:  # strictly nearer moves up: equal distances keep the first index
+                tk[k, r], idx[k, r], us[k, r] = tk[k - 1, r], idx[k - 1, r], us[k - 1, r]
+                k -= 1
+            tk[k, r], idx[k, r], us[k, r] = t, j, u
+    return idx, tk, us
+
+
+@numba.njit(cache=CACHE, nogil=True)
+def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, yc32, h, f, fog_col,
+           sky, bg_depth, floor_cells, ca32, sa32, sx, sy, material, tile, tile_id, noise, floor_table, noise_amp,
+           floor_keep, floor_fogc, W):
+    """Every pixel, as `Renderer._pixels` and `Renderer._background` compute it, into ``uint8 [3, H, W, 3]`` images
+    and ``float32 [3, H, W]`` depth planes."""
+    K, R = valid.shape
+    H = yc_abs.shape[0]
+    hz = sky.shape[0]
+    rows, cols = material.shape
+    img = np.empty((3, H, W, 3), np.uint8)
+    dep = np.empty((3, H, W), np.float32)
+    one = np.float32(1.0)
+    px = np.empty(3, np.float32)
+    for y in range(H):
+        for r in range(R):
+            owner = -1
+            for k in range(K):
+                if valid[k, r] and yc_abs[y] >= top[k, r] and yc_abs[y] < bot[k, r]:
+                    owner = k
+                    break
+            if owner >= 0:
+                d = d32[owner, r]
+                zp = h - np.float64(yc32[y] * d) / f
+                pi = prim[owner, r]
+                band = np.int64(zp >= np.float64(split32[pi, 0])) + np.int64(zp >= np.float64(split32[pi, 1]))
+                fog = fog32[owner, r]
+                gain = shade32[owner, r] * (one - fog)
+                for c in range(3):
+                    px[c] = col32[pi * 3 + band, c] * gain + fog_col[c] * fog
+                dv = d
+            elif y < hz:
+                for c in range(3):
+                    px[c] = sky[y, r, c]
+                dv = bg_depth[y, r]
+            else:
+                yy = y - hz
+                gx = np.int32(sx + np.float64(floor_cells[yy, r] * ca32[r]))
+                gy = np.int32(sy + np.float64(floor_cells[yy, r] * sa32[r]))
+                m = material[min(max(gy, 0), rows - 1), min(max(gx, 0), cols - 1)]
+                if ((gx // tile) + (gy // tile)) & 1 and m == tile_id:
+                    m = 5
+                nz = noise[(gy >> 1) & 255, (gx >> 1) & 255] * noise_amp[m]
+                for c in range(3):
+                    px[c] = (floor_table[m, c] + nz) * floor_keep[yy, r, 0] + floor_fogc[yy, r, c]
+                dv = bg_depth[y, r]
+            cam, x = r // W, r % W
+            for c in range(3):
+                v = min(max(px[c], np.float32(0.0)), np.float32(255.0))
+                img[cam, y, x, c] = np.uint8(v)
+            dep[cam, y, x] = dv
+    return img, dep
+
+
+class CompiledRenderer(Renderer):
+    """`Renderer` with the nearest-hit and per-pixel steps compiled; the same images and depth, byte for byte."""
+
+    def render_with_depth(self, pose: np.ndarray, dynamic: Dynamic | None = None) -> tuple[np.ndarray, np.ndarray]:
+        p, ang, dirs, prims = self._visible(pose, dynamic)
+        sa, sb = prims[0], prims[1]
+        t_cyl = ray_circle_hits(p, dirs, prims[7], prims[8])
+        K = min(self.rig.layers, len(sa) + t_cyl.shape[1])
+        if K == 0:
+            return super().render_with_depth(pose, dynamic)
+        idx, tk, u_sel = _nearest_hits(p, dirs, np.ascontiguousarray(sa, float), np.ascontiguousarray(sb, float),
+                                       np.ascontiguousarray(t_cyl, float), K)
+        valid, depth, shade, top, bot, idx, split, col = self._layers(p, dirs, prims, idx, tk, u_sel)
+        d32 = depth.astype(np.float32)
+        fog32 = 1.0 - np.exp(-d32 / np.float32(self.fog_m))  # the reference's expression, on the hits not the pixels
+        fm: FloorMap = self.world.floor  # type: ignore[assignment]
+        return _paint(valid, top, bot, d32, idx, split.astype(np.float32), col.astype(np.float32), fog32,
+                      shade.astype(np.float32), self.yc_abs[:, 0], self.yc32[:, 0], float(self.rig.height_m),
+                      float(self.f), self.fog_col, np.ascontiguousarray(self.sky), self.bg_depth, self.floor_cells,
+                      np.cos(ang).astype(np.float32), np.sin(ang).astype(np.float32),
+                      float((p[0] - fm.origin[0]) / fm.res), float((p[1] - fm.origin[1]) / fm.res), fm.material,
+                      self.tile_cells, FloorMap.TILE, self.noise, self.floor_table, self.noise_amp,
+                      self.floor_keep, self.floor_fogc, self.rig.width)
