@@ -298,3 +298,77 @@ def bench_busy(mission: str = "nf2_local_minimum", reps: int = 2) -> dict[str, f
         busy.append(cli_wall_time(mission, busy=True))
     q, b = float(np.median(quiet)), float(np.median(busy))
     return {"cli_wall_s_quiet": round(q, 2), "cli_wall_s_one_core_busy": round(b, 2), "busy_over_quiet": round(b / q, 2)}
+
+
+def _rss_mb() -> float:
+    """This process's resident memory now (Linux /proc), else its peak (getrusage)."""
+    try:
+        with open("/proc/self/statm") as f:
+            import os
+
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+    except (OSError, ValueError, IndexError):
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+
+
+def soak_mission(base, i: int, seed: int):
+    """Run ``i`` of a soak: ``base`` with a fresh world seed and every failure moved up to 10 m along its leg (and
+    to a random side), all drawn from ``(seed, i)``."""
+    rng = np.random.default_rng([seed, i])
+    failures = []
+    length = base.world.length_m
+    for f in base.failures:
+        upd: dict = {}
+        if f.at_m is not None:
+            upd["at_m"] = float(np.clip(f.at_m + rng.uniform(-10.0, 10.0), 5.0, length - 5.0))
+        if f.type in ("dynamic_obstacle", "local_minimum"):
+            upd["side"] = str(rng.choice(["left", "right"]))
+        failures.append(f.model_copy(update=upd))
+    m = base.model_copy(update={"failures": failures, "seed": int(rng.integers(2**31))})
+    m._source = base._source
+    return m
+
+
+def bench_soak(runs: int = 10, seed: int = 0, mission: str = "campus_300m",
+               on_run=None) -> dict[str, float | str | None | list]:
+    """``runs`` runs of ``mission`` in one process, each with a new seed and moved failures, recording to Rerun:
+    crashes, outcomes, and the resident memory at the start and end of each run. A leak in the recording, the
+    blackboard, the action buffer or the onset tracker shows as memory that grows run after run."""
+    import gc
+
+    from .mission.runner import MissionRunner, load_policy
+    from .mission.schema import load_mission
+    from .viz.rerun_log import RerunLogger
+
+    hold_threads(1)
+    base = load_mission(mission)
+    policy = load_policy(base.policy)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(runs):
+            m = soak_mission(base, i, seed)
+            gc.collect()
+            start = _rss_mb()
+            try:
+                rec = MissionRunner(m, policy=policy, observers=[RerunLogger(save=Path(tmp) / "soak.rrd")]).run()
+                row = {"run": i, "seed": m.seed, "outcome": rec.outcome, "distance_m": round(rec.distance_m, 1),
+                       "sim_time_s": round(rec.sim_time_s, 1), "wall_time_s": round(rec.wall_time_s, 1),
+                       "crash": rec.outcome == "error", "reason": rec.reason if rec.outcome == "error" else None}
+            except Exception as e:  # noqa: BLE001 - a crash is what a soak counts, not what stops it
+                row = {"run": i, "seed": m.seed, "outcome": "crash", "crash": True, "reason": f"{type(e).__name__}: {e}"}
+            gc.collect()
+            row.update(rss_start_mb=round(start, 1), rss_end_mb=round(_rss_mb(), 1))
+            rows.append(row)
+            if on_run:
+                on_run(row)
+    ends = [r["rss_end_mb"] for r in rows]
+    growth = (ends[-1] - ends[0]) / ends[0] if len(ends) > 1 else 0.0
+    outcomes: dict[str, int] = {}
+    for r in rows:
+        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+    return {"runs": runs, "crashes": sum(r["crash"] for r in rows), "outcomes": outcomes,
+            "rss_first_run_end_mb": ends[0], "rss_last_run_end_mb": ends[-1],
+            "rss_growth_from_first_run_end": round(growth, 4),
+            "sim_time_s_total": round(sum(r.get("sim_time_s", 0.0) for r in rows), 1), "per_run": rows}

@@ -830,6 +830,39 @@ def bench_run(
     _print_figures("bench run", run_bench(str(mission)), json_flag)
 
 
+@bench_app.command("soak")
+def bench_soak(
+    runs: int = typer.Option(10, min=1, help="runs of the mission in one process"),
+    seed: int = typer.Option(0, min=0, help="draws every run's world seed and failure placements"),
+    mission: str = typer.Option("campus_300m", help="the mission (a built-in name or a path)"),
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Run a mission again and again with new seeds and moved failures, recording to Rerun: crashes, outcomes, and
+    resident memory at the start and end of every run (a leak shows as growth from the first run's end to the
+    last's)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from .bench import bench_soak as run_bench
+
+    with Progress(TextColumn("soak"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+                  TimeElapsedColumn(), console=console, transient=True) as bar:
+        task = bar.add_task("soak", total=runs, last="")
+        figures = run_bench(runs, seed, mission, on_run=lambda r: bar.update(
+            task, advance=1, last=f"{r['outcome']} · RSS {r['rss_end_mb']:.0f} MB"))
+    if json_flag:
+        print(json.dumps(figures))
+        return
+    t = Table(title=f"bench soak · {runs} runs of {mission}")
+    for c in ("run", "seed", "outcome", "distance (m)", "RSS start (MB)", "RSS end (MB)"):
+        t.add_column(c)
+    for r in figures["per_run"]:
+        t.add_row(str(r["run"]), str(r["seed"]), r["outcome"], str(r.get("distance_m", "-")), f"{r['rss_start_mb']:.1f}",
+                  f"{r['rss_end_mb']:.1f}")
+    out.print(t)
+    out.print(f"crashes {figures['crashes']}; outcomes {figures['outcomes']}; RSS growth from the first run's end to the "
+              f"last's {figures['rss_growth_from_first_run_end']:+.1%}")
+
+
 def _print_figures(title: str, figures: dict, json_flag: bool) -> None:
     if json_flag:
         print(json.dumps(figures))

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..compile_cache import cache_for
 from .geometry import ray_circle_hits
-from .render import Dynamic, Renderer
+from .render import LIGHT, Dynamic, Renderer
 from .world import FloorMap
 
 CACHE = cache_for(__file__)
@@ -60,6 +60,41 @@ def _nearest_hits(p: np.ndarray, dirs: np.ndarray, sa: np.ndarray, sb: np.ndarra
 
 
 @numba.njit(cache=CACHE, nogil=True)
+def _layers(p, dirs, idx, tk, us, cos_col, z, slen, sshade, cc, cr, n_seg, H, h, f):
+    """Per hit as `Renderer._layers` computes it: valid, depth, the segments' shading, the cylinders' unit normals
+    (their shading is numpy's: it takes a matmul) and the rows each hit's primitive covers."""
+    K, R = idx.shape
+    valid = np.empty((K, R), np.bool_)
+    depth = np.empty((K, R))
+    shade = np.ones((K, R))
+    nrm = np.zeros((K, R, 2))
+    top = np.empty((K, R))
+    bot = np.empty((K, R))
+    half = H / 2.0
+    for k in range(K):
+        for r in range(R):
+            t = tk[k, r]
+            v = np.isfinite(t)
+            valid[k, r] = v
+            d = max(t * cos_col[r], 0.05) if v else 1.0
+            depth[k, r] = d
+            i = idx[k, r]
+            if i < n_seg:
+                u_len = us[k, r] * slen[i]
+                edge = (u_len < 0.04) or (u_len > slen[i] - 0.04)
+                shade[k, r] = sshade[i] * (0.7 if edge else 1.0)
+            else:
+                ci = i - n_seg
+                hx = p[0] + t * dirs[r, 0] if v else 0.0
+                hy = p[1] + t * dirs[r, 1] if v else 0.0
+                nrm[k, r, 0] = (hx - cc[ci, 0]) / cr[ci]
+                nrm[k, r, 1] = (hy - cc[ci, 1]) / cr[ci]
+            top[k, r] = half - f * (z[i, 1] - h) / depth[k, r]
+            bot[k, r] = half + f * (h - z[i, 0]) / depth[k, r]
+    return valid, depth, shade, nrm, top, bot
+
+
+@numba.njit(cache=CACHE, nogil=True)
 def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, yc32, h, f, fog_col,
            sky, bg_depth, floor_cells, ca32, sa32, sx, sy, material, tile, tile_id, noise, floor_table, noise_amp,
            floor_keep, floor_fogc, W):
@@ -73,8 +108,10 @@ def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, y
     dep = np.empty((3, H, W), np.float32)
     one = np.float32(1.0)
     px = np.empty(3, np.float32)
-    for y in range(H):
-        for r in range(R):
+    for r in range(R):  # column by column: the column's ray, camera and floor direction stay put
+        cam, x = r // W, r % W
+        car, sar = ca32[r], sa32[r]
+        for y in range(H):
             owner = -1
             for k in range(K):
                 if valid[k, r] and yc_abs[y] >= top[k, r] and yc_abs[y] < bot[k, r]:
@@ -96,8 +133,8 @@ def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, y
                 dv = bg_depth[y, r]
             else:
                 yy = y - hz
-                gx = np.int32(sx + np.float64(floor_cells[yy, r] * ca32[r]))
-                gy = np.int32(sy + np.float64(floor_cells[yy, r] * sa32[r]))
+                gx = np.int32(sx + np.float64(floor_cells[yy, r] * car))
+                gy = np.int32(sy + np.float64(floor_cells[yy, r] * sar))
                 m = material[min(max(gy, 0), rows - 1), min(max(gx, 0), cols - 1)]
                 if ((gx // tile) + (gy // tile)) & 1 and m == tile_id:
                     m = 5
@@ -105,7 +142,6 @@ def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, y
                 for c in range(3):
                     px[c] = (floor_table[m, c] + nz) * floor_keep[yy, r, 0] + floor_fogc[yy, r, c]
                 dv = bg_depth[y, r]
-            cam, x = r // W, r % W
             for c in range(3):
                 v = min(max(px[c], np.float32(0.0)), np.float32(255.0))
                 img[cam, y, x, c] = np.uint8(v)
@@ -125,7 +161,17 @@ class CompiledRenderer(Renderer):
             return super().render_with_depth(pose, dynamic)
         idx, tk, u_sel = _nearest_hits(p, dirs, np.ascontiguousarray(sa, float), np.ascontiguousarray(sb, float),
                                        np.ascontiguousarray(t_cyl, float), K)
-        valid, depth, shade, top, bot, idx, split, col = self._layers(p, dirs, prims, idx, tk, u_sel)
+        _, _, sz, scol, ssplit, slen, sshade, cc, cr, cz, ccol, csplit = prims
+        n_seg = len(sa)
+        z = np.ascontiguousarray(np.concatenate([sz, cz]), float)
+        col = np.concatenate([scol, ccol]).reshape(-1, 3)
+        split = np.concatenate([ssplit, csplit])
+        valid, depth, shade, nrm, top, bot = _layers(
+            p, dirs, idx, tk, u_sel, self.cos_col, z, np.ascontiguousarray(slen, float),
+            np.ascontiguousarray(sshade, float), np.ascontiguousarray(cc, float).reshape(-1, 2),
+            np.ascontiguousarray(cr, float), n_seg, self.rig.height, float(self.rig.height_m), float(self.f))
+        if len(cc):
+            shade = np.where(idx < n_seg, shade, 0.7 + 0.3 * np.clip(nrm @ LIGHT, 0.0, 1.0))
         d32 = depth.astype(np.float32)
         fog32 = 1.0 - np.exp(-d32 / np.float32(self.fog_m))  # the reference's expression, on the hits not the pixels
         fm: FloorMap = self.world.floor  # type: ignore[assignment]
