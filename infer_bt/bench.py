@@ -365,10 +365,11 @@ def bench_soak(runs: int = 10, seed: int = 0, mission: str = "campus_300m",
                 on_run(row)
     ends = [r["rss_end_mb"] for r in rows]
     growth = (ends[-1] - ends[0]) / ends[0] if len(ends) > 1 else 0.0
+    growth_2 = (ends[-1] - ends[1]) / ends[1] if len(ends) > 2 else 0.0  # the first two runs meet new code paths
     outcomes: dict[str, int] = {}
     for r in rows:
         outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
     return {"runs": runs, "crashes": sum(r["crash"] for r in rows), "outcomes": outcomes,
             "rss_first_run_end_mb": ends[0], "rss_last_run_end_mb": ends[-1],
-            "rss_growth_from_first_run_end": round(growth, 4),
+            "rss_growth_from_first_run_end": round(growth, 4), "rss_growth_from_second_run_end": round(growth_2, 4),
             "sim_time_s_total": round(sum(r.get("sim_time_s", 0.0) for r in rows), 1), "per_run": rows}

@@ -859,8 +859,9 @@ def bench_soak(
         t.add_row(str(r["run"]), str(r["seed"]), r["outcome"], str(r.get("distance_m", "-")), f"{r['rss_start_mb']:.1f}",
                   f"{r['rss_end_mb']:.1f}")
     out.print(t)
-    out.print(f"crashes {figures['crashes']}; outcomes {figures['outcomes']}; RSS growth from the first run's end to the "
-              f"last's {figures['rss_growth_from_first_run_end']:+.1%}")
+    out.print(f"crashes {figures['crashes']}; outcomes {figures['outcomes']}; RSS growth to the last run's end from the "
+              f"first's {figures['rss_growth_from_first_run_end']:+.1%}, from the second's "
+              f"{figures['rss_growth_from_second_run_end']:+.1%}")
 
 
 def _print_figures(title: str, figures: dict, json_flag: bool) -> None:

@@ -107,7 +107,7 @@ def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, y
     img = np.empty((3, H, W, 3), np.uint8)
     dep = np.empty((3, H, W), np.float32)
     one = np.float32(1.0)
-    px = np.empty(3, np.float32)
+    lo, hi = np.float32(0.0), np.float32(255.0)
     for r in range(R):  # column by column: the column's ray, camera and floor direction stay put
         cam, x = r // W, r % W
         car, sar = ca32[r], sa32[r]
@@ -124,13 +124,14 @@ def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, y
                 band = np.int64(zp >= np.float64(split32[pi, 0])) + np.int64(zp >= np.float64(split32[pi, 1]))
                 fog = fog32[owner, r]
                 gain = shade32[owner, r] * (one - fog)
+                row = pi * 3 + band
                 for c in range(3):
-                    px[c] = col32[pi * 3 + band, c] * gain + fog_col[c] * fog
-                dv = d
+                    img[cam, y, x, c] = np.uint8(min(max(col32[row, c] * gain + fog_col[c] * fog, lo), hi))
+                dep[cam, y, x] = d
             elif y < hz:
                 for c in range(3):
-                    px[c] = sky[y, r, c]
-                dv = bg_depth[y, r]
+                    img[cam, y, x, c] = np.uint8(min(max(sky[y, r, c], lo), hi))
+                dep[cam, y, x] = bg_depth[y, r]
             else:
                 yy = y - hz
                 gx = np.int32(sx + np.float64(floor_cells[yy, r] * car))
@@ -139,13 +140,10 @@ def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, y
                 if ((gx // tile) + (gy // tile)) & 1 and m == tile_id:
                     m = 5
                 nz = noise[(gy >> 1) & 255, (gx >> 1) & 255] * noise_amp[m]
+                keep = floor_keep[yy, r, 0]
                 for c in range(3):
-                    px[c] = (floor_table[m, c] + nz) * floor_keep[yy, r, 0] + floor_fogc[yy, r, c]
-                dv = bg_depth[y, r]
-            for c in range(3):
-                v = min(max(px[c], np.float32(0.0)), np.float32(255.0))
-                img[cam, y, x, c] = np.uint8(v)
-            dep[cam, y, x] = dv
+                    img[cam, y, x, c] = np.uint8(min(max((floor_table[m, c] + nz) * keep + floor_fogc[yy, r, c], lo), hi))
+                dep[cam, y, x] = bg_depth[y, r]
     return img, dep
 
 
@@ -178,7 +176,7 @@ class CompiledRenderer(Renderer):
         return _paint(valid, top, bot, d32, idx, split.astype(np.float32), col.astype(np.float32), fog32,
                       shade.astype(np.float32), self.yc_abs[:, 0], self.yc32[:, 0], float(self.rig.height_m),
                       float(self.f), self.fog_col, np.ascontiguousarray(self.sky), self.bg_depth, self.floor_cells,
-                      np.cos(ang).astype(np.float32), np.sin(ang).astype(np.float32),
+                      dirs[:, 0].astype(np.float32), dirs[:, 1].astype(np.float32),  # = cos / sin of the angles
                       float((p[0] - fm.origin[0]) / fm.res), float((p[1] - fm.origin[1]) / fm.res), fm.material,
                       self.tile_cells, FloorMap.TILE, self.noise, self.floor_table, self.noise_amp,
                       self.floor_keep, self.floor_fogc, self.rig.width)

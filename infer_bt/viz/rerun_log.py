@@ -73,6 +73,23 @@ def heatmap_overlay(images: np.ndarray, heatmap: np.ndarray | None, alpha: float
     return (strip * (1 - alpha) + jet * alpha).astype(np.uint8)
 
 
+_FILE_STREAM: list = []  # [stream, busy]: one recording stream reused for every file recording of this process
+
+
+def _file_stream() -> "rr.RecordingStream":
+    """The process's stream for file recordings. rerun-sdk keeps about 3 MB of every RecordingStream it ever made
+    (a soak of many runs in one process grew run after run), while one stream saved to file after file does not
+    grow; so file recordings share one (each file is still a whole recording: statics and blueprint are sent again).
+    A logger opened while another is still recording gets a fresh stream."""
+    if _FILE_STREAM and not _FILE_STREAM[1]:
+        _FILE_STREAM[1] = True
+        return _FILE_STREAM[0]
+    stream = rr.RecordingStream("infer_bt", make_default=False)
+    if not _FILE_STREAM:
+        _FILE_STREAM[:] = [stream, True]
+    return stream
+
+
 class RerunLogger:
     """A run observer that writes a Rerun recording.
 
@@ -86,7 +103,9 @@ class RerunLogger:
 
     def __init__(self, save: str | Path | None = None, serve: bool = False, connect: str | None = None,
                  jpeg_quality: int = 85, text_every: int = 10, web_port: int | None = None, grpc_port: int | None = None):
-        self.rec = rr.RecordingStream("infer_bt", make_default=False)
+        shared = bool(save) and not serve and not connect
+        self.rec = _file_stream() if shared else rr.RecordingStream("infer_bt", make_default=False)
+        self.shared = shared and bool(_FILE_STREAM) and self.rec is _FILE_STREAM[0]
         self.save_path = Path(save) if save else None
         self.tmp = None
         self.urls: dict[str, str] = {}
@@ -218,3 +237,6 @@ class RerunLogger:
             self.rec.disconnect()
             self.tmp.replace(self.save_path)
             self.tmp = None
+        if self.shared:
+            _FILE_STREAM[1] = False  # free for the next file recording
+            self.shared = False
