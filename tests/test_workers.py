@@ -32,7 +32,7 @@ def test_two_workers_give_the_serial_sweep_byte_for_byte(serial_sweep):
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is an optional extra")
 def test_a_local_ray_instance_gives_the_serial_sweep(serial_sweep):
     missions, serial = serial_sweep
-    on_ray = evaluate(missions, ["infer"], 2, split="test", ray="local")
+    on_ray = evaluate(missions, ["infer"], 2, split="test", ray="auto")  # no cluster here: a local instance
     assert json.dumps(without_wall_time(on_ray)) == json.dumps(without_wall_time(serial))
 
 
