@@ -457,7 +457,8 @@ def build_tree(src: TreeSource, services: Services) -> py_trees.behaviour.Behavi
                                          subtree_namespace="/", parent_names_str="")
     except (btxml.XMLParserError, ValueError, TypeError, KeyError) as e:
         cause = e.__cause__ or e
-        raise SpecError(src.path, None, None, f"cannot build the tree: {cause}") from None
+        root = list(bt)[0]  # the checks before building name the line of each node; this is the tree's own
+        raise SpecError(src.path, src.lines.get(id(root)), root.get("name", root.tag), f"cannot build the tree: {cause}") from None
 
 
 def load_tree(name_or_path: str | Path, services: Services, overrides: dict[str, Any] | None = None,

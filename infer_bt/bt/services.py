@@ -135,7 +135,7 @@ def tick_once(tree: "py_trees.trees.BehaviourTree", guard: GuardedRobot) -> None
 
 def _tick(tree: "py_trees.trees.BehaviourTree") -> None:
     """`BehaviourTree.tick`, less its second walk over every node for "full" visitors when there are none (a
-    recursive generator over the whole tree: 0.1 ms of a 0.3 ms tick for the informed tree, `infer-bt bench tree`)."""
+    recursive generator over the whole tree, a third of the informed tree's tick)."""
     if any(v.full for v in tree.visitors):
         tree.tick()
         return

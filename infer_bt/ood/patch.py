@@ -170,9 +170,9 @@ class PatchGaussian:
 
         From here on the maps are numpy: on one frame each torch call on these few cells costs more than its
         arithmetic (the step's score, fusion, heatmap and bins take a fifth of the time in numpy). The distances
-        are one compiled pass over the precision matrices' upper triangles (`_packed_mahalanobis`): 60-130 µs a
-        frame against 170-260 for a stacked matmul over the full matrices, which also left the rest of the step
-        running from a cold cache.
+        are one compiled pass over the precision matrices' upper triangles (`_packed_mahalanobis`), about half the
+        memory a stacked matmul over the full matrices reads, which also left the rest of the step running from a
+        cold cache.
         """
         t = np.ascontiguousarray(taps.numpy() if isinstance(taps, torch.Tensor) else taps, np.float32)
         picked = self.channels if self.channels is not None and t.shape[1] != self.dim else self._own
@@ -184,8 +184,7 @@ class PatchGaussian:
     def score(self, dmap: np.ndarray) -> np.ndarray:
         """Mean of the ``top_k`` largest cells per frame ``[N]``."""
         flat = np.ascontiguousarray(dmap.reshape(len(dmap), -1), np.float32)
-        # compiled: in the step, after the distance pass, np.partition + mean ran from a cold cache in 36 µs, and
-        # this call is 0.06× the forward cheaper than numpy's sort (bench policy, alternating batches)
+        # compiled: in the step, after the distance pass, np.partition + mean ran from a cold cache
         return _top_k_means(flat, min(self.top_k, flat.shape[1]))
 
     def heatmap(self, dmap: np.ndarray, image_hw: tuple[int, int], extra: np.ndarray | None = None) -> np.ndarray:

@@ -115,8 +115,7 @@ class NumpyHead:
     """The proximity net's head (full-height column conv, k×k conv, 1×1 conv) as numpy matmuls, for one frame's
     three cameras at inference.
 
-    On a 6 × 8 grid each torch conv costs more in call overhead than in arithmetic (through oneDNN the 3×3 conv
-    took 120-140 µs and the 6×1 column conv 65 µs on 3 × 64 × 6 × 8 inputs). The k×k conv reads the conv
+    On a 6 × 8 grid each torch conv costs more in call overhead than in arithmetic. The k×k conv reads the conv
     features and the column summary, which is the same down every row: its features half runs as one matmul on
     an im2col buffer, its column half once per column and kernel row, and each output row sums the kernel rows
     that fall inside the grid (zero padding). Equal to `ProximityNet.from_features` up to float rounding (tested);
@@ -183,8 +182,8 @@ class SharedPass(nn.Module):
 
     Both read the same camera images through blocks of the same shapes, so each block runs as one conv call with
     both nets' filters (the first on the shared input, the later ones with ``groups=2``) instead of two. Outputs
-    equal the separate passes up to float rounding. Measured (`infer-bt bench tree`, two runs each): campus
-    real-time factor 19.3-20.1× with it, 16.9-18.8× without; the isolated step gains under 0.1 ms.
+    equal the separate passes up to float rounding. It pays over whole runs more than in the isolated step
+    (docs/results.md).
     """
 
     def __init__(self, policy_net: nn.Sequential, prox: ProximityNet):
@@ -447,8 +446,7 @@ class ProximityScore:
         patch score the mean of its ``top_k`` largest cells) and the net's ``estimate [3, h, w]`` → (fused score,
         patch score, the heatmap's cells ``[h, 3w]``, their bin masses ``bin_w @ cells``).
 
-        The batch path's numpy calls, compiled into one: each of those calls started from a cold cache in the step,
-        and the step is 0.15× the forward cheaper so (`bench policy`-style alternating batches, three runs).
+        The batch path's numpy calls, compiled into one: each of those calls started from a cold cache in the step.
         """
         _, h, w = dmap.shape
         cells = np.empty((h, 3 * w), np.float32)

@@ -98,8 +98,8 @@ class VIBPolicy(nn.Module):
 def kl_divergence(mu, logvar):
     """Closed-form KL[N(μ, diag σ²) ‖ N(0, I)], summed over the latent dimension.
 
-    Takes torch tensors (training, Grad-CAM) or numpy arrays (the features step, where the six torch calls on 64
-    numbers cost about 80 µs a tick and numpy's about 10): the same formula either way.
+    Takes torch tensors (training, Grad-CAM) or numpy arrays (the features step, where six torch calls on 64
+    numbers cost several times numpy's): the same formula either way.
     """
     exp = torch.exp if isinstance(logvar, torch.Tensor) else np.exp
     return 0.5 * (mu * mu + exp(logvar) - 1.0 - logvar).sum(-1)
