@@ -159,15 +159,24 @@ class Renderer:
     def _visible(self, pose: np.ndarray, dynamic: Dynamic | None):
         """The robot's position, each column's ray angle and direction, and the primitives in front of it:
         ``(seg_a, seg_b, seg_z, seg_col, seg_split, seg_len, seg_shade, cyl_c, cyl_r, cyl_z, cyl_col, cyl_split)``."""
+        p, ang, dirs, front = self._view(pose)
+        sa, sb, sz, scol, ssplit, slen, sshade = (x[front] for x in self._seg)
+        return p, ang, dirs, (sa, sb, sz, scol, ssplit, slen, sshade, *self._cylinders(dynamic))
+
+    def _view(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The position, each column's ray angle and direction, and which culled segments are in front."""
         p = np.asarray(pose[:2], float)
         yaw = float(pose[2])
         self._local(p)
         ang = yaw + self.col_ang
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         fwd = np.array([np.cos(yaw), np.sin(yaw)])
-        sa, sb, sz, scol, ssplit, slen, sshade = self._seg
+        sa, sb = self._seg[0], self._seg[1]
         front = ((sa - p) @ fwd > 0.0) | ((sb - p) @ fwd > 0.0)  # segments wholly behind are outside a 140° view
-        sa, sb, sz, scol, ssplit, slen, sshade = (x[front] for x in (sa, sb, sz, scol, ssplit, slen, sshade))
+        return p, ang, dirs, front
+
+    def _cylinders(self, dynamic: Dynamic | None) -> tuple:
+        """The culled cylinders and this frame's pedestrians: centres, radii, z ranges, colours, splits."""
         cc, cr, cz, ccol, csplit = self._cyl
         if dynamic is not None and len(dynamic.c):
             cc = np.concatenate([cc, dynamic.c])
@@ -175,7 +184,7 @@ class Renderer:
             cz = np.concatenate([cz, dynamic.z])
             ccol = np.concatenate([ccol, dynamic.col])
             csplit = np.concatenate([csplit, dynamic.split])
-        return p, ang, dirs, (sa, sb, sz, scol, ssplit, slen, sshade, cc, cr, cz, ccol, csplit)
+        return cc, cr, cz, ccol, csplit
 
     def _nearest(self, p: np.ndarray, dirs: np.ndarray, sa: np.ndarray, sb: np.ndarray, t_cyl: np.ndarray,
                  K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,10 +1,11 @@
 """`CompiledRenderer`: the numpy `Renderer` with its two hot steps compiled (numba), the same images byte for byte.
 
 The nearest hits of every ray (ray–segment intersection and the K nearest, which numpy does with dense ``[R, N]``
-arrays and a partition) and the per-pixel work (painting, z bands, fog, the floor cast) run as loops. Everything
-else — culling, cylinder hits, per-hit shading, and every transcendental function (``cos``, ``exp``, whose SIMD
-versions round differently from the C library's) — is the reference's own numpy code, so each pixel is computed
-from the same numbers in the same precision and order. The numpy `Renderer` stays the reference and the fallback;
+arrays and a partition), the per-hit layers (depth, shading, covered rows) and the per-pixel work (painting, z bands,
+fog, the floor cast) run as loops. Culling, the in-front test, cylinder hits, the matmuls (BLAS may fuse
+multiply-adds) and every transcendental function (``cos``, ``exp``, whose SIMD versions round differently from the
+C library's) stay the reference's own numpy code, so each pixel is computed from the same numbers in the same
+precision and order. The numpy `Renderer` stays the reference and the fallback;
 tests compare the two on every segment kind and style.
 """
 
@@ -15,18 +16,19 @@ import numpy as np
 
 from ..compile_cache import cache_for
 from .geometry import ray_circle_hits
-from .render import LIGHT, Dynamic, Renderer
-from .world import FloorMap
+from .render import LIGHT, CameraRig, Dynamic, Renderer
+from .world import FloorMap, World
 
 CACHE = cache_for(__file__)
 _EPS = 1e-9  # as geometry.ray_segment_hits
 
 
 @numba.njit(cache=CACHE, nogil=True)
-def _nearest_hits(p: np.ndarray, dirs: np.ndarray, sa: np.ndarray, sb: np.ndarray, t_cyl: np.ndarray, K: int):
-    """Per ray the K nearest hits among segments then cylinders: index, distance, position along the segment
-    (``(K, R)``, nearest first; slots without a hit hold distance inf and index 0). Each ``t`` and ``u`` is
-    computed as `geometry.ray_segment_hits` computes it."""
+def _nearest_hits(p: np.ndarray, dirs: np.ndarray, sa: np.ndarray, sb: np.ndarray, front: np.ndarray,
+                  t_cyl: np.ndarray, K: int):
+    """Per ray the K nearest hits among the segments in ``front`` then the cylinders: index (into all the culled
+    segments, then the cylinders), distance, position along the segment (``(K, R)``, nearest first; slots without a
+    hit hold distance inf and index 0). Each ``t`` and ``u`` is computed as `geometry.ray_segment_hits` does."""
     R, S, C = dirs.shape[0], sa.shape[0], t_cyl.shape[1]
     idx = np.zeros((K, R), np.int64)
     tk = np.full((K, R), np.inf)
@@ -35,6 +37,8 @@ def _nearest_hits(p: np.ndarray, dirs: np.ndarray, sa: np.ndarray, sb: np.ndarra
         dx, dy = dirs[r, 0], dirs[r, 1]
         for j in range(S + C):
             if j < S:
+                if not front[j]:
+                    continue
                 e0, e1 = sb[j, 0] - sa[j, 0], sb[j, 1] - sa[j, 1]
                 w0, w1 = sa[j, 0] - p[0], sa[j, 1] - p[1]
                 denom = dx * e1 - dy * e0
@@ -150,32 +154,46 @@ def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, y
 class CompiledRenderer(Renderer):
     """`Renderer` with the nearest-hit and per-pixel steps compiled; the same images and depth, byte for byte."""
 
+    def __init__(self, world: World, rig: CameraRig | None = None):
+        super().__init__(world, rig)
+        self._tables: tuple | None = None  # the culled segments' arrays as the kernels read them
+        self._tables_of: tuple | None = None  # ... for this cull (`Renderer._local` makes a new tuple per cull)
+        self.sky_c = np.ascontiguousarray(self.sky)
+
+    def _segment_tables(self) -> tuple:
+        if self._tables_of is not self._seg:
+            sa, sb, sz, scol, ssplit, slen, sshade = self._seg
+            self._tables = (np.ascontiguousarray(sa, float), np.ascontiguousarray(sb, float), np.asarray(sz, float),
+                            np.asarray(ssplit, np.float32), np.asarray(scol, np.float32).reshape(-1, 3),
+                            np.ascontiguousarray(slen, float), np.ascontiguousarray(sshade, float))
+            self._tables_of = self._seg
+        return self._tables  # type: ignore[return-value]
+
     def render_with_depth(self, pose: np.ndarray, dynamic: Dynamic | None = None) -> tuple[np.ndarray, np.ndarray]:
-        p, ang, dirs, prims = self._visible(pose, dynamic)
-        sa, sb = prims[0], prims[1]
-        t_cyl = ray_circle_hits(p, dirs, prims[7], prims[8])
-        K = min(self.rig.layers, len(sa) + t_cyl.shape[1])
+        p, ang, dirs, front = self._view(pose)
+        sa, sb, sz, split_s, col_s, slen, sshade = self._segment_tables()
+        cc, cr, cz, ccol, csplit = self._cylinders(dynamic)
+        t_cyl = ray_circle_hits(p, dirs, cc, cr)
+        K = min(self.rig.layers, int(front.sum()) + t_cyl.shape[1])  # as the reference counts its layers
         if K == 0:
             return super().render_with_depth(pose, dynamic)
-        idx, tk, u_sel = _nearest_hits(p, dirs, np.ascontiguousarray(sa, float), np.ascontiguousarray(sb, float),
-                                       np.ascontiguousarray(t_cyl, float), K)
-        _, _, sz, scol, ssplit, slen, sshade, cc, cr, cz, ccol, csplit = prims
+        idx, tk, u_sel = _nearest_hits(p, dirs, sa, sb, front, np.ascontiguousarray(t_cyl, float), K)
         n_seg = len(sa)
-        z = np.ascontiguousarray(np.concatenate([sz, cz]), float)
-        col = np.concatenate([scol, ccol]).reshape(-1, 3)
-        split = np.concatenate([ssplit, csplit])
-        valid, depth, shade, nrm, top, bot = _layers(
-            p, dirs, idx, tk, u_sel, self.cos_col, z, np.ascontiguousarray(slen, float),
-            np.ascontiguousarray(sshade, float), np.ascontiguousarray(cc, float).reshape(-1, 2),
-            np.ascontiguousarray(cr, float), n_seg, self.rig.height, float(self.rig.height_m), float(self.f))
+        z = np.concatenate([sz, cz])
+        col = np.concatenate([col_s, np.asarray(ccol, np.float32).reshape(-1, 3)])
+        split = np.concatenate([split_s, np.asarray(csplit, np.float32)])
+        cc2 = np.ascontiguousarray(cc, float).reshape(-1, 2)
+        valid, depth, shade, nrm, top, bot = _layers(p, dirs, idx, tk, u_sel, self.cos_col, z, slen, sshade, cc2,
+                                                     np.ascontiguousarray(cr, float), n_seg, self.rig.height,
+                                                     float(self.rig.height_m), float(self.f))
         if len(cc):
             shade = np.where(idx < n_seg, shade, 0.7 + 0.3 * np.clip(nrm @ LIGHT, 0.0, 1.0))
         d32 = depth.astype(np.float32)
         fog32 = 1.0 - np.exp(-d32 / np.float32(self.fog_m))  # the reference's expression, on the hits not the pixels
         fm: FloorMap = self.world.floor  # type: ignore[assignment]
-        return _paint(valid, top, bot, d32, idx, split.astype(np.float32), col.astype(np.float32), fog32,
+        return _paint(valid, top, bot, d32, idx, split, col, fog32,
                       shade.astype(np.float32), self.yc_abs[:, 0], self.yc32[:, 0], float(self.rig.height_m),
-                      float(self.f), self.fog_col, np.ascontiguousarray(self.sky), self.bg_depth, self.floor_cells,
+                      float(self.f), self.fog_col, self.sky_c, self.bg_depth, self.floor_cells,
                       dirs[:, 0].astype(np.float32), dirs[:, 1].astype(np.float32),  # = cos / sin of the angles
                       float((p[0] - fm.origin[0]) / fm.res), float((p[1] - fm.origin[1]) / fm.res), fm.material,
                       self.tile_cells, FloorMap.TILE, self.noise, self.floor_table, self.noise_amp,
