@@ -259,7 +259,7 @@ def run(
             from .viz.live import LiveView
 
             observers.append(LiveView(console=out))
-        runner = MissionRunner(mission, tree, seed, trace=trace, observers=observers)
+        runner = MissionRunner(mission, tree, seed, trace=trace, observers=observers, source=(src, dropped))
         with _on_terminate(runner.request_stop):
             rec, robot = runner.run(), runner.robot
         trajectory = [p[:2] for p in rec.track["pose"]]

@@ -130,11 +130,12 @@ class MissionRunner:
 
     def __init__(self, mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
                  render: bool = True, trace: str | Path | None = None, observers: list | None = None,
-                 renderer: str = "compiled"):
+                 renderer: str = "compiled", source: tuple[TreeSource, list[str]] | None = None):
         self.mission = mission
         self.seed = mission.seed if seed is None else seed
         self.tree_name = str(tree or mission.tree)
-        self.source, self.dropped_parameters = mission_tree(mission, tree)
+        # ``source``: what `mission_tree(mission, tree)` returned, when the caller has it already
+        self.source, self.dropped_parameters = source or mission_tree(mission, tree)
         self.n_consecutive = n_consecutive(self.source)
         if policy is None:
             check_policy(mission, self.source)  # bad input (exit 2) before anything is loaded: the model and its band
