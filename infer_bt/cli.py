@@ -305,7 +305,7 @@ def eval_cmd(
     workers: int = typer.Option(1, min=1, help="local worker processes (each loads the model once); the results are "
                                 "the same for any number"),
     ray: Optional[str] = typer.Option(None, help="run on Ray instead: auto (a running cluster, else a local instance), "
-                                      "local, or a cluster address (needs pip install 'infer-bt[ray]')"),
+                                      "local, or a cluster address (needs the ray extra: pip install 'infer-bt\\[ray]')"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per run (the benchmarks' setting is 1)"),
 ) -> None:
     """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
