@@ -316,7 +316,7 @@ class _Checker:
         if tag in ("ReactiveSequence", "ReactiveFallback"):
             el.tag = "Sequence" if tag == "ReactiveSequence" else "Selector"
             el.set("memory", "false")
-        elif nt.kind == "composite" and values.get("memory", nt.params.get("memory") and nt.params["memory"].default) is True:
+        elif "memory" in nt.params and values.get("memory", nt.params["memory"].default) is True:
             memory = memory + (f"{where} ({tag} with memory)",)
         names: dict[str, int] = {}
         for child in el:
