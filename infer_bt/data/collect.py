@@ -83,9 +83,6 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
     )
 
 
-_POLICIES: dict[str, object] = {}  # per process: a rollout driver's policy, loaded once by name
-
-
 @dataclass(frozen=True)
 class _EpisodeJob:
     index: int
@@ -105,11 +102,9 @@ def record_job(job: _EpisodeJob) -> dict:
     """Record and save one episode (a `workers.run_jobs` job); returns its manifest entry."""
     policy = None
     if job.driver is not None:
-        if job.driver not in _POLICIES:
-            from ..ood.policy import OODAwarePolicy
+        from ..ood.policy import shared_policy
 
-            _POLICIES[job.driver] = OODAwarePolicy.load(job.driver.split(":", 1)[1])
-        policy = _POLICIES[job.driver]
+        policy = shared_policy(job.driver.split(":", 1)[-1])
     spec, world_seed = episode_world(job.seed, job.split, job.index, job.style, job.length_m, job.pedestrians_per_100m)
     ep = record_episode(spec, world_seed, job.steps, job.rig, policy=policy, depth=job.depth)
     name = f"episodes/ep_{job.index:06d}.npz"
@@ -164,8 +159,6 @@ def collect(
     done = {e["index"] for e in manifest["episodes"]}
     jobs = [_EpisodeJob(i, seed, split, style, steps, rig, length_m, pedestrians_per_100m, depth, str(out),
                         driver if policy is not None else None) for i in range(episodes) if i not in done]
-    if policy is not None:
-        _POLICIES[driver] = policy  # this process's runs use the loaded policy; workers load it by name
 
     def finished(k: int, entry) -> None:
         if isinstance(entry, JobError):
@@ -176,6 +169,9 @@ def collect(
         if on_episode:
             on_episode(entry["index"], entry)
 
-    run_jobs(record_job, jobs, workers=workers, threads=threads, on_done=finished)
+    from ..ood.policy import sharing  # this process's episodes use the caller's policy; workers load it by name
+
+    with sharing({driver.split(":", 1)[-1]: policy} if policy is not None else {}):
+        run_jobs(record_job, jobs, workers=workers, threads=threads, on_done=finished)
     write_manifest(out, manifest)
     return manifest

@@ -71,21 +71,12 @@ def score_run(d: dict, n: int = 3, clear_m: float = 6.0) -> dict:
             "time_s": round(end - det, 2) if handled and end is not None else None, "false_detections": len(false)}
 
 
-_POLICIES: dict[str, object] = {}  # per process: each worker loads a mission's policy once, for all its runs
-
-
-def _policy(name: str):
-    if name not in _POLICIES:
-        from ..mission.runner import load_policy
-
-        _POLICIES[name] = load_policy(name)
-    return _POLICIES[name]
-
-
 def run_scenario(job: tuple[MissionSpec, str, int]) -> dict:
     """One evaluation run (a `workers.run_jobs` job): the run summary, judged (``score``)."""
+    from ..ood.policy import shared_policy
+
     mission, tree, seed = job
-    runner = MissionRunner(mission, tree, seed, policy=_policy(mission.policy))
+    runner = MissionRunner(mission, tree, seed, policy=shared_policy(mission.policy))
     d = runner.run().as_dict()
     d["score"] = score_run(d, n=runner.n_consecutive or 1)
     return d
@@ -105,9 +96,8 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
     """Every (mission, tree, seed) run on ``seeds`` seeds of the ``split`` stream, and the table. The runs go to
     ``workers`` local processes or to Ray (`workers.run_jobs`); the result is the same, in the same order, for any
     number of workers. ``policies`` are already-loaded policies by name, used by runs in this process."""
+    from ..ood.policy import sharing
     from ..workers import JobError, run_jobs
-
-    _POLICIES.update(policies or {})
     first = SPLIT_FIRST_SEED[split]
     jobs = [(m, tree, seed) for m in missions for tree in trees for seed in range(first, first + seeds)]
 
@@ -115,7 +105,8 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
         if on_run:
             on_run(r if not isinstance(r, JobError) else failed_run(*jobs[i], r))
 
-    results = run_jobs(run_scenario, jobs, workers=workers, ray=ray, threads=threads, on_done=done)
+    with sharing(policies or {}):  # runs in this process use the caller's policies; workers load their own
+        results = run_jobs(run_scenario, jobs, workers=workers, ray=ray, threads=threads, on_done=done)
     runs = [failed_run(*job, r) if isinstance(r, JobError) else r for job, r in zip(jobs, results)]
     table = []
     for m in missions:

@@ -6,8 +6,10 @@ map); for the patch score it is the per-cell distance map of the same forward pa
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import torch
@@ -162,3 +164,29 @@ class OODAwarePolicy:
         return Perception((v, w), kl, sv, bound, bool(ood), heatmap, scores, bin_ood, side, t,
                           onset, onset_bound, self.onset.level if self.onset is not None else None,
                           onset_input if self.onset is not None else None)
+
+
+_SHARED: dict[str, OODAwarePolicy] = {}
+
+
+def shared_policy(name: str) -> OODAwarePolicy:
+    """This process's one `OODAwarePolicy` for ``name`` (a shipped name or a model folder): loaded at the first call
+    and the same object after that — what a worker process keeps for all its jobs. Every run resets it first, so
+    runs in any order give the same results."""
+    if name not in _SHARED:
+        _SHARED[name] = OODAwarePolicy.load(name)
+    return _SHARED[name]
+
+
+@contextlib.contextmanager
+def sharing(policies: dict[str, OODAwarePolicy]) -> Iterator[None]:
+    """Within the block, `shared_policy` answers these already-loaded policies by name (a caller's own objects, for
+    the jobs that run in this process); afterwards the process's cache is as it was."""
+    saved = {k: _SHARED[k] for k in policies if k in _SHARED}
+    _SHARED.update(policies)
+    try:
+        yield
+    finally:
+        for k in policies:
+            _SHARED.pop(k, None)
+        _SHARED.update(saved)
