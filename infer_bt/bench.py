@@ -118,6 +118,7 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
     """Per-step latency on one thread: plain forward, the full OOD-aware step, and pytorch-grad-cam's GradCAM."""
     import torch
 
+    from .ood.alarm import Alarm
     from .ood.policy import OODAwarePolicy
     from .policy.model import kl_divergence, to_input
     from .robot import Observation
@@ -144,14 +145,14 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
         with torch.no_grad():
             act, _, _, state["h"] = net(to_input(frames[i % 16])[None, None], state["h"])
 
-    # the step with every calibrated score (the posterior ones run Grad-CAM for their heatmap), each its own policy
-    steppers = {name: OODAwarePolicy(net, policy.band, policy.bins, score=sc, onset=copy.deepcopy(policy.onset))
-                for name, sc in policy.calibrated_scores().items()}
-    steppers[policy.score.kind] = policy
+    # the step with every calibrated detector (the posterior ones run Grad-CAM for their heatmap), each its own policy
+    steppers = {name: OODAwarePolicy(net, det, Alarm(policy.band, copy.deepcopy(policy.onset)), policy.bins)
+                for name, det in policy.calibrated_detectors().items()}
+    steppers[policy.detector_name] = policy
     runs = {"forward": forward, **{name: (lambda i, p=p: p.step(obs[i % 16])) for name, p in steppers.items()}}
     per_call = _interleaved(runs, reps)
-    figures: dict[str, float | str | None] = {"forward_ms": per_call["forward"], "step_ms": per_call[policy.score.kind],
-                                              "score": policy.score.kind}
+    figures: dict[str, float | str | None] = {"forward_ms": per_call["forward"], "step_ms": per_call[policy.detector_name],
+                                              "score": policy.detector_name, "detector": policy.detector_name}
     figures.update({f"step_{name}_ms": per_call[name] for name in steppers})
     figures["step_over_forward"] = figures["step_ms"] / figures["forward_ms"]
 

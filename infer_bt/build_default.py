@@ -9,17 +9,14 @@ from pathlib import Path
 from typing import Callable
 
 from .data.collect import collect
-from .ood.calibrate import calibrate, write_calibration
 from .ood.model_folder import ASSETS
-from .ood.proximity import (
-    ProximityConfig,
-    proximity_frames,
-    save_proximity,
-    train_proximity,
-)
+from .ood.proximity import ProximityConfig
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
 from .specfile import write_atomic
+from .training.calibrate import calibrate
+from .training.calibration_config import CalibrationConfig
+from .training.proximity import proximity_frames, save_proximity, train_proximity
 
 RECIPE = {
     "train": {"episodes": 150, "seed": 0, "steps": 300},
@@ -27,8 +24,7 @@ RECIPE = {
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
     "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2, "head": "conv3", "downsample": 1},
-    "calibrate": {"alpha": 0.05, "T": 100, "score": "proximity", "seed": 0, "onset_alpha": 0.02, "onset_history": 10,
-                  "onset_source": "score", "debounce": 3},
+    "calibrate": CalibrationConfig(detector="proximity", vib_kl_sides=2).to_dict(),
 }
 
 
@@ -56,11 +52,8 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
                                     on_epoch=lambda m: log(f"  epoch {m['epoch']}: val mse {m['val_mse']:.4f}"))
     save_proximity(work / "model" / "proximity.pt", net, pmetrics, {**px, "frames": len(images)})
     log("calibrate")
-    c = RECIPE["calibrate"]
-    result = calibrate(model, work / "calibration", alpha=c["alpha"], T=c["T"], score=c["score"], seed=c["seed"],
-                       onset_alpha=c["onset_alpha"], onset_history=c["onset_history"], onset_source=c["onset_source"],
-                       patch_dims=c.get("patch_dims"), debounce=c.get("debounce", 1), proximity=net)
-    write_calibration(work / "model", result)
+    result = calibrate(model, work / "calibration", CalibrationConfig.from_dict(RECIPE["calibrate"]), proximity=net)
+    result.write(work / "model")
     out.mkdir(parents=True, exist_ok=True)
     for f in ("policy.pt", "proximity.pt", "patch.npz", "band.json"):  # band.json last: it names the others
         shutil.copyfile(work / "model" / f, out / f)

@@ -20,6 +20,7 @@ from rich.text import Text
 from typer.exceptions import TyperException
 
 from .specfile import SpecError, check_output, write_atomic
+from .training.calibration_config import CalibrationConfig
 
 app = typer.Typer(
     help="InFeR failure-resilient visual navigation: simulator, policy, behaviour-tree executive.",
@@ -86,6 +87,33 @@ def _one_of(option: str, value: str, allowed) -> str:
     if value not in allowed:
         _bad_input(f"{option}: {value!r} is not one of {', '.join(allowed)}")
     return value
+
+
+def _with_detector(mission, detector: str):
+    """The mission with ``detector`` in its ``detector`` field; a name its model folder has not calibrated is bad
+    input naming the option."""
+    from .ood.model_folder import ModelFolderError, calibrated_names, policy_folder, read_calibration
+
+    try:
+        names = calibrated_names(read_calibration(policy_folder(mission.policy)))
+    except (ModelFolderError, OSError):
+        names = None  # the mission's policy field is reported by check_policy
+    from .ood.model_folder import canonical_name
+
+    if names is not None and canonical_name(detector) not in names:
+        _bad_input(f"--detector: model {mission.policy!r} has no calibrated detector {detector!r} (calibrated: "
+                   f"{', '.join(names)})")
+    return mission.model_copy(update={"detector": canonical_name(detector)})
+
+
+def _default_detector(mission):
+    """The mission with its model folder's default detector named (so tables say which detector ran)."""
+    from .ood.model_folder import ModelFolderError, default_name, policy_folder, read_calibration
+
+    try:
+        return mission.model_copy(update={"detector": default_name(read_calibration(policy_folder(mission.policy)))})
+    except (ModelFolderError, OSError):
+        return mission  # check_policy reports the policy field
 
 
 def _mission(target: str, style: str | None = None):
@@ -213,6 +241,9 @@ def run(
     live: bool = typer.Option(False, "--live", help="a live terminal view: tree statuses, leg progress, score vs band, events"),
     quiet: bool = typer.Option(False, help="print nothing but errors"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads (the benchmarks' setting is 1)"),
+    detector: Optional[str] = typer.Option(None, help="which of the policy's calibrated detectors drives the tree "
+                                           "(proximity: this project's, shipped default; vib_kl: the paper's KL + "
+                                           "Grad-CAM; patch; mahalanobis); default: the mission's, else the model's"),
 ) -> None:
     """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
     machine allows, and summarise the run.
@@ -227,6 +258,8 @@ def run(
     mission = _mission(mission_path)
     if without_failures:
         mission = mission.model_copy(update={"failures": []})
+    if detector is not None:
+        mission = _with_detector(mission, detector)
     inputs = tuple(p for p in (Path(mission._source[0]) if mission._source[0] else None,
                                Path(tree) if tree and Path(tree).exists() else None) if p is not None)
     _outputs(inputs, json=json_out, trace=trace, preview=preview_png, rerun=rerun_file)
@@ -307,6 +340,9 @@ def eval_cmd(
     ray: Optional[str] = typer.Option(None, help="run on Ray instead: auto (a running cluster, else a local instance), "
                                       "local, or a cluster address (needs the ray extra: pip install 'infer-bt\\[ray]')"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per run (the benchmarks' setting is 1)"),
+    detector: Optional[str] = typer.Option(None, help="comma-separated detectors to compare, each driving the same "
+                                           "trees (proximity, vib_kl, patch, mahalanobis: those the missions' model "
+                                           "calibrated); default: each mission's own"),
 ) -> None:
     """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
     paper's Table II protocol), over seeds of the scenario missions with the mission's policy; and how many runs had a
@@ -326,6 +362,13 @@ def eval_cmd(
     _outputs(tuple(Path(m._source[0]) for m in specs if m._source[0]), json=json_out)
     if without_failures:
         specs = [m.model_copy(update={"failures": []}) for m in specs]
+    if detector is not None:
+        dets = [d.strip() for d in detector.split(",") if d.strip()]
+        if not dets:
+            _bad_input("--detector: give at least one detector")
+        specs = [_with_detector(m, d) for m in specs for d in dets]
+    else:
+        specs = [_with_detector(m, m.detector) if m.detector else _default_detector(m) for m in specs]
     names = [t.strip() for t in trees.split(",") if t.strip()]
     if not names:
         _bad_input("--trees: give at least one tree")
@@ -337,7 +380,8 @@ def eval_cmd(
                 say(f"{m._source[0] or m.name}: tree {t!r} does not declare {', '.join(dropped)}; those values are not "
                     "used in its runs", "yellow", "note: ")
     hold_threads(threads)
-    policies = {m.policy: load_policy(m.policy, m) for m in specs} if workers == 1 and ray is None else {}
+    policies = ({(m.policy, m.detector): load_policy(m.policy, m) for m in specs} if workers == 1 and ray is None
+                else {})
     with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   console=console, transient=True) as bar:
         task = bar.add_task("runs", total=len(specs) * len(names) * seeds)
@@ -347,7 +391,7 @@ def eval_cmd(
         except ValueError as e:  # --ray without Ray, or no cluster at the address
             _bad_input(str(e))
     t = Table(title=f"scenario missions · {seeds} {split} seeds (from {result['first_seed']})")
-    for c in ("failure", "tree", "Det. SR", "Han. SR", "time (s)", "false det.", "outcomes"):
+    for c in ("failure", "detector", "tree", "Det. SR", "Han. SR", "time (s)", "false det.", "step (ms)", "outcomes"):
         t.add_column(c)
     for row in table_rows(result):
         t.add_row(*row)
@@ -450,12 +494,8 @@ def train_proximity_cmd(
     objects near the robot; then `infer-bt calibrate` fits the proximity score from it."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from .ood.proximity import (
-        ProximityConfig,
-        proximity_frames,
-        save_proximity,
-        train_proximity,
-    )
+    from .ood.proximity import ProximityConfig
+    from .training.proximity import proximity_frames, save_proximity, train_proximity
 
     _one_of("--head", head, ("pointwise", "conv3"))
     _one_of("--downsample", str(downsample), ("1", "2", "4"))
@@ -477,70 +517,86 @@ def train_proximity_cmd(
               f"validation mse {metrics['val_mse']:.4f}, correlation {metrics['val_corr']:.3f})")
 
 
+_CAL = CalibrationConfig()  # the calibrate command's defaults: the shipped recipe's
+
+
 @app.command()
 def calibrate(
     model: Path = typer.Option(..., help="folder with policy.pt (from `infer-bt train`)"),
     data: Path = typer.Option(..., help="nominal calibration dataset (collect --split calibration)"),
-    alpha: float = typer.Option(0.05, min=0.001, max=0.5, help="significance level"),
-    chunk: int = typer.Option(100, "--chunk", min=5, help="T: calibration window length in steps"),
-    score: str = typer.Option("auto", help="detector score: proximity (patch + the proximity net's nearness; needs "
-                                           "proximity.pt in --model), patch (per-cell Gaussian of the encoder features), "
-                                           "mahalanobis (of mu) or kl (the paper's); all are fitted and reported; auto: "
-                                           "proximity when proximity.pt is there, else patch"),
-    onset_alpha: float = typer.Option(0.02, min=0.0, max=0.5, help="significance level of the onset channel (the score "
+    detector: str = typer.Option(_CAL.detector, "--detector", "--score", help="the folder's default detector: proximity (patch "
+                                 "+ the proximity net's nearness; needs proximity.pt in --model), patch (per-cell "
+                                 "Gaussians of the encoder features), mahalanobis (of mu) or vib_kl (the paper's KL); "
+                                 "every one is fitted and can drive a run (run --detector); auto: proximity when "
+                                 "proximity.pt is there, else patch"),
+    alpha: float = typer.Option(_CAL.alpha, min=0.001, max=0.5, help="significance level"),
+    chunk: int = typer.Option(_CAL.T, "--chunk", min=5, help="T: calibration window length in steps"),
+    onset_alpha: float = typer.Option(_CAL.onset_alpha, min=0.0, max=0.5, help="significance level of the onset channel (the score "
                                       "over the median of its last --onset-history ticks; catches sudden onsets under "
                                       "the band); the detector's nominal false-alarm rate is at most alpha + this; 0: off"),
-    onset_history: int = typer.Option(10, min=1, help="ticks the onset channel's recent level is the median of"),
-    onset_source: str = typer.Option("score", help="what the onset ratio is taken of: score (the detector's own) or "
-                                                   "patch (its appearance part, for the proximity score)"),
-    debounce: int = typer.Option(1, min=1, max=50, help="fit the band and the onset channel for a detector that waits "
-                                 "for this many consecutive ticks above a bound (run missions with detection."
-                                 "n_consecutive at least this); 1: every tick above is an alarm (the paper's band)"),
+    onset_history: int = typer.Option(_CAL.onset_history, min=1, help="ticks the onset channel's recent level is the median of"),
+    onset_source: str = typer.Option(_CAL.onset_source, help="what the onset ratio is taken of: score (the detector's "
+                                      "own) or patch (its appearance part, for the proximity detector)"),
+    debounce: int = typer.Option(_CAL.debounce, min=1, max=50, help="fit the bands for a detector that waits for this many "
+                                 "consecutive ticks outside a bound (run missions with detection.n_consecutive at "
+                                 "least this; the shipped trees wait 3); 1: every tick outside is an alarm (the "
+                                 "paper's band)"),
     patch_dims: int = typer.Option(0, min=0, help="feature channels the patch score's per-cell Gaussians keep, drawn "
                                                   "at random with --seed (PaDiM's reduction: fewer is faster; 40 of the "
                                                   "default encoder's 80 lost close-pedestrian detections); 0: all (shipped)"),
-    seed: int = typer.Option(0, help="fixes the C_mu / C_w and held-out splits (and the patch channels)"),
+    vib_kl_sides: int = typer.Option(_CAL.vib_kl_sides, min=1, max=2, help="2: a two-sided band for the paper's KL (it falls for a "
+                                     "black frame); 1: the paper's upper band"),
+    vib_kl_smoothing: float = typer.Option(_CAL.vib_kl_smoothing or 0.0, min=0.0,
+                                           help="a Kalman smoother on the paper's KL, as the ratio of its process to "
+                                           "measurement variance (smaller: smoother); 0: none"),
+    vib_kl_bins: str = typer.Option(_CAL.vib_kl_bins, help="the paper's KL heatmap bins: share (each bin's share of the "
+                                    "Grad-CAM mass) or otsu (Otsu-binarised Grad-CAM, as the authors' code)"),
+    seed: int = typer.Option(_CAL.seed, help="fixes the C_mu / C_w and held-out splits (and the patch channels)"),
 ) -> None:
-    """Fit the OOD score, the functional conformal band (plain and modulated), the onset channel and the heatmap
-    bins; writes band.json (and patch.npz for the patch score) beside policy.pt."""
+    """Fit every detector the model supports, each with its functional conformal band (plain and modulated; the
+    plain one unless the modulated is better on held-out episodes), onset channel and heatmap bins; writes band.json
+    (and patch.npz) beside policy.pt. The defaults are the shipped model's recipe."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from .ood.calibrate import calibrate as do_calibrate
-    from .ood.calibrate import write_calibration
+    from .ood.detectors import SHIPPED
     from .ood.proximity import load_proximity
-    from .ood.score import KINDS
     from .policy.train import load_checkpoint
+    from .training.calibrate import calibrate as do_calibrate
 
     has_proximity = (model / "proximity.pt").exists()
-    score = ("proximity" if has_proximity else "patch") if score == "auto" else score
-    _one_of("--score", score, KINDS)
+    detector = "vib_kl" if detector == "kl" else detector
+    _one_of("--detector", detector, ("auto", *SHIPPED))
     _one_of("--onset-source", onset_source, ("score", "patch"))
+    _one_of("--vib-kl-bins", vib_kl_bins, ("share", "otsu"))
     if not (model / "policy.pt").exists():
         _bad_input(f"{model}: no policy.pt; train one with `infer-bt train`")
-    if score == "proximity" and not has_proximity:
-        _bad_input(f"{model}: --score proximity needs proximity.pt there (`infer-bt train-proximity --out {model}`)")
+    if detector == "proximity" and not has_proximity:
+        _bad_input(f"{model}: --detector proximity needs proximity.pt there (`infer-bt train-proximity --out {model}`)")
     if not (data / "manifest.json").exists():
         _bad_input(f"{data}: not a dataset (no manifest.json)")
+    cfg = CalibrationConfig(detector=detector, alpha=alpha, T=chunk, onset_alpha=onset_alpha, onset_history=onset_history,
+                            onset_source=onset_source, debounce=debounce, seed=seed, patch_dims=patch_dims or None,
+                            vib_kl_sides=vib_kl_sides, vib_kl_smoothing=vib_kl_smoothing or None, vib_kl_bins=vib_kl_bins)
     net, _ = load_checkpoint(model / "policy.pt")
     proximity = load_proximity(model / "proximity.pt") if has_proximity else None
     with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
                   disable=not console.is_terminal) as bar:
         task = bar.add_task("calibrate", total=None, stage="")
-        result = do_calibrate(net, data, alpha=alpha, T=chunk, score=score, seed=seed, onset_alpha=onset_alpha,
-                              onset_history=onset_history, onset_source=onset_source, proximity=proximity,
-                              patch_dims=patch_dims or None, debounce=debounce,
+        result = do_calibrate(net, data, cfg, proximity=proximity,
                               on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
-    written = write_calibration(model, result)
-    r = result["report"]
-    out.print(f"wrote {written} (score {score}, {r[score + '_chosen']} band)")
-    for name in (k for k in KINDS if k + "_chosen" in r):
-        out.print(f"  {name:12s} held-out false-alarm rate: plain {r[name + '_plain_false_alarm_rate']:.3f}, "
-                  f"modulated {r[name + '_modulated_false_alarm_rate']:.3f} over {r['n_heldout_windows']} windows (alpha {alpha})")
+    written = result.write(model)
+    r = result.report
+    out.print(f"wrote {written} (default detector {result.default}; calibrated: {', '.join(result.detectors)})")
+    for name in result.detectors:
+        key = "kl" if name == "vib_kl" else name
+        out.print(f"  {name:12s} {r[key + '_chosen']} band; held-out false-alarm rate: plain "
+                  f"{r[key + '_plain_false_alarm_rate']:.3f}, modulated {r[key + '_modulated_false_alarm_rate']:.3f} "
+                  f"over {r['n_heldout_windows']} windows (alpha {alpha})")
     if "onset_false_alarm_rate" in r:
         out.print(f"  onset channel held-out false-alarm rate {r['onset_false_alarm_rate']:.3f} (alpha {onset_alpha}); "
                   f"detector (either channel) {r['detector_false_alarm_rate']:.3f}")
     if debounce > 1:
-        out.print(f"  an alarm is {debounce} consecutive ticks above a bound: run missions with "
+        out.print(f"  an alarm is {debounce} consecutive ticks outside a bound: run missions with "
                   f"detection.n_consecutive >= {debounce}")
 
 
@@ -550,16 +606,24 @@ def ood_report(
     out_dir: Path = typer.Option(..., "--out", help="folder for report.json, roc.png, heatmaps.png"),
     seeds: int = typer.Option(6, min=1, help="held-out worlds per segment kind and style group"),
     json_flag: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
+    detector: Optional[str] = typer.Option(None, help="the calibrated detector to report (proximity, vib_kl, patch, "
+                                           "mahalanobis); default: the model's"),
+    split: str = typer.Option("dev", help="world seeds: dev (from 0, to tune on) or test (from 100000, to report)"),
 ) -> None:
-    """Per-frame KL AUROC per failure type (familiar and novel styles), band false alarms, side-bin accuracy."""
+    """Per-frame AUROC per failure type (familiar and novel styles) of a detector's score, beside every other
+    calibrated detector's; band false alarms; side-bin accuracy."""
     from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
-    from .ood.report import build_report, write_plots
+    from .evaluation.ood_report import build_report, write_plots
+    from .evaluation.scenarios import SPLIT_FIRST_SEED
 
-    policy = _load_policy(model)
+    _one_of("--split", split, tuple(SPLIT_FIRST_SEED))
+    policy = _load_policy(model, detector)
     with Progress(TextColumn("ood-report: {task.completed} frames"), TimeElapsedColumn(), console=console) as bar:
         task = bar.add_task("frames", total=None)
-        report, raw = build_report(policy, seeds, on_progress=lambda n: bar.update(task, completed=n))
+        report, raw = build_report(policy, seeds, on_progress=lambda n: bar.update(task, completed=n),
+                                   first_seed=SPLIT_FIRST_SEED[split])
+        report["split"] = split
     write_atomic(out_dir / "report.json", json.dumps(report, indent=2))
     plots = write_plots(out_dir, raw, report)
     if json_flag:
@@ -589,9 +653,10 @@ def ood_report(
     out.print("wrote " + ", ".join(str(p) for p in [out_dir / "report.json", *plots]))
 
 
-def _load_policy(model: str):
-    """The policy a command's --model names, with the measured thread settings held (`hold_threads`)."""
-    from .ood.model_folder import missing_files, policy_folder
+def _load_policy(model: str, detector: str | None = None):
+    """The policy a command's --model names (with its calibrated ``detector``), with the measured thread settings
+    held (`hold_threads`)."""
+    from .ood.model_folder import ModelFolderError, check_folder, missing_files, policy_folder
     from .ood.policy import OODAwarePolicy
     from .threads import hold_threads
 
@@ -600,7 +665,11 @@ def _load_policy(model: str):
     folder = policy_folder(model)
     for f in missing_files(folder)[:1]:
         _bad_input(f"{folder}: no {f} (train with `infer-bt train`, then `infer-bt calibrate`)")
-    return OODAwarePolicy.load(model)
+    try:
+        check_folder(folder, detector)
+    except ModelFolderError as e:
+        _bad_input(f"--detector: {e}" if detector else str(e))
+    return OODAwarePolicy.load(model, detector)
 
 
 @app.command("closed-loop")

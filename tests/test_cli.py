@@ -70,7 +70,7 @@ def test_run_writes_the_summary_contract_and_trace(tmp_path):
     assert r.returncode == 0, r.stderr  # a collision is still a finished run
     s = json.loads((tmp_path / "s.json").read_text())
     for key in ("mission", "tree", "seed", "policy", "outcome", "reason", "legs", "failures", "events",
-                "first_detection_s", "recovered_s", "help_s", "distance_m", "sim_time_s", "wall_time_s", "ticks"):
+                "first_detection_s", "recovered_s", "help_s", "distance_m", "sim_time_s", "wall_time_s", "ticks", "detector", "step_ms"):
         assert key in s
     assert s["outcome"] == "collision" and "barrier" in s["reason"]
     assert s["failures"][0]["type"] == "dead_end" and s["failures"][0]["t_s"] == 3.0
@@ -84,7 +84,7 @@ def test_same_seed_same_summary(tmp_path):
     for i in range(2):
         cli("run", ROOT / "missions/nf3_dynamic_obstacle.yaml", "--json", tmp_path / f"{i}.json", "--quiet")
         s = json.loads((tmp_path / f"{i}.json").read_text())
-        s.pop("wall_time_s")
+        s.pop("wall_time_s"), s.pop("step_ms")
         outs.append(s)
     assert outs[0] == outs[1] and outs[0]["outcome"] == "completed"
 

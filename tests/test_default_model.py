@@ -17,8 +17,8 @@ def test_shipped_default_loads_and_is_small():
     policy = OODAwarePolicy.load("default")
     assert policy.model.cfg.arch == "dec" and policy.band.finite
     assert policy.model.fm_shape[-1] >= 4  # at least 4 feature columns per camera for the bins
-    assert policy.score.kind == "proximity" and policy.bins.measure == "level"
-    assert policy.score.proximity.net.grid == policy.model.fm_shape[1:]  # one cell grid for both terms
+    assert policy.detector_name == "proximity" and policy.bins.measure == "level"
+    assert policy.detector.proximity.net.grid == policy.model.fm_shape[1:]  # one cell grid for both terms
     from threadpoolctl import threadpool_info
 
     blas = [(p["filepath"], p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"]

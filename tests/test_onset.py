@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 import torch
 
+from infer_bt.ood.alarm import Alarm
 from infer_bt.ood.band import FunctionalBand
 from infer_bt.ood.bins import HeatmapBins
 from infer_bt.ood.onset import OnsetScore
 from infer_bt.ood.policy import OODAwarePolicy
-from infer_bt.ood.score import OODScore
+from infer_bt.ood.posterior import MahalanobisDetector
 from infer_bt.policy.config import PolicyConfig
 from infer_bt.policy.model import VIBPolicy, to_input
 from infer_bt.robot import Observation
@@ -65,10 +66,10 @@ def test_policy_flags_a_sudden_onset_under_the_absolute_band_and_reset_clears_it
     odd = _images(rng, 200)
     with torch.no_grad():  # a Mahalanobis score fitted on the quiet frames: they score low, the odd one high
         mu = torch.cat([model.bottleneck(model.encoder(to_input(im)[None]))[0] for im in quiet]).numpy()
-    score = OODScore.fit_mahalanobis(np.concatenate([mu + rng.normal(0, 1e-3, mu.shape) for _ in range(20)]), 0.5)
+    score = MahalanobisDetector.fit(np.concatenate([mu + rng.normal(0, 1e-3, mu.shape) for _ in range(20)]), 0.5)
     absolute = FunctionalBand(np.full(20, 1e12), 0.0, np.ones(20), 0.05, 5, 5)  # never flags
     onset = OnsetScore(history=5, floor=1e-9, band=FunctionalBand(np.ones(20), 1.0, np.ones(20), 0.02, 5, 5))
-    policy = OODAwarePolicy(model, absolute, HeatmapBins(), score=score, onset=onset)
+    policy = OODAwarePolicy(model, score, Alarm(absolute, onset), HeatmapBins())
 
     def step(im):
         return policy.step(Observation(images=im, pose=np.zeros(3), t=0.0))
@@ -88,18 +89,19 @@ def test_policy_flags_a_sudden_onset_under_the_absolute_band_and_reset_clears_it
 def test_calibrate_fits_the_onset_band_on_windows_that_restart(tmp_path, tiny_trained):
     from infer_bt.data.episodes import iter_episodes
     from infer_bt.ood.band import chunk
-    from infer_bt.ood.calibrate import calibrate, write_calibration
-    from infer_bt.ood.score import frame_scores
+    from infer_bt.training.calibrate import calibrate
+    from infer_bt.training.calibration_config import CalibrationConfig
 
     model, calib = tiny_trained.model, tiny_trained.calib
-    result = calibrate(model, calib, alpha=0.2, T=20, score="patch", seed=0, onset_alpha=0.2, onset_history=4)
-    r, o = result["report"], result["onset"]
+    cfg = CalibrationConfig(detector="patch", alpha=0.2, T=20, onset_alpha=0.2, onset_history=4, debounce=1)
+    result = calibrate(model, calib, cfg)
+    r, o = result.report, result.band_json()["onset"]
     assert o["history"] == 4 and o["band"]["alpha"] == 0.2 and o["band"]["width"] is not None
     assert 0.0 <= r["onset_false_alarm_rate"] <= r["detector_false_alarm_rate"] <= 1.0
-    write_calibration(tiny_trained.save(tmp_path / "m"), result)
+    result.write(tiny_trained.save(tmp_path / "m"))
     policy = OODAwarePolicy.load(tmp_path / "m")
     eps = list(iter_episodes(calib))
-    series = [frame_scores(model, {"patch": policy.score}, ep.images)["patch"] for ep in eps]
+    series = [policy.detector.scores(model, ep.images) for ep in eps]
     # the floor is the nominal score's 25th percentile on the fitted episodes; every window's ratios start at 1
     all_s = np.concatenate(series)
     assert all_s.min() <= policy.onset.floor <= np.median(all_s)
@@ -109,5 +111,5 @@ def test_calibrate_fits_the_onset_band_on_windows_that_restart(tmp_path, tiny_tr
     policy.reset()
     stepped = [policy.step(Observation(images=img, pose=np.zeros(3), t=0.0)).onset for img in eps[0].images[:8]]
     np.testing.assert_allclose(stepped, policy.onset.series(series[0][:8]), rtol=1e-4)
-    off = calibrate(model, calib, alpha=0.2, T=20, score="kl", seed=0, onset_alpha=0.0)
-    assert off["onset"] is None and "onset_false_alarm_rate" not in off["report"]
+    off = calibrate(model, calib, CalibrationConfig(detector="vib_kl", alpha=0.2, T=20, onset_alpha=0.0, debounce=1))
+    assert off.band_json()["onset"] is None and "onset_false_alarm_rate" not in off.report

@@ -7,6 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from infer_bt.ood.alarm import Alarm
 from infer_bt.ood.band import (
     FunctionalBand,
     chunk,
@@ -16,6 +17,7 @@ from infer_bt.ood.band import (
 )
 from infer_bt.ood.bins import HeatmapBins, bin_masses
 from infer_bt.ood.policy import OODAwarePolicy
+from infer_bt.ood.posterior import MahalanobisDetector, VIBKLDetector
 from infer_bt.policy.config import PolicyConfig
 from infer_bt.policy.model import VIBPolicy, kl_divergence, to_input
 from infer_bt.robot import Observation
@@ -26,7 +28,7 @@ CFG = PolicyConfig(image=(48, 64), latent=16, hidden=32, channels=(8, 16, 16))
 def _policy(seed=0):
     torch.manual_seed(seed)
     band = FunctionalBand(np.full(10, 5.0), 1.0, np.ones(10), 0.05, 5, 5)
-    return OODAwarePolicy(VIBPolicy(CFG), band, HeatmapBins())
+    return OODAwarePolicy(VIBPolicy(CFG), VIBKLDetector(), Alarm(band), HeatmapBins())
 
 
 def _obs(rng):
@@ -245,7 +247,7 @@ def test_bins_fit_per_bin_quantiles():
 
 
 def test_auroc_matches_pairwise_counting():
-    from infer_bt.ood.report import auroc, roc_curve
+    from infer_bt.evaluation.ood_report import auroc, roc_curve
 
     rng = np.random.default_rng(0)
     neg = np.round(rng.normal(0, 1, 200), 1)  # rounding makes ties
@@ -258,19 +260,17 @@ def test_auroc_matches_pairwise_counting():
 
 
 def test_mahalanobis_score_flags_what_is_far_from_nominal_and_drives_the_heatmap():
-    from infer_bt.ood.score import OODScore
-
     rng = np.random.default_rng(0)
     mu = rng.normal(0, 1, (4000, 6)) * np.array([1, 2, 0.5, 1, 1, 3])
-    sc = OODScore.fit_mahalanobis(mu, shrinkage=0.0)
-    d_in = sc(torch.tensor(mu[:200], dtype=torch.float32), None).numpy()
+    sc = MahalanobisDetector.fit(mu, shrinkage=0.0)
+    d_in = sc.score(torch.tensor(mu[:200], dtype=torch.float32), None).numpy()
     assert abs(d_in.mean() - 6.0) < 0.6  # chi-square with 6 dof on nominal data
     far = torch.tensor([[0, 0, 3.0, 0, 0, 0]], dtype=torch.float32)  # 6 sigma on a narrow axis
-    assert sc(far, None).item() > 30
-    again = OODScore.from_dict(sc.to_dict())
-    torch.testing.assert_close(again(far, None), sc(far, None))
+    assert sc.score(far, None).item() > 30
+    again = MahalanobisDetector.from_dict(sc.to_dict(), None)
+    torch.testing.assert_close(again.score(far, None), sc.score(far, None))
     policy = _policy()
-    policy.score = OODScore.fit_mahalanobis(rng.normal(0, 0.1, (500, CFG.latent)))
+    policy.detector = MahalanobisDetector.fit(rng.normal(0, 0.1, (500, CFG.latent)))
     p = policy.step(_obs(rng))
     assert p.score != p.kl and np.isfinite(p.score) and p.heatmap.shape == (48, 192)
 
@@ -278,32 +278,38 @@ def test_mahalanobis_score_flags_what_is_far_from_nominal_and_drives_the_heatmap
 def test_calibrate_writes_a_band_that_loads(tmp_path, tiny_trained):
     import json
 
-    from infer_bt.ood.calibrate import calibrate, write_calibration
+    from infer_bt.training.calibrate import calibrate
+    from infer_bt.training.calibration_config import CalibrationConfig
 
     model = tiny_trained.model
-    result = calibrate(model, tiny_trained.calib, alpha=0.2, T=20, score="mahalanobis", seed=0)
-    r = result["report"]
+    result = calibrate(model, tiny_trained.calib, CalibrationConfig(detector="mahalanobis", alpha=0.2, T=20, debounce=1))
+    r = result.report
     assert r["n_fit_windows"] == 8 and r["n_heldout_windows"] == 4  # 6 episodes x 2 windows, 30 % held out
-    assert result["score"]["kind"] == "mahalanobis" and len(result["bins"]["thresholds"]) == 3
-    assert set(result["bands"]) == set(result["scores"]) == {"kl", "mahalanobis", "patch"}
+    cal = result.band_json()
+    assert cal["score"]["kind"] == "mahalanobis" and len(cal["bins"]["thresholds"]) == 3
+    assert set(cal["bands"]) == set(cal["scores"]) == {"kl", "mahalanobis", "patch"}
+    assert set(cal["detectors"]) == {"vib_kl", "patch"}  # every other detector, complete, for --detector
     tiny_trained.save(tmp_path / "m")
-    write_calibration(tmp_path / "m", result)
+    result.write(tmp_path / "m")
     json.loads((tmp_path / "m" / "band.json").read_text())  # plain JSON: the patch arrays went to patch.npz
     policy = OODAwarePolicy.load(tmp_path / "m")
     p = policy.step(Observation(images=np.zeros((3, 24, 32, 3), np.uint8), pose=np.zeros(3), t=0.0))
-    assert policy.score.kind == "mahalanobis" and np.isfinite(p.score) and p.bound == pytest.approx(policy.band.bound(0))
-    assert set(policy.calibrated_scores()) == {"kl", "mahalanobis", "patch"}
+    assert policy.detector_name == "mahalanobis" and np.isfinite(p.score) and p.bound == pytest.approx(policy.band.bound(0))
+    assert set(policy.calibrated_detectors()) == {"vib_kl", "mahalanobis", "patch"}
+    other = OODAwarePolicy.load(tmp_path / "m", "patch")  # another calibrated detector, from the same folder
+    assert other.detector_name == "patch" and other.bins.measure == "level"
+    with pytest.raises(ValueError, match="no calibrated detector 'proximity'"):
+        OODAwarePolicy.load(tmp_path / "m", "proximity")
     # the same data calibrated for the patch score: level bins, arrays beside band.json, and the calibration's own
     # nominal series is what the loaded policy scores
-    result = calibrate(model, tiny_trained.calib, alpha=0.2, T=20, score="patch", seed=0)
-    assert result["score"]["kind"] == "patch" and result["bins"]["measure"] == "level"
-    write_calibration(tmp_path / "m", result)
+    result = calibrate(model, tiny_trained.calib, CalibrationConfig(detector="patch", alpha=0.2, T=20, debounce=1))
+    assert result.default == "patch" and result.band_json()["bins"]["measure"] == "level"
+    result.write(tmp_path / "m")
     policy = OODAwarePolicy.load(tmp_path / "m")
     from infer_bt.data.episodes import iter_episodes
-    from infer_bt.ood.score import frame_scores
 
     ep = next(iter(iter_episodes(tiny_trained.calib)))
-    batch = frame_scores(model, {"patch": policy.score}, ep.images)["patch"]
+    batch = policy.detector.scores(model, ep.images)
     stepped = []
     for img in ep.images[:5]:
         stepped.append(policy.step(Observation(images=img, pose=np.zeros(3), t=0.0)).score)

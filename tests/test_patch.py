@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from infer_bt.ood.bins import HeatmapBins
-from infer_bt.ood.patch import PatchGaussian, tapped_features
+from infer_bt.ood.features import tapped_features
+from infer_bt.ood.patch import PatchGaussian
 from infer_bt.policy.config import PolicyConfig
 from infer_bt.policy.model import VIBPolicy
 
@@ -112,8 +113,7 @@ def test_level_bins_name_one_side_only():
 
 
 def test_bin_weights_give_the_bin_masses_of_the_upsampled_map():
-    from infer_bt.ood.bins import bin_masses
-    from infer_bt.ood.patch import bin_weights, upsample_cells
+    from infer_bt.ood.bins import bin_masses, bin_weights, upsample_cells
 
     rng = np.random.default_rng(0)
     for cells_hw, image_hw in (((6, 24), (48, 64)), ((3, 12), (24, 32))):

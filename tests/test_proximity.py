@@ -4,16 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from infer_bt.ood.patch import tapped_features
-from infer_bt.ood.proximity import (
-    ProximityConfig,
-    ProximityNet,
-    ProximityScore,
-    proximity_frames,
-    train_proximity,
-)
+from infer_bt.ood.features import tapped_features
+from infer_bt.ood.proximity import ProximityConfig, ProximityNet, ProximityScore
 from infer_bt.robot import Observation
 from infer_bt.sim.render import CameraRig
+from infer_bt.training.calibration_config import CalibrationConfig
+from infer_bt.training.proximity import proximity_frames, train_proximity
 
 RIG = CameraRig(width=32, height=24)
 CFG = ProximityConfig(channels=(8, 8, 8), image=(24, 32))
@@ -69,25 +65,24 @@ def test_fused_score_adds_only_what_is_nearer_than_usual():
 
 def test_calibrated_proximity_score_loads_and_the_step_matches_the_batch(tmp_path, tiny_trained, frames):
     from infer_bt.data.episodes import iter_episodes
-    from infer_bt.ood.calibrate import calibrate, write_calibration
     from infer_bt.ood.policy import OODAwarePolicy
-    from infer_bt.ood.proximity import save_proximity
-    from infer_bt.ood.score import frame_scores
+    from infer_bt.training.calibrate import calibrate
+    from infer_bt.training.proximity import save_proximity
 
     net, m = train_proximity(*frames, CFG, epochs=2, seed=0, batch=16, threads=1, val_frames=4)
     folder = tiny_trained.save(tmp_path / "m")
     save_proximity(folder / "proximity.pt", net, m, {"episodes": 2, "seed": 3})
+    cfg = CalibrationConfig(detector="proximity", alpha=0.2, T=20, seed=0, onset_source="patch", debounce=1)
     with pytest.raises(ValueError, match="proximity net"):
-        calibrate(tiny_trained.model, tiny_trained.calib, alpha=0.2, T=20, score="proximity", seed=0)
-    result = calibrate(tiny_trained.model, tiny_trained.calib, alpha=0.2, T=20, score="proximity", seed=0, proximity=net,
-                       onset_source="patch")
-    assert result["score"]["kind"] == "proximity" and set(result["scores"]) == {"kl", "mahalanobis", "patch", "proximity"}
-    write_calibration(folder, result)
+        calibrate(tiny_trained.model, tiny_trained.calib, cfg)
+    result = calibrate(tiny_trained.model, tiny_trained.calib, cfg, proximity=net)
+    assert result.default == "proximity" and set(result.detectors) == {"vib_kl", "mahalanobis", "patch", "proximity"}
+    result.write(folder)
     policy = OODAwarePolicy.load(folder)
-    assert policy.score.kind == "proximity" and set(policy.calibrated_scores()) >= {"patch", "proximity"}
-    assert policy._shared_pass() is not None  # same block shapes: the step runs both nets in one conv stack,
-    ep = next(iter(iter_episodes(tiny_trained.calib)))  # the batch path runs them apart — and they agree
-    scores = frame_scores(tiny_trained.model, policy.calibrated_scores(), ep.images)
+    assert policy.detector_name == "proximity" and set(policy.calibrated_detectors()) >= {"patch", "proximity"}
+    assert policy.detector.shared_pass(policy.model) is not None  # same block shapes: the step runs both nets in one
+    ep = next(iter(iter_episodes(tiny_trained.calib)))  # conv stack, the batch path runs them apart — and they agree
+    scores = {n: d.scores(tiny_trained.model, ep.images) for n, d in policy.calibrated_detectors().items()}
     assert (scores["proximity"] >= scores["patch"] - 1e-4).all()  # the proximity term only adds
     stepped, kls = [], []
     for img in ep.images[:5]:
@@ -97,7 +92,7 @@ def test_calibrated_proximity_score_loads_and_the_step_matches_the_batch(tmp_pat
         kls.append(p.kl)
         assert p.heatmap.shape == (24, 96) and np.isfinite(p.heatmap).all()
     np.testing.assert_allclose(stepped, scores["proximity"][:5], rtol=1e-4)
-    np.testing.assert_allclose(kls, scores["kl"][:5], rtol=1e-4)  # the step's numpy KL is the model's
+    np.testing.assert_allclose(kls, scores["vib_kl"][:5], rtol=1e-4)  # the step's numpy KL is the model's
     # onset_source="patch": the onset channel reads the appearance part (the patch score), not the fused score
     assert policy.onset is not None and policy.onset.source == "patch"
     policy.reset()
@@ -109,7 +104,7 @@ def test_calibrated_proximity_score_loads_and_the_step_matches_the_batch(tmp_pat
 
 @pytest.mark.parametrize("head", ["pointwise", "conv3"])
 def test_shared_pass_equals_the_two_nets_run_apart(head):
-    from infer_bt.ood.proximity import SharedPass
+    from infer_bt.ood.fast_path import SharedPass
     from infer_bt.policy.config import PolicyConfig
     from infer_bt.policy.model import VIBPolicy
 
@@ -133,7 +128,7 @@ def test_shared_pass_equals_the_two_nets_run_apart(head):
 
 @pytest.mark.parametrize("head", ["pointwise", "conv3"])
 def test_the_numpy_head_equals_the_torch_head(head):
-    from infer_bt.ood.proximity import NumpyHead
+    from infer_bt.ood.fast_path import NumpyHead
 
     torch.manual_seed(1)
     net = ProximityNet(ProximityConfig(channels=(8, 8, 8), image=(24, 32), head=head)).eval()
@@ -151,7 +146,7 @@ def test_the_numpy_head_equals_the_torch_head(head):
 
 
 def test_a_downsampled_net_keeps_the_cell_grid_and_runs_apart_from_the_encoder():
-    from infer_bt.ood.proximity import SharedPass
+    from infer_bt.ood.fast_path import SharedPass
     from infer_bt.policy.config import PolicyConfig
     from infer_bt.policy.model import VIBPolicy
 
@@ -167,7 +162,8 @@ def test_a_downsampled_net_keeps_the_cell_grid_and_runs_apart_from_the_encoder()
 
 
 def test_the_compiled_frame_tail_equals_the_numpy_composition():
-    from infer_bt.ood.patch import PatchGaussian, bin_weights
+    from infer_bt.ood.bins import bin_weights
+    from infer_bt.ood.patch import PatchGaussian
 
     rng = np.random.default_rng(4)
     net = ProximityNet(CFG)

@@ -5,12 +5,13 @@ import pytest
 
 from infer_bt.data.collect import collect
 from infer_bt.evaluation.closed_loop import drive_policy
-from infer_bt.ood.calibrate import calibrate, write_calibration
+from infer_bt.evaluation.ood_report import TYPES, build_report, write_plots
 from infer_bt.ood.policy import OODAwarePolicy
-from infer_bt.ood.report import TYPES, build_report, write_plots
 from infer_bt.policy.config import PolicyConfig, TrainConfig
 from infer_bt.policy.train import save_checkpoint, train
 from infer_bt.sim.render import CameraRig
+from infer_bt.training.calibrate import calibrate
+from infer_bt.training.calibration_config import CalibrationConfig
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +24,7 @@ def tiny_policy(tmp_path_factory):
     model, metrics = train(d / "tr", cfg, TrainConfig(epochs=1, batch=4, threads=1), seed=0)
     assert model.cfg.image == (24, 32)  # taken from the dataset's rig, not the config default
     save_checkpoint(d / "m" / "policy.pt", model, d / "tr", TrainConfig(), 0, metrics)
-    write_calibration(d / "m", calibrate(model, d / "cal", alpha=0.3, T=10, score="mahalanobis"))
+    calibrate(model, d / "cal", CalibrationConfig(detector="mahalanobis", alpha=0.3, T=10, debounce=1)).write(d / "m")
     return OODAwarePolicy.load(d / "m"), d
 
 
@@ -33,9 +34,9 @@ def test_ood_report_has_the_contract_keys_and_plots(tiny_policy):
     assert report["alpha"] == 0.3 and report["score"] == "mahalanobis"
     assert set(report["auroc"]) == {*TYPES, "novel_style"}
     assert set(report["auroc_kl"]) == set(report["auroc"])  # the paper's KL beside the shipped score
-    assert set(report["auroc_by_score"]) == {"kl", "mahalanobis", "patch"}  # every calibrated score, same frames
+    assert set(report["auroc_by_score"]) == {"vib_kl", "mahalanobis", "patch"}  # every calibrated score, same frames
     assert report["auroc_by_score"]["mahalanobis"] == pytest.approx(report["auroc"])
-    assert report["auroc_by_score"]["kl"] == pytest.approx(report["auroc_kl"])
+    assert report["auroc_by_score"]["vib_kl"] == pytest.approx(report["auroc_kl"])
     assert all(0.0 <= v <= 1.0 for v in report["auroc"].values())
     assert report["auroc"]["sensor_failure"] > 0.9  # even a one-epoch model tells black frames apart
     assert 0.0 <= report["false_alarm_rate"] <= 1.0 and report["n"]["familiar/nominal"] > 10

@@ -104,7 +104,7 @@ def test_observers_never_steer(tmp_path):
     watched = MissionRunner(mission, "infer", 1, policy=policy,
                             observers=[RerunLogger(save=tmp_path / "r.rrd"), live]).run().as_dict()
     for s in (plain, watched):
-        s.pop("wall_time_s")
+        s.pop("wall_time_s"), s.pop("step_ms")
     assert plain == watched
     shown = console.file.getvalue()
     assert live.renders > 10 and "RecoveryRetry" in shown and "ood_detected" in shown and "score" in shown

@@ -12,8 +12,12 @@ from infer_bt.mission.schema import load_mission
 from infer_bt.workers import JobError, run_jobs
 
 
+TIMINGS = ("wall_time_s", "step_ms")  # wall-clock figures: the only parts of a result that may differ
+
+
 def without_wall_time(result: dict) -> dict:
-    return {**result, "runs": [{k: v for k, v in r.items() if k != "wall_time_s"} for r in result["runs"]]}
+    return {**result, "runs": [{k: v for k, v in r.items() if k not in TIMINGS} for r in result["runs"]],
+            "table": [{k: v for k, v in r.items() if k not in TIMINGS} for r in result["table"]]}
 
 
 @pytest.fixture(scope="module")

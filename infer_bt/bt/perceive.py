@@ -1,6 +1,7 @@
 """`Perceive`: one policy step per tick, and the detection streaks the conditions debounce on."""
 
 
+import time
 from collections import deque
 
 import numpy as np
@@ -85,7 +86,10 @@ class Perceive(ServiceBehaviour):
             svc.observation = obs
             if obs.images.dtype.kind == "f" and not np.isfinite(obs.images).all():
                 raise FloatingPointError("non-finite camera image")
+            t0 = time.perf_counter()
             p = svc.policy.step(obs)
+            svc.step_s += time.perf_counter() - t0
+            svc.steps += 1
             if not (np.isfinite(p.score) and np.isfinite(p.action).all()):
                 raise FloatingPointError(f"non-finite policy output (score {p.score}, action {p.action})")
         except Exception as e:  # noqa: BLE001 - any perception fault must stop the robot, never crash the run

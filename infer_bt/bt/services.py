@@ -103,6 +103,7 @@ class Services:
         observation: the latest observation (set by ``Perceive``; read by observers such as the Rerun logger).
         events: what happened, in order (detections, recovery actions, recoveries, help).
         on_event: optional observer called with each new event (run summary, live view, Rerun).
+        step_s, steps: wall time spent in the policy's step and how many steps (the run summary's ``step_ms``).
     """
 
     robot: GuardedRobot
@@ -113,6 +114,8 @@ class Services:
     observation: Observation | None = None
     events: list[Event] = field(default_factory=list)
     on_event: Callable[[Event], None] | None = None
+    step_s: float = 0.0
+    steps: int = 0
 
     def event(self, kind: str, detail: str | None = None) -> None:
         ev = Event(round(self.now, 2), kind, detail)

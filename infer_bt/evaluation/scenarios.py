@@ -76,7 +76,7 @@ def run_scenario(job: tuple[MissionSpec, str, int]) -> dict:
     from ..ood.policy import shared_policy
 
     mission, tree, seed = job
-    runner = MissionRunner(mission, tree, seed, policy=shared_policy(mission.policy))
+    runner = MissionRunner(mission, tree, seed, policy=shared_policy(mission.policy, mission.detector))
     d = runner.run().as_dict()
     d["score"] = score_run(d, n=runner.n_consecutive or 1)
     return d
@@ -114,16 +114,21 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
             rs = [r for (jm, jt, _), r in zip(jobs, runs) if jm is m and jt == tree]
             times = [r["score"]["time_s"] for r in rs if r["score"]["time_s"] is not None]
             outcomes = {o: sum(r["outcome"] == o for r in rs) for o in sorted({r["outcome"] for r in rs})}
-            table.append({"mission": m.name, "failure": m.failures[0].type if m.failures else None, "tree": tree, "n": len(rs),
+            steps = [r["step_ms"] for r in rs if r.get("step_ms") is not None]
+            table.append({"mission": m.name, "failure": m.failures[0].type if m.failures else None, "tree": tree,
+                          "detector": next((r["detector"] for r in rs if r.get("detector")), m.detector), "n": len(rs),
                           "det_sr": round(float(np.mean([r["score"]["detected"] for r in rs])), 2),
                           "han_sr": round(float(np.mean([r["score"]["handled"] for r in rs])), 2),
                           "time_s": round(float(np.mean(times)), 2) if times else None, "outcomes": outcomes,
-                          "runs_with_false_detection": sum(r["score"]["false_detections"] > 0 for r in rs)})
+                          "runs_with_false_detection": sum(r["score"]["false_detections"] > 0 for r in rs),
+                          "step_ms": round(float(np.median(steps)), 2) if steps else None})
     return {"seeds": seeds, "split": split, "first_seed": first, "trees": trees, "table": table, "runs": runs}
 
 
 def table_rows(result: dict) -> list[tuple[str, ...]]:
-    return [(r["failure"] or f"{r['mission']} (nominal)", r["tree"], f"{r['det_sr']:.1f}", f"{r['han_sr']:.1f}",
-             "-" if r["time_s"] is None else f"{r['time_s']:.2f}", f"{r['runs_with_false_detection']}/{r['n']}",
+    """failure, detector, tree, Det. SR, Han. SR, time, false detections, step latency, outcomes."""
+    return [(r["failure"] or f"{r['mission']} (nominal)", r.get("detector") or "-", r["tree"], f"{r['det_sr']:.1f}",
+             f"{r['han_sr']:.1f}", "-" if r["time_s"] is None else f"{r['time_s']:.2f}",
+             f"{r['runs_with_false_detection']}/{r['n']}", "-" if r.get("step_ms") is None else f"{r['step_ms']:.1f}",
              ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
             for r in result["table"]]

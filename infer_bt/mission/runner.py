@@ -69,13 +69,15 @@ def n_consecutive(src: TreeSource) -> int | None:
     return None if s is None else int(s.value)
 
 
-def load_policy(name: str, mission: MissionSpec | None = None):
-    """Load an OODAwarePolicy; a folder that passed `check_policy` and still fails to load (a checkpoint whose
-    contents do not fit the model) is bad input at the mission's ``policy`` field, not an internal error."""
+def load_policy(name: str, mission: MissionSpec | None = None, detector: str | None = None):
+    """Load an OODAwarePolicy (with its calibrated ``detector``, or the mission's, or the folder's default); a folder
+    that passed `check_policy` and still fails to load (a checkpoint whose contents do not fit the model) is bad
+    input at the mission's ``policy`` field, not an internal error."""
     from ..ood.policy import OODAwarePolicy
 
+    detector = detector or (mission.detector if mission is not None else None)
     try:
-        return OODAwarePolicy.load(name)
+        return OODAwarePolicy.load(name, detector)
     except (OSError, ValueError, KeyError, TypeError, RuntimeError, EOFError) as e:
         msg = f"model {name!r} cannot be loaded: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
         if mission is None:
@@ -91,7 +93,7 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
         SpecError: naming the mission's ``policy`` field, when the model is not there.
     """
     from ..ood.band import FunctionalBand
-    from ..ood.model_folder import ModelFolderError, check_folder, missing_files, policy_folder
+    from ..ood.model_folder import ModelFolderError, check_folder, detector_entry, missing_files, policy_folder
 
     folder = policy_folder(mission.policy)
     missing = missing_files(folder)
@@ -102,7 +104,13 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
         cal = check_folder(folder)
     except ModelFolderError as e:
         raise mission.error(("policy",), f"model {mission.policy!r} cannot be used: {e}") from None
-    check_detection(mission, src, FunctionalBand.from_dict(cal["band"]))
+    entry = cal
+    if mission.detector is not None:
+        try:
+            entry = check_folder(folder, mission.detector) and detector_entry(cal, mission.detector, folder)
+        except (ModelFolderError, ValueError) as e:
+            raise mission.error(("detector",), f"model {mission.policy!r}: {e}") from None
+    check_detection(mission, src, FunctionalBand.from_dict(entry["band"]))
 
 
 def check_detection(mission: MissionSpec, src: TreeSource, band) -> None:
@@ -158,6 +166,7 @@ class MissionRunner:
         self.bb.action_buffer = ActionBuffer()
         self.rec = RunRecord(mission=mission.name, tree=self.source.name or self.tree_name, seed=self.seed,
                              policy=mission.policy if policy is None else getattr(policy, "name", "custom"),
+                             detector=getattr(self.policy, "detector_name", None),
                              world=mission.world.model_dump(mode="json"))
         self.trace_path = trace
         self.observers = list(observers or [])
@@ -281,6 +290,8 @@ class MissionRunner:
                 self.writer.close()
             self.rec.distance_m, self.rec.sim_time_s, self.rec.ticks = self.robot.distance_m, self.robot.t, self.robot.ticks
             self.rec.wall_time_s = time.perf_counter() - start
+            if self.services.steps:
+                self.rec.step_ms = round(1000 * self.services.step_s / self.services.steps, 3)
             self.rec.sites = [dict(s) for s in self.robot.world.sites]
             self._notify("on_end", self)
         return self.rec

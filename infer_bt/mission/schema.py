@@ -97,6 +97,9 @@ class MissionSpec(BaseModel):
     failures: list[FailureSpec] = Field(default_factory=list, max_length=100)
     tree: str = Field(default="infer", description="behaviour tree to run (trees/NAME.yaml)")
     policy: str = Field(default="default", description="OOD-aware policy to load")
+    detector: str | None = Field(default=None, min_length=1, max_length=100,
+                                    description="which of the policy's calibrated detectors drives the tree (proximity, "
+                                    "vib_kl, patch, mahalanobis, …; default: the model folder's own)")
     detection: DetectionSpec = Field(default_factory=DetectionSpec)
     recovery: RecoverySpec = Field(default_factory=RecoverySpec)
     _source: tuple[str, dict] = PrivateAttr(default=("", {}))  # file and key-path -> line, for errors found later

@@ -21,6 +21,7 @@ class RunRecord:
     tree: str
     seed: int
     policy: str
+    detector: str | None = None
     outcome: str = "aborted"
     reason: str | None = None
     legs: list[dict] = field(default_factory=list)
@@ -30,6 +31,7 @@ class RunRecord:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     ticks: int = 0
+    step_ms: float | None = None  # mean wall time of the policy's step (forward, detector, alarm)
     # additive to the contract: what `infer-bt plot` draws from (the world is rebuilt from its spec and seed)
     world: dict | None = None
     sites: list[dict] = field(default_factory=list)
@@ -53,12 +55,13 @@ class RunRecord:
     def as_dict(self) -> dict[str, Any]:
         return {
             "mission": self.mission, "tree": self.tree, "seed": self.seed, "policy": self.policy,
+            "detector": self.detector,
             "outcome": self.outcome, "reason": self.reason, "legs": self.legs, "failures": self.failures,
             "events": self.events,
             "first_detection_s": self._first("ood_detected"), "recovered_s": self._first("recovered"),
             "help_s": self._first("get_help"),
             "distance_m": round(self.distance_m, 2), "sim_time_s": round(self.sim_time_s, 2),
-            "wall_time_s": round(self.wall_time_s, 3), "ticks": self.ticks,
+            "wall_time_s": round(self.wall_time_s, 3), "ticks": self.ticks, "step_ms": self.step_ms,
             "world": self.world, "sites": self.sites, "track": self.track,
         }
 

@@ -6,6 +6,11 @@ Calibration trajectories (score series chunked to T steps) are split into C_μ, 
 With too few trajectories for the requested α that rank exceeds n and the width is infinite — the band then
 never flags, and `FunctionalBand.finite` says so instead of clipping silently.
 
+A two-sided band (``sides = 2``) also has a lower bound μ_t − w_low·m_t, with its own width from the max-deviations
+below the mean, each side at α/2 (so a nominal window leaves the band in at most a fraction α, by the union bound).
+It is what a score that can *fall* for an OOD input needs: the VIB's KL drops for a black frame, whose posterior
+lands near the prior.
+
 Time index: t is the number of steps since the policy state was last reset (leg start, end of recovery),
 clamped to T−1; calibration chunks start at such a reset, so deployment and calibration align.
 """
@@ -67,6 +72,7 @@ class FunctionalBand:
     n_w: int
     kind: str = "plain"
     run: int = 1
+    lower_width: float | None = None  # None: one-sided (upper bound only)
 
     @property
     def T(self) -> int:
@@ -83,16 +89,49 @@ class FunctionalBand:
     def bounds(self) -> np.ndarray:
         return self.mu + self.width * self.mod
 
-    def alarms(self, windows: np.ndarray) -> np.ndarray:
-        """``windows [W, ≤T]`` of scores → whether each holds ``run`` consecutive ticks above the band."""
+    @property
+    def sides(self) -> int:
+        return 1 if self.lower_width is None else 2
+
+    def lower(self, t: int) -> float:
+        """The lower bound at ``t`` (−inf for a one-sided band)."""
+        if self.lower_width is None:
+            return -math.inf
+        t = min(max(int(t), 0), self.T - 1)
+        return float(self.mu[t] - self.lower_width * self.mod[t])
+
+    def lowers(self) -> np.ndarray:
+        if self.lower_width is None:
+            return np.full(self.T, -np.inf)
+        return self.mu - self.lower_width * self.mod
+
+    def deviation(self, t: int, score: float) -> float:
+        """How far ``score`` is from the mean function at ``t``, in band widths: above 1 exactly when it is outside
+        the band (above it, or below a two-sided band's lower bound). Monotone in the score for a one-sided band."""
+        t = min(max(int(t), 0), self.T - 1)
+        d = (float(score) - self.mu[t]) / self.mod[t]
+        if d >= 0 or self.lower_width is None:
+            return d / self.width if self.width > 0 else math.copysign(math.inf, d) if d else 0.0
+        return -d / self.lower_width if self.lower_width > 0 else math.inf
+
+    def outside(self, windows: np.ndarray) -> np.ndarray:
+        """``windows [W, ≤T]`` → True per tick where the score is above the band (or below a two-sided one)."""
         windows = np.asarray(windows, float)
-        return sustained(windows > self.bounds()[None, : windows.shape[1]], self.run).any(1)
+        n = windows.shape[1]
+        return (windows > self.bounds()[None, :n]) | (windows < self.lowers()[None, :n])
+
+    def alarms(self, windows: np.ndarray) -> np.ndarray:
+        """``windows [W, ≤T]`` of scores → whether each holds ``run`` consecutive ticks outside the band."""
+        return sustained(self.outside(windows), self.run).any(1)
 
     @staticmethod
     def fit(trajectories: np.ndarray, alpha: float, modulated: bool = False, rng: np.random.Generator | None = None,
-            run: int = 1) -> "FunctionalBand":
+            run: int = 1, sides: int = 1) -> "FunctionalBand":
         """Fit from ``trajectories [n, T]`` of nominal scores; a random half (seeded) goes to C_μ, the rest to C_w.
-        ``run``: consecutive ticks above the band that make one alarm (see the class)."""
+        ``run``: consecutive ticks above the band that make one alarm (see the class). ``sides = 2`` adds the lower
+        bound, each side's width at α/2."""
+        if sides not in (1, 2):
+            raise ValueError(f"FunctionalBand.fit: sides must be 1 or 2, not {sides}")
         x = np.asarray(trajectories, float)
         if x.ndim != 2 or len(x) < 2:
             raise ValueError("need at least 2 calibration trajectories of equal length")
@@ -108,13 +147,18 @@ class FunctionalBand:
             mod = mod / mod.mean()
         else:
             mod = np.ones_like(mu)
+        side_alpha = alpha if sides == 1 else alpha / 2
         dev = _running_min((c_w - mu) / mod, run).max(1)
-        return FunctionalBand(mu, conformal_width(dev, alpha), mod, alpha, len(c_mu), len(c_w),
-                              "modulated" if modulated else "plain", run)
+        lower = conformal_width(_running_min((mu - c_w) / mod, run).max(1), side_alpha) if sides == 2 else None
+        return FunctionalBand(mu, conformal_width(dev, side_alpha), mod, alpha, len(c_mu), len(c_w),
+                              "modulated" if modulated else "plain", run, lower)
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "alpha": self.alpha, "width": self.width if self.finite else None,
-                "mu": self.mu.tolist(), "mod": self.mod.tolist(), "n_mu": self.n_mu, "n_w": self.n_w, "run": self.run}
+        d = {"kind": self.kind, "alpha": self.alpha, "width": self.width if self.finite else None,
+             "mu": self.mu.tolist(), "mod": self.mod.tolist(), "n_mu": self.n_mu, "n_w": self.n_w, "run": self.run}
+        if self.lower_width is not None:  # additive: one-sided bands are written as before
+            d.update(sides=2, lower_width=self.lower_width if math.isfinite(self.lower_width) else None)
+        return d
 
     @staticmethod
     def from_dict(d: dict) -> "FunctionalBand":
@@ -129,7 +173,13 @@ class FunctionalBand:
             raise ValueError("band: mu and mod must be finite (and mod positive)")
         if math.isnan(width) or width < 0 or not 0 < alpha < 1 or not 1 <= run <= len(mu):
             raise ValueError("band: width must be a number >= 0 or null, alpha in (0, 1), run between 1 and T")
-        return FunctionalBand(mu, width, mod, alpha, int(d["n_mu"]), int(d["n_w"]), str(d["kind"]), run)
+        lower = None
+        if int(d.get("sides", 1)) == 2:
+            lw = d.get("lower_width")
+            lower = math.inf if lw is None else float(lw)
+            if math.isnan(lower) or lower < 0:
+                raise ValueError("band: lower_width must be a number >= 0 or null")
+        return FunctionalBand(mu, width, mod, alpha, int(d["n_mu"]), int(d["n_w"]), str(d["kind"]), run, lower)
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         write_atomic(path, json.dumps({**self.to_dict(), **(extra or {})}, indent=1))

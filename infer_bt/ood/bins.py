@@ -4,7 +4,8 @@ Raw Grad-CAM mass is not comparable across bins (on nominal frames it favours th
 share of the heatmap mass is scored against its own nominal distribution: ``score_b = share_b / q_b`` where
 ``q_b`` is the ``quantile`` of that bin's share on nominal calibration frames; a bin is OOD when its score
 exceeds 1. A map that is empty, or flat (max and min bin mass within ``flat_tol`` of each other — a blacked-out
-frame gives exactly 1/3 each), localises nothing: no bin is OOD and there is no side.
+frame gives exactly 1/3 each), localises nothing: no bin is OOD and there is no side. With ``measure = "otsu"``
+the masses are each bin's fraction of hot pixels after Otsu binarisation (`otsu_masses`), scored as shares.
 
 The patch score's heatmap is a calibrated distance already (excess over a nominal cell's expected distance), so
 its bins are scored by *level* instead: ``score_b = mass_b / q_b`` with ``q_b`` the ``quantile`` of bin b's mass
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 BIN_NAMES = ("left", "middle", "right")
@@ -34,6 +36,31 @@ def bin_masses(heatmap: np.ndarray) -> np.ndarray:
     return np.array([b.mean() for b in np.array_split(np.asarray(heatmap, float), 3, axis=1)])
 
 
+def otsu_masses(heatmap: np.ndarray) -> np.ndarray:
+    """The heatmap binarised at its Otsu threshold (as the authors' deployment code does), then the fraction of
+    each bin's pixels that are hot ``[3]``. An empty or constant map has no hot pixels."""
+    h = np.asarray(heatmap, np.float32)
+    top = float(h.max()) if h.size else 0.0
+    if not np.isfinite(top) or top <= 0 or float(h.min()) == top:
+        return np.zeros(3)
+    u8 = np.clip(h / top * 255.0, 0, 255).astype(np.uint8)
+    _, mask = cv2.threshold(u8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return bin_masses(mask.astype(np.float32))
+
+
+def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int]) -> np.ndarray:
+    """A cell map ``[h, 3w]`` → ``[H, 3W]`` by OpenCV's linear resize (torch's bilinear half-pixel sampling)."""
+    return cv2.resize(cells, (3 * image_hw[1], image_hw[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def bin_weights(cells_hw: tuple[int, int], image_hw: tuple[int, int]) -> np.ndarray:
+    """``[3, h·3w]``: each cell's share of each bin's mean in the upsampled map (`upsample_cells` is linear), so
+    ``bin_weights @ cells.ravel()`` is `bin_masses` of the upsampled map without upsampling it."""
+    n = cells_hw[0] * cells_hw[1]
+    impulses = np.eye(n, dtype=np.float32).reshape(n, *cells_hw)
+    return np.stack([bin_masses(upsample_cells(m, image_hw)) for m in impulses], 1)
+
+
 @dataclass
 class HeatmapBins:
     """Per-bin thresholds on the heatmap's mass share, calibrated on nominal frames."""
@@ -41,7 +68,7 @@ class HeatmapBins:
     thresholds: np.ndarray = field(default_factory=lambda: np.full(3, 0.5))
     quantile: float = 0.95
     flat_tol: float = 0.05
-    measure: str = "share"  # "share" (Grad-CAM maps) or "level" (distance maps)
+    measure: str = "share"  # "share" (Grad-CAM maps), "otsu" (Otsu-binarised Grad-CAM maps) or "level" (distance maps)
 
     def classify(self, heatmap: np.ndarray) -> tuple[np.ndarray, np.ndarray, str | None]:
         """(scores [3], ood [3], side): side is ``left``/``right`` only when exactly that side stands out."""
@@ -65,12 +92,14 @@ class HeatmapBins:
     @staticmethod
     def fit(nominal_masses: np.ndarray, quantile: float = 0.95, flat_tol: float = 0.05,
             measure: str = "share") -> "HeatmapBins":
+        if measure not in ("share", "otsu", "level"):
+            raise ValueError(f"HeatmapBins: measure must be share, otsu or level, not {measure!r}")
         m = np.asarray(nominal_masses, float)
         if measure == "level":  # floored so a bin that is always cold on nominal frames still has a finite scale
             return HeatmapBins(np.maximum(np.quantile(m, quantile, axis=0), 1e-6), quantile, flat_tol, "level")
         total = m.sum(1)
         share = m[total > 1e-12] / total[total > 1e-12, None]
-        return HeatmapBins(np.quantile(share, quantile, axis=0), quantile, flat_tol)
+        return HeatmapBins(np.quantile(share, quantile, axis=0), quantile, flat_tol, measure)
 
     def to_dict(self) -> dict:
         return {"thresholds": self.thresholds.tolist(), "quantile": self.quantile, "flat_tol": self.flat_tol,

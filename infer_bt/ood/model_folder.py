@@ -55,16 +55,56 @@ def read_calibration(folder: Path) -> dict:
         if not isinstance(cal.get(key), dict):
             raise ModelFolderError(f"{folder / 'band.json'}: no {key!r} section; recalibrate with `infer-bt calibrate`")
     try:
-        FunctionalBand.from_dict(cal["band"])
-        if cal.get("onset") and cal["onset"].get("band"):
-            FunctionalBand.from_dict(cal["onset"]["band"])
-        thresholds = cal["bins"]["thresholds"]
-        if len(thresholds) != 3 or not all(isinstance(t, (int, float)) and math.isfinite(t) and t > 0 for t in thresholds):
-            raise ValueError("bins.thresholds must be three finite positive numbers")
+        _check_entry(cal)
     except (KeyError, TypeError, ValueError) as e:
         raise ModelFolderError(f"{folder / 'band.json'}: bad calibration ({type(e).__name__}: {e}); recalibrate with "
                                "`infer-bt calibrate`") from None
     return cal
+
+
+def _check_entry(entry: dict) -> None:
+    """One detector's band, onset band and bins are well formed and finite (ValueError / KeyError otherwise)."""
+    FunctionalBand.from_dict(entry["band"])
+    if entry.get("onset") and entry["onset"].get("band"):
+        FunctionalBand.from_dict(entry["onset"]["band"])
+    thresholds = entry["bins"]["thresholds"]
+    if len(thresholds) != 3 or not all(isinstance(t, (int, float)) and math.isfinite(t) and t > 0 for t in thresholds):
+        raise ValueError("bins.thresholds must be three finite positive numbers")
+
+
+# The shipped detector kinds, in the order tables list them: this project's own detector first, then the paper's.
+SHIPPED = ("proximity", "vib_kl", "patch", "mahalanobis")
+ALIASES = {"kl": "vib_kl"}  # older band.json names of detector kinds
+
+
+def canonical_name(kind: str) -> str:
+    """A detector kind's name (older band.json files call the paper's KL ``kl``)."""
+    return ALIASES.get(kind, kind)
+
+
+def default_name(cal: dict) -> str:
+    """The name of a band.json's default detector."""
+    return canonical_name(cal.get("detector") or (cal.get("score") or {}).get("kind", "vib_kl"))
+
+
+def calibrated_names(cal: dict) -> list[str]:
+    """Every detector a band.json can drive a run with: its default, then the other complete entries."""
+    return [default_name(cal), *(n for n in cal.get("detectors", {}) if n != default_name(cal))]
+
+
+def detector_entry(cal: dict, name: str | None, folder: Path | str | None = None) -> dict:
+    """The band.json entry (detector, band, bins, onset, smoother, name) for the detector ``name`` (None: the
+    default). A ValueError names the calibrated ones when ``name`` is not among them."""
+    default = default_name(cal)
+    name = canonical_name(name) if name else default
+    if name == default:
+        return {"name": default, "detector": cal.get("score"), "band": cal["band"], "bins": cal["bins"],
+                "onset": cal.get("onset"), "smoother": cal.get("smoother")}
+    if name in cal.get("detectors", {}):
+        return {"name": name, **cal["detectors"][name]}
+    where = f"{folder}: " if folder is not None else ""
+    raise ValueError(f"{where}no calibrated detector {name!r} (calibrated: {', '.join(calibrated_names(cal))}); "
+                     f"fit it with `infer-bt calibrate --detector {name}`")
 
 
 def _check_archive(path: Path) -> None:
@@ -78,9 +118,9 @@ def _check_archive(path: Path) -> None:
         raise ModelFolderError(f"{path}: damaged (member {bad} fails its checksum)")
 
 
-def check_folder(folder: Path) -> dict:
+def check_folder(folder: Path, detector: str | None = None) -> dict:
     """Everything a policy load will read, checked without torch: the files are there and whole, and the calibration
-    is finite. Returns the calibration (band.json).
+    (of ``detector``, or the folder's default) is finite. Returns the calibration (band.json).
 
     Raises:
         ModelFolderError: naming the file and what is wrong with it.
@@ -89,8 +129,14 @@ def check_folder(folder: Path) -> dict:
     if missing:
         raise ModelFolderError(f"{folder} lacks {' and '.join(missing)}")
     cal = read_calibration(folder)
+    if detector is not None:
+        try:
+            entry = detector_entry(cal, detector, folder)
+            _check_entry(entry)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ModelFolderError(str(e)) from None
     files = ["policy.pt"]
-    score = cal.get("score") or {}
+    score = (cal.get("score") if detector is None else entry.get("detector")) or {}
     if isinstance(score, dict):
         files += [f for f in (score.get("file"), (score.get("proximity") or {}).get("file")) if isinstance(f, str)]
     for f in files:

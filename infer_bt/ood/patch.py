@@ -19,115 +19,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
-import numba
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import nn
 
-from ..compile_cache import cache_for
+from ..policy.model import VIBPolicy
 from ..specfile import write_atomic
-from .bins import bin_masses
-
-CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
-
-
-def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int]) -> np.ndarray:
-    """A cell map ``[h, 3w]`` → ``[H, 3W]`` by OpenCV's linear resize (torch's bilinear half-pixel sampling)."""
-    return cv2.resize(cells, (3 * image_hw[1], image_hw[0]), interpolation=cv2.INTER_LINEAR)
-
-
-def bin_weights(cells_hw: tuple[int, int], image_hw: tuple[int, int]) -> np.ndarray:
-    """``[3, h·3w]``: each cell's share of each bin's mean in the upsampled map (`upsample_cells` is linear), so
-    ``bin_weights @ cells.ravel()`` is `bin_masses` of the upsampled map without upsampling it."""
-    n = cells_hw[0] * cells_hw[1]
-    impulses = np.eye(n, dtype=np.float32).reshape(n, *cells_hw)
-    return np.stack([bin_masses(upsample_cells(m, image_hw)) for m in impulses], 1)
-
-
-def tapped_features(net: nn.Sequential, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
-    """One pass of the per-camera CNN ``net`` over ``x [N, 3, H, W]``.
-
-    Returns:
-        (the last block's feature map ``[N, C_last, h, w]``, every block's output pooled to ``grid`` and
-        concatenated ``[N, ΣC, h, w]``). A block ends at each activation after a conv.
-    """
-    blocks = []
-    for layer in net:
-        x = layer(x)
-        if not isinstance(layer, nn.Conv2d):
-            blocks.append(x)
-    return x, pooled_taps(blocks, grid)
-
-
-def pooled_taps(blocks: list[torch.Tensor], grid: tuple[int, int]) -> torch.Tensor:
-    """Every block's output average-pooled to ``grid`` and concatenated ``[N, ΣC, h, w]``."""
-    return torch.cat([pool_to(b, grid) for b in blocks], 1)
-
-
-def pool_to(b: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
-    h, w = b.shape[-2:]
-    if (h, w) == tuple(grid):
-        return b
-    if h % grid[0] == 0 and w % grid[1] == 0:  # whole cells: the same means as adaptive pooling, a quarter faster
-        return F.avg_pool2d(b, (h // grid[0], w // grid[1]))
-    return F.adaptive_avg_pool2d(b, grid)
-
-
-# Compiled when this module is imported (an explicit signature; cached beside it), not at the first step: numba's
-# first compile loads SciPy's BLAS, and `one_blas_thread` must see that library to hold it to one thread.
-@numba.njit("void(float32[:, :, :, ::1], int64[::1], float32[:, ::1], float32[:, ::1], float32[:, :, :, ::1])",
-            cache=CACHE, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})  # no nnan/ninf: NaN propagates
-def _packed_mahalanobis(taps, channels, mean_t, packed_t, out):  # pragma: no cover - compiled
-    """Squared Mahalanobis distance per cell, reading each symmetric precision matrix's upper triangle only.
-
-    ``taps [N·3, C_all, h, w]``, ``channels [C]`` (which of ``C_all`` the Gaussians keep), ``mean_t [C, L]``,
-    ``packed_t [C(C+1)/2, L]`` (row-major upper triangles, off-diagonal entries doubled) → ``out [N, 3, h, w]``.
-    Cells are the innermost axis, so every loop is a contiguous run of L = 3·h·w lanes.
-    """
-    n3, _, h, w = taps.shape
-    c, cells = mean_t.shape
-    hw = h * w
-    y = np.empty((c, cells), np.float32)
-    acc = np.empty(cells, np.float32)
-    row = np.empty(cells, np.float32)
-    for f in range(n3 // 3):
-        for i in range(c):
-            for cam in range(3):
-                src = taps[f * 3 + cam, channels[i]]
-                for r in range(h):
-                    for col in range(w):
-                        y[i, cam * hw + r * w + col] = src[r, col] - mean_t[i, cam * hw + r * w + col]
-        acc[:] = 0.0
-        k = 0
-        for i in range(c):
-            row[:] = 0.0
-            for j in range(i, c):
-                pk, yj = packed_t[k], y[j]
-                for m in range(cells):
-                    row[m] += pk[m] * yj[m]
-                k += 1
-            yi = y[i]
-            for m in range(cells):
-                acc[m] += yi[m] * row[m]
-        for cam in range(3):
-            for r in range(h):
-                for col in range(w):
-                    out[f, cam, r, col] = acc[cam * hw + r * w + col]
-
-
-@numba.njit("float32[::1](float32[:, ::1], int64)", cache=CACHE, nogil=True)
-def _top_k_means(rows, k):  # pragma: no cover - compiled
-    """Mean of the ``k`` largest values of each row."""
-    out = np.empty(rows.shape[0], np.float32)
-    for i in range(rows.shape[0]):
-        ordered = np.sort(rows[i])
-        total = np.float32(0.0)
-        for j in range(rows.shape[1] - k, rows.shape[1]):
-            total += ordered[j]
-        out[i] = total / np.float32(k)
-    return out
+from .bins import bin_weights, upsample_cells
+from .detector import POSTERIOR, TAPS, Detector, Evaluation, Forward, register
+from .fast_path import packed_mahalanobis, top_k_means
 
 
 @dataclass
@@ -170,7 +69,7 @@ class PatchGaussian:
 
         From here on the maps are numpy: on one frame each torch call on these few cells costs more than its
         arithmetic (the step's score, fusion, heatmap and bins take a fifth of the time in numpy). The distances
-        are one compiled pass over the precision matrices' upper triangles (`_packed_mahalanobis`), about half the
+        are one compiled pass over the precision matrices' upper triangles (`fast_path.packed_mahalanobis`), about half the
         memory a stacked matmul over the full matrices reads, which also left the rest of the step running from a
         cold cache.
         """
@@ -178,14 +77,26 @@ class PatchGaussian:
         picked = self.channels if self.channels is not None and t.shape[1] != self.dim else self._own
         n3, _, h, w = t.shape
         out = np.empty((n3 // 3, 3, h, w), np.float32)
-        _packed_mahalanobis(t, picked, self._mean_t, self._packed_t, out)
+        packed_mahalanobis(t, picked, self._mean_t, self._packed_t, out)
         return out
+
+    def distance_map_reference(self, taps: torch.Tensor | np.ndarray) -> np.ndarray:
+        """What `distance_map` computes, in plain numpy (the fast path's reference): per cell c,
+        ``(x_c − m_c)ᵀ P_c (x_c − m_c)`` over the kept channels."""
+        t = np.asarray(taps.numpy() if isinstance(taps, torch.Tensor) else taps, np.float64)
+        if self.channels is not None and t.shape[1] != self.dim:
+            t = t[:, self.channels]
+        n3, c, h, w = t.shape
+        x = t.reshape(n3 // 3, 3, c, h, w).transpose(0, 1, 3, 4, 2).reshape(n3 // 3, 3 * h * w, c)  # [N, L, C]
+        d = x - self._m.astype(np.float64)[None]
+        q = np.einsum("nlc,lcd,nld->nl", d, np.asarray(self.precision, np.float64), d)
+        return q.reshape(n3 // 3, 3, h, w).astype(np.float32)
 
     def score(self, dmap: np.ndarray) -> np.ndarray:
         """Mean of the ``top_k`` largest cells per frame ``[N]``."""
         flat = np.ascontiguousarray(dmap.reshape(len(dmap), -1), np.float32)
         # compiled: in the step, after the distance pass, np.partition + mean ran from a cold cache
-        return _top_k_means(flat, min(self.top_k, flat.shape[1]))
+        return top_k_means(flat, min(self.top_k, flat.shape[1]))
 
     def heatmap(self, dmap: np.ndarray, image_hw: tuple[int, int], extra: np.ndarray | None = None) -> np.ndarray:
         """One frame's map ``[3, h, w]`` → ``[H, 3W]``: the excess over the distance a nominal cell has on average
@@ -264,3 +175,46 @@ class PatchGaussian:
         with np.load(Path(folder) / d["file"]) as z:
             return PatchGaussian(tuple(d["grid"]), z["mean"], z["precision"], int(d["top_k"]), float(d["shrinkage"]),
                                  z["channels"] if "channels" in z.files else None)
+
+
+@register
+class PatchDetector(Detector):
+    """The patch Gaussians as a detector: the score is the mean of the ``top_k`` largest cell distances, the heatmap
+    the cells' excess over a nominal cell's expected distance (no gradient), its bins scored by level."""
+
+    kind = "patch"
+    needs = frozenset({POSTERIOR, TAPS})
+    bins_measure = "level"
+
+    def __init__(self, gaussian: PatchGaussian):
+        self.gaussian = gaussian
+        self.grid = gaussian.grid
+        self._weights: tuple | None = None  # (image size, its `bin_weights`)
+
+    def bin_weights(self, image_hw: tuple[int, int]) -> np.ndarray:
+        """Each cell's share of each bin's mean in the upsampled heatmap (built once per image size)."""
+        if self._weights is None or self._weights[0] != tuple(image_hw):
+            self._weights = (tuple(image_hw), bin_weights((self.grid[0], 3 * self.grid[1]), image_hw))
+        return self._weights[1]
+
+    def evaluate(self, fwd: Forward, model: VIBPolicy) -> Evaluation:
+        dmap = self.gaussian.distance_map(fwd.taps)  # [1, 3, h, w]
+        score = float(self.gaussian.score(dmap)[0])
+        cells = self.gaussian.cell_map(dmap[0])
+        masses = self.bin_weights(model.cfg.image) @ cells.ravel()  # = bin_masses(heatmap), from the cells
+        return Evaluation(score, upsample_cells(cells, model.cfg.image), masses, score)
+
+    def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:
+        return self.gaussian.score(self.gaussian.distance_map(fwd.taps))
+
+    def to_dict(self, folder: Path | None = None) -> dict:
+        d = self.gaussian.to_dict()
+        if folder is not None:
+            self.gaussian.save(Path(folder) / d["file"])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, folder: Path | None) -> "PatchDetector":
+        if folder is None:
+            raise ValueError("loading a patch detector needs the folder holding its arrays")
+        return cls(PatchGaussian.load(d, folder))

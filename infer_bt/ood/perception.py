@@ -18,9 +18,11 @@ class Perception:
     Attributes:
         action: (v, ω) the policy would send.
         kl: KL[q(z|o) ‖ N(0, I)] (the paper's score, always reported).
-        score: the detector's score (the KL, the Mahalanobis distance of μ, or the patch score, as calibrated).
+        score: the detector's score (the KL, the Mahalanobis distance of μ, the patch or proximity score, as
+            calibrated; after the alarm's smoother when it has one).
         bound: the band's upper bound on ``score`` at this time index.
-        ood: score > bound, or the onset ratio above its own bound (when the calibration has an onset channel).
+        ood: score outside the band, or the onset ratio above its own bound (when the calibration has an onset
+            channel).
         heatmap: ``[H, 3W]`` where the score comes from, over the three cameras side by side (the patch score's
             distance map, or Grad-CAM of a posterior score).
         bin_scores, bin_ood: per bin (left, middle, right); side: the one side that stands out, or None.
@@ -29,6 +31,8 @@ class Perception:
             an onset channel. onset_level: that recent level (None on the first tick after a reset, too).
             onset_input: the score the onset channel read this tick (the patch score when the detector is the
             proximity score; else the score itself).
+        lower_bound: a two-sided band's lower bound at this time index (None for a one-sided band); the tick is
+            also OOD when the score is below it.
     """
 
     action: tuple[float, float]
@@ -45,6 +49,7 @@ class Perception:
     onset_bound: float | None = None
     onset_level: float | None = None
     onset_input: float | None = None
+    lower_bound: float | None = None
 
     @property
     def onset_flag(self) -> bool:
@@ -58,7 +63,10 @@ class Perception:
 
     def describe(self) -> str:
         """The detector's reading in words: the score against its bound, and the onset channel when there is one."""
-        text = f"score {self.score:.1f} {'>' if self.score > self.bound else '<='} bound {self.bound:.1f}"
+        if self.lower_bound is not None and self.score < self.lower_bound:
+            text = f"score {self.score:.1f} < lower bound {self.lower_bound:.1f}"
+        else:
+            text = f"score {self.score:.1f} {'>' if self.score > self.bound else '<='} bound {self.bound:.1f}"
         if self.onset is not None:
             text += f", onset {self.onset:.2f} {'>' if self.onset_flag else '<='} {self.onset_bound:.2f}"
         return text

@@ -18,26 +18,19 @@ same excess per cell.
 
 from __future__ import annotations
 
-import io
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
-import numba
 import numpy as np
 import torch
 import torch.nn.functional as F
-from numpy.lib.stride_tricks import as_strided
 from torch import nn
 
-from .. import __version__
-from ..compile_cache import cache_for
-from ..policy.model import conv_blocks
-from ..specfile import write_atomic
-from .patch import _top_k_means, pool_to
-
-CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
+from ..policy.model import VIBPolicy, conv_blocks
+from .bins import upsample_cells
+from .detector import IMAGES, POSTERIOR, TAPS, Evaluation, Forward, register
+from .fast_path import SharedPass, proximity_tail
+from .patch import PatchDetector, PatchGaussian
 
 CELL = 8  # pixels per cell side: the patch grid of the default encoder (48 x 64 -> 6 x 8)
 
@@ -111,259 +104,6 @@ class ProximityNet(nn.Module):
         return self(x.flatten(0, 1)).view(x.shape[0], x.shape[1], *self.grid)
 
 
-class NumpyHead:
-    """The proximity net's head (full-height column conv, k×k conv, 1×1 conv) as numpy matmuls, for one frame's
-    three cameras at inference.
-
-    On a 6 × 8 grid each torch conv costs more in call overhead than in arithmetic. The k×k conv reads the conv
-    features and the column summary, which is the same down every row: its features half runs as one matmul on
-    an im2col buffer, its column half once per column and kernel row, and each output row sums the kernel rows
-    that fall inside the grid (zero padding). Equal to `ProximityNet.from_features` up to float rounding (tested);
-    weights are read once, so build it after training.
-    """
-
-    def __init__(self, net: "ProximityNet"):
-        col, conv, out = net.column, net.head[0], net.head[2]
-        o, c, h, _ = col.weight.shape
-        k = conv.kernel_size[0]
-        self.k = k
-        self.col_w = np.ascontiguousarray(col.weight.detach().numpy()[..., 0].reshape(o, c * h).T)  # [C·h, C]
-        self.col_b = col.bias.detach().numpy().copy()
-        w = conv.weight.detach().numpy()  # [O, 2C, k, k]: the features' C channels, then the column's
-        # im2col order (kernel row, kernel column, channel) -> O, then the conv's bias against a column of ones
-        self.feat_w = np.concatenate([w[:, :c].transpose(2, 3, 1, 0).reshape(k * k * c, -1), conv.bias.detach().numpy()[None]])
-        # (kernel column, channel) -> (kernel row, O): one matmul gives every kernel row's column term
-        self.col_conv_w = np.ascontiguousarray(w[:, c:].transpose(3, 1, 2, 0).reshape(k * c, k * w.shape[0]))
-        r = np.arange(h)[:, None] + np.arange(k)[None] - k // 2
-        self.rows = ((r >= 0) & (r < h)).astype(np.float32)  # [h, k]: kernel rows inside the grid per output row
-        self.out_w = np.ascontiguousarray(out.weight.detach().numpy()[:, :, 0, 0].T)  # [O, 1]
-        self.out_b = np.float32(out.bias.detach().numpy()[0])
-        self._buffers: tuple | None = None  # per batch size: zero-bordered inputs and their window views
-
-    @staticmethod
-    def _elu(x: np.ndarray) -> np.ndarray:
-        neg = np.expm1(np.minimum(x, 0.0))  # max(x, 0) + expm1(min(x, 0)) is ELU exactly
-        return np.maximum(x, 0.0, out=x).__iadd__(neg)
-
-    def _buffers_for(self, n: int, c: int, h: int, w: int) -> tuple:
-        """Zero-bordered buffers for the features and the column summary, with strided views of every k×k
-        (k×1) window: filling the im2col buffer is then one copy, not k² (each numpy call in the step starts
-        from a cold cache, so fewer calls is faster)."""
-        if self._buffers is None or self._buffers[0].shape[0] != n:
-            k, r = self.k, self.k // 2
-            pad = np.zeros((n, h + 2 * r, w + 2 * r, c), np.float32)
-            cols = np.ones((n, h, w, k * k * c + 1), np.float32)  # the last column stays 1 (the bias)
-            col_pad = np.zeros((n, w + 2 * r, c), np.float32)
-            s, cs = pad.strides, col_pad.strides
-            windows = as_strided(pad, (n, h, w, k, k, c), (s[0], s[1], s[2], s[1], s[2], s[3]), writeable=False)
-            col_windows = as_strided(col_pad, (n, w, k, c), (cs[0], cs[1], cs[1], cs[2]), writeable=False)
-            self._buffers = (pad, cols, col_pad, windows, col_windows)
-        return self._buffers
-
-    def __call__(self, a: np.ndarray) -> np.ndarray:
-        """The conv blocks' output ``a [N, C, h, w]`` (float32) → the estimate per cell ``[N, h, w]``."""
-        n, c, h, w = a.shape
-        k, r = self.k, self.k // 2
-        pad, cols, col_pad, windows, col_windows = self._buffers_for(n, c, h, w)
-        col = self._elu(a.transpose(0, 3, 1, 2).reshape(n * w, c * h) @ self.col_w + self.col_b)  # [N·w, C]
-        col_pad[:, r : r + w] = col.reshape(n, w, c)
-        per_row = (col_windows.reshape(n * w, k * c) @ self.col_conv_w).reshape(n, w, k, -1)  # [N, w, kernel row, O]
-        col_term = np.matmul(self.rows, per_row).transpose(0, 2, 1, 3)  # [N, h, w, O]
-        pad[:, r : r + h, r : r + w] = a.transpose(0, 2, 3, 1)
-        cols[..., :-1].reshape(n, h, w, k, k, c)[...] = windows  # splitting the last axis: a view of cols
-        hidden = (cols.reshape(n * h * w, -1) @ self.feat_w).reshape(n, h, w, -1)
-        hidden += col_term
-        hidden = self._elu(hidden.reshape(n * h * w, -1))
-        return (hidden @ self.out_w).reshape(n, h, w) + self.out_b
-
-
-class SharedPass(nn.Module):
-    """The policy encoder's conv blocks and the proximity net's as one stack of grouped convolutions.
-
-    Both read the same camera images through blocks of the same shapes, so each block runs as one conv call with
-    both nets' filters (the first on the shared input, the later ones with ``groups=2``) instead of two. Outputs
-    equal the separate passes up to float rounding. It pays over whole runs more than in the isolated step
-    (docs/results.md).
-    """
-
-    def __init__(self, policy_net: nn.Sequential, prox: ProximityNet):
-        super().__init__()
-        a = [m for m in policy_net if isinstance(m, nn.Conv2d)]
-        b = [m for m in prox.encoder if isinstance(m, nn.Conv2d)]
-        if not SharedPass.compatible(policy_net, prox):
-            raise ValueError("the policy encoder and the proximity net have different block shapes")
-        self.split = [c.out_channels for c in a]
-        self.convs = nn.ModuleList()
-        for i, (ca, cb) in enumerate(zip(a, b)):
-            conv = nn.Conv2d(ca.in_channels * (1 if i == 0 else 2), 2 * ca.out_channels, ca.kernel_size, ca.stride,
-                             ca.padding, groups=1 if i == 0 else 2)
-            with torch.no_grad():
-                conv.weight.copy_(torch.cat([ca.weight, cb.weight], 0))
-                conv.bias.copy_(torch.cat([ca.bias, cb.bias], 0))
-            self.convs.append(conv)
-        self.prox = prox
-        self.head = NumpyHead(prox)
-        for p in self.parameters():
-            p.requires_grad_(False)
-
-    @staticmethod
-    def compatible(policy_net: nn.Sequential, prox: ProximityNet) -> bool:
-        def shape(net):
-            return [(m.in_channels, m.out_channels, m.kernel_size, m.stride, m.padding) if isinstance(m, nn.Conv2d)
-                    else type(m) for m in net]
-        return prox.cfg.downsample == 1 and shape(policy_net) == shape(prox.encoder)
-
-    def _blocks(self, x: torch.Tensor) -> list[torch.Tensor]:
-        out = []
-        for conv in self.convs:
-            x = F.elu(conv(x), inplace=True)  # the conv's fresh output: no second buffer
-            out.append(x)
-        return out
-
-    def pooled(self, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``x [N, 3, H, W]`` → (the policy encoder's last feature map, its blocks pooled to ``grid`` as
-        `pooled_taps` gives them, and the proximity net's last block, for `estimate`).
-
-        Each block is pooled with both nets' channels and the policy's sliced off after: picking channels before
-        pooling (``index_select``) copied every block and cost several times as long.
-        The head is left to `estimate` so the caller can run it with its other numpy work.
-        """
-        both = self._blocks(x)
-        taps = torch.cat([pool_to(b, grid)[:, :c] for b, c in zip(both, self.split)], 1)
-        return both[-1][:, : self.split[-1]], taps, both[-1][:, self.split[-1]:]
-
-    def estimate(self, prox_features: torch.Tensor) -> np.ndarray:
-        """The proximity net's estimate ``[N, h, w]`` from its last block (`pooled`'s third output)."""
-        return self.head(prox_features.numpy())
-
-
-# -- training data ---------------------------------------------------------------------------------------------
-
-
-def proximity_frames(episodes: int, seed: int = 0, steps: int = 160, every: int = 4, length_m: float = 40.0,
-                     rig=None, on_progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Frames with inverse-depth labels along expert drives in training-split worlds: at each sampled pose one
-    nominal frame and one with 1-3 random static objects 0.35-3 m around the robot (deterministic for a seed).
-
-    Returns:
-        (images ``uint8 [N, 3, H, W, 3]``, inverse depth per cell ``float16 [N, 3, h, w]``).
-    """
-    from ..data.collect import episode_world
-    from ..sim.expert import Expert
-    from ..sim.render import CameraRig
-    from ..sim.robot import SimRobot, pooled_inverse_depth
-    from ..sim.world import INF_SPLIT, Kind
-
-    images, labels = [], []
-    for e in range(episodes):
-        spec, wseed = episode_world(seed, "train", 10_000 + e, None, length_m, 12.0)
-        robot = SimRobot(spec, seed=wseed, rig=rig or CameraRig())
-        world, style = robot.world, robot.world.style
-        expert = Expert(world.route)
-        rng = np.random.default_rng([wseed, 77])
-        palette = np.array([style.trunk, style.pillar, *style.walls, *style.clutter, style.hedge, style.bench], float)
-        for tick in range(steps):
-            if tick >= 10 and tick % every == 0:
-                pose = robot.pose.copy()
-                dynamic = robot.crowd.dynamic(pose[:2])
-                for placed in (False, True):
-                    mark = world.mark()
-                    if placed:
-                        for _ in range(int(rng.integers(1, 4))):
-                            bearing, r = np.radians(rng.uniform(-95, 95)), rng.uniform(0.35, 3.0)
-                            c = pose[:2] + r * np.array([np.cos(pose[2] + bearing), np.sin(pose[2] + bearing)])
-                            colour = (np.clip(palette[rng.integers(len(palette))] * rng.uniform(0.7, 1.3), 0, 255)
-                                      if rng.random() < 0.8 else rng.uniform(0, 255, 3))
-                            colour = tuple(float(v) for v in colour)
-                            if rng.random() < 0.6:
-                                world.add_cylinders(c, rng.uniform(0.04, 0.25), (0.0, rng.uniform(0.4, 5.0)), (colour,) * 3,
-                                                    (INF_SPLIT, INF_SPLIT), Kind.CLUTTER)
-                            else:
-                                world.add_box(c[0], c[1], rng.uniform(0.2, 1.0), rng.uniform(0.2, 1.0), rng.uniform(0, np.pi),
-                                              rng.uniform(0.3, 2.0), colour)
-                    im, depth = robot.renderer.render_with_depth(pose, dynamic)
-                    images.append(im)
-                    labels.append(pooled_inverse_depth(depth, CELL))
-                    world.restore(mark)
-            robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
-        if on_progress:
-            on_progress(e + 1, episodes)
-    return np.stack(images), np.stack(labels)
-
-
-# -- training --------------------------------------------------------------------------------------------------
-
-
-def colour_jitter(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """Per-image channel gains (0.6-1.4), a brightness offset (±0.15) and, for half the images, a channel shuffle."""
-    n = x.shape[0]
-    gain = torch.empty(n, 3, 1, 1).uniform_(0.6, 1.4, generator=gen)
-    offset = torch.empty(n, 1, 1, 1).uniform_(-0.15, 0.15, generator=gen)
-    x = (x * gain + offset).clamp(0, 1)
-    shuffle = torch.rand(n, generator=gen) < 0.5
-    if shuffle.any():
-        x[shuffle] = x[shuffle][:, torch.randperm(3, generator=gen)]
-    return x
-
-
-def train_proximity(images: np.ndarray, labels: np.ndarray, cfg: ProximityConfig | None = None, epochs: int = 16,
-                    seed: int = 0, batch: int = 256, lr: float = 2e-3, threads: int = 2, val_frames: int = 1300,
-                    on_epoch: Callable[[dict], None] | None = None) -> tuple[ProximityNet, dict]:
-    """Mean-squared error on the per-cell inverse depth, one camera image per sample, colour-jittered; one-cycle
-    learning rate. Deterministic for a seed and thread count. Returns the net and its metrics (validation MSE and
-    correlation on held-out frames)."""
-    torch.set_num_threads(threads)
-    torch.manual_seed(seed)
-    gen = torch.Generator().manual_seed(seed)
-    cfg = cfg or ProximityConfig()
-    net = ProximityNet(cfg)
-    x = torch.from_numpy(np.ascontiguousarray(images)).flatten(0, 1)  # [N·3, H, W, 3] uint8
-    y = torch.from_numpy(labels.astype(np.float32)).flatten(0, 1).clamp(max=cfg.cap)
-    n_val = min(val_frames * 3, len(x) // 5)
-    order = torch.randperm(len(x), generator=gen)
-    val, fit = order[:n_val], order[n_val:]
-    steps = epochs * ((len(fit) + batch - 1) // batch)
-    opt = torch.optim.Adam(net.parameters(), lr)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=max(steps, 1))
-
-    def prep(idx: torch.Tensor) -> torch.Tensor:
-        return x[idx].permute(0, 3, 1, 2).float().div_(255.0)
-
-    metrics: dict = {"epochs": epochs, "frames": len(images), "seed": seed, "history": []}
-    t0 = time.time()
-    for epoch in range(epochs):
-        net.train()
-        total = 0.0
-        for i in range(0, len(fit), batch):
-            idx = fit[i : i + batch]
-            loss = F.mse_loss(net(colour_jitter(prep(idx), gen)), y[idx])
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-            total += loss.item() * len(idx)
-        fit = fit[torch.randperm(len(fit), generator=gen)]
-        net.eval()
-        with torch.no_grad():
-            pred = torch.cat([net(prep(val[i : i + 1024])) for i in range(0, len(val), 1024)])
-        row = {"epoch": epoch + 1, "train_mse": total / max(len(fit), 1), "val_mse": float(F.mse_loss(pred, y[val])),
-               "val_corr": float(np.corrcoef(pred.numpy().ravel(), y[val].numpy().ravel())[0, 1])}
-        metrics["history"].append(row)
-        if on_epoch:
-            on_epoch(row)
-    metrics.update(metrics["history"][-1] if metrics["history"] else {})
-    metrics["train_minutes"] = (time.time() - t0) / 60
-    return net.eval(), metrics
-
-
-def save_proximity(path: str | Path, net: ProximityNet, metrics: dict, data: dict) -> None:
-    """A checkpoint that carries its config, how its data was made, the code version and the metrics."""
-    buf = io.BytesIO()
-    torch.save({"config": net.cfg.to_dict(), "state_dict": net.state_dict(), "data": data, "metrics": metrics,
-                "code_version": __version__}, buf)
-    write_atomic(Path(path), buf.getvalue())
-
-
 def load_proximity(path: str | Path) -> ProximityNet:
     ckpt = torch.load(path, map_location="cpu", weights_only=False)
     net = ProximityNet(ProximityConfig.from_dict(ckpt["config"]))
@@ -374,33 +114,6 @@ def load_proximity(path: str | Path) -> ProximityNet:
 
 
 # -- the score -------------------------------------------------------------------------------------------------
-
-
-# Compiled at import, like the patch score's kernels (`ood.patch`): see the note there on SciPy's BLAS.
-@numba.njit("UniTuple(float32, 2)(float32[:, :, ::1], float32[:, :, ::1], float32[:, :, ::1], float32[:, :, ::1], "
-            "float32, float32, int64, float32, float64[:, ::1], float32[:, ::1], float64[::1])", cache=CACHE, nogil=True)
-def _frame_tail(dmap, estimate, mean, std, offset, weight, k, dim, bin_w, cells, masses):  # pragma: no cover - compiled
-    """One frame's proximity score, heatmap cells and bin masses in one compiled pass: what `PatchGaussian.score`,
-    `standardise`, `excess`, `fuse`, `PatchGaussian.cell_map` and ``bin_weights @ cells`` give, in that order of
-    float32 operations (tested equal to them: they stay the batch path's). Returns (fused score, patch score); fills ``cells [h, 3w]`` and
-    ``masses [3]``."""
-    cams, h, w = dmap.shape
-    patch = _top_k_means(dmap.reshape((1, dmap.size)), k)[0]  # `PatchGaussian.score`'s own compiled function
-    nearest = np.float32(0.0)
-    for c in range(cams):
-        for r in range(h):
-            for q in range(w):
-                z = (estimate[c, r, q] - mean[c, r, q]) / std[c, r, q]
-                excess = weight * max(z - offset, np.float32(0.0))
-                nearest = max(nearest, excess)
-                cells[r, c * w + q] = max(dmap[c, r, q] - dim, np.float32(0.0)) + excess
-    flat = cells.ravel()
-    for b in range(bin_w.shape[0]):
-        m = 0.0
-        for j in range(flat.size):
-            m += bin_w[b, j] * flat[j]
-        masses[b] = m
-    return patch + nearest, patch
 
 
 @dataclass
@@ -446,12 +159,13 @@ class ProximityScore:
         patch score the mean of its ``top_k`` largest cells) and the net's ``estimate [3, h, w]`` → (fused score,
         patch score, the heatmap's cells ``[h, 3w]``, their bin masses ``bin_w @ cells``).
 
-        The batch path's numpy calls, compiled into one: each of those calls started from a cold cache in the step.
+        The batch path's numpy calls, compiled into one (`fast_path.proximity_tail`): each of those calls started
+        from a cold cache in the step.
         """
         _, h, w = dmap.shape
         cells = np.empty((h, 3 * w), np.float32)
         masses = np.empty(len(bin_w))
-        fused, patch = _frame_tail(np.ascontiguousarray(dmap, np.float32), np.ascontiguousarray(estimate, np.float32),
+        fused, patch = proximity_tail(np.ascontiguousarray(dmap, np.float32), np.ascontiguousarray(estimate, np.float32),
                                    self._m, self._s, np.float32(self.offset), np.float32(self.weight), int(top_k),
                                    np.float32(dim), bin_w, cells, masses)
         return float(fused), float(patch), cells, masses
@@ -476,3 +190,72 @@ class ProximityScore:
     def from_dict(d: dict, folder: str | Path) -> "ProximityScore":
         return ProximityScore(load_proximity(Path(folder) / d["file"]), np.array(d["mean"], np.float32),
                               np.array(d["std"], np.float32), float(d["offset"]), float(d["weight"]), d["file"])
+
+
+@register
+class ProximityDetector(PatchDetector):
+    """The shipped detector: the patch score plus how much nearer than usual the proximity net sees something in
+    any cell (`ProximityScore`); the heatmap is the patch cells' excess plus the proximity excess per cell.
+
+    Its step runs the fast path when the policy encoder and the proximity net have the same block shapes: both
+    nets' conv blocks in one grouped stack (`fast_path.SharedPass`), the head as numpy matmuls, and the score,
+    cells and bin masses in one compiled call (`fast_path.proximity_tail`). The plain path below gives the same
+    numbers (tests/test_detector_reference.py) and is what runs otherwise.
+    """
+
+    kind = "proximity"
+    needs = frozenset({POSTERIOR, TAPS, IMAGES})
+
+    def __init__(self, gaussian: PatchGaussian, proximity: ProximityScore):
+        super().__init__(gaussian)
+        self.proximity = proximity
+        self._shared: tuple | None = None  # (the encoder it was built for, its SharedPass or None)
+
+    def shared_pass(self, model: VIBPolicy) -> SharedPass | None:
+        """The encoder and the proximity net fused into one conv stack (built once per policy), or None when their
+        blocks differ."""
+        if self._shared is None or self._shared[0] is not model.encoder.net:
+            net = model.encoder.net
+            self._shared = (net, SharedPass(net, self.proximity.net) if SharedPass.compatible(net, self.proximity.net) else None)
+        return self._shared[1]
+
+    def encode(self, model: VIBPolicy, x: torch.Tensor) -> Forward:
+        shared = self.shared_pass(model)
+        if shared is None:
+            return super().encode(model, x)
+        with torch.no_grad():  # the proximity net's blocks run in the same conv calls as the encoder's
+            fm, taps, prox_features = shared.pooled(x.flatten(0, 1), self.grid)
+            fm = fm.view(x.shape[0], x.shape[1], *fm.shape[1:])
+            mu, logvar = model.bottleneck(fm)
+        return Forward(x, fm, mu, logvar, taps, {"proximity_features": prox_features})
+
+    def evaluate(self, fwd: Forward, model: VIBPolicy) -> Evaluation:
+        g, weights = self.gaussian, self.bin_weights(model.cfg.image)
+        dmap = g.distance_map(fwd.taps)  # [1, 3, h, w]
+        if "proximity_features" in fwd.extra:  # fast path: the head in numpy, the tail in one compiled call
+            estimate = self._shared[1].estimate(fwd.extra["proximity_features"])
+            score, patch_score, cells, masses = self.proximity.frame(dmap[0], estimate, g.top_k, g.dim, weights)
+        else:  # plain path
+            patch = g.score(dmap)
+            excess = self.proximity.excess(self.proximity.zmap(fwd.x))  # [1, 3, h, w]
+            score, patch_score = float(self.proximity.fuse(patch, excess)[0]), float(patch[0])
+            cells = g.cell_map(dmap[0], excess[0])
+            masses = weights @ cells.ravel()
+        return Evaluation(score, upsample_cells(cells, model.cfg.image), masses, patch_score)
+
+    def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:
+        patch = self.gaussian.score(self.gaussian.distance_map(fwd.taps))
+        return self.proximity.fuse(patch, self.proximity.excess(self.proximity.zmap(fwd.x)))
+
+    def patch_scores(self, model: VIBPolicy, images: np.ndarray, batch: int = 256) -> np.ndarray:
+        """The appearance part alone (what an onset channel with ``source: patch`` reads), per frame."""
+        return PatchDetector(self.gaussian).scores(model, images, batch)
+
+    def to_dict(self, folder: Path | None = None) -> dict:
+        return {**super().to_dict(folder), "kind": "proximity", "proximity": self.proximity.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict, folder: Path | None) -> "ProximityDetector":
+        if folder is None:
+            raise ValueError("loading a proximity detector needs the folder holding its arrays")
+        return cls(PatchGaussian.load(d, folder), ProximityScore.from_dict(d["proximity"], folder))

@@ -17,6 +17,8 @@ from typing import Callable
 import numpy as np
 
 from ..data.collect import KINDS, episode_world
+from ..ood.band import chunk, sustained
+from ..ood.policy import OODAwarePolicy
 from ..robot import Observation
 from ..sim.expert import Expert
 from ..sim.failures import place_dead_end, place_local_minimum
@@ -24,9 +26,6 @@ from ..sim.pedestrians import Crowd, close_pedestrian
 from ..sim.render import CameraRig
 from ..sim.robot import SimRobot
 from ..sim.style import FAMILIAR_STYLES, NOVEL_STYLES
-from .band import chunk, sustained
-from .policy import OODAwarePolicy
-from .score import frame_scores
 
 TYPES = ("sensor_failure", "pedestrian_left", "pedestrian_right", "dead_end", "local_minimum")
 GROUPS = {"familiar": FAMILIAR_STYLES, "novel": NOVEL_STYLES}
@@ -61,10 +60,12 @@ def roc_curve(negatives: np.ndarray, positives: np.ndarray) -> tuple[np.ndarray,
     return fpr, tpr
 
 
-def report_frames(seeds: int, rig: CameraRig | None = None, every: int = 12, warmup: int = 25, steps: int = 170):
-    """Yield ``(group, type, images, side)`` for nominal and failure frames at shared poses (deterministic)."""
+def report_frames(seeds: int, rig: CameraRig | None = None, every: int = 12, warmup: int = 25, steps: int = 170,
+                  first_seed: int = 0):
+    """Yield ``(group, type, images, side)`` for nominal and failure frames at shared poses (deterministic), in the
+    worlds of seeds ``first_seed …`` (the seed split's stream)."""
     rig = rig or CameraRig()
-    for seed in range(seeds):
+    for seed in range(first_seed, first_seed + seeds):
         for k, _ in enumerate(KINDS):
             for group, styles in GROUPS.items():
                 style = styles[seed % len(styles)]
@@ -95,14 +96,15 @@ def report_frames(seeds: int, rig: CameraRig | None = None, every: int = 12, war
                     robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
 
 
-def nominal_windows(policy: OODAwarePolicy, seeds: int, T: int, rig: CameraRig | None = None) -> tuple[np.ndarray, np.ndarray]:
+def nominal_windows(policy: OODAwarePolicy, seeds: int, T: int, rig: CameraRig | None = None,
+                    first_seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Held-out nominal drives (familiar styles) cut into windows that each start at a reset.
 
     Returns:
         (the detector's score per tick ``[n, T]``, its OOD flag per tick ``[n, T]``: either channel, as deployed).
     """
     series, flags = [], []
-    for seed in range(seeds):
+    for seed in range(first_seed, first_seed + seeds):
         for k, _ in enumerate(KINDS):
             spec, wseed = episode_world(1000 + seed, "test", k, None, 60.0, 12.0)
             robot = SimRobot(spec, seed=wseed, rig=rig or CameraRig())
@@ -121,8 +123,10 @@ def nominal_windows(policy: OODAwarePolicy, seeds: int, T: int, rig: CameraRig |
     return chunk(series, T), chunk(flags, T).astype(bool)
 
 
-def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[int], None] | None = None) -> tuple[dict, dict]:
-    """Score every report frame; returns (the contract's JSON object, raw scores and examples for plots)."""
+def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[int], None] | None = None,
+                 first_seed: int = 0) -> tuple[dict, dict]:
+    """Score every report frame; returns (the contract's JSON object, raw scores and examples for plots).
+    ``first_seed`` picks the seed split (`evaluation.scenarios.SPLIT_FIRST_SEED`)."""
     rig = policy.model.cfg.rig()
     scores: dict = defaultdict(list)
     kls: dict = defaultdict(list)
@@ -130,10 +134,11 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     bins: dict = defaultdict(list)
     examples: dict = {}
     n = 0
-    for group, ftype, images, side in report_frames(seeds, rig):
+    for group, ftype, images, side in report_frames(seeds, rig, first_seed=first_seed):
         policy.reset()
         p = policy.step(Observation(images=images, pose=np.zeros(3), t=0.0))
-        scores[(group, ftype)].append(p.score)
+        # a two-sided band flags both ways: rank frames by how far outside the band they are
+        scores[(group, ftype)].append(p.score if policy.band.sides == 1 else policy.band.deviation(p.t_index, p.score))
         kls[(group, ftype)].append(p.kl)
         frames[(group, ftype)].append(images)
         if side is not None:
@@ -155,8 +160,9 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     result_auroc, by_group = aurocs(arr)
     kl_auroc, kl_by_group = aurocs(kl_arr)
     # every score calibrated beside the chosen one, on the very same frames (the measured comparison)
-    alternatives = policy.calibrated_scores()
-    all_scores = {k: frame_scores(policy.model, alternatives, np.stack(v)) for k, v in frames.items()}  # one pass each
+    alternatives = policy.calibrated_detectors()
+    all_scores = {k: {name: det.scores(policy.model, np.stack(v)) for name, det in alternatives.items()}
+                  for k, v in frames.items()}
     by_score = {name: dict(zip(("pooled", "by_group"), aurocs({k: a[name] for k, a in all_scores.items()})))
                 for name in alternatives}
     # side bins on side-pedestrian frames the detector flags (KL above the band's steady-state bound)
@@ -165,17 +171,19 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     detected = [r for r in rows if r[1] > threshold]
     heaviest = [int(np.argmax(r[2])) == SIDE_BIN[r[0]] for r in detected if np.max(r[2]) > 0]
     strict = [r[3] == r[0] for r in detected]
-    windows, flags = nominal_windows(policy, max(2, seeds // 2), policy.band.T, rig)
+    windows, flags = nominal_windows(policy, max(2, seeds // 2), policy.band.T, rig, first_seed)
     # alarms as the band was calibrated for: band.run consecutive ticks (1 for the paper's band)
     far_band = float(np.mean(policy.band.alarms(windows))) if len(windows) else float("nan")
     far = float(np.mean(sustained(flags, policy.band.run).any(1))) if len(flags) else float("nan")
     report = {
         "model": policy.name,
         "alpha": policy.band.alpha,
-        "score": policy.score.kind,
+        "score": policy.detector_name,
+        "detector": policy.detector_name,
+        "first_seed": first_seed,
         "auroc": result_auroc,
         "auroc_by_group": by_group,
-        **({"auroc_kl": kl_auroc, "auroc_kl_by_group": kl_by_group} if policy.score.kind != "kl" else {}),
+        **({"auroc_kl": kl_auroc, "auroc_kl_by_group": kl_by_group} if policy.detector_name != "vib_kl" else {}),
         "auroc_by_score": {name: v["pooled"] for name, v in by_score.items()},
         "auroc_by_score_group": {name: v["by_group"] for name, v in by_score.items()},
         "false_alarm_rate": far,

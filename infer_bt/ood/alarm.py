@@ -1,0 +1,128 @@
+"""`Alarm`: what turns a detector's scores into OOD flags — the same object for every detector.
+
+It holds the functional conformal band (`FunctionalBand`, one- or two-sided), the onset channel (`OnsetScore`,
+optional) and an optional Kalman smoother of the score (`KalmanSmoother`, the authors' deployment code smooths the
+KL). Per tick: the score is smoothed (when a smoother is set), compared with the band at the time index, the onset
+channel reads its input, and the tick is OOD when either is outside its bound. Calibration fits the band on the
+same smoothed series, window by window from a reset, so deployment and calibration see the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .band import FunctionalBand
+from .onset import OnsetScore
+
+
+@dataclass
+class KalmanSmoother:
+    """A scalar random-walk Kalman filter: the score is a level that drifts with variance ``q`` per tick, measured
+    with noise of variance ``r``. The first tick after a reset passes through unchanged; from the next the filter
+    runs at its steady-state gain.
+
+    Attributes:
+        q, r: process and measurement variance (score units²). Only their ratio shapes the output: the steady-state
+            gain is near 1 for q ≫ r (no smoothing) and small for q ≪ r (heavy smoothing).
+    """
+
+    q: float
+    r: float
+    _x: float | None = field(init=False, default=None)
+    _p: float = field(init=False, default=0.0)
+
+    def __post_init__(self) -> None:
+        if not (self.q > 0 and self.r > 0 and math.isfinite(self.q) and math.isfinite(self.r)):
+            raise ValueError("KalmanSmoother: q and r must be positive, finite numbers")
+
+    def reset(self) -> None:
+        self._x, self._p = None, 0.0
+
+    def update(self, s: float) -> float:
+        if self._x is None:  # start at the steady state's posterior variance: the gain is the same from tick 2 on
+            prior = (self.q + math.sqrt(self.q * self.q + 4 * self.q * self.r)) / 2
+            self._x, self._p = float(s), prior - self.q
+            return self._x
+        p = self._p + self.q
+        k = p / (p + self.r)
+        self._x += k * (float(s) - self._x)
+        self._p = (1 - k) * p
+        return self._x
+
+    def series(self, scores: np.ndarray) -> np.ndarray:
+        """One series from a reset (calibration: one call per window)."""
+        f = KalmanSmoother(self.q, self.r)
+        return np.array([f.update(float(s)) for s in np.asarray(scores, float)])
+
+    @staticmethod
+    def fit(nominal: list[np.ndarray], ratio: float) -> "KalmanSmoother":
+        """``r`` from the tick-to-tick noise of nominal series (half the variance of their first differences), and
+        ``q = ratio · r``."""
+        diffs = np.concatenate([np.diff(np.asarray(s, float)) for s in nominal if len(s) > 1])
+        r = max(float(np.var(diffs)) / 2, 1e-9)
+        return KalmanSmoother(ratio * r, r)
+
+    def to_dict(self) -> dict:
+        return {"q": self.q, "r": self.r}
+
+    @staticmethod
+    def from_dict(d: dict | None) -> "KalmanSmoother | None":
+        return KalmanSmoother(float(d["q"]), float(d["r"])) if d else None
+
+
+@dataclass(frozen=True)
+class AlarmReading:
+    """One tick's verdict: the (smoothed) score against the band, and the onset channel (None without one)."""
+
+    score: float
+    bound: float
+    lower: float
+    ood: bool
+    onset: float | None
+    onset_bound: float | None
+    onset_level: float | None
+    onset_input: float | None
+
+
+@dataclass
+class Alarm:
+    """Band + onset channel (+ smoother): scores in, OOD flags out."""
+
+    band: FunctionalBand
+    onset: OnsetScore | None = None
+    smoother: KalmanSmoother | None = None
+
+    def reset(self) -> None:
+        """Leg start, end of recovery: the onset channel forgets its level, the smoother its state."""
+        if self.onset is not None:
+            self.onset.reset()
+        if self.smoother is not None:
+            self.smoother.reset()
+
+    def update(self, t: int, score: float, onset_input: float | None = None) -> AlarmReading:
+        """Tick ``t`` (steps since the reset): ``score`` is the detector's; ``onset_input`` what the onset channel
+        reads when that is not the score (the proximity detector's appearance part)."""
+        s = self.smoother.update(score) if self.smoother is not None else score
+        bound, lower = self.band.bound(t), self.band.lower(t)
+        onset = level = onset_bound = None
+        used = None
+        if self.onset is not None:
+            used = onset_input if self.onset.source == "patch" and onset_input is not None else s
+            onset = self.onset.update(used)
+            onset_bound = self.onset.bound(t)
+            level = self.onset.level
+        ood = s > bound or s < lower or (onset is not None and onset > onset_bound)
+        return AlarmReading(float(s), bound, lower, bool(ood), onset, onset_bound, level, used)
+
+    def to_dict(self) -> dict:
+        """band.json's ``band`` / ``onset`` / ``smoother`` entries."""
+        return {"band": self.band.to_dict(), "onset": self.onset.to_dict() if self.onset else None,
+                "smoother": self.smoother.to_dict() if self.smoother else None}
+
+    @staticmethod
+    def from_dict(d: dict) -> "Alarm":
+        return Alarm(FunctionalBand.from_dict(d["band"]), OnsetScore.from_dict(d.get("onset")),
+                     KalmanSmoother.from_dict(d.get("smoother")))

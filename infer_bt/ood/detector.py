@@ -1,0 +1,164 @@
+"""The detector interface: what every OOD detector reads from the policy's forward pass and what it returns.
+
+A detector declares what it reads (`Detector.needs`): the posterior μ / logvar, the encoder's last feature map
+(with a gradient, for Grad-CAM), every block's output pooled to the cell grid (the taps), the camera images. The
+policy runs its forward once with those taps (`Detector.encode`, which a detector may replace with a fused pass
+of its own), decodes the action, and hands the pass to `Detector.evaluate`, which returns an `Evaluation`: the
+score, the heatmap ``[H, 3W]`` and its left / middle / right bin masses. `Alarm` then turns the score into a flag,
+the same way for every detector.
+
+A detector is fitted on nominal calibration frames (`Detector.fit`, each kind with its own inputs), writes its
+arrays into a model folder (`to_dict`), and is read back by `load_detector` from its band.json entry. Kinds
+register themselves with `register`, so a new detector is a subclass in its own module (or a test file): nothing
+in `OODAwarePolicy.step` names a kind.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import torch
+
+from ..policy.model import VIBPolicy, kl_divergence, to_input
+from .features import tapped_features
+
+POSTERIOR = "posterior"  # μ, logvar of the bottleneck
+GRADIENT = "gradient"  # the last feature map retained with requires_grad, the bottleneck run under autograd
+TAPS = "taps"  # every conv block's output pooled to the cell grid
+IMAGES = "images"  # the camera images in [0, 1]
+NEEDS = frozenset({POSTERIOR, GRADIENT, TAPS, IMAGES})
+
+
+@dataclass
+class Forward:
+    """One forward pass of the policy's encoder and bottleneck over ``N`` frames.
+
+    Attributes:
+        x: images ``[N, 3 cams, 3, H, W]`` in [0, 1].
+        fm: the last conv feature map ``[N, 3, C, h, w]`` (requires_grad when the detector asked for `GRADIENT`).
+        mu, logvar: the posterior ``[N, K]`` (part of the autograd graph when `GRADIENT` was asked for).
+        taps: every block pooled to the detector's grid ``[N·3, ΣC, h, w]``, when asked for.
+        extra: whatever a detector's own fused `encode` computed beside (read only by that detector).
+    """
+
+    x: torch.Tensor
+    fm: torch.Tensor
+    mu: torch.Tensor
+    logvar: torch.Tensor
+    taps: torch.Tensor | None = None
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class Evaluation:
+    """A detector's reading of one frame.
+
+    Attributes:
+        score: what the band bounds.
+        heatmap: ``[H, 3W]`` where the score comes from, the three cameras side by side.
+        bin_masses: ``[3]`` the heatmap's mean in each bin (`bins.bin_masses`, or the same from cells).
+        onset_input: what an onset channel with ``source: patch`` reads (the appearance part of a fused score);
+            None when that is the score itself.
+        kl: the KL of the posterior when the detector computed it already (else the policy computes it).
+    """
+
+    score: float
+    heatmap: np.ndarray
+    bin_masses: np.ndarray
+    onset_input: float | None = None
+    kl: float | None = None
+
+
+DETECTORS: dict[str, type["Detector"]] = {}
+
+
+def register(cls: type["Detector"]) -> type["Detector"]:
+    """Class decorator: make a detector kind loadable by its ``kind`` name."""
+    if not set(cls.needs) <= NEEDS:
+        raise ValueError(f"detector {cls.kind!r} needs unknown inputs {sorted(set(cls.needs) - NEEDS)}")
+    DETECTORS[cls.kind] = cls
+    for alias in cls.aliases:
+        DETECTORS[alias] = cls
+    return cls
+
+
+class Detector(ABC):
+    """One OOD detector. Subclasses set ``kind``, ``needs`` and ``bins_measure``, and implement `evaluate`,
+    `scores`, `to_dict` and `from_dict`."""
+
+    kind: ClassVar[str]
+    aliases: ClassVar[tuple[str, ...]] = ()  # older band.json names of the same kind
+    needs: ClassVar[frozenset[str]] = frozenset({POSTERIOR})
+    bins_measure: str = "share"  # how `HeatmapBins` scores this detector's heatmaps (share / level / otsu)
+    grid: tuple[int, int] | None = None  # the cell grid the taps are pooled to (None: the feature map's)
+
+    def _features(self, model: VIBPolicy, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The encoder's last feature map ``[N, 3, C, h, w]`` and, when asked for, the pooled taps."""
+        with torch.no_grad():
+            if TAPS not in self.needs:
+                return model.encoder(x), None
+            fm, taps = tapped_features(model.encoder.net, x.flatten(0, 1), self.grid or model.fm_shape[1:])
+            return fm.view(x.shape[0], x.shape[1], *fm.shape[1:]), taps
+
+    def encode(self, model: VIBPolicy, x: torch.Tensor) -> Forward:
+        """The policy's forward pass over ``x [N, 3, 3, H, W]`` with what this detector reads."""
+        fm, taps = self._features(model, x)
+        if GRADIENT in self.needs:
+            fm.requires_grad_(True)  # the retained feature map: the score's gradient stops here
+            with torch.enable_grad():
+                mu, logvar = model.bottleneck(fm)
+        else:
+            with torch.no_grad():
+                mu, logvar = model.bottleneck(fm)
+        return Forward(x, fm, mu, logvar, taps)
+
+    @abstractmethod
+    def evaluate(self, fwd: Forward, model: VIBPolicy) -> Evaluation:
+        """One frame's score, heatmap and bin masses from its forward pass (``N = 1``)."""
+
+    @abstractmethod
+    def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:
+        """The score of every frame of a batched forward pass ``[N]`` (calibration and reports: no heatmaps)."""
+
+    def scores(self, model: VIBPolicy, images: np.ndarray, batch: int = 256) -> np.ndarray:
+        """The score of every frame of ``images`` uint8 ``[T, 3, H, W, 3]``, in batches, without gradients."""
+        out = []
+        for i in range(0, len(images), batch):
+            with torch.no_grad():
+                fwd = self.encode_batch(model, to_input(images[i : i + batch]))
+                out.append(np.asarray(self.batch_scores(fwd, model), np.float32))
+        return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+    def encode_batch(self, model: VIBPolicy, x: torch.Tensor) -> Forward:
+        """`encode` for scoring batches: the plain pass, never with a gradient."""
+        fm, taps = self._features(model, x)
+        with torch.no_grad():
+            mu, logvar = model.bottleneck(fm)
+        return Forward(x, fm, mu, logvar, taps)
+
+    @abstractmethod
+    def to_dict(self, folder: Path | None = None) -> dict:
+        """band.json's entry for this detector; its arrays are written into ``folder`` when it has any."""
+
+    @classmethod
+    @abstractmethod
+    def from_dict(cls, d: dict, folder: Path | None) -> "Detector":
+        """Inverse of `to_dict` (arrays read from ``folder``)."""
+
+
+def load_detector(d: dict | None, folder: str | Path | None) -> Detector:
+    """The detector a band.json entry describes (none: the paper's KL, as band.json files without one meant)."""
+    d = d or {"kind": "vib_kl"}
+    kind = d.get("kind")
+    if kind not in DETECTORS:
+        raise ValueError(f"unknown detector kind {kind!r} (known: {', '.join(sorted(DETECTORS))})")
+    return DETECTORS[kind].from_dict(d, Path(folder) if folder is not None else None)
+
+
+def posterior_kl(fwd: Forward) -> np.ndarray:
+    """KL[q(z|o) ‖ N(0, I)] per frame ``[N]`` (numpy: cheaper than torch on one frame's 64 numbers)."""
+    return kl_divergence(fwd.mu.detach().numpy(), fwd.logvar.detach().numpy())

@@ -1,0 +1,245 @@
+"""The compiled and fused fast paths of the shipped detector, each equal to a plain path kept beside it.
+
+Every function here has a reference it is tested against (tests/test_fast_path.py and the detector reference
+fixture), so each detector's plain path stays readable top to bottom and these can be switched off by not calling
+them:
+
+* `packed_mahalanobis` — the patch Gaussians' per-cell distances, reading each precision matrix's upper triangle
+  (reference: `PatchGaussian.distance_map_reference`).
+* `top_k_means` — the patch score, the mean of each frame's k largest cells (reference: ``np.sort`` + mean).
+* `proximity_tail` — one frame's proximity score, heatmap cells and bin masses in one compiled pass (reference:
+  `ProximityScore.fuse` / `excess` / `PatchGaussian.cell_map` and ``bin_weights @ cells``).
+* `NumpyHead` — the proximity net's head as numpy matmuls (reference: `ProximityNet.from_features`).
+* `SharedPass` — the policy encoder's conv blocks and the proximity net's as one grouped conv stack (reference: the
+  two nets run apart).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.lib.stride_tricks import as_strided
+from torch import nn
+
+from ..compile_cache import cache_for
+from .features import pool_to
+
+if TYPE_CHECKING:
+    from .proximity import ProximityNet
+
+CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
+
+
+# Compiled when this module is imported (an explicit signature; cached beside it), not at the first step: numba's
+# first compile loads SciPy's BLAS, and `one_blas_thread` must see that library to hold it to one thread.
+@numba.njit("void(float32[:, :, :, ::1], int64[::1], float32[:, ::1], float32[:, ::1], float32[:, :, :, ::1])",
+            cache=CACHE, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})  # no nnan/ninf: NaN propagates
+def packed_mahalanobis(taps, channels, mean_t, packed_t, out):  # pragma: no cover - compiled
+    """Squared Mahalanobis distance per cell, reading each symmetric precision matrix's upper triangle only.
+
+    ``taps [N·3, C_all, h, w]``, ``channels [C]`` (which of ``C_all`` the Gaussians keep), ``mean_t [C, L]``,
+    ``packed_t [C(C+1)/2, L]`` (row-major upper triangles, off-diagonal entries doubled) → ``out [N, 3, h, w]``.
+    Cells are the innermost axis, so every loop is a contiguous run of L = 3·h·w lanes.
+    """
+    n3, _, h, w = taps.shape
+    c, cells = mean_t.shape
+    hw = h * w
+    y = np.empty((c, cells), np.float32)
+    acc = np.empty(cells, np.float32)
+    row = np.empty(cells, np.float32)
+    for f in range(n3 // 3):
+        for i in range(c):
+            for cam in range(3):
+                src = taps[f * 3 + cam, channels[i]]
+                for r in range(h):
+                    for col in range(w):
+                        y[i, cam * hw + r * w + col] = src[r, col] - mean_t[i, cam * hw + r * w + col]
+        acc[:] = 0.0
+        k = 0
+        for i in range(c):
+            row[:] = 0.0
+            for j in range(i, c):
+                pk, yj = packed_t[k], y[j]
+                for m in range(cells):
+                    row[m] += pk[m] * yj[m]
+                k += 1
+            yi = y[i]
+            for m in range(cells):
+                acc[m] += yi[m] * row[m]
+        for cam in range(3):
+            for r in range(h):
+                for col in range(w):
+                    out[f, cam, r, col] = acc[cam * hw + r * w + col]
+
+
+@numba.njit("float32[::1](float32[:, ::1], int64)", cache=CACHE, nogil=True)
+def top_k_means(rows, k):  # pragma: no cover - compiled
+    """Mean of the ``k`` largest values of each row."""
+    out = np.empty(rows.shape[0], np.float32)
+    for i in range(rows.shape[0]):
+        ordered = np.sort(rows[i])
+        total = np.float32(0.0)
+        for j in range(rows.shape[1] - k, rows.shape[1]):
+            total += ordered[j]
+        out[i] = total / np.float32(k)
+    return out
+
+
+# Compiled at import, like the kernels above: see the note there on SciPy's BLAS.
+@numba.njit("UniTuple(float32, 2)(float32[:, :, ::1], float32[:, :, ::1], float32[:, :, ::1], float32[:, :, ::1], "
+            "float32, float32, int64, float32, float64[:, ::1], float32[:, ::1], float64[::1])", cache=CACHE, nogil=True)
+def proximity_tail(dmap, estimate, mean, std, offset, weight, k, dim, bin_w, cells, masses):  # pragma: no cover - compiled
+    """One frame's proximity score, heatmap cells and bin masses in one compiled pass: what `PatchGaussian.score`,
+    `standardise`, `excess`, `fuse`, `PatchGaussian.cell_map` and ``bin_weights @ cells`` give, in that order of
+    float32 operations (tested equal to them: they stay the batch path's). Returns (fused score, patch score); fills ``cells [h, 3w]`` and
+    ``masses [3]``."""
+    cams, h, w = dmap.shape
+    patch = top_k_means(dmap.reshape((1, dmap.size)), k)[0]  # `PatchGaussian.score`'s own compiled function
+    nearest = np.float32(0.0)
+    for c in range(cams):
+        for r in range(h):
+            for q in range(w):
+                z = (estimate[c, r, q] - mean[c, r, q]) / std[c, r, q]
+                excess = weight * max(z - offset, np.float32(0.0))
+                nearest = max(nearest, excess)
+                cells[r, c * w + q] = max(dmap[c, r, q] - dim, np.float32(0.0)) + excess
+    flat = cells.ravel()
+    for b in range(bin_w.shape[0]):
+        m = 0.0
+        for j in range(flat.size):
+            m += bin_w[b, j] * flat[j]
+        masses[b] = m
+    return patch + nearest, patch
+
+
+
+class NumpyHead:
+    """The proximity net's head (full-height column conv, k×k conv, 1×1 conv) as numpy matmuls, for one frame's
+    three cameras at inference.
+
+    On a 6 × 8 grid each torch conv costs more in call overhead than in arithmetic. The k×k conv reads the conv
+    features and the column summary, which is the same down every row: its features half runs as one matmul on
+    an im2col buffer, its column half once per column and kernel row, and each output row sums the kernel rows
+    that fall inside the grid (zero padding). Equal to `ProximityNet.from_features` up to float rounding (tested);
+    weights are read once, so build it after training.
+    """
+
+    def __init__(self, net: "ProximityNet"):
+        col, conv, out = net.column, net.head[0], net.head[2]
+        o, c, h, _ = col.weight.shape
+        k = conv.kernel_size[0]
+        self.k = k
+        self.col_w = np.ascontiguousarray(col.weight.detach().numpy()[..., 0].reshape(o, c * h).T)  # [C·h, C]
+        self.col_b = col.bias.detach().numpy().copy()
+        w = conv.weight.detach().numpy()  # [O, 2C, k, k]: the features' C channels, then the column's
+        # im2col order (kernel row, kernel column, channel) -> O, then the conv's bias against a column of ones
+        self.feat_w = np.concatenate([w[:, :c].transpose(2, 3, 1, 0).reshape(k * k * c, -1), conv.bias.detach().numpy()[None]])
+        # (kernel column, channel) -> (kernel row, O): one matmul gives every kernel row's column term
+        self.col_conv_w = np.ascontiguousarray(w[:, c:].transpose(3, 1, 2, 0).reshape(k * c, k * w.shape[0]))
+        r = np.arange(h)[:, None] + np.arange(k)[None] - k // 2
+        self.rows = ((r >= 0) & (r < h)).astype(np.float32)  # [h, k]: kernel rows inside the grid per output row
+        self.out_w = np.ascontiguousarray(out.weight.detach().numpy()[:, :, 0, 0].T)  # [O, 1]
+        self.out_b = np.float32(out.bias.detach().numpy()[0])
+        self._buffers: tuple | None = None  # per batch size: zero-bordered inputs and their window views
+
+    @staticmethod
+    def _elu(x: np.ndarray) -> np.ndarray:
+        neg = np.expm1(np.minimum(x, 0.0))  # max(x, 0) + expm1(min(x, 0)) is ELU exactly
+        return np.maximum(x, 0.0, out=x).__iadd__(neg)
+
+    def _buffers_for(self, n: int, c: int, h: int, w: int) -> tuple:
+        """Zero-bordered buffers for the features and the column summary, with strided views of every k×k
+        (k×1) window: filling the im2col buffer is then one copy, not k² (each numpy call in the step starts
+        from a cold cache, so fewer calls is faster)."""
+        if self._buffers is None or self._buffers[0].shape[0] != n:
+            k, r = self.k, self.k // 2
+            pad = np.zeros((n, h + 2 * r, w + 2 * r, c), np.float32)
+            cols = np.ones((n, h, w, k * k * c + 1), np.float32)  # the last column stays 1 (the bias)
+            col_pad = np.zeros((n, w + 2 * r, c), np.float32)
+            s, cs = pad.strides, col_pad.strides
+            windows = as_strided(pad, (n, h, w, k, k, c), (s[0], s[1], s[2], s[1], s[2], s[3]), writeable=False)
+            col_windows = as_strided(col_pad, (n, w, k, c), (cs[0], cs[1], cs[1], cs[2]), writeable=False)
+            self._buffers = (pad, cols, col_pad, windows, col_windows)
+        return self._buffers
+
+    def __call__(self, a: np.ndarray) -> np.ndarray:
+        """The conv blocks' output ``a [N, C, h, w]`` (float32) → the estimate per cell ``[N, h, w]``."""
+        n, c, h, w = a.shape
+        k, r = self.k, self.k // 2
+        pad, cols, col_pad, windows, col_windows = self._buffers_for(n, c, h, w)
+        col = self._elu(a.transpose(0, 3, 1, 2).reshape(n * w, c * h) @ self.col_w + self.col_b)  # [N·w, C]
+        col_pad[:, r : r + w] = col.reshape(n, w, c)
+        per_row = (col_windows.reshape(n * w, k * c) @ self.col_conv_w).reshape(n, w, k, -1)  # [N, w, kernel row, O]
+        col_term = np.matmul(self.rows, per_row).transpose(0, 2, 1, 3)  # [N, h, w, O]
+        pad[:, r : r + h, r : r + w] = a.transpose(0, 2, 3, 1)
+        cols[..., :-1].reshape(n, h, w, k, k, c)[...] = windows  # splitting the last axis: a view of cols
+        hidden = (cols.reshape(n * h * w, -1) @ self.feat_w).reshape(n, h, w, -1)
+        hidden += col_term
+        hidden = self._elu(hidden.reshape(n * h * w, -1))
+        return (hidden @ self.out_w).reshape(n, h, w) + self.out_b
+
+
+class SharedPass(nn.Module):
+    """The policy encoder's conv blocks and the proximity net's as one stack of grouped convolutions.
+
+    Both read the same camera images through blocks of the same shapes, so each block runs as one conv call with
+    both nets' filters (the first on the shared input, the later ones with ``groups=2``) instead of two. Outputs
+    equal the separate passes up to float rounding. It pays over whole runs more than in the isolated step
+    (docs/results.md).
+    """
+
+    def __init__(self, policy_net: nn.Sequential, prox: ProximityNet):
+        super().__init__()
+        a = [m for m in policy_net if isinstance(m, nn.Conv2d)]
+        b = [m for m in prox.encoder if isinstance(m, nn.Conv2d)]
+        if not SharedPass.compatible(policy_net, prox):
+            raise ValueError("the policy encoder and the proximity net have different block shapes")
+        self.split = [c.out_channels for c in a]
+        self.convs = nn.ModuleList()
+        for i, (ca, cb) in enumerate(zip(a, b)):
+            conv = nn.Conv2d(ca.in_channels * (1 if i == 0 else 2), 2 * ca.out_channels, ca.kernel_size, ca.stride,
+                             ca.padding, groups=1 if i == 0 else 2)
+            with torch.no_grad():
+                conv.weight.copy_(torch.cat([ca.weight, cb.weight], 0))
+                conv.bias.copy_(torch.cat([ca.bias, cb.bias], 0))
+            self.convs.append(conv)
+        self.prox = prox
+        self.head = NumpyHead(prox)
+        for p in self.parameters():
+            p.requires_grad_(False)
+
+    @staticmethod
+    def compatible(policy_net: nn.Sequential, prox: ProximityNet) -> bool:
+        def shape(net):
+            return [(m.in_channels, m.out_channels, m.kernel_size, m.stride, m.padding) if isinstance(m, nn.Conv2d)
+                    else type(m) for m in net]
+        return prox.cfg.downsample == 1 and shape(policy_net) == shape(prox.encoder)
+
+    def _blocks(self, x: torch.Tensor) -> list[torch.Tensor]:
+        out = []
+        for conv in self.convs:
+            x = F.elu(conv(x), inplace=True)  # the conv's fresh output: no second buffer
+            out.append(x)
+        return out
+
+    def pooled(self, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``x [N, 3, H, W]`` → (the policy encoder's last feature map, its blocks pooled to ``grid`` as
+        `pooled_taps` gives them, and the proximity net's last block, for `estimate`).
+
+        Each block is pooled with both nets' channels and the policy's sliced off after: picking channels before
+        pooling (``index_select``) copied every block and cost several times as long.
+        The head is left to `estimate` so the caller can run it with its other numpy work.
+        """
+        both = self._blocks(x)
+        taps = torch.cat([pool_to(b, grid)[:, :c] for b, c in zip(both, self.split)], 1)
+        return both[-1][:, : self.split[-1]], taps, both[-1][:, self.split[-1]:]
+
+    def estimate(self, prox_features: torch.Tensor) -> np.ndarray:
+        """The proximity net's estimate ``[N, h, w]`` from its last block (`pooled`'s third output)."""
+        return self.head(prox_features.numpy())
+
+

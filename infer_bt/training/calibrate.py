@@ -1,0 +1,257 @@
+"""Calibrating a trained policy on nominal trajectories: every detector, its conformal band, onset channel and bins.
+
+`CalibrationConfig` is the one source of the settings (the CLI's defaults, `build-default`'s recipe and the
+``calibration`` entry of band.json all come from it); `calibrate` returns a `CalibrationResult`, which writes the
+model folder's band.json and arrays.
+
+For each detector, on the same seeded 70 % of the episodes: the detector is fitted (the patch Gaussians, the
+Mahalanobis mean and precision, the proximity term), its scores are chunked into windows of T ticks that each
+start at a reset, and a plain and a modulated band are fitted; the plain one is kept unless the modulated band has
+a lower held-out false-alarm rate without being looser on average. The onset channel (`OnsetScore`) gets its own
+plain band at ``onset_alpha``; the detector then flags when either channel is outside its bound, so its nominal
+false-alarm rate is at most ``alpha + onset_alpha``. The heatmap bins are fitted on the detector's heatmaps of
+nominal frames. The remaining 30 % of the episodes give the held-out false-alarm rates in the report.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..data.episodes import iter_episodes, manifest_digest, read_manifest
+from ..ood.alarm import Alarm, KalmanSmoother
+from ..ood.band import FunctionalBand, chunk, sustained
+from ..ood.bins import HeatmapBins, bin_masses
+from ..ood.detector import Detector, Evaluation
+from ..ood.features import tapped_features
+from ..ood.onset import OnsetScore
+from ..ood.patch import PatchDetector, PatchGaussian
+from ..ood.policy import OODAwarePolicy
+from ..ood.posterior import MahalanobisDetector, VIBKLDetector
+from ..ood.proximity import ProximityDetector, ProximityNet, ProximityScore
+from ..policy.model import VIBPolicy, kl_divergence, to_input
+from ..specfile import write_atomic
+from .calibration_config import CalibrationConfig
+
+
+@dataclass
+class CalibratedDetector:
+    """One detector with what turns its scores into alarms and sides."""
+
+    name: str
+    detector: Detector
+    alarm: Alarm
+    bins: HeatmapBins
+    bands: dict[str, FunctionalBand]  # both fitted bands (plain, modulated), for the report
+
+    def entry(self) -> dict:
+        return {"detector": self.detector.to_dict(None), **self.alarm.to_dict(), "bins": self.bins.to_dict()}
+
+
+@dataclass
+class CalibrationResult:
+    config: CalibrationConfig
+    detectors: dict[str, CalibratedDetector]
+    default: str
+    report: dict
+    data: dict = field(default_factory=dict)
+
+    def policy(self, model: VIBPolicy, name: str | None = None) -> OODAwarePolicy:
+        c = self.detectors[name or self.default]
+        return OODAwarePolicy(model, c.detector, c.alarm, c.bins, detector_name=c.name)
+
+    def band_json(self) -> dict:
+        """band.json: the default detector's entries where they always were, and one complete entry per detector."""
+        d = self.detectors[self.default]
+        return {
+            "detector": self.default,
+            "score": d.detector.to_dict(None),
+            "scores": {("kl" if n == "vib_kl" else n): c.detector.to_dict(None) for n, c in self.detectors.items()},
+            "band": d.alarm.band.to_dict(),
+            "bands": {("kl" if n == "vib_kl" else n): {k: b.to_dict() for k, b in c.bands.items()}
+                      for n, c in self.detectors.items()},
+            "bins": d.bins.to_dict(),
+            "onset": d.alarm.onset.to_dict() if d.alarm.onset else None,
+            **({"smoother": d.alarm.smoother.to_dict()} if d.alarm.smoother else {}),
+            "detectors": {n: c.entry() for n, c in self.detectors.items() if n != self.default},
+            "calibration": self.config.to_dict(),
+            "report": self.report,
+            "data": self.data,
+        }
+
+    def write(self, folder: str | Path) -> Path:
+        """Write the arrays (patch.npz) then band.json into ``folder``, each atomically; band.json last, so it never
+        names arrays that are not there yet. Returns the band.json path."""
+        folder = Path(folder)
+        saved: set[int] = set()
+        for c in self.detectors.values():
+            g = getattr(c.detector, "gaussian", None)
+            if isinstance(g, PatchGaussian) and id(g) not in saved:
+                g.save(folder / g.to_dict()["file"])
+                saved.add(id(g))
+        write_atomic(folder / "band.json", json.dumps(self.band_json(), indent=1))
+        return folder / "band.json"
+
+
+def false_alarm_rate(band: FunctionalBand, windows: np.ndarray) -> float:
+    """Fraction of nominal windows with an alarm: ``band.run`` consecutive steps outside the band."""
+    if len(windows) == 0:
+        return float("nan")
+    return float(np.mean(band.alarms(windows)))
+
+
+def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | None = None,
+              proximity: ProximityNet | None = None,
+              on_progress: Callable[[str, int, int], None] | None = None) -> CalibrationResult:
+    """Fit every detector this model supports (the proximity detector only with a ``proximity`` net), their bands,
+    onset channels and bins, and report each band on the held-out episodes."""
+    cfg = config or CalibrationConfig()
+    default = cfg.detector if cfg.detector != "auto" else ("proximity" if proximity is not None else "patch")
+    if default == "proximity" and proximity is None:
+        raise ValueError("the proximity detector needs a proximity net")
+    torch.set_num_threads(1)
+    eps = list(iter_episodes(data))
+    order = np.random.default_rng(cfg.seed).permutation(len(eps))
+    n_hold = int(round(len(eps) * cfg.held_out))
+    fit_idx, hold_idx = order[n_hold:], order[:n_hold]
+    fit_set = set(fit_idx.tolist())
+
+    def progress(stage: str, i: int, n: int) -> None:
+        if on_progress:
+            on_progress(stage, i, n)
+
+    # one pass for the posterior and the patch Gaussians' running sums
+    acc = PatchGaussian.Accumulator()
+    kls, mus = [], []
+    grid = model.fm_shape[1:]
+    for i, ep in enumerate(eps):
+        k, m = [], []
+        for j in range(0, len(ep.images), 256):
+            x = to_input(ep.images[j : j + 256])
+            with torch.no_grad():
+                fm, taps = tapped_features(model.encoder.net, x.flatten(0, 1), grid)
+                mu, logvar = model.bottleneck(fm.view(x.shape[0], 3, *fm.shape[1:]))
+            if i in fit_set:
+                acc.add(taps)
+            k.append(kl_divergence(mu, logvar).numpy())
+            m.append(mu.numpy())
+        kls.append(np.concatenate(k))
+        mus.append(np.concatenate(m))
+        progress("features", i + 1, len(eps))
+    maha = MahalanobisDetector.fit(np.concatenate([mus[i] for i in fit_idx]))
+    patch = PatchDetector(PatchGaussian.fit(acc, model.fm_shape[1:], top_k=cfg.patch_top_k, dims=cfg.patch_dims,
+                                            seed=cfg.seed))
+    detectors: dict[str, Detector] = {"vib_kl": VIBKLDetector(cfg.vib_kl_bins), "mahalanobis": maha, "patch": patch}
+    series: dict[str, list[np.ndarray]] = {
+        "vib_kl": kls, "mahalanobis": [maha.score(torch.from_numpy(m), None).numpy() for m in mus], "patch": []}
+
+    def wanted(name: str) -> bool:
+        return cfg.detectors is None or name in cfg.detectors or name == default
+
+    fit_proximity = proximity is not None and wanted("proximity")
+    for i, ep in enumerate(eps if wanted("patch") or fit_proximity else []):
+        series["patch"].append(patch.scores(model, ep.images))
+        progress("patch scores", i + 1, len(eps))
+    if fit_proximity:
+        estimates = []
+        for i, ep in enumerate(eps):
+            with torch.no_grad():
+                estimates.append(np.concatenate([proximity.cells(to_input(ep.images[j : j + 256])).numpy()
+                                                 for j in range(0, len(ep.images), 256)]))
+            progress("proximity", i + 1, len(eps))
+        prox = ProximityScore.fit(proximity, np.concatenate([estimates[i] for i in fit_idx]),
+                                  np.concatenate([series["patch"][i] for i in fit_idx]))
+        detectors["proximity"] = ProximityDetector(patch.gaussian, prox)
+        series["proximity"] = [prox.fuse(ps, prox.excess(prox.standardise(est)))
+                               for ps, est in zip(series["patch"], estimates)]
+    detectors = {n: d for n, d in detectors.items() if wanted(n)}
+    report: dict = {"alpha": cfg.alpha, "T": cfg.T, "score": default, "detector": default}
+    result: dict[str, CalibratedDetector] = {}
+    for name in sorted(detectors, key=lambda n: n != default):  # the default first: its report keys are the plain ones
+        det = detectors[name]
+        smoother = None
+        raw = series[name]
+        if name == "vib_kl" and cfg.vib_kl_smoothing is not None:
+            smoother = KalmanSmoother.fit([raw[i] for i in fit_idx], cfg.vib_kl_smoothing)
+        sides = cfg.vib_kl_sides if name == "vib_kl" else 1
+        fit_w = chunk([raw[i] for i in fit_idx], cfg.T)
+        hold_w = chunk([raw[i] for i in hold_idx], cfg.T)
+        if smoother is not None:  # smoothed window by window from a reset, as deployed
+            fit_w = np.array([smoother.series(w) for w in fit_w]).reshape(fit_w.shape)
+            hold_w = np.array([smoother.series(w) for w in hold_w]).reshape(hold_w.shape)
+        report["n_fit_windows"], report["n_heldout_windows"] = len(fit_w), len(hold_w)
+        key = "kl" if name == "vib_kl" else name
+        fitted = {}
+        for kind in ("plain", "modulated"):
+            band = FunctionalBand.fit(fit_w, cfg.alpha, modulated=(kind == "modulated"),
+                                      rng=np.random.default_rng(cfg.seed), run=cfg.debounce, sides=sides)
+            fitted[kind] = band
+            report[f"{key}_{kind}_false_alarm_rate"] = false_alarm_rate(band, hold_w)
+            report[f"{key}_{kind}_mean_bound"] = float(band.bounds().mean())
+        pick = "modulated" if (report[f"{key}_modulated_false_alarm_rate"] < report[f"{key}_plain_false_alarm_rate"]
+                               and report[f"{key}_modulated_mean_bound"] <= report[f"{key}_plain_mean_bound"]) else "plain"
+        report[f"{key}_chosen"] = pick
+        all_s = np.concatenate(raw)
+        report[f"{key}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
+        onset = _fit_onset(cfg, name, series, fit_idx, hold_idx, report if name == default else None,
+                           fitted[pick], smoother)
+        alarm = Alarm(fitted[pick], onset, smoother)
+        bins = _fit_bins(model, det, [eps[i].images for i in fit_idx], cfg.heatmap_every,
+                         lambda j, n, name=name: progress(f"heatmaps {name}", j, n))
+        result[name] = CalibratedDetector(name, det, alarm, bins, fitted)
+    report["debounce"] = cfg.debounce
+    return CalibrationResult(cfg, result, default, report,
+                             {"path": str(data), "digest": manifest_digest(read_manifest(data))})
+
+
+def _fit_onset(cfg: CalibrationConfig, name: str, series: dict, fit_idx, hold_idx, report: dict | None,
+               band: FunctionalBand, smoother: KalmanSmoother | None) -> OnsetScore | None:
+    """The onset channel of detector ``name`` (None when ``onset_alpha`` is 0); ``report`` gets its held-out rates
+    (the default detector's only)."""
+    if cfg.onset_alpha <= 0:
+        return None
+    source = cfg.onset_source if name == "proximity" else "score"
+    raw = series["patch" if source == "patch" else name]
+    fit_w, hold_w = (chunk([raw[i] for i in idx], cfg.T) for idx in (fit_idx, hold_idx))
+    if smoother is not None and source == "score":  # the channel reads the smoothed score, from each reset
+        fit_w, hold_w = (np.array([smoother.series(w) for w in wins]).reshape(wins.shape) for wins in (fit_w, hold_w))
+        floor = float(np.quantile(fit_w, 0.25))
+    else:
+        floor = float(np.quantile(np.concatenate([raw[i] for i in fit_idx]), 0.25))
+    onset = OnsetScore(cfg.onset_history, max(floor, 1e-6), source=source)
+    ratios = {k: np.array([onset.series(w) for w in wins]).reshape(len(wins), cfg.T)
+              for k, wins in (("fit", fit_w), ("hold", hold_w))}
+    onset.band = FunctionalBand.fit(ratios["fit"], cfg.onset_alpha, rng=np.random.default_rng(cfg.seed), run=cfg.debounce)
+    if report is not None:
+        report["onset_alpha"] = cfg.onset_alpha
+        report["onset_false_alarm_rate"] = false_alarm_rate(onset.band, ratios["hold"])
+        scored = chunk([series[name][i] for i in hold_idx], cfg.T)
+        if smoother is not None:
+            scored = np.array([smoother.series(w) for w in scored]).reshape(scored.shape)
+        either = band.outside(scored) | (ratios["hold"] > onset.band.bounds()[None])
+        report["detector_false_alarm_rate"] = (float(sustained(either, cfg.debounce).any(1).mean()) if len(hold_w)
+                                               else float("nan"))
+    return onset
+
+
+def _fit_bins(model: VIBPolicy, detector: Detector, episodes: list[np.ndarray], every: int,
+              progress: Callable[[int, int], None]) -> HeatmapBins:
+    """Bin thresholds from the detector's heatmaps of every ``every``-th nominal fit frame.
+
+    Distance maps are scored by level against a high nominal quantile (0.99: more detected side-pedestrian frames
+    get their side right than at 0.90-0.95, docs/results.md); Grad-CAM maps by mass share (or Otsu share)."""
+    masses = []
+    for j, images in enumerate(episodes):
+        for img in images[::every]:
+            fwd = detector.encode(model, to_input(img)[None])
+            ev: Evaluation = detector.evaluate(fwd, model)
+            masses.append(ev.bin_masses if detector.bins_measure == "otsu" else bin_masses(ev.heatmap))
+        progress(j + 1, len(episodes))
+    if detector.bins_measure == "level":
+        return HeatmapBins.fit(np.array(masses), quantile=0.99, measure="level")
+    return HeatmapBins.fit(np.array(masses), measure=detector.bins_measure)
