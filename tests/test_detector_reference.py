@@ -19,6 +19,7 @@ from infer_bt.ood.policy import OODAwarePolicy
 from infer_bt.robot import Observation
 
 REF = Path(__file__).parent / "fixtures" / "detector_reference.npz"
+BANDS = Path(__file__).parent / "fixtures" / "detector_reference_bands.json"
 OLD_NAMES = {"proximity": "proximity", "kl": "vib_kl", "mahalanobis": "mahalanobis", "patch": "patch"}
 
 
@@ -39,10 +40,9 @@ def _stepper(shipped: OODAwarePolicy, old: str) -> OODAwarePolicy:
     fresh = OODAwarePolicy.load("default")
     if old == "proximity":
         return fresh
-    cal = json.loads((fresh.folder / "band.json").read_text())
+    bands = json.loads(BANDS.read_text())  # the plain bands band.json held when the fixture was written
     det = fresh.calibrated_detectors()[OLD_NAMES[old]]
-    return OODAwarePolicy(fresh.model, det, Alarm(FunctionalBand.from_dict(cal["bands"][old]["plain"]), fresh.onset),
-                          fresh.bins)
+    return OODAwarePolicy(fresh.model, det, Alarm(FunctionalBand.from_dict(bands[old]), fresh.onset), fresh.bins)
 
 
 @pytest.mark.parametrize("old", ["proximity", "kl", "mahalanobis", "patch"])
