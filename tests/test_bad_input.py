@@ -243,3 +243,14 @@ def test_usage_errors_are_one_line_and_exit_2(run_cli, args):
     code, _, err = run_cli(*args)
     lines = [x for x in err.splitlines() if x.strip()]
     assert code == 2 and len(lines) == 1 and lines[0].startswith("usage error: "), err
+
+
+def test_a_detector_the_model_has_not_calibrated(tmp_path, run_cli):
+    p = tmp_path / "m.yaml"
+    p.write_text(MISSION.replace("policy: default", "policy: default\ndetector: flowz"))
+    msg = one_line(*run_cli("validate", p)[::2], p, None, "detector")
+    assert "no calibrated detector 'flowz'" in msg and "vib_kl" in msg  # it lists what the folder has
+    code, _, err = run_cli("run", "nf2_dead_end", "--detector", "flowz")
+    assert code == 2 and err.strip().startswith("--detector:") and "proximity, vib_kl" in err
+    code, _, err = run_cli("eval", "--detector", "vib_kl,flowz", "--seeds", "1")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "flowz" in err

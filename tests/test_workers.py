@@ -11,7 +11,6 @@ from infer_bt.evaluation.scenarios import evaluate
 from infer_bt.mission.schema import load_mission
 from infer_bt.workers import JobError, run_jobs
 
-
 TIMINGS = ("wall_time_s", "step_ms")  # wall-clock figures: the only parts of a result that may differ
 
 

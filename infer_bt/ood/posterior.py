@@ -49,6 +49,12 @@ class _GradCAMDetector(Detector):
         return self.score(fwd.mu, fwd.logvar).detach().numpy()
 
 
+def camera_kl(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """The KL of each camera's block of latents ``[N, 3]`` (a ``per_camera`` bottleneck: blocks in camera order)."""
+    terms = 0.5 * (mu * mu + torch.exp(logvar) - 1.0 - logvar)
+    return terms.view(len(mu), 3, -1).sum(-1)
+
+
 @register
 class VIBKLDetector(_GradCAMDetector):
     """The paper's detector: the VIB's KL, Grad-CAM of the KL for the bins.
@@ -56,20 +62,46 @@ class VIBKLDetector(_GradCAMDetector):
     Args:
         bins: ``share`` (each bin's share of the heatmap mass against its nominal quantile) or ``otsu`` (the
             heatmap binarised at its Otsu threshold; each bin's share of the hot pixels, as the authors' code does).
+        camera_stats: for a ``per_camera`` bottleneck, the nominal mean and std of each camera's KL ``([3], [3])``:
+            the score is then the largest standardised deviation of a camera's KL from its nominal mean, either way
+            (a side camera's latents change alone when something appears in that camera only). None: the KL.
     """
 
     kind = "vib_kl"
     aliases = ("kl",)
 
+    def __init__(self, bins: str = "share", camera_stats: tuple | None = None):
+        super().__init__(bins)
+        self.camera_stats = None
+        if camera_stats is not None:
+            mean, std = (np.asarray(x, float) for x in camera_stats)
+            self.camera_stats = (mean, std)
+            self._cm = torch.as_tensor(mean, dtype=torch.float32)
+            self._cs = torch.as_tensor(np.maximum(std, 1e-6), dtype=torch.float32)
+
     def score(self, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
-        return kl_divergence(mu, logvar)
+        if self.camera_stats is None:
+            return kl_divergence(mu, logvar)
+        return ((camera_kl(mu, logvar) - self._cm).abs() / self._cs).max(-1).values
+
+    @staticmethod
+    def fit_cameras(camera_kls: np.ndarray, bins: str = "share") -> "VIBKLDetector":
+        """From the per-camera KLs ``[N, 3]`` of nominal frames."""
+        k = np.asarray(camera_kls, float)
+        return VIBKLDetector(bins, (k.mean(0), k.std(0)))
 
     def to_dict(self, folder: Path | None = None) -> dict:
-        return {"kind": "kl"} if self.bins == "share" else {"kind": self.kind, "bins": self.bins}
+        if self.bins == "share" and self.camera_stats is None:
+            return {"kind": "kl"}  # what band.json files have always said for the paper's KL
+        d: dict = {"kind": self.kind, "bins": self.bins}
+        if self.camera_stats is not None:
+            d["camera_mean"], d["camera_std"] = (x.tolist() for x in self.camera_stats)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict, folder: Path | None) -> "VIBKLDetector":
-        return cls(d.get("bins", "share"))
+        stats = (d["camera_mean"], d["camera_std"]) if "camera_mean" in d else None
+        return cls(d.get("bins", "share"), stats)
 
 
 @register

@@ -32,7 +32,7 @@ from ..ood.features import tapped_features
 from ..ood.onset import OnsetScore
 from ..ood.patch import PatchDetector, PatchGaussian
 from ..ood.policy import OODAwarePolicy
-from ..ood.posterior import MahalanobisDetector, VIBKLDetector
+from ..ood.posterior import MahalanobisDetector, VIBKLDetector, camera_kl
 from ..ood.proximity import ProximityDetector, ProximityNet, ProximityScore
 from ..policy.model import VIBPolicy, kl_divergence, to_input
 from ..specfile import write_atomic
@@ -127,10 +127,10 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
 
     # one pass for the posterior and the patch Gaussians' running sums
     acc = PatchGaussian.Accumulator()
-    kls, mus = [], []
+    kls, mus, cams = [], [], []
     grid = model.fm_shape[1:]
     for i, ep in enumerate(eps):
-        k, m = [], []
+        k, m, c = [], [], []
         for j in range(0, len(ep.images), 256):
             x = to_input(ep.images[j : j + 256])
             with torch.no_grad():
@@ -140,15 +140,27 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
                 acc.add(taps)
             k.append(kl_divergence(mu, logvar).numpy())
             m.append(mu.numpy())
+            if cfg.vib_kl_per_camera:
+                c.append(camera_kl(mu, logvar).numpy())
         kls.append(np.concatenate(k))
         mus.append(np.concatenate(m))
+        cams.append(np.concatenate(c) if c else None)
         progress("features", i + 1, len(eps))
     maha = MahalanobisDetector.fit(np.concatenate([mus[i] for i in fit_idx]))
     patch = PatchDetector(PatchGaussian.fit(acc, model.fm_shape[1:], top_k=cfg.patch_top_k, dims=cfg.patch_dims,
                                             seed=cfg.seed))
-    detectors: dict[str, Detector] = {"vib_kl": VIBKLDetector(cfg.vib_kl_bins), "mahalanobis": maha, "patch": patch}
+    vib_kl = VIBKLDetector(cfg.vib_kl_bins)
+    if cfg.vib_kl_per_camera:
+        if model.cfg.bottleneck != "per_camera":
+            raise ValueError("vib_kl_per_camera needs a model with a per_camera bottleneck")
+        vib_kl = VIBKLDetector.fit_cameras(np.concatenate([cams[i] for i in fit_idx]), cfg.vib_kl_bins)
+        mean, std = vib_kl.camera_stats
+        kl_series = [np.abs((c - mean) / np.maximum(std, 1e-6)).max(1) for c in cams]
+    else:
+        kl_series = kls
+    detectors: dict[str, Detector] = {"vib_kl": vib_kl, "mahalanobis": maha, "patch": patch}
     series: dict[str, list[np.ndarray]] = {
-        "vib_kl": kls, "mahalanobis": [maha.score(torch.from_numpy(m), None).numpy() for m in mus], "patch": []}
+        "vib_kl": kl_series, "mahalanobis": [maha.score(torch.from_numpy(m), None).numpy() for m in mus], "patch": []}
 
     def wanted(name: str) -> bool:
         return cfg.detectors is None or name in cfg.detectors or name == default

@@ -28,7 +28,8 @@ class CalibrationConfig:
             (None: all).
         vib_kl_sides: 2 fits the paper's KL a two-sided band (the KL falls for a black frame); 1 the paper's
             upper band. vib_kl_smoothing: the ratio q/r of a Kalman smoother on the KL (None: none).
-            vib_kl_bins: ``share`` or ``otsu`` (the authors' Otsu-binarised Grad-CAM).
+            vib_kl_bins: ``share`` or ``otsu`` (the authors' Otsu-binarised Grad-CAM). vib_kl_per_camera: score the
+            largest standardised deviation of a camera's KL (needs a ``per_camera`` bottleneck).
     """
 
     detector: str = "auto"
@@ -47,6 +48,7 @@ class CalibrationConfig:
     vib_kl_sides: int = 1
     vib_kl_smoothing: float | None = None
     vib_kl_bins: str = "share"
+    vib_kl_per_camera: bool = False
 
     def __post_init__(self) -> None:
         if self.onset_source not in ("score", "patch"):
