@@ -219,3 +219,16 @@ def test_train_proximity_rejects_an_unknown_head_or_downsample_before_rendering(
     r = cli("train-proximity", "--out", tmp_path / "m", option, value)
     assert r.returncode == 2 and option in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "m").exists()
+
+
+def test_eval_compares_detectors_through_the_same_tree(tmp_path):
+    r = cli("eval", "nf2_dead_end", "--trees", "infer", "--detector", "proximity,vib_kl", "--seeds", "1",
+            "--json", tmp_path / "e.json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads((tmp_path / "e.json").read_text())
+    rows = {row["detector"]: row for row in d["table"]}
+    assert set(rows) == {"proximity", "vib_kl"} and all(row["step_ms"] > 0 for row in rows.values())
+    assert {run["detector"] for run in d["runs"]} == {"proximity", "vib_kl"}
+    # the shipped detector sees the barrier and asks for help; the paper's KL does not move for it
+    assert rows["proximity"]["outcomes"] == {"help_requested": 1} and rows["vib_kl"]["det_sr"] == 0.0
+    assert "vib_kl" in r.stdout and "step (ms)" in r.stdout

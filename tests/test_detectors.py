@@ -149,3 +149,22 @@ def test_a_new_detector_drives_a_mission_without_touching_the_step(tiny_trained)
     finally:
         DETECTORS.pop("test_brightness", None)
 
+
+
+def test_the_per_camera_kl_scores_the_camera_that_departs_from_its_nominal_kl():
+    import torch
+
+    from infer_bt.ood.posterior import VIBKLDetector, camera_kl
+
+    mu = torch.zeros(4, 6)
+    logvar = torch.zeros(4, 6)
+    mu[1, 4:] = 3.0  # the right camera's block moves away from the prior: its KL rises
+    logvar[2] = -5.0  # every camera's posterior tightens: every KL rises
+    kls = camera_kl(mu, logvar)
+    assert kls.shape == (4, 3) and torch.allclose(kls.sum(1), 0.5 * (mu**2 + logvar.exp() - 1 - logvar).sum(1))
+    det = VIBKLDetector.fit_cameras(np.array([[1.0, 1.0, 1.0], [1.2, 0.8, 1.1], [0.8, 1.2, 0.9]]))
+    scores = det.score(mu, logvar).numpy()
+    assert scores[1] > scores[0] and scores[2] > scores[0]
+    again = VIBKLDetector.from_dict(det.to_dict(), None)
+    np.testing.assert_allclose(again.score(mu, logvar).numpy(), scores)
+    assert VIBKLDetector().to_dict() == {"kind": "kl"}  # the plain KL writes what band.json always held

@@ -171,6 +171,8 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
     detected = [r for r in rows if r[1] > threshold]
     heaviest = [int(np.argmax(r[2])) == SIDE_BIN[r[0]] for r in detected if np.max(r[2]) > 0]
     strict = [r[3] == r[0] for r in detected]
+    # recognition alone: every side-pedestrian frame, detected or not (a detector that never fires still has bins)
+    heaviest_all = [int(np.argmax(r[2])) == SIDE_BIN[r[0]] for r in rows if np.max(r[2]) > 0]
     windows, flags = nominal_windows(policy, max(2, seeds // 2), policy.band.T, rig, first_seed)
     # alarms as the band was calibrated for: band.run consecutive ticks (1 for the paper's band)
     far_band = float(np.mean(policy.band.alarms(windows))) if len(windows) else float("nan")
@@ -192,6 +194,7 @@ def build_report(policy: OODAwarePolicy, seeds: int = 6, on_progress: Callable[[
                   if policy.onset is not None and policy.onset.band is not None else None),
         "bin_accuracy": float(np.mean(heaviest)) if heaviest else float("nan"),
         "side_accuracy": float(np.mean(strict)) if strict else float("nan"),
+        "bin_accuracy_all": float(np.mean(heaviest_all)) if heaviest_all else float("nan"),
         "detected_side_frames": len(detected),
         "band": {"kind": policy.band.kind, "T": policy.band.T, "steady_bound": threshold, "run": policy.band.run},
         "n": {f"{g}/{t}": len(v) for (g, t), v in scores.items()} | {"nominal_windows": int(len(windows))},
