@@ -155,6 +155,7 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
                                               "score": policy.detector_name, "detector": policy.detector_name}
     figures.update({f"step_{name}_ms": per_call[name] for name in steppers})
     figures["step_over_forward"] = figures["step_ms"] / figures["forward_ms"]
+    figures.update({f"step_{name}_over_forward": per_call[name] / per_call["forward"] for name in steppers})
 
     class KLModel(torch.nn.Module):
         """The policy's encoder + bottleneck, returning the KL as the 'logit' pytorch-grad-cam explains."""

@@ -636,9 +636,9 @@ def ood_report(
     t.add_column("novel", justify="right")
     others = [n for n in report.get("auroc_by_score", {}) if n != report["score"]]
     if not others and "auroc_kl" in report:
-        others, report = ["kl"], {**report, "auroc_by_score": {"kl": report["auroc_kl"]}}
+        others, report = ["vib_kl"], {**report, "auroc_by_score": {"vib_kl": report["auroc_kl"]}}
     for n in others:
-        t.add_column("KL (paper)" if n == "kl" else n, justify="right")
+        t.add_column("vib_kl (paper)" if n == "vib_kl" else n, justify="right")
     for k, v in report["auroc"].items():
         g = report["auroc_by_group"]
         row = [k, f"{v:.3f}", f"{g['familiar'].get(k, float('nan')):.3f}", f"{g['novel'].get(k, float('nan')):.3f}"]
