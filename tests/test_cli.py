@@ -232,3 +232,11 @@ def test_eval_compares_detectors_through_the_same_tree(tmp_path):
     # the shipped detector sees the barrier and asks for help; the paper's KL does not move for it
     assert rows["proximity"]["outcomes"] == {"help_requested": 1} and rows["vib_kl"]["det_sr"] == 0.0
     assert "vib_kl" in r.stdout and "step (ms)" in r.stdout
+
+
+def test_every_subpackage_is_in_the_wheel():
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "infer_bt").rglob("__init__.py")}
+    assert found - {"infer_bt.trees", "infer_bt.missions"} <= listed, found - listed
