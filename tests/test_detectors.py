@@ -168,3 +168,23 @@ def test_the_per_camera_kl_scores_the_camera_that_departs_from_its_nominal_kl():
     again = VIBKLDetector.from_dict(det.to_dict(), None)
     np.testing.assert_allclose(again.score(mu, logvar).numpy(), scores)
     assert VIBKLDetector().to_dict() == {"kind": "kl"}  # the plain KL writes what band.json always held
+
+
+def test_calibrate_and_ood_report_from_the_command_line(tmp_path, tiny_trained, run_cli):
+    import json
+
+    folder = tiny_trained.save(tmp_path / "m")
+    code, out, err = run_cli("calibrate", "--model", folder, "--data", tiny_trained.calib, "--detector", "vib_kl",
+                             "--vib-kl-sides", "2", "--chunk", "20", "--alpha", "0.2", "--debounce", "1")
+    assert code == 0, err
+    cal = json.loads((folder / "band.json").read_text())
+    assert cal["detector"] == "vib_kl" and cal["band"]["sides"] == 2 and set(cal["detectors"]) == {"mahalanobis", "patch"}
+    assert cal["calibration"]["vib_kl_sides"] == 2 and cal["calibration"]["debounce"] == 1
+    assert "vib_kl" in out and "patch" in out
+    code, out, err = run_cli("ood-report", "--model", folder, "--out", tmp_path / "r", "--seeds", "1", "--detector",
+                             "patch", "--split", "test", "--json")
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["detector"] == "patch" and report["split"] == "test" and report["first_seed"] == 100_000
+    code, _, err = run_cli("ood-report", "--model", folder, "--out", tmp_path / "r", "--detector", "proximity")
+    assert code == 2 and "no calibrated detector 'proximity'" in err

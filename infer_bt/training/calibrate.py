@@ -16,6 +16,7 @@ nominal frames. The remaining 30 % of the episodes give the held-out false-alarm
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -80,7 +81,7 @@ class CalibrationResult:
             **({"smoother": d.alarm.smoother.to_dict()} if d.alarm.smoother else {}),
             "detectors": {n: c.entry() for n, c in self.detectors.items() if n != self.default},
             "calibration": self.config.to_dict(),
-            "report": self.report,
+            "report": _finite(self.report),
             "data": self.data,
         }
 
@@ -96,6 +97,18 @@ class CalibrationResult:
                 saved.add(id(g))
         write_atomic(folder / "band.json", json.dumps(self.band_json(), indent=1))
         return folder / "band.json"
+
+
+def _finite(value):
+    """``value`` with every NaN or infinite float replaced by None: band.json is strict JSON (a rate over no windows
+    is NaN, a bound with an infinite width is infinite)."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def false_alarm_rate(band: FunctionalBand, windows: np.ndarray) -> float:
