@@ -74,3 +74,23 @@ def test_batch_scores_are_as_before(ref, shipped):
         old = next(o for o, n in OLD_NAMES.items() if n == name)
         np.testing.assert_allclose(det.scores(shipped.model, ref["frames"]), ref[f"batch_{old}"], rtol=1e-5, atol=1e-5,
                                    err_msg=name)
+
+
+def test_a_model_folder_written_before_the_interface_still_loads(tmp_path, ref, shipped):
+    """band.json without the keys the interface added (``detector``, ``detectors``, ``calibration``) and with the
+    paper's KL under its old name loads its default detector and steps as the shipped folder does."""
+    import shutil
+
+    for f in ("policy.pt", "proximity.pt", "patch.npz"):
+        shutil.copyfile(shipped.folder / f, tmp_path / f)
+    cal = json.loads((shipped.folder / "band.json").read_text())
+    old = {k: v for k, v in cal.items() if k not in ("detector", "detectors", "calibration")}
+    old["bands"] = {**old["bands"], "kl": {"plain": json.loads(BANDS.read_text())["kl"]}}
+    (tmp_path / "band.json").write_text(json.dumps(old))
+    policy = OODAwarePolicy.load(tmp_path)
+    assert policy.detector_name == "proximity" and set(policy.calibrated_detectors()) == {"vib_kl", "mahalanobis", "patch", "proximity"}
+    obs = Observation(images=ref["frames"][0], pose=np.zeros(3), t=0.0)
+    shipped.reset()
+    assert policy.step(obs).score == shipped.step(obs).score
+    with pytest.raises(ValueError, match="no calibrated detector 'vib_kl'"):
+        OODAwarePolicy.load(tmp_path, "vib_kl")  # only the default drives a run from an old folder

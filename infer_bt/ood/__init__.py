@@ -1,1 +1,1 @@
-"""OOD detection and recognition from the policy's own latent space: KL score, fused Grad-CAM, conformal band, bins."""
+"""OOD detection at deployment: the detector interface and the shipped detectors, the conformal band and alarm, Grad-CAM, heatmap bins, the OOD-aware policy."""
