@@ -1,1 +1,2 @@
-"""OOD detection at deployment: the detector interface and the shipped detectors, the conformal band and alarm, Grad-CAM, heatmap bins, the OOD-aware policy."""
+"""OOD detection at deployment: the detector interface and the shipped detectors, the conformal band and
+alarm, Grad-CAM, heatmap bins, the OOD-aware policy."""
