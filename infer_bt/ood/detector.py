@@ -7,8 +7,9 @@ of its own), decodes the action, and hands the pass to `Detector.evaluate`, whic
 score, the heatmap ``[H, 3W]`` and its left / middle / right bin masses. `Alarm` then turns the score into a flag,
 the same way for every detector.
 
-A detector is fitted on nominal calibration frames (`Detector.fit`, each kind with its own inputs), writes its
-arrays into a model folder (`to_dict`), and is read back by `load_detector` from its band.json entry. Kinds
+A detector is fitted on nominal calibration frames (by `training.calibrate`, each kind from its own statistics:
+`MahalanobisDetector.fit`, `PatchGaussian.fit`, `ProximityScore.fit`, …), writes its arrays into a model folder
+(`to_dict`), and is read back by `load_detector` from its band.json entry. Kinds
 register themselves with `register`, so a new detector is a subclass in its own module (or a test file): nothing
 in `OODAwarePolicy.step` names a kind.
 """
@@ -88,7 +89,7 @@ def register(cls: type["Detector"]) -> type["Detector"]:
 
 class Detector(ABC):
     """One OOD detector. Subclasses set ``kind``, ``needs`` and ``bins_measure``, and implement `evaluate`,
-    `scores`, `to_dict` and `from_dict`."""
+    `batch_scores`, `to_dict` and `from_dict`."""
 
     kind: ClassVar[str]
     aliases: ClassVar[tuple[str, ...]] = ()  # older band.json names of the same kind
