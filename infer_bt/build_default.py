@@ -24,7 +24,7 @@ RECIPE = {
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
     "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2, "head": "conv3", "downsample": 1},
-    "calibrate": CalibrationConfig(detector="proximity", vib_kl_sides=2).to_dict(),
+    "calibrate": CalibrationConfig(detector="proximity").to_dict(),  # the calibrate command's defaults otherwise
 }
 
 

@@ -188,3 +188,20 @@ def test_calibrate_and_ood_report_from_the_command_line(tmp_path, tiny_trained, 
     assert report["detector"] == "patch" and report["split"] == "test" and report["first_seed"] == 100_000
     code, _, err = run_cli("ood-report", "--model", folder, "--out", tmp_path / "r", "--detector", "proximity")
     assert code == 2 and "no calibrated detector 'proximity'" in err
+
+
+def test_the_calibrate_command_defaults_are_the_shipped_recipe():
+    """One source: the recipe build-default calibrates with, RECIPE.json, and the CLI's defaults differ only in the
+    default detector (auto resolves to proximity when proximity.pt is there, as in the shipped folder)."""
+    import json
+    from dataclasses import replace
+
+    from infer_bt.build_default import RECIPE
+    from infer_bt.cli import _CAL
+    from infer_bt.ood.model_folder import ASSETS
+
+    recipe = CalibrationConfig.from_dict(RECIPE["calibrate"])
+    assert replace(_CAL, detector="proximity") == recipe
+    shipped = json.loads((ASSETS / "default" / "RECIPE.json").read_text())["calibrate"]
+    assert CalibrationConfig.from_dict(shipped) == recipe
+    assert json.loads((ASSETS / "default" / "band.json").read_text())["calibration"] == recipe.to_dict()

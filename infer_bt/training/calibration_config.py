@@ -26,8 +26,8 @@ class CalibrationConfig:
         heatmap_every: every n-th fit frame's heatmap fits the bins.
         patch_top_k, patch_dims: the patch score's top-k mean, and how many tapped channels its Gaussians keep
             (None: all).
-        vib_kl_sides: 2 fits the paper's KL a two-sided band (the KL falls for a black frame); 1 the paper's
-            upper band. vib_kl_smoothing: the ratio q/r of a Kalman smoother on the KL (None: none).
+        vib_kl_sides: 2 (default) fits the paper's KL a two-sided band (the KL falls for a black frame); 1 the
+            paper's upper band. vib_kl_smoothing: the ratio q/r of a Kalman smoother on the KL (None: none).
             vib_kl_bins: ``share`` or ``otsu`` (the authors' Otsu-binarised Grad-CAM). vib_kl_per_camera: score the
             largest standardised deviation of a camera's KL (needs a ``per_camera`` bottleneck).
     """
@@ -45,7 +45,7 @@ class CalibrationConfig:
     heatmap_every: int = 3
     patch_top_k: int = 5
     patch_dims: int | None = None
-    vib_kl_sides: int = 1
+    vib_kl_sides: int = 2
     vib_kl_smoothing: float | None = None
     vib_kl_bins: str = "share"
     vib_kl_per_camera: bool = False
