@@ -631,7 +631,8 @@ def ood_report(
         return
     t = Table(title=f"OOD report · {report['model']} · score {report['score']} · alpha {report['alpha']}")
     t.add_column("type")
-    t.add_column("AUROC", justify="right")
+    # a two-sided band flags both ways: its AUROC ranks frames by how far outside the band they are
+    t.add_column("AUROC" if policy.band.sides == 1 else "AUROC (two-sided)", justify="right")
     t.add_column("familiar", justify="right")
     t.add_column("novel", justify="right")
     others = [n for n in report.get("auroc_by_score", {}) if n != report["score"]]
@@ -649,7 +650,8 @@ def ood_report(
              if report.get("onset") else "")
     out.print(f"detector false-alarm rate {report['false_alarm_rate']:.3f}{onset} over {report['n']['nominal_windows']} windows; "
               f"side-bin accuracy {report['bin_accuracy']:.3f} (strict side {report['side_accuracy']:.3f}) "
-              f"on {report['detected_side_frames']} detected side-pedestrian frames")
+              f"on {report['detected_side_frames']} detected side-pedestrian frames; heaviest bin on the pedestrian's "
+              f"side on every such frame {report['bin_accuracy_all']:.3f}")
     out.print("wrote " + ", ".join(str(p) for p in [out_dir / "report.json", *plots]))
 
 
