@@ -254,3 +254,10 @@ def test_a_detector_the_model_has_not_calibrated(tmp_path, run_cli):
     assert code == 2 and err.strip().startswith("--detector:") and "proximity, vib_kl" in err
     code, _, err = run_cli("eval", "--detector", "vib_kl,flowz", "--seeds", "1")
     assert code == 2 and len(err.strip().splitlines()) == 1 and "flowz" in err
+
+
+def test_an_infeasible_goal_is_refused_rather_than_ignored(tmp_path, run_cli):
+    p = tmp_path / "m.yaml"
+    p.write_text(MISSION.replace("type: dead_end", "type: infeasible_goal"))
+    msg = one_line(*run_cli("validate", p)[::2], p, None, "failures")
+    assert "needs a goal-conditioned policy" in msg

@@ -130,6 +130,9 @@ class MissionSpec(BaseModel):
     def _failures_on_route(cls, failures: list[FailureSpec], info: ValidationInfo) -> list[FailureSpec]:
         world = info.data.get("world")
         for i, f in enumerate(failures):
+            if f.type == "infeasible_goal":  # nothing here reads it yet: refused rather than silently ignored
+                raise ValueError(f"failure {i}: infeasible_goal needs a goal-conditioned policy; the policy architectures "
+                                 "here (dec, inet) follow a path and would never see it")
             if f.at_m is not None and world is not None and f.at_m > world.length_m:
                 raise ValueError(f"failure {i} is at {f.at_m} m but the world is only {world.length_m} m long")
             if f.at_m is not None and f.type in PLACED and f.at_m < MIN_PLACED_M:
