@@ -89,31 +89,22 @@ def _one_of(option: str, value: str, allowed) -> str:
     return value
 
 
-def _with_detector(mission, detector: str):
-    """The mission with ``detector`` in its ``detector`` field; a name its model folder has not calibrated is bad
-    input naming the option."""
-    from .ood.model_folder import ModelFolderError, calibrated_names, policy_folder, read_calibration
+def _with_detector(mission, detector: str | None = None):
+    """The mission with ``detector`` (None: its own, else its model folder's default) in its ``detector`` field, so
+    tables say which detector ran; a name the folder has not calibrated is bad input naming the option."""
+    from .ood.model_folder import ModelFolderError, calibrated_names, canonical_name, policy_folder, read_calibration
 
     try:
         names = calibrated_names(read_calibration(policy_folder(mission.policy)))
     except (ModelFolderError, OSError):
-        names = None  # the mission's policy field is reported by check_policy
-    from .ood.model_folder import canonical_name
-
-    if names is not None and canonical_name(detector) not in names:
+        return mission  # check_policy reports the policy field
+    name = canonical_name(detector or mission.detector or names[0])  # names[0]: the folder's default
+    if name not in names and detector is None:
+        return mission  # the mission's own field: check_policy reports it at its line
+    if name not in names:
         _bad_input(f"--detector: model {mission.policy!r} has no calibrated detector {detector!r} (calibrated: "
                    f"{', '.join(names)})")
-    return mission.model_copy(update={"detector": canonical_name(detector)})
-
-
-def _default_detector(mission):
-    """The mission with its model folder's default detector named (so tables say which detector ran)."""
-    from .ood.model_folder import ModelFolderError, default_name, policy_folder, read_calibration
-
-    try:
-        return mission.model_copy(update={"detector": default_name(read_calibration(policy_folder(mission.policy)))})
-    except (ModelFolderError, OSError):
-        return mission  # check_policy reports the policy field
+    return mission.model_copy(update={"detector": name})
 
 
 def _mission(target: str, style: str | None = None):
@@ -368,7 +359,7 @@ def eval_cmd(
             _bad_input("--detector: give at least one detector")
         specs = [_with_detector(m, d) for m in specs for d in dets]
     else:
-        specs = [_with_detector(m, m.detector) if m.detector else _default_detector(m) for m in specs]
+        specs = [_with_detector(m) for m in specs]
     names = [t.strip() for t in trees.split(",") if t.strip()]
     if not names:
         _bad_input("--trees: give at least one tree")
@@ -558,7 +549,7 @@ def calibrate(
     (and patch.npz) beside policy.pt. The defaults are the shipped model's recipe."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from .ood.detectors import SHIPPED
+    from .ood.detectors import SHIPPED, legacy_name
     from .ood.proximity import load_proximity
     from .policy.train import load_checkpoint
     from .training.calibrate import calibrate as do_calibrate
@@ -588,7 +579,7 @@ def calibrate(
     r = result.report
     out.print(f"wrote {written} (default detector {result.default}; calibrated: {', '.join(result.detectors)})")
     for name in result.detectors:
-        key = "kl" if name == "vib_kl" else name
+        key = legacy_name(name)
         out.print(f"  {name:12s} {r[key + '_chosen']} band; held-out false-alarm rate: plain "
                   f"{r[key + '_plain_false_alarm_rate']:.3f}, modulated {r[key + '_modulated_false_alarm_rate']:.3f} "
                   f"over {r['n_heldout_windows']} windows (alpha {alpha})")

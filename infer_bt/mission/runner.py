@@ -93,7 +93,14 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
         SpecError: naming the mission's ``policy`` field, when the model is not there.
     """
     from ..ood.band import FunctionalBand
-    from ..ood.model_folder import ModelFolderError, check_folder, detector_entry, missing_files, policy_folder
+    from ..ood.model_folder import (
+        ModelFolderError,
+        check_detector,
+        check_folder,
+        detector_files,
+        missing_files,
+        policy_folder,
+    )
 
     folder = policy_folder(mission.policy)
     missing = missing_files(folder)
@@ -105,10 +112,10 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
     except ModelFolderError as e:
         raise mission.error(("policy",), f"model {mission.policy!r} cannot be used: {e}") from None
     entry = cal
-    if mission.detector is not None:
+    if mission.detector is not None:  # the default's files were checked above
         try:
-            entry = check_folder(folder, mission.detector) and detector_entry(cal, mission.detector, folder)
-        except (ModelFolderError, ValueError) as e:
+            entry = check_detector(folder, cal, mission.detector, skip=detector_files(cal.get("score")))
+        except ModelFolderError as e:
             raise mission.error(("detector",), f"model {mission.policy!r}: {e}") from None
     check_detection(mission, src, FunctionalBand.from_dict(entry["band"]))
 

@@ -10,4 +10,11 @@ from __future__ import annotations
 
 from . import posterior as _posterior  # noqa: F401  (registers vib_kl, mahalanobis)
 from . import proximity as _proximity  # noqa: F401  (registers proximity; patch via ood.patch)
-from .model_folder import SHIPPED, calibrated_names, canonical_name, default_name, detector_entry  # noqa: F401
+from .model_folder import (  # noqa: F401
+    SHIPPED,
+    calibrated_names,
+    canonical_name,
+    default_name,
+    detector_entry,
+    legacy_name,
+)

@@ -82,6 +82,11 @@ def canonical_name(kind: str) -> str:
     return ALIASES.get(kind, kind)
 
 
+def legacy_name(name: str) -> str:
+    """The name band.json's ``scores``, ``bands`` and report keys have always used for a detector (``kl``)."""
+    return next((old for old, new in ALIASES.items() if new == name), name)
+
+
 def default_name(cal: dict) -> str:
     """The name of a band.json's default detector."""
     return canonical_name(cal.get("detector") or (cal.get("score") or {}).get("kind", "vib_kl"))
@@ -118,9 +123,40 @@ def _check_archive(path: Path) -> None:
         raise ModelFolderError(f"{path}: damaged (member {bad} fails its checksum)")
 
 
+def detector_files(detector: dict | None) -> list[str]:
+    """The files beside band.json that a detector entry reads (the patch arrays, the proximity net)."""
+    d = detector if isinstance(detector, dict) else {}
+    return [f for f in (d.get("file"), (d.get("proximity") or {}).get("file")) if isinstance(f, str)]
+
+
+def _check_file(folder: Path, f: str) -> None:
+    if not (folder / f).is_file():
+        raise ModelFolderError(f"{folder} lacks {f} (band.json's score reads it)")
+    _check_archive(folder / f)
+
+
+def check_detector(folder: Path, cal: dict, name: str | None, skip: list[str] | tuple = ()) -> dict:
+    """The entry of the calibrated detector ``name`` (None: the folder's default) in ``cal``, checked without
+    torch: its band, onset and bins are finite and the files it reads (but those in ``skip``, already checked) are
+    whole. Returns the entry (`detector_entry`).
+
+    Raises:
+        ModelFolderError: an unknown name (listing the calibrated ones), a bad entry, or a missing or damaged file.
+    """
+    try:
+        entry = detector_entry(cal, name, folder)
+        _check_entry(entry)
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelFolderError(str(e)) from None
+    for f in detector_files(entry["detector"]):
+        if f not in skip:
+            _check_file(folder, f)
+    return entry
+
+
 def check_folder(folder: Path, detector: str | None = None) -> dict:
     """Everything a policy load will read, checked without torch: the files are there and whole, and the calibration
-    (of ``detector``, or the folder's default) is finite. Returns the calibration (band.json).
+    (the folder's default detector's, and ``detector``'s when named) is finite. Returns the calibration (band.json).
 
     Raises:
         ModelFolderError: naming the file and what is wrong with it.
@@ -129,18 +165,8 @@ def check_folder(folder: Path, detector: str | None = None) -> dict:
     if missing:
         raise ModelFolderError(f"{folder} lacks {' and '.join(missing)}")
     cal = read_calibration(folder)
+    _check_file(folder, "policy.pt")
+    default = check_detector(folder, cal, None)
     if detector is not None:
-        try:
-            entry = detector_entry(cal, detector, folder)
-            _check_entry(entry)
-        except (KeyError, TypeError, ValueError) as e:
-            raise ModelFolderError(str(e)) from None
-    files = ["policy.pt"]
-    score = (cal.get("score") if detector is None else entry.get("detector")) or {}
-    if isinstance(score, dict):
-        files += [f for f in (score.get("file"), (score.get("proximity") or {}).get("file")) if isinstance(f, str)]
-    for f in files:
-        if not (folder / f).is_file():
-            raise ModelFolderError(f"{folder} lacks {f} (band.json's score reads it)")
-        _check_archive(folder / f)
+        check_detector(folder, cal, detector, skip=detector_files(default["detector"]))
     return cal

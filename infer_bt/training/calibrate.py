@@ -30,6 +30,7 @@ from ..ood.band import FunctionalBand, chunk, sustained
 from ..ood.bins import HeatmapBins, bin_masses
 from ..ood.detector import Detector, Evaluation
 from ..ood.features import tapped_features
+from ..ood.model_folder import legacy_name
 from ..ood.onset import OnsetScore
 from ..ood.patch import PatchDetector, PatchGaussian
 from ..ood.policy import OODAwarePolicy
@@ -72,9 +73,9 @@ class CalibrationResult:
         return {
             "detector": self.default,
             "score": d.detector.to_dict(None),
-            "scores": {("kl" if n == "vib_kl" else n): c.detector.to_dict(None) for n, c in self.detectors.items()},
+            "scores": {legacy_name(n): c.detector.to_dict(None) for n, c in self.detectors.items()},
             "band": d.alarm.band.to_dict(),
-            "bands": {("kl" if n == "vib_kl" else n): {k: b.to_dict() for k, b in c.bands.items()}
+            "bands": {legacy_name(n): {k: b.to_dict() for k, b in c.bands.items()}
                       for n, c in self.detectors.items()},
             "bins": d.bins.to_dict(),
             "onset": d.alarm.onset.to_dict() if d.alarm.onset else None,
@@ -210,7 +211,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
             fit_w = np.array([smoother.series(w) for w in fit_w]).reshape(fit_w.shape)
             hold_w = np.array([smoother.series(w) for w in hold_w]).reshape(hold_w.shape)
         report["n_fit_windows"], report["n_heldout_windows"] = len(fit_w), len(hold_w)
-        key = "kl" if name == "vib_kl" else name
+        key = legacy_name(name)
         fitted = {}
         for kind in ("plain", "modulated"):
             band = FunctionalBand.fit(fit_w, cfg.alpha, modulated=(kind == "modulated"),
