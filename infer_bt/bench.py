@@ -122,14 +122,22 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
     from .ood.policy import OODAwarePolicy
     from .policy.model import kl_divergence, to_input
     from .robot import Observation
+    from .sim.robot import SimRobot
+    from .sim.spec import SegmentSpec, WorldSpec
 
     hold_threads(1)  # what every CLI entry point holds
     policy = OODAwarePolicy.load(model)
     net = policy.model
-    h, w = net.cfg.image
-    rng = np.random.default_rng(0)
-    frames = [rng.integers(0, 255, (3, h, w, 3), dtype=np.uint8) for _ in range(16)]
-    obs = [Observation(images=f, pose=np.zeros(3), t=0.0) for f in frames]
+    # consecutive frames of the built-in simulator driving on (the change channel's cost depends on how much of each
+    # frame the previous one explains; the networks' does not depend on content)
+    robot = SimRobot(WorldSpec(style="campus", segments=[SegmentSpec(kind="park", length_m=30.0)]), seed=0,
+                     rig=net.cfg.rig())
+    obs = []
+    for _ in range(16):
+        o = robot.observe()
+        obs.append(Observation(images=o.images.copy(), pose=np.asarray(o.pose, float).copy(), t=float(o.t)))
+        robot.command(0.6, 0.05)
+    frames = [o.images for o in obs]
 
     def timed(fn) -> float:
         for i in range(max(50, reps // 4)):  # warm-up: the first hundred calls on this machine run up to 30 % slower
@@ -146,9 +154,17 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
             act, _, _, state["h"] = net(to_input(frames[i % 16])[None, None], state["h"])
 
     # the step with every calibrated detector (the posterior ones run Grad-CAM for their heatmap), each its own policy
-    steppers = {name: OODAwarePolicy(net, det, Alarm(policy.band, copy.deepcopy(policy.onset)), policy.bins)
-                for name, det in policy.calibrated_detectors().items()}
-    steppers[policy.detector_name] = policy
+    # with its own alarm as a run loads it (the change channel included where it has one); a detector fitted without
+    # a band of its own steps under the default's band
+    def stepper(name: str, det) -> OODAwarePolicy:
+        if name == policy.detector_name:
+            return policy
+        try:
+            return OODAwarePolicy.load(model, name)
+        except ValueError:
+            return OODAwarePolicy(net, det, Alarm(policy.band, copy.deepcopy(policy.onset)), policy.bins)
+
+    steppers = {name: stepper(name, det) for name, det in policy.calibrated_detectors().items()}
     runs = {"forward": forward, **{name: (lambda i, p=p: p.step(obs[i % 16])) for name, p in steppers.items()}}
     per_call = _interleaved(runs, reps)
     figures: dict[str, float | str | None] = {"forward_ms": per_call["forward"], "step_ms": per_call[policy.detector_name],

@@ -528,6 +528,11 @@ def calibrate(
     onset_history: int = typer.Option(_CAL.onset_history, min=1, help="ticks the onset channel's recent level is the median of"),
     onset_source: str = typer.Option(_CAL.onset_source, help="what the onset ratio is taken of: score (the detector's "
                                       "own) or patch (its appearance part, for the proximity detector)"),
+    change_alpha: float = typer.Option(_CAL.change_alpha, min=0.0, max=0.5, help="significance level of the change "
+                                       "channel (what the previous frame, shifted by the robot's motion, cannot "
+                                       "explain: something that appeared within a tick); 0: off"),
+    change_hold: int = typer.Option(_CAL.change_hold, min=1, help="ticks the change channel stays OOD after its score "
+                                    "passed the bound (at least the missions' detection.n_consecutive)"),
     debounce: int = typer.Option(_CAL.debounce, min=1, max=50, help="fit the bands for a detector that waits for this many "
                                  "consecutive ticks outside a bound (run missions with detection.n_consecutive at "
                                  "least this; the shipped trees wait 3); 1: every tick outside is an alarm (the "
@@ -566,7 +571,8 @@ def calibrate(
     if not (data / "manifest.json").exists():
         _bad_input(f"{data}: not a dataset (no manifest.json)")
     cfg = CalibrationConfig(detector=detector, alpha=alpha, T=chunk, onset_alpha=onset_alpha, onset_history=onset_history,
-                            onset_source=onset_source, debounce=debounce, seed=seed, patch_dims=patch_dims or None,
+                            onset_source=onset_source, change_alpha=change_alpha, change_hold=change_hold,
+                            debounce=debounce, seed=seed, patch_dims=patch_dims or None,
                             vib_kl_sides=vib_kl_sides, vib_kl_smoothing=vib_kl_smoothing or None, vib_kl_bins=vib_kl_bins)
     net, _ = load_checkpoint(model / "policy.pt")
     proximity = load_proximity(model / "proximity.pt") if has_proximity else None
@@ -585,7 +591,9 @@ def calibrate(
                   f"over {r['n_heldout_windows']} windows (alpha {alpha})")
     if "onset_false_alarm_rate" in r:
         out.print(f"  onset channel held-out false-alarm rate {r['onset_false_alarm_rate']:.3f} (alpha {onset_alpha}); "
-                  f"detector (either channel) {r['detector_false_alarm_rate']:.3f}")
+                  f"detector (any channel) {r['detector_false_alarm_rate']:.3f}")
+    if "change_false_alarm_rate" in r:
+        out.print(f"  change channel held-out false-alarm rate {r['change_false_alarm_rate']:.3f} (alpha {change_alpha})")
     if debounce > 1:
         out.print(f"  an alarm is {debounce} consecutive ticks outside a bound: run missions with "
                   f"detection.n_consecutive >= {debounce}")

@@ -69,6 +69,7 @@ def test_markup_and_emoji_codes_in_messages_print_literally(tmp_path, run_cli):
     ("{type: dead_end, t_s: 8.0}", "{type: dead_end, at_m: 0}", 15, "failures"),
     ("n_consecutive: 4", "n_consecutive: 0", 12, "detection.n_consecutive"),
     ("n_consecutive: 4", "n_consecutive: 4\nrecovery: {backtrack_speed: 1.0e-9}", 13, "recovery.backtrack_speed"),
+    ("n_consecutive: 4", "n_consecutive: 12", 12, "detection.n_consecutive"),  # longer than the change channel holds
     ("tree: infer", "tree: no_such_tree_xyz", 5, "tree"),
     ("policy: default", "policy: /nowhere/model", 6, "policy"),
 ])

@@ -2,7 +2,7 @@
 # where the heatmap is OOD — rotate_left when only the right bin is OOD, rotate_right when only the left is; when the
 # middle is OOD (and not both sides), rotate away from where the trouble sits inside the middle camera; otherwise
 # (nothing localised: a blackout, both sides, or trouble centred ahead such as a barrier across the path) backtrack.
-# Trouble that appeared suddenly beside the robot (the onset channel: a pedestrian stepping in) is first waited out,
+# Trouble that appeared suddenly beside the robot (the onset or change channel: a pedestrian stepping in) is first waited out,
 # since it may move off. A rotation is a sidestep by default (turn, advance, turn back, pass): the IL policy cannot
 # itself steer round what it turned away from. Each attempt is followed by a re-check, retried up to t_max_tries
 # before get_help — or sooner when, after an attempt, the whole view is OOD and unchanged (it moved with the robot).

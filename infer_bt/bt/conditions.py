@@ -139,8 +139,8 @@ class HeatmapLeans(ServiceBehaviour):
 
 
 class SuddenOnset(ServiceBehaviour):
-    """Did the trouble appear suddenly beside the robot — the onset channel flagged most of the recent OOD ticks,
-    and exactly one side bin is OOD with the middle clear?
+    """Did the trouble appear suddenly beside the robot — the onset or the change channel flagged most of the recent
+    OOD ticks, and exactly one side bin is OOD with the middle clear?
 
     Static trouble comes into view gradually as the robot drives up to it; what jumps in within a tick beside it has
     moved there — a pedestrian stepping in close — and may move off again, so waiting is worth a try before steering

@@ -34,7 +34,8 @@ class Perceive(ServiceBehaviour):
     but still leans right.
     ``heat_lean_middle`` is that centroid inside the middle camera alone (−1 its left edge, +1 its right): where
     trouble ahead sits, undisturbed by something hot in a side camera.
-    ``detection_onset`` says whether the onset channel (a sudden jump of the score) flagged most of those ticks.
+    ``detection_onset`` says whether a sudden onset (`Perception.onset_flag`: the onset channel's jump of the score,
+    or the change channel's appearance between two frames) flagged most of those ticks.
     They forget the OOD ticks after ``window`` in-distribution ones — except during a recovery, whose later options
     (a sidestep after a wait) still need to know where the detection was.
 
@@ -58,7 +59,7 @@ class Perceive(ServiceBehaviour):
         "heat_lean": PortInformation(float, description="heatmap centroid over the recent OOD ticks (-1 left .. +1 right)",
                                      default_value=0.0),
         "heat_lean_middle": PortInformation(float, description="the same inside the middle camera only", default_value=0.0),
-        "detection_onset": PortInformation(bool, description="the onset channel flagged most recent OOD ticks",
+        "detection_onset": PortInformation(bool, description="the onset or the change channel flagged most recent OOD ticks",
                                            default_value=False),
     }
     DEFAULT_KEYS = {"perception": "/perception", "pose": "/pose", "ood_streak": "/ood_streak",

@@ -127,8 +127,8 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
 
 def table_rows(result: dict) -> list[tuple[str, ...]]:
     """failure, detector, tree, Det. SR, Han. SR, time, false detections, step latency, outcomes."""
-    return [(r["failure"] or f"{r['mission']} (nominal)", r.get("detector") or "-", r["tree"], f"{r['det_sr']:.1f}",
-             f"{r['han_sr']:.1f}", "-" if r["time_s"] is None else f"{r['time_s']:.2f}",
+    return [(r["failure"] or f"{r['mission']} (nominal)", r.get("detector") or "-", r["tree"], f"{r['det_sr']:.2f}",
+             f"{r['han_sr']:.2f}", "-" if r["time_s"] is None else f"{r['time_s']:.2f}",
              f"{r['runs_with_false_detection']}/{r['n']}", "-" if r.get("step_ms") is None else f"{r['step_ms']:.1f}",
              ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
             for r in result["table"]]

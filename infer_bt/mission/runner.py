@@ -117,12 +117,14 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
             entry = check_detector(folder, cal, mission.detector, skip=detector_files(cal.get("score")))
         except ModelFolderError as e:
             raise mission.error(("detector",), f"model {mission.policy!r}: {e}") from None
-    check_detection(mission, src, FunctionalBand.from_dict(entry["band"]))
+    change = entry.get("change") if "change" in entry else cal.get("change")
+    check_detection(mission, src, FunctionalBand.from_dict(entry["band"]), change.get("hold") if change else None)
 
 
-def check_detection(mission: MissionSpec, src: TreeSource, band) -> None:
+def check_detection(mission: MissionSpec, src: TreeSource, band, change_hold: int | None = None) -> None:
     """The band is calibrated with the policy; a mission may restate its α/T but not change them silently, nor
-    debounce less than the band counts an alarm (``band.run``). ``band`` None (a scripted policy) checks nothing."""
+    debounce less than the band counts an alarm (``band.run``), nor more than the change channel holds an appearance
+    (``change_hold``: it would never be confirmed). ``band`` None (a scripted policy) checks nothing."""
     det = mission.detection
     if band is None:
         return
@@ -138,6 +140,11 @@ def check_detection(mission: MissionSpec, src: TreeSource, band) -> None:
         setting = src.effective["n_consecutive"]
         raise setting.error(f"the policy's band is calibrated for alarms of {run} consecutive ticks; set "
                             f"n_consecutive to at least {run} or recalibrate with --debounce {n}")
+    if n is not None and change_hold is not None and n > change_hold:
+        setting = src.effective["n_consecutive"]
+        raise setting.error(f"the policy's change channel holds an appearance for {change_hold} ticks, so "
+                            f"{n} consecutive ticks would never confirm one; set n_consecutive to at most "
+                            f"{change_hold} or recalibrate with --change-hold {n}")
 
 
 class MissionRunner:
@@ -156,7 +163,8 @@ class MissionRunner:
             check_policy(mission, self.source)  # bad input (exit 2) before anything is loaded: the model and its band
             policy = load_policy(mission.policy, mission)
         else:
-            check_detection(mission, self.source, getattr(policy, "band", None))
+            change = getattr(getattr(policy, "alarm", None), "change", None)
+            check_detection(mission, self.source, getattr(policy, "band", None), change.hold if change else None)
         self.policy = policy
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
         self.robot = SimRobot(mission.world, seed=self.seed, failures=mission.failures, rig=rig, render=render,
@@ -274,6 +282,9 @@ class MissionRunner:
             if p.onset is not None:  # calibrations with an onset channel (additive keys)
                 row.update(onset=round(p.onset, 4),
                            onset_bound=round(p.onset_bound, 4) if np.isfinite(p.onset_bound) else None)
+            if p.change is not None:  # calibrations with a change channel (additive keys)
+                row.update(change=round(p.change, 4), change_held=bool(p.change_held),
+                           change_bound=round(p.change_bound, 4) if np.isfinite(p.change_bound) else None)
         return row
 
     def run(self) -> RunRecord:

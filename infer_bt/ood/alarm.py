@@ -1,10 +1,12 @@
 """`Alarm`: what turns a detector's scores into OOD flags — the same object for every detector.
 
 It holds the functional conformal band (`FunctionalBand`, one- or two-sided), the onset channel (`OnsetScore`,
-optional) and an optional Kalman smoother of the score (`KalmanSmoother`, the authors' deployment code smooths the
-KL). Per tick: the score is smoothed (when a smoother is set), compared with the band at the time index, the onset
-channel reads its input, and the tick is OOD when either is outside its bound. Calibration fits the band on the
-same smoothed series, window by window from a reset, so deployment and calibration see the same numbers.
+optional), the change channel (`ChangeChannel`, optional: it reads the camera images, not the score) and an optional
+Kalman smoother of the score (`KalmanSmoother`, the authors' deployment code smooths the KL). Per tick: the score is
+smoothed (when a smoother is set), compared with the band at the time index, the onset channel reads its input, the
+change channel the images, and the tick is OOD when any of them is outside its bound (the change channel: or
+holds an alarm). Calibration fits the band on the same smoothed series, window by window from a reset, so
+deployment and calibration see the same numbers.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .band import FunctionalBand
+from .change import ChangeChannel, ChangeReading
 from .onset import OnsetScore
 
 
@@ -75,7 +78,8 @@ class KalmanSmoother:
 
 @dataclass(frozen=True)
 class AlarmReading:
-    """One tick's verdict: the (smoothed) score against the band, and the onset channel (None without one)."""
+    """One tick's verdict: the (smoothed) score against the band, the onset channel and the change channel (None
+    without one)."""
 
     score: float
     bound: float
@@ -85,26 +89,33 @@ class AlarmReading:
     onset_bound: float | None
     onset_level: float | None
     onset_input: float | None
+    change: ChangeReading | None = None
 
 
 @dataclass
 class Alarm:
-    """Band + onset channel (+ smoother): scores in, OOD flags out."""
+    """Band + onset channel (+ change channel, + smoother): scores (and images) in, OOD flags out."""
 
     band: FunctionalBand
     onset: OnsetScore | None = None
     smoother: KalmanSmoother | None = None
+    change: ChangeChannel | None = None
 
     def reset(self) -> None:
-        """Leg start, end of recovery: the onset channel forgets its level, the smoother its state."""
+        """Leg start, end of recovery: the onset channel forgets its level, the change channel its previous frame,
+        the smoother its state."""
         if self.onset is not None:
             self.onset.reset()
+        if self.change is not None:
+            self.change.reset()
         if self.smoother is not None:
             self.smoother.reset()
 
-    def update(self, t: int, score: float, onset_input: float | None = None) -> AlarmReading:
+    def update(self, t: int, score: float, onset_input: float | None = None, images=None,
+               yaw: float | None = None) -> AlarmReading:
         """Tick ``t`` (steps since the reset): ``score`` is the detector's; ``onset_input`` what the onset channel
-        reads when that is not the score (the proximity detector's appearance part)."""
+        reads when that is not the score (the proximity detector's appearance part); ``images`` (``[3, H, W, 3]``)
+        and the robot's ``yaw`` what the change channel reads (without images it is not run)."""
         s = self.smoother.update(score) if self.smoother is not None else score
         bound, lower = self.band.bound(t), self.band.lower(t)
         onset = level = onset_bound = None
@@ -114,15 +125,17 @@ class Alarm:
             onset = self.onset.update(used)
             onset_bound = self.onset.bound(t)
             level = self.onset.level
-        ood = s > bound or s < lower or (onset is not None and onset > onset_bound)
-        return AlarmReading(float(s), bound, lower, bool(ood), onset, onset_bound, level, used)
+        change = self.change.update(t, images, yaw) if self.change is not None and images is not None else None
+        ood = s > bound or s < lower or (onset is not None and onset > onset_bound) or (change is not None and change.held)
+        return AlarmReading(float(s), bound, lower, bool(ood), onset, onset_bound, level, used, change)
 
     def to_dict(self) -> dict:
-        """band.json's ``band`` / ``onset`` / ``smoother`` entries."""
+        """band.json's ``band`` / ``onset`` / ``smoother`` / ``change`` entries."""
         return {"band": self.band.to_dict(), "onset": self.onset.to_dict() if self.onset else None,
-                "smoother": self.smoother.to_dict() if self.smoother else None}
+                "smoother": self.smoother.to_dict() if self.smoother else None,
+                "change": self.change.to_dict() if self.change else None}
 
     @staticmethod
     def from_dict(d: dict) -> "Alarm":
         return Alarm(FunctionalBand.from_dict(d["band"]), OnsetScore.from_dict(d.get("onset")),
-                     KalmanSmoother.from_dict(d.get("smoother")))
+                     KalmanSmoother.from_dict(d.get("smoother")), ChangeChannel.from_dict(d.get("change")))

@@ -12,6 +12,9 @@ them:
 * `NumpyHead` — the proximity net's head as numpy matmuls (reference: `ProximityNet.from_features`).
 * `SharedPass` — the policy encoder's conv blocks and the proximity net's as one grouped conv stack (reference: the
   two nets run apart).
+* `change_residual` — the change channel's per-cell residual against the shifted previous frame (reference:
+  `change.residual_reference`); `camera_panorama` — its downsampled cameras side by side (reference:
+  `change.panorama`).
 """
 
 from __future__ import annotations
@@ -243,3 +246,77 @@ class SharedPass(nn.Module):
         return self.head(prox_features.numpy())
 
 
+
+
+@numba.njit("float32[:, ::1](float32[:, :, ::1], float32[:, :, ::1], int64, int64, int64, int64)", cache=CACHE, nogil=True,
+            fastmath={"reassoc", "contract", "nsz", "arcp"})
+def change_residual(prev, cur, shift, shift_rows, cell, centre):  # pragma: no cover - compiled
+    """Per ``cell`` block of ``cur [H, W, 3]``, the smallest mean |cur − prev shifted| (summed over colour) over column
+    shifts ``centre ± shift`` and row shifts ``± shift_rows``; pixels from outside the frame repeat its edge."""
+    H, W, _ = cur.shape
+    h, w = H // cell, W // cell
+    px = shift + abs(centre)
+    Wp = W + 2 * px
+    # the previous frame, edge-padded once, rows flattened with their colours: every inner loop is contiguous
+    pad = np.empty((H + 2 * shift_rows, Wp * 3), np.float32)
+    for y in range(H + 2 * shift_rows):
+        sy = min(max(y - shift_rows, 0), H - 1)
+        for x in range(Wp):
+            sx = min(max(x - px, 0), W - 1)
+            for c in range(3):
+                pad[y, x * 3 + c] = prev[sy, sx, c]
+    flat = cur.reshape(H, W * 3)
+    # shifts nearest the expected one first, so the best match is usually found early; a shift stops once its
+    # partial sum reaches the best so far (sums of |differences| only grow), which leaves the minimum exact
+    n = (2 * shift_rows + 1) * (2 * shift + 1)
+    order = np.empty((n, 2), np.int64)
+    k = 0
+    for r in range(shift + shift_rows + 1):
+        for dy in range(-shift_rows, shift_rows + 1):
+            for d in range(-shift, shift + 1):
+                if abs(dy) + abs(d) == r:
+                    order[k, 0] = dy
+                    order[k, 1] = centre + d
+                    k += 1
+    best = np.empty((h, w), np.float32)
+    inv = np.float32(1.0 / (cell * cell))
+    L = cell * 3
+    for cy in range(h):
+        for cx in range(w):
+            b = np.float32(np.inf)
+            for s in range(n):
+                dy = order[s, 0]
+                off = (px - order[s, 1]) * 3
+                t = np.float32(0.0)
+                for yy in range(cell):
+                    y = cy * cell + yy
+                    a = flat[y, cx * L: cx * L + L]
+                    q = pad[y + dy + shift_rows, cx * L + off: cx * L + off + L]
+                    for j in range(L):
+                        t += abs(a[j] - q[j])
+                    if t >= b:
+                        break
+                if t < b:
+                    b = t
+            best[cy, cx] = b * inv
+    return best
+
+
+@numba.njit("float32[:, :, ::1](uint8[:, :, :, ::1], int64)", cache=CACHE, nogil=True)
+def camera_panorama(images, d):  # pragma: no cover - compiled
+    """``[3, H, W, 3]`` uint8 cameras → ``[H/d, 3W/d, 3]`` float32 in [0, 1]: side by side, each d × d block averaged."""
+    n, H, W, _ = images.shape
+    h, w = H // d, W // d
+    out = np.zeros((h, n * w, 3), np.float32)
+    scale = np.float32(1.0 / (255.0 * d * d))
+    for cam in range(n):
+        for y in range(h * d):
+            for x in range(w * d):
+                o = cam * w + x // d
+                for c in range(3):
+                    out[y // d, o, c] += images[cam, y, x, c]
+    for y in range(h):
+        for x in range(n * w):
+            for c in range(3):
+                out[y, x, c] *= scale
+    return out

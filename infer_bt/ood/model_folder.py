@@ -98,15 +98,16 @@ def calibrated_names(cal: dict) -> list[str]:
 
 
 def detector_entry(cal: dict, name: str | None, folder: Path | str | None = None) -> dict:
-    """The band.json entry (detector, band, bins, onset, smoother, name) for the detector ``name`` (None: the
-    default). A ValueError names the calibrated ones when ``name`` is not among them."""
+    """The band.json entry (detector, band, bins, onset, smoother, change, name) for the detector ``name`` (None: the
+    default). The change channel reads images, not a score, so one top-level ``change`` entry serves every detector
+    that has none of its own. A ValueError names the calibrated ones when ``name`` is not among them."""
     default = default_name(cal)
     name = canonical_name(name) if name else default
     if name == default:
         return {"name": default, "detector": cal.get("score"), "band": cal["band"], "bins": cal["bins"],
-                "onset": cal.get("onset"), "smoother": cal.get("smoother")}
+                "onset": cal.get("onset"), "smoother": cal.get("smoother"), "change": cal.get("change")}
     if name in cal.get("detectors", {}):
-        return {"name": name, **cal["detectors"][name]}
+        return {"name": name, "change": cal.get("change"), **cal["detectors"][name]}
     where = f"{folder}: " if folder is not None else ""
     raise ValueError(f"{where}no calibrated detector {name!r} (calibrated: {', '.join(calibrated_names(cal))}); "
                      f"fit it with `infer-bt calibrate --detector {name}`")

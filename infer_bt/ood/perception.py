@@ -33,6 +33,9 @@ class Perception:
             proximity score; else the score itself).
         lower_bound: a two-sided band's lower bound at this time index (None for a one-sided band); the tick is
             also OOD when the score is below it.
+        change, change_bound: the change channel's score (the largest cell residual against the previous frame)
+            and its bound; None without a change channel. change_held: the channel holds an alarm (its score passed
+            the bound within its last ``hold`` ticks); its bins are then OOD in ``bin_ood`` too.
     """
 
     action: tuple[float, float]
@@ -50,11 +53,16 @@ class Perception:
     onset_level: float | None = None
     onset_input: float | None = None
     lower_bound: float | None = None
+    change: float | None = None
+    change_bound: float | None = None
+    change_held: bool = False
 
     @property
     def onset_flag(self) -> bool:
-        """True when the onset channel, not (only) the absolute band, is above its bound."""
-        return self.onset is not None and self.onset_bound is not None and self.onset > self.onset_bound
+        """A sudden onset: the onset channel above its bound, or the change channel holding an alarm (something
+        appeared between two ticks)."""
+        ratio = self.onset is not None and self.onset_bound is not None and self.onset > self.onset_bound
+        return bool(ratio or self.change_held)
 
     @property
     def ood_everywhere(self) -> bool:
@@ -68,5 +76,10 @@ class Perception:
         else:
             text = f"score {self.score:.1f} {'>' if self.score > self.bound else '<='} bound {self.bound:.1f}"
         if self.onset is not None:
-            text += f", onset {self.onset:.2f} {'>' if self.onset_flag else '<='} {self.onset_bound:.2f}"
+            ratio = self.onset_bound is not None and self.onset > self.onset_bound
+            text += f", onset {self.onset:.2f} {'>' if ratio else '<='} {self.onset_bound:.2f}"
+        if self.change is not None and self.change_bound is not None:
+            text += f", change {self.change:.2f} {'>' if self.change > self.change_bound else '<='} {self.change_bound:.2f}"
+            if self.change_held:
+                text += " (held)"
         return text

@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 from typing import Iterator
 
+import numpy as np
 import torch
 
 from ..policy.model import VIBPolicy, to_input
@@ -21,7 +22,7 @@ from ..policy.train import load_checkpoint
 from ..robot import Observation
 from .alarm import Alarm
 from .band import FunctionalBand
-from .bins import HeatmapBins
+from .bins import HeatmapBins, side_of
 from .detector import Detector, load_detector, posterior_kl
 from .detectors import canonical_name, detector_entry
 from .model_folder import policy_folder
@@ -114,11 +115,17 @@ class OODAwarePolicy:
         w = float(a[1]) * self.model.cfg.omega_scale
         t = self.t
         self.t += 1
-        r = self.alarm.update(t, ev.score, ev.onset_input)
+        r = self.alarm.update(t, ev.score, ev.onset_input, obs.images, float(obs.pose[2]))
         scores, bin_ood, side = self.bins.classify_masses(ev.bin_masses)
+        c = r.change
+        if c is not None and c.held:
+            bin_ood = np.asarray(bin_ood, bool) | np.asarray(c.bins, bool)
+            side = side_of(bin_ood)
         return Perception((v, w), kl, r.score, r.bound, r.ood, ev.heatmap, scores, bin_ood, side, t,
                           r.onset, r.onset_bound, r.onset_level, r.onset_input,
-                          r.lower if math.isfinite(r.lower) else None)
+                          r.lower if math.isfinite(r.lower) else None,
+                          c.score if c is not None else None, c.bound if c is not None else None,
+                          bool(c is not None and c.held))
 
 
 _SHARED: dict[tuple[str, str | None], OODAwarePolicy] = {}

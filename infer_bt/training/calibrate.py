@@ -28,6 +28,7 @@ from ..data.episodes import iter_episodes, manifest_digest, read_manifest
 from ..ood.alarm import Alarm, KalmanSmoother
 from ..ood.band import FunctionalBand, chunk, sustained
 from ..ood.bins import HeatmapBins, bin_masses
+from ..ood.change import ChangeChannel
 from ..ood.detector import Detector, Evaluation
 from ..ood.features import tapped_features
 from ..ood.model_folder import legacy_name
@@ -39,6 +40,8 @@ from ..ood.proximity import ProximityDetector, ProximityNet, ProximityScore
 from ..policy.model import VIBPolicy, kl_divergence, to_input
 from ..specfile import write_atomic
 from .calibration_config import CalibrationConfig
+
+PAPER_CHAIN = ("vib_kl",)  # detectors calibrated without the change channel: the paper's method, as published
 
 
 @dataclass
@@ -52,6 +55,7 @@ class CalibratedDetector:
     bands: dict[str, FunctionalBand]  # both fitted bands (plain, modulated), for the report
 
     def entry(self) -> dict:
+        """band.json's entry for this detector (``change`` None: no change channel, even when the folder has one)."""
         return {"detector": self.detector.to_dict(None), **self.alarm.to_dict(), "bins": self.bins.to_dict()}
 
 
@@ -79,6 +83,7 @@ class CalibrationResult:
                       for n, c in self.detectors.items()},
             "bins": d.bins.to_dict(),
             "onset": d.alarm.onset.to_dict() if d.alarm.onset else None,
+            "change": d.alarm.change.to_dict() if d.alarm.change else None,
             **({"smoother": d.alarm.smoother.to_dict()} if d.alarm.smoother else {}),
             "detectors": {n: c.entry() for n, c in self.detectors.items() if n != self.default},
             "calibration": self.config.to_dict(),
@@ -197,6 +202,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
                                for ps, est in zip(series["patch"], estimates)]
     detectors = {n: d for n, d in detectors.items() if wanted(n)}
     report: dict = {"alpha": cfg.alpha, "T": cfg.T, "score": default, "detector": default}
+    change, change_held = _fit_change(cfg, model, eps, fit_idx, hold_idx, report, progress)
     result: dict[str, CalibratedDetector] = {}
     for name in sorted(detectors, key=lambda n: n != default):  # the default first: its report keys are the plain ones
         det = detectors[name]
@@ -225,8 +231,10 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         all_s = np.concatenate(raw)
         report[f"{key}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
         onset = _fit_onset(cfg, name, series, fit_idx, hold_idx, report if name == default else None,
-                           fitted[pick], smoother)
-        alarm = Alarm(fitted[pick], onset, smoother)
+                           fitted[pick], smoother, change_held)
+        # each detector its own channel (it keeps the previous frame); the paper's chain stays as published
+        own = ChangeChannel.from_dict(change.to_dict()) if change is not None and name not in PAPER_CHAIN else None
+        alarm = Alarm(fitted[pick], onset, smoother, own)
         bins = _fit_bins(model, det, [eps[i].images for i in fit_idx], cfg.heatmap_every,
                          lambda j, n, name=name: progress(f"heatmaps {name}", j, n))
         result[name] = CalibratedDetector(name, det, alarm, bins, fitted)
@@ -235,10 +243,41 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
                              {"path": str(data), "digest": manifest_digest(read_manifest(data))})
 
 
+def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, hold_idx, report: dict,
+                progress: Callable[[str, int, int], None]) -> tuple[ChangeChannel | None, np.ndarray | None]:
+    """The change channel (None when ``change_alpha`` is 0), its band fitted on the fit episodes' windows (each from
+    a reset, as deployed), and its held flags on the held-out windows ``[W, T]`` (for the detector's false-alarm
+    rate); ``report`` gets its held-out rate."""
+    if cfg.change_alpha <= 0:
+        return None, None
+    H, W = model.cfg.image
+    channel = ChangeChannel(hold=cfg.change_hold)
+    channel.focal_px = (W / 2) / math.tan(math.radians(model.cfg.fov_deg / 3) / 2) / channel.downsample
+    windows = {}
+    for k, idx in (("fit", fit_idx), ("hold", hold_idx)):
+        rows = []
+        for j, i in enumerate(idx):
+            ep = eps[i]
+            rows += [channel.series(ep.images[s : s + cfg.T], ep.pose[s : s + cfg.T, 2])
+                     for s in range(0, len(ep) - cfg.T + 1, cfg.T)]
+            progress(f"change ({k})", j + 1, len(idx))
+        windows[k] = np.array(rows).reshape(len(rows), cfg.T)
+    channel.band = FunctionalBand.fit(windows["fit"], cfg.change_alpha, rng=np.random.default_rng(cfg.seed), run=1)
+    above = windows["hold"] > channel.band.bounds()[None]
+    held = np.zeros_like(above)
+    for t in range(cfg.T):  # held for `hold` ticks from each tick above the bound
+        held[:, t] = above[:, max(0, t - cfg.change_hold + 1): t + 1].any(1)
+    report["change_alpha"] = cfg.change_alpha
+    report["change_false_alarm_rate"] = float(above.any(1).mean()) if len(above) else float("nan")
+    return channel, held
+
+
 def _fit_onset(cfg: CalibrationConfig, name: str, series: dict, fit_idx, hold_idx, report: dict | None,
-               band: FunctionalBand, smoother: KalmanSmoother | None) -> OnsetScore | None:
+               band: FunctionalBand, smoother: KalmanSmoother | None,
+               change_held: np.ndarray | None = None) -> OnsetScore | None:
     """The onset channel of detector ``name`` (None when ``onset_alpha`` is 0); ``report`` gets its held-out rates
-    (the default detector's only)."""
+    (the default detector's only; the detector's false-alarm rate counts the change channel's ``change_held``
+    flags too)."""
     if cfg.onset_alpha <= 0:
         return None
     source = cfg.onset_source if name == "proximity" else "score"
@@ -260,6 +299,8 @@ def _fit_onset(cfg: CalibrationConfig, name: str, series: dict, fit_idx, hold_id
         if smoother is not None:
             scored = np.array([smoother.series(w) for w in scored]).reshape(scored.shape)
         either = band.outside(scored) | (ratios["hold"] > onset.band.bounds()[None])
+        if change_held is not None and change_held.shape == either.shape:
+            either = either | change_held
         report["detector_false_alarm_rate"] = (float(sustained(either, cfg.debounce).any(1).mean()) if len(hold_w)
                                                else float("nan"))
     return onset

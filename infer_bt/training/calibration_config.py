@@ -18,6 +18,9 @@ class CalibrationConfig:
         alpha: the band's significance level; T: the window length in ticks (the band's time axis).
         onset_alpha: the onset channel's level (0: no onset channel); onset_history: ticks its level is the median
             of; onset_source: ``score`` (the detector's own) or ``patch`` (the proximity detector's appearance part).
+        change_alpha: the change channel's level (`ood.change`: what the previous frame cannot explain; 0: none);
+            change_hold: ticks it stays OOD once its score passed the bound (at least the missions'
+            ``n_consecutive``, or a one-tick appearance is never confirmed).
         debounce: the band and the onset channel are fitted for a detector that waits for this many consecutive
             ticks outside a bound (run missions with ``detection.n_consecutive`` at least this; 1 is the paper's
             band, where every tick outside is an alarm).
@@ -39,6 +42,8 @@ class CalibrationConfig:
     onset_alpha: float = 0.02
     onset_history: int = 10
     onset_source: str = "score"
+    change_alpha: float = 0.02
+    change_hold: int = 10
     debounce: int = 3
     held_out: float = 0.3
     seed: int = 0
@@ -53,6 +58,10 @@ class CalibrationConfig:
     def __post_init__(self) -> None:
         if self.onset_source not in ("score", "patch"):
             raise ValueError("CalibrationConfig.onset_source must be score or patch")
+        if not 0 <= self.change_alpha < 1:
+            raise ValueError("CalibrationConfig.change_alpha must be in [0, 1)")
+        if self.change_hold < 1:
+            raise ValueError("CalibrationConfig.change_hold must be at least 1")
         if self.vib_kl_sides not in (1, 2):
             raise ValueError("CalibrationConfig.vib_kl_sides must be 1 or 2")
         if self.vib_kl_bins not in ("share", "otsu"):

@@ -7,6 +7,7 @@ Entities (timelines ``tick`` and ``sim_time``):
                              Grad-CAM) overlaid on them
 ``detector/score``, ``/bound``, ``/kl``, ``/ood``   the detector's score against the band, the paper's KL, the flag
 ``detector/onset``, ``/onset_bound``   the onset channel: the score over its recent level, against its own bound
+``detector/change``, ``/change_bound``   the change channel: what the previous frame cannot explain, against its bound
 ``detector/bins/{left,middle,right}``   bin scores (a bin is OOD above 1)
 ``command/v``, ``command/omega``   what was sent to the robot
 ``map/world`` (static), ``map/robot``, ``map/trajectory``   the top-down map, the robot and where it has been
@@ -46,7 +47,9 @@ def blueprint() -> rrb.Blueprint:
                 rrb.Spatial2DView(name="cameras", origin="cameras/rgb"),
                 rrb.Spatial2DView(name="heatmap of the score", origin="cameras/heatmap"),
                 rrb.TimeSeriesView(name="score vs band", origin="detector", contents=["detector/score", "detector/bound", "detector/ood"]),
-                rrb.TimeSeriesView(name="onset vs its bound", contents=["detector/onset", "detector/onset_bound"]),
+                rrb.TimeSeriesView(name="onset and change vs their bounds",
+                                   contents=["detector/onset", "detector/onset_bound", "detector/change",
+                                             "detector/change_bound"]),
                 rrb.TimeSeriesView(name="bins and commands", contents=["detector/bins/**", "command/**"]),
                 row_shares=[1, 1, 1.3, 0.8, 1],
             ),
@@ -141,6 +144,9 @@ class RerunLogger:
         rec.log("detector/ood", rr.SeriesLines(colors=[[250, 170, 0]], names=["OOD flag"]), static=True)
         rec.log("detector/onset", rr.SeriesLines(colors=[[40, 110, 230]], names=["onset (score / recent level)"]), static=True)
         rec.log("detector/onset_bound", rr.SeriesLines(colors=[[230, 60, 60]], names=["onset bound"]), static=True)
+        rec.log("detector/change", rr.SeriesLines(colors=[[20, 160, 160]], names=["change (unexplained by the last frame)"]),
+                static=True)
+        rec.log("detector/change_bound", rr.SeriesLines(colors=[[230, 120, 60]], names=["change bound"]), static=True)
         for name, c in zip(("left", "middle", "right"), ((60, 180, 75), (200, 200, 60), (160, 60, 200))):
             rec.log(f"detector/bins/{name}", rr.SeriesLines(colors=[c], names=[f"bin {name}"]), static=True)
         rec.log("command/v", rr.SeriesLines(colors=[[40, 40, 40]], names=["v (m/s)"]), static=True)
@@ -191,6 +197,9 @@ class RerunLogger:
             if p.onset is not None:
                 rec.log("detector/onset", rr.Scalars(round(p.onset, 4)))
                 rec.log("detector/onset_bound", rr.Scalars(round(p.onset_bound, 4)))
+            if p.change is not None and p.change_bound is not None and np.isfinite(p.change_bound):
+                rec.log("detector/change", rr.Scalars(round(p.change, 4)))
+                rec.log("detector/change_bound", rr.Scalars(round(p.change_bound, 4)))
             for name, v in zip(("left", "middle", "right"), p.bin_scores):
                 rec.log(f"detector/bins/{name}", rr.Scalars(float(v)))
         v, w = runner.guard.last_command
