@@ -73,6 +73,10 @@ class FunctionalBand:
     kind: str = "plain"
     run: int = 1
     lower_width: float | None = None  # None: one-sided (upper bound only)
+    # the C_w windows' largest deviations (upper side, and lower for a two-sided band), sorted: what the width is the
+    # conformal quantile of, kept so the band can be re-levelled at another α (`at`); None for bands saved without
+    deviations: np.ndarray | None = None
+    lower_deviations: np.ndarray | None = None
 
     @property
     def T(self) -> int:
@@ -148,16 +152,33 @@ class FunctionalBand:
         else:
             mod = np.ones_like(mu)
         side_alpha = alpha if sides == 1 else alpha / 2
-        dev = _running_min((c_w - mu) / mod, run).max(1)
-        lower = conformal_width(_running_min((mu - c_w) / mod, run).max(1), side_alpha) if sides == 2 else None
+        dev = np.sort(_running_min((c_w - mu) / mod, run).max(1))
+        low_dev = np.sort(_running_min((mu - c_w) / mod, run).max(1)) if sides == 2 else None
+        lower = conformal_width(low_dev, side_alpha) if low_dev is not None else None
         return FunctionalBand(mu, conformal_width(dev, side_alpha), mod, alpha, len(c_mu), len(c_w),
-                              "modulated" if modulated else "plain", run, lower)
+                              "modulated" if modulated else "plain", run, lower, dev, low_dev)
+
+    def at(self, alpha: float) -> "FunctionalBand":
+        """The same band at significance ``alpha``: the same mean function and scale, the width(s) the conformal
+        quantile of the same calibration deviations (what `fit` on the same windows and split gives). A ValueError
+        for a band saved without its deviations."""
+        if self.deviations is None or (self.lower_width is not None and self.lower_deviations is None):
+            raise ValueError("this band was saved without its calibration deviations; recalibrate to re-level it")
+        if not 0 < alpha < 1:
+            raise ValueError("alpha must be in (0, 1)")
+        side = alpha if self.lower_width is None else alpha / 2
+        lower = conformal_width(self.lower_deviations, side) if self.lower_deviations is not None else None
+        return FunctionalBand(self.mu, conformal_width(self.deviations, side), self.mod, float(alpha), self.n_mu,
+                              self.n_w, self.kind, self.run, lower, self.deviations, self.lower_deviations)
 
     def to_dict(self) -> dict:
         d = {"kind": self.kind, "alpha": self.alpha, "width": self.width if self.finite else None,
              "mu": self.mu.tolist(), "mod": self.mod.tolist(), "n_mu": self.n_mu, "n_w": self.n_w, "run": self.run}
         if self.lower_width is not None:  # additive: one-sided bands are written as before
             d.update(sides=2, lower_width=self.lower_width if math.isfinite(self.lower_width) else None)
+        for key, v in (("deviations", self.deviations), ("lower_deviations", self.lower_deviations)):
+            if v is not None:  # additive
+                d[key] = [float(x) if math.isfinite(x) else None for x in v]
         return d
 
     @staticmethod
@@ -179,7 +200,9 @@ class FunctionalBand:
             lower = math.inf if lw is None else float(lw)
             if math.isnan(lower) or lower < 0:
                 raise ValueError("band: lower_width must be a number >= 0 or null")
-        return FunctionalBand(mu, width, mod, alpha, int(d["n_mu"]), int(d["n_w"]), str(d["kind"]), run, lower)
+        devs = [None if d.get(k) is None else np.array([math.inf if x is None else float(x) for x in d[k]])
+                for k in ("deviations", "lower_deviations")]
+        return FunctionalBand(mu, width, mod, alpha, int(d["n_mu"]), int(d["n_w"]), str(d["kind"]), run, lower, *devs)
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         write_atomic(path, json.dumps({**self.to_dict(), **(extra or {})}, indent=1))
