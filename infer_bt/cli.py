@@ -654,6 +654,65 @@ def ood_report(
     out.print("wrote " + ", ".join(str(p) for p in [out_dir / "report.json", *plots]))
 
 
+@app.command("benchmark-ood")
+def benchmark_ood(
+    model: str = typer.Option("default", help="`default` (shipped) or a folder with policy.pt and band.json"),
+    out_dir: Path = typer.Option(..., "--out", help="folder for benchmark.json and fig3.png"),
+    detector: Optional[str] = typer.Option(None, help="comma-separated calibrated detectors to compare (default: "
+                                           "every one the model's band.json has)"),
+    n: int = typer.Option(180, min=2, help="trajectories (even): half with one failure at 8 s, half normal; the "
+                          "paper's test set has 180"),
+    json_flag: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
+) -> None:
+    """The paper's detection / recognition benchmark (its Fig. 3): N ten-second trajectories of held-out worlds,
+    every detector on the same frames; detection ROC across the band's alpha, per-bin recognition ROCs at a TPR of
+    0.9, on each detector's score and band alone (the paper's protocol) and with its alarm's onset and change
+    channels too (as a run flags). Writes benchmark.json and a four-panel figure."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .evaluation.paper_benchmark import benchmark, write_figure
+    from .ood.model_folder import calibrated_names, policy_folder
+
+    if n % 2:
+        _bad_input(f"--n: {n} is odd; the test set is half failures, half normal")
+    first = _load_policy(model)
+    folder = policy_folder(model)
+    names = ([d.strip() for d in detector.split(",") if d.strip()] if detector
+             else calibrated_names(json.loads((folder / "band.json").read_text())))
+    if not names:
+        _bad_input("--detector: give at least one detector")
+    policies = {}
+    for name in names:
+        p = first if name == first.detector_name else _load_policy(model, name)
+        if p.alarm.band.deviations is None:
+            _bad_input(f"{folder}: the {name} band was saved without its calibration deviations, which tracing alpha "
+                       f"needs; recalibrate (`infer-bt calibrate --model {folder} --data ...`)")
+        policies[p.detector_name] = p
+    with Progress(TextColumn("benchmark-ood"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=console, transient=True) as bar:
+        task = bar.add_task("trajectories", total=n)
+        report = benchmark(policies, n, on_progress=lambda i, total: bar.update(task, completed=i))
+    report["model"] = str(model)
+    write_atomic(out_dir / "benchmark.json", json.dumps(report, indent=1))
+    write_figure(report, out_dir / "fig3.png")
+    if json_flag:
+        print(json.dumps(report))
+        return
+    t = Table(title=f"the paper's OOD benchmark · {n} trajectories · {report['model']}")
+    for c in ("detector", "detection AUC", "TPR / FPR at its alpha", "alpha at TPR 0.9", "left", "middle", "right",
+              "step (ms)"):
+        t.add_column(c, justify="left" if c == "detector" else "right")
+    rows = [(name, d) for name, d in report["detectors"].items()]
+    rows += [(f"{name}, whole alarm", d) for name, d in report["alarms"].items()]
+    for name, d in rows:
+        rec = [("-" if d["recognition_auc"][b] is None else f"{d['recognition_auc'][b]:.2f}")
+               for b in ("left", "middle", "right")]
+        t.add_row(name, f"{d['detection_auc']:.2f}", f"{d['tpr_at_shipped_alpha']:.2f} / {d['fpr_at_shipped_alpha']:.2f}",
+                  f"{d['alpha_at_tpr_0.9']:g}", *rec, f"{d['step_ms']:.1f}")
+    out.print(t)
+    out.print(f"wrote {out_dir / 'benchmark.json'}, {out_dir / 'fig3.png'}")
+
+
 def _load_policy(model: str, detector: str | None = None):
     """The policy a command's --model names (with its calibrated ``detector``), with the measured thread settings
     held (`hold_threads`)."""

@@ -262,3 +262,16 @@ def test_an_infeasible_goal_is_refused_rather_than_ignored(tmp_path, run_cli):
     p.write_text(MISSION.replace("type: dead_end", "type: infeasible_goal"))
     msg = one_line(*run_cli("validate", p)[::2], p, None, "failures")
     assert "needs a goal-conditioned policy" in msg
+
+
+def test_benchmark_ood_refuses_an_odd_test_set_and_a_band_it_cannot_relevel(tmp_path, run_cli):
+    code, _, err = run_cli("benchmark-ood", "--out", tmp_path / "b", "--n", "3")
+    assert code == 2 and "--n: 3 is odd" in err and len(err.strip().splitlines()) == 1
+    folder = tmp_path / "old"
+    shutil.copytree(ROOT / "infer_bt/assets/default", folder)
+    cal = json.loads((folder / "band.json").read_text())
+    cal["band"].pop("deviations")  # a folder calibrated before bands kept their deviations
+    (folder / "band.json").write_text(json.dumps(cal))
+    code, _, err = run_cli("benchmark-ood", "--model", folder, "--detector", "proximity", "--out", tmp_path / "b")
+    assert code == 2 and "recalibrate" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "b").exists()

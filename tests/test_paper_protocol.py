@@ -106,3 +106,37 @@ def test_a_band_relevelled_at_another_alpha_equals_one_fitted_there(sides):
     old.pop("deviations")
     with pytest.raises(ValueError, match="recalibrate"):
         FunctionalBand.from_dict(old).at(0.2)  # bands saved before the deviations were kept
+
+
+def test_the_test_set_has_the_papers_mix():
+    from infer_bt.evaluation.paper_benchmark import test_set
+
+    specs = test_set(180)
+    fails = [s for s in specs if s.failure]
+    count = {f: sum(s.failure == f for s in fails) for f in ("sensor_failure", "dead_end", "local_minimum", "dynamic_obstacle")}
+    assert len(fails) == 90 and count == {"sensor_failure": 30, "dead_end": 15, "local_minimum": 15, "dynamic_obstacle": 30}
+    assert sum(s.novel for s in fails) == 45 and sum(s.novel for s in specs if not s.failure) == 45
+    with pytest.raises(ValueError):
+        test_set(7)
+
+
+def test_benchmark_scores_every_detector_on_the_same_frames(tiny_trained, tmp_path):
+    from infer_bt.evaluation.paper_benchmark import benchmark, drive, test_set, write_figure
+    from infer_bt.ood.policy import OODAwarePolicy
+    from infer_bt.training.calibrate import calibrate
+    from infer_bt.training.calibration_config import CalibrationConfig
+
+    cfg = CalibrationConfig(detector="patch", alpha=0.2, T=20, debounce=1)
+    calibrate(tiny_trained.model, tiny_trained.calib, cfg).write(tiny_trained.save(tmp_path / "m"))
+    policies = {n: OODAwarePolicy.load(tmp_path / "m", n) for n in ("patch", "vib_kl")}
+    rig = policies["patch"].model.cfg.rig()
+    ticks = list(drive(test_set(2)[0], rig))  # a sensor failure at 8 s: every bin from then on, none before
+    assert len(ticks) == 100 and not any(any(t) for _, t in ticks[:80]) and all(all(t) for _, t in ticks[80:])
+    assert ticks[85][0].images.max() == 0
+    report = benchmark(policies, n=4, alphas=(0.05, 0.2, 0.5))
+    assert set(report["detectors"]) == {"patch", "vib_kl"}
+    for d in report["detectors"].values():
+        assert 0.0 <= d["detection_auc"] <= 1.0 and len(d["points"]) == 3 and d["step_ms"] > 0
+        assert set(d["recognition_auc"]) == {"left", "middle", "right"}
+    write_figure(report, tmp_path / "fig3.png")
+    assert (tmp_path / "fig3.png").read_bytes()[:4] == b"\x89PNG"

@@ -36,16 +36,24 @@ class ScoredTrajectory:
     """One test trajectory as a detector saw it.
 
     Attributes:
-        deviation: ``[T]`` per-frame deviation from the band's mean function (flagged above the width).
+        deviation: ``[T]`` per-frame deviation above the band's mean function (flagged above the width).
         bin_mass: ``[T, 3]`` the heatmap's mass per bin (zeros for a detector without recognition).
         onset: the frame index the failure takes effect at (None: a normal trajectory).
         truth: ``[T, 3]`` bins that see the failure's object (only read from ``onset`` on).
+        lower: ``[T]`` deviation below the mean function, for a two-sided band (flagged above its lower width).
+        extra: ``[T]`` frames flagged by the alarm's other channels at their calibrated levels (onset, change),
+            whatever α the band is traced at.
     """
 
     deviation: np.ndarray
     bin_mass: np.ndarray
     onset: int | None = None
     truth: np.ndarray | None = None
+    lower: np.ndarray | None = None
+    extra: np.ndarray | None = None
+
+
+Width = float | tuple[float, float | None]  # the upper width, or (upper, lower) for a two-sided band
 
 
 def widths(max_deviations: np.ndarray, alphas) -> dict[float, float]:
@@ -53,12 +61,24 @@ def widths(max_deviations: np.ndarray, alphas) -> dict[float, float]:
     return {float(a): conformal_width(np.asarray(max_deviations, float), float(a)) for a in alphas}
 
 
-def _flagged(traj: ScoredTrajectory, width: float) -> bool:
-    d = np.asarray(traj.deviation, float)
-    return bool((d[traj.onset:] if traj.onset is not None else d).max(initial=-np.inf) > width)
+def flags(traj: ScoredTrajectory, width: Width) -> np.ndarray:
+    """``[T]`` frames flagged with the band at ``width``: above the upper width, below the lower one (two-sided),
+    or flagged by the other channels."""
+    up, low = width if isinstance(width, tuple) else (width, None)
+    f = np.asarray(traj.deviation, float) > up
+    if low is not None and traj.lower is not None:
+        f |= np.asarray(traj.lower, float) > low
+    if traj.extra is not None:
+        f |= np.asarray(traj.extra, bool)
+    return f
 
 
-def detection_points(trajectories: list[ScoredTrajectory], band_widths: dict[float, float]) -> list[dict]:
+def _flagged(traj: ScoredTrajectory, width: Width) -> bool:
+    f = flags(traj, width)
+    return bool((f[traj.onset:] if traj.onset is not None else f).any())
+
+
+def detection_points(trajectories: list[ScoredTrajectory], band_widths: dict[float, Width]) -> list[dict]:
     """One ROC point per α: ``{"alpha", "width", "fpr", "tpr"}``, in increasing α."""
     fail = [t for t in trajectories if t.onset is not None]
     normal = [t for t in trajectories if t.onset is None]
@@ -67,7 +87,7 @@ def detection_points(trajectories: list[ScoredTrajectory], band_widths: dict[flo
     points = []
     for a in sorted(band_widths):
         w = band_widths[a]
-        points.append({"alpha": a, "width": w, "tpr": float(np.mean([_flagged(t, w) for t in fail])),
+        points.append({"alpha": a, "width": list(w) if isinstance(w, tuple) else w, "tpr": float(np.mean([_flagged(t, w) for t in fail])),
                        "fpr": float(np.mean([_flagged(t, w) for t in normal]))})
     return points
 
@@ -90,7 +110,7 @@ def alpha_at_tpr(points: list[dict], target: float = 0.9) -> float:
     return min(reached) if reached else max(p["alpha"] for p in points)
 
 
-def recognition(trajectories: list[ScoredTrajectory], width: float) -> dict[str, dict]:
+def recognition(trajectories: list[ScoredTrajectory], width: Width) -> dict[str, dict]:
     """Per bin: the ROC (``fpr``, ``tpr``) and ``auc`` of 𝟙[flagged] · bin mass over the failure trajectories'
     frames from their onset, against the ground-truth bins; ``auc`` is None for a bin that is never (or always) a
     positive."""
@@ -100,8 +120,7 @@ def recognition(trajectories: list[ScoredTrajectory], width: float) -> dict[str,
             continue
         if t.truth is None:
             raise ValueError("a failure trajectory needs its ground-truth bins")
-        d = np.asarray(t.deviation, float)[t.onset:]
-        flag = (d > width).astype(float)[:, None]
+        flag = flags(t, width)[t.onset:].astype(float)[:, None]
         scores.append(flag * np.asarray(t.bin_mass, float)[t.onset:])
         labels.append(np.asarray(t.truth, bool)[t.onset:])
     if not scores:

@@ -1,0 +1,189 @@
+"""The paper's OOD detection / recognition benchmark (its Sec. IV-A and Fig. 3) on the built-in simulator.
+
+The test set: ``n`` trajectories of 10 s (100 ticks) driven by the expert, half with one failure taking effect at
+the 8 s mark — split as the paper's 90: a third sensor failures, a third blocked paths (dead ends and local minima
+alike), a third close pedestrians — and half normal. Half of each are in the novel styles (office, garden), half in
+familiar-looking worlds; every world is drawn from the collection's ``test`` stream at its own base seed
+(`FIRST_SEED`), apart from the training and calibration streams. Every detector steps the same frames through its
+own alarm (a fresh `OODAwarePolicy` per detector, reset at each trajectory), and the frames are scored with
+`paper_protocol`: the band is traced across α, the alarm's other channels stay at their calibrated levels.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Callable, Iterator
+
+import numpy as np
+
+from ..data.collect import episode_world
+from ..ood.bins import bin_masses
+from ..robot import Observation
+from ..sim.expert import Expert
+from ..sim.render import CameraRig
+from ..sim.robot import SimRobot
+from ..sim.spec import FailureSpec
+from ..sim.style import FAMILIAR_STYLES, NOVEL_STYLES
+from .paper_protocol import (
+    ScoredTrajectory,
+    alpha_at_tpr,
+    detection_auc,
+    detection_points,
+    failure_objects,
+    recognition,
+    truth_bins,
+)
+
+FIRST_SEED = 200_000  # the benchmark's worlds: apart from the dev / test seeds of the scenario evaluation too
+STEPS, ONSET = 100, 80  # 10 s at 10 Hz, the failure at 8 s
+ALPHAS = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9)
+# the paper's 90 failures: 30 sensor failures, 30 blocked paths, 30 close-range dynamic obstacles
+MIX = ("sensor_failure", "dead_end", "dynamic_obstacle", "sensor_failure", "local_minimum", "dynamic_obstacle")
+
+
+@dataclass(frozen=True)
+class TrajectorySpec:
+    index: int
+    failure: str | None  # None: a normal trajectory
+    novel: bool  # in a novel style (office, garden), else familiar-looking
+
+
+def test_set(n: int = 180) -> list[TrajectorySpec]:
+    """``n`` (even) trajectories: the first half with failures in the paper's mix, the second half normal; styles
+    alternate between novel and familiar within each half."""
+    if n < 2 or n % 2:
+        raise ValueError("the test set needs an even number of trajectories, at least 2")
+    half = n // 2
+    out = [TrajectorySpec(i, MIX[i % len(MIX)], bool(i % 2)) for i in range(half)]
+    return out + [TrajectorySpec(half + i, None, bool(i % 2)) for i in range(half)]
+
+
+def drive(spec: TrajectorySpec, rig: CameraRig) -> Iterator[tuple[Observation, tuple[bool, bool, bool]]]:
+    """The trajectory's ``(observation, ground-truth bins)`` per tick, the expert driving (deterministic)."""
+    styles = NOVEL_STYLES if spec.novel else FAMILIAR_STYLES
+    style = styles[spec.index % len(styles)]
+    world, wseed = episode_world(FIRST_SEED, "test", spec.index, style, 40.0, 6.0)
+    failures = [FailureSpec(type=spec.failure, t_s=ONSET / 10)] if spec.failure else []
+    robot = SimRobot(world, seed=wseed, failures=failures, rig=rig)
+    expert = Expert(robot.world.route)
+    for tick in range(STEPS):
+        obs = robot.observe()
+        started = spec.failure is not None and tick >= ONSET
+        truth = (truth_bins(obs.pose, rig, failure_objects(robot.world, robot.crowd),
+                            blackout=spec.failure == "sensor_failure") if started else (False, False, False))
+        yield Observation(images=obs.images, pose=np.asarray(obs.pose, float), t=float(obs.t)), truth
+        robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
+
+
+def score_trajectories(policies: dict, specs: list[TrajectorySpec],
+                       on_progress: Callable[[int, int], None] | None = None) -> tuple[dict, dict]:
+    """Every detector's `ScoredTrajectory` per spec (``{name: [..]}``) and its mean step time (ms)."""
+    rig = next(iter(policies.values())).model.cfg.rig()
+    scored: dict[str, list[ScoredTrajectory]] = {name: [] for name in policies}
+    spent = {name: 0.0 for name in policies}
+    steps = 0
+    for j, spec in enumerate(specs):
+        rows: dict[str, list] = {name: [] for name in policies}
+        truths = []
+        for p in policies.values():
+            p.reset()
+        for obs, truth in drive(spec, rig):
+            truths.append(truth)
+            steps += 1
+            for name, p in policies.items():
+                t = p.t
+                t0 = time.perf_counter()
+                r = p.step(obs)
+                spent[name] += time.perf_counter() - t0
+                band = p.alarm.band
+                k = min(t, band.T - 1)
+                up = (r.score - band.mu[k]) / band.mod[k]
+                rows[name].append((up, -up, bool(r.onset_flag), bin_masses(r.heatmap)))
+        for name, p in policies.items():
+            up, low, extra, mass = zip(*rows[name])
+            two = p.alarm.band.lower_width is not None
+            scored[name].append(ScoredTrajectory(np.array(up), np.array(mass), ONSET if spec.failure else None,
+                                                 np.array(truths), np.array(low) if two else None, np.array(extra)))
+        if on_progress:
+            on_progress(j + 1, len(specs))
+    return scored, {name: spent[name] / max(steps, 1) * 1e3 for name in policies}
+
+
+def band_widths(policy, alphas=ALPHAS) -> dict[float, tuple[float, float | None]]:
+    """The detector's band re-levelled at each α (`FunctionalBand.at`): (upper, lower) widths."""
+    out = {}
+    for a in alphas:
+        b = policy.alarm.band.at(a)
+        out[float(a)] = (b.width, b.lower_width)
+    return out
+
+
+def _entry(policy, trajs: list[ScoredTrajectory], alphas) -> dict:
+    pts = detection_points(trajs, band_widths(policy, alphas))
+    band = policy.alarm.band
+    shipped = detection_points(trajs, {band.alpha: (band.width, band.lower_width)})[0]
+    a90 = alpha_at_tpr(pts, 0.9)
+    rec = recognition(trajs, band_widths(policy, (a90,))[a90])
+    return {"detection_auc": detection_auc(pts), "points": pts, "alpha_at_tpr_0.9": a90, "shipped_alpha": band.alpha,
+            "tpr_at_shipped_alpha": shipped["tpr"], "fpr_at_shipped_alpha": shipped["fpr"],
+            "recognition_auc": {b: r["auc"] for b, r in rec.items()}, "recognition": rec}
+
+
+def benchmark(policies: dict, n: int = 180, on_progress: Callable[[int, int], None] | None = None,
+              alphas=ALPHAS) -> dict:
+    """The JSON report. ``detectors``: per detector, the paper's protocol on its score and band alone — the
+    detection ROC points and AUC, TPR / FPR at its shipped α, the α at TPR 0.9 and the per-bin recognition ROCs and
+    AUCs there — and its mean step time. ``alarms``: the same with the alarm's onset and change channels at their
+    calibrated levels (as a run flags), for detectors that have them."""
+    specs = test_set(n)
+    scored, step_ms = score_trajectories(policies, specs, on_progress)
+    report: dict = {"n": n, "failures": {f: sum(s.failure == f for s in specs) for f in MIX}, "alphas": list(alphas),
+                    "first_seed": FIRST_SEED, "detectors": {}, "alarms": {}}
+    for name, p in policies.items():
+        alone = [replace(t, extra=None) for t in scored[name]]
+        report["detectors"][name] = {**_entry(p, alone, alphas), "step_ms": step_ms[name]}
+        if p.alarm.onset is not None or p.alarm.change is not None:
+            report["alarms"][name] = {**_entry(p, scored[name], alphas), "step_ms": step_ms[name]}
+    return report
+
+
+def write_figure(report: dict, path) -> None:
+    """Four panels laid out like the paper's Fig. 3: detection across α; left, middle, right recognition."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..specfile import write_atomic
+
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4.2))
+    for name, d in report["detectors"].items():
+        pts = sorted((p["fpr"], p["tpr"]) for p in d["points"])
+        x, y = zip(*([(0.0, 0.0)] + pts + [(1.0, 1.0)]))
+        line, = axes[0].plot(x, y, marker="o", ms=3, label=f"{name} (AUC {d['detection_auc']:.2f})")
+        if name in report.get("alarms", {}):  # the same detector as a run flags: with its onset / change channels
+            a = report["alarms"][name]
+            ax_pts = sorted((p["fpr"], p["tpr"]) for p in a["points"])
+            xa, ya = zip(*([(0.0, 0.0)] + ax_pts + [(1.0, 1.0)]))
+            axes[0].plot(xa, ya, ls=":", color=line.get_color(), label=f"{name}, whole alarm (AUC {a['detection_auc']:.2f})")
+        for ax, b in zip(axes[1:], ("left", "middle", "right")):
+            r = d["recognition"][b]
+            if r["auc"] is not None:
+                ax.plot(r["fpr"], r["tpr"], label=f"{name} (AUC {r['auc']:.2f})")
+    titles = ("detection (across α)", "recognition: left", "recognition: middle", "recognition: right")
+    for ax, title in zip(axes, titles):
+        ax.plot([0, 1], [0, 1], color="0.8", lw=1, ls="--")
+        ax.set(title=title, xlabel="false positive rate", ylabel="true positive rate", xlim=(0, 1), ylim=(0, 1.02))
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="lower right")
+        else:  # no detector had both positives and negatives in this bin
+            ax.text(0.5, 0.5, "no positives here", ha="center", color="0.5")
+    fig.suptitle(f"the paper's protocol: {report['n']} trajectories of 10 s, failure at 8 s")
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
