@@ -675,6 +675,8 @@ def benchmark_ood(
 
     if n % 2:
         _bad_input(f"--n: {n} is odd; the test set is half failures, half normal")
+    _outputs((), out=out_dir / "benchmark.json")  # checked before minutes of work, not after
+    _outputs((), out=out_dir / "fig3.png")
     first = _load_policy(model)
     folder = policy_folder(model)
     names = ([d.strip() for d in detector.split(",") if d.strip()] if detector
