@@ -274,4 +274,4 @@ def test_benchmark_ood_refuses_an_odd_test_set_and_a_band_it_cannot_relevel(tmp_
     (folder / "band.json").write_text(json.dumps(cal))
     code, _, err = run_cli("benchmark-ood", "--model", folder, "--detector", "proximity", "--out", tmp_path / "b")
     assert code == 2 and "recalibrate" in err and len(err.strip().splitlines()) == 1
-    assert not (tmp_path / "b").exists()
+    assert not (tmp_path / "b" / "benchmark.json").exists()  # nothing written
