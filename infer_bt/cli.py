@@ -663,6 +663,11 @@ def benchmark_ood(
     n: int = typer.Option(180, min=2, help="trajectories (even): half with one failure at 8 s, half normal; the "
                           "paper's test set has 180"),
     json_flag: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
+    workers: int = typer.Option(1, min=1, help="local worker processes (each loads the detectors once); the results "
+                                "are the same for any number"),
+    ray: Optional[str] = typer.Option(None, help="run on Ray instead: auto, local, or a cluster address (needs the "
+                                      "ray extra)"),
+    threads: int = typer.Option(1, min=1, help="torch and BLAS threads per worker (the benchmarks' setting is 1)"),
 ) -> None:
     """The paper's detection / recognition benchmark (its Fig. 3): N ten-second trajectories of held-out worlds,
     every detector on the same frames; detection ROC across the band's alpha, per-bin recognition ROCs at a TPR of
@@ -693,7 +698,11 @@ def benchmark_ood(
     with Progress(TextColumn("benchmark-ood"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   console=console, transient=True) as bar:
         task = bar.add_task("trajectories", total=n)
-        report = benchmark(policies, n, on_progress=lambda i, total: bar.update(task, completed=i))
+        try:
+            report = benchmark(policies, n, on_progress=lambda i, total: bar.update(task, completed=i), model=model,
+                               workers=workers, ray=ray, threads=threads)
+        except ValueError as e:  # --ray without Ray, or no cluster at the address
+            _bad_input(str(e))
     report["model"] = str(model)
     write_atomic(out_dir / "benchmark.json", json.dumps(report, indent=1))
     write_figure(report, out_dir / "fig3.png")

@@ -140,3 +140,19 @@ def test_benchmark_scores_every_detector_on_the_same_frames(tiny_trained, tmp_pa
         assert set(d["recognition_auc"]) == {"left", "middle", "right"}
     write_figure(report, tmp_path / "fig3.png")
     assert (tmp_path / "fig3.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_benchmark_scores_the_same_on_two_workers():
+    """Each worker loads the shipped detectors itself; the scored trajectories are the same as in this process."""
+    from infer_bt.evaluation.paper_benchmark import score_trajectories, test_set
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    policies = {"patch": OODAwarePolicy.load("default", "patch")}
+    specs = test_set(4)[1:3]
+    here, _ = score_trajectories(policies, specs)
+    there, ms = score_trajectories(policies, specs, workers=2)
+    for a, b in zip(here["patch"], there["patch"]):
+        np.testing.assert_array_equal(a.deviation, b.deviation)
+        np.testing.assert_array_equal(a.bin_mass, b.bin_mass)
+        np.testing.assert_array_equal(a.truth, b.truth)
+    assert ms["patch"] > 0

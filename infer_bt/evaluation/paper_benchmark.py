@@ -76,38 +76,68 @@ def drive(spec: TrajectorySpec, rig: CameraRig) -> Iterator[tuple[Observation, t
         robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
 
 
-def score_trajectories(policies: dict, specs: list[TrajectorySpec],
-                       on_progress: Callable[[int, int], None] | None = None) -> tuple[dict, dict]:
-    """Every detector's `ScoredTrajectory` per spec (``{name: [..]}``) and its mean step time (ms)."""
+def score_one(policies: dict, spec: TrajectorySpec) -> tuple[dict, dict, int]:
+    """One trajectory through every detector: ``{name: ScoredTrajectory}``, ``{name: seconds stepping}``, ticks."""
     rig = next(iter(policies.values())).model.cfg.rig()
-    scored: dict[str, list[ScoredTrajectory]] = {name: [] for name in policies}
+    rows: dict[str, list] = {name: [] for name in policies}
     spent = {name: 0.0 for name in policies}
-    steps = 0
-    for j, spec in enumerate(specs):
-        rows: dict[str, list] = {name: [] for name in policies}
-        truths = []
-        for p in policies.values():
-            p.reset()
-        for obs, truth in drive(spec, rig):
-            truths.append(truth)
-            steps += 1
-            for name, p in policies.items():
-                t = p.t
-                t0 = time.perf_counter()
-                r = p.step(obs)
-                spent[name] += time.perf_counter() - t0
-                band = p.alarm.band
-                k = min(t, band.T - 1)
-                up = (r.score - band.mu[k]) / band.mod[k]
-                rows[name].append((up, -up, bool(r.onset_flag), bin_masses(r.heatmap)))
+    truths = []
+    for p in policies.values():
+        p.reset()
+    for obs, truth in drive(spec, rig):
+        truths.append(truth)
         for name, p in policies.items():
-            up, low, extra, mass = zip(*rows[name])
-            two = p.alarm.band.lower_width is not None
-            scored[name].append(ScoredTrajectory(np.array(up), np.array(mass), ONSET if spec.failure else None,
-                                                 np.array(truths), np.array(low) if two else None, np.array(extra)))
+            t = p.t
+            t0 = time.perf_counter()
+            r = p.step(obs)
+            spent[name] += time.perf_counter() - t0
+            band = p.alarm.band
+            k = min(t, band.T - 1)
+            up = (r.score - band.mu[k]) / band.mod[k]
+            rows[name].append((up, -up, bool(r.onset_flag), bin_masses(r.heatmap)))
+    scored = {}
+    for name, p in policies.items():
+        up, low, extra, mass = zip(*rows[name])
+        two = p.alarm.band.lower_width is not None
+        scored[name] = ScoredTrajectory(np.array(up), np.array(mass), ONSET if spec.failure else None,
+                                        np.array(truths), np.array(low) if two else None, np.array(extra))
+    return scored, spent, len(truths)
+
+
+def score_job(job: tuple[str, tuple[str, ...], TrajectorySpec]) -> tuple[dict, dict, int]:
+    """A `workers.run_jobs` job: ``(model, detectors, spec)`` scored with this process's policies."""
+    from ..ood.policy import shared_policy
+
+    model, names, spec = job
+    return score_one({name: shared_policy(model, name) for name in names}, spec)
+
+
+def score_trajectories(policies: dict, specs: list[TrajectorySpec],
+                       on_progress: Callable[[int, int], None] | None = None, model: str = "default",
+                       workers: int = 1, ray: str | None = None, threads: int = 1) -> tuple[dict, dict]:
+    """Every detector's `ScoredTrajectory` per spec (``{name: [..]}``) and its mean step time (ms). The trajectories go
+    to ``workers`` local processes or to Ray (`workers.run_jobs`), each loading ``model``'s detectors once; the
+    result is the same for any number of workers. ``policies`` (by detector name) serve the jobs run here."""
+    from ..ood.policy import sharing
+    from ..workers import JobError, run_jobs
+
+    names = tuple(policies)
+    jobs = [(model, names, spec) for spec in specs]
+    finished = [0]
+
+    def done(i: int, r) -> None:
+        finished[0] += 1
         if on_progress:
-            on_progress(j + 1, len(specs))
-    return scored, {name: spent[name] / max(steps, 1) * 1e3 for name in policies}
+            on_progress(finished[0], len(jobs))
+
+    with sharing({(model, n): p for n, p in policies.items()}):
+        results = run_jobs(score_job, jobs, workers=workers, ray=ray, threads=threads, on_done=done)
+    failed = [(spec.index, r) for spec, r in zip(specs, results) if isinstance(r, JobError)]
+    if failed:
+        raise RuntimeError(f"trajectory {failed[0][0]} could not be scored: {failed[0][1]}")
+    scored = {name: [r[0][name] for r in results] for name in names}
+    steps = sum(r[2] for r in results)
+    return scored, {name: sum(r[1][name] for r in results) / max(steps, 1) * 1e3 for name in names}
 
 
 def band_widths(policy, alphas=ALPHAS) -> dict[float, tuple[float, float | None]]:
@@ -131,13 +161,14 @@ def _entry(policy, trajs: list[ScoredTrajectory], alphas) -> dict:
 
 
 def benchmark(policies: dict, n: int = 180, on_progress: Callable[[int, int], None] | None = None,
-              alphas=ALPHAS) -> dict:
+              alphas=ALPHAS, model: str = "default", workers: int = 1, ray: str | None = None,
+              threads: int = 1) -> dict:
     """The JSON report. ``detectors``: per detector, the paper's protocol on its score and band alone — the
     detection ROC points and AUC, TPR / FPR at its shipped α, the α at TPR 0.9 and the per-bin recognition ROCs and
     AUCs there — and its mean step time. ``alarms``: the same with the alarm's onset and change channels at their
     calibrated levels (as a run flags), for detectors that have them."""
     specs = test_set(n)
-    scored, step_ms = score_trajectories(policies, specs, on_progress)
+    scored, step_ms = score_trajectories(policies, specs, on_progress, model, workers, ray, threads)
     report: dict = {"n": n, "failures": {f: sum(s.failure == f for s in specs) for f in MIX}, "alphas": list(alphas),
                     "first_seed": FIRST_SEED, "detectors": {}, "alarms": {}}
     for name, p in policies.items():
