@@ -94,13 +94,13 @@ def score_one(policies: dict, spec: TrajectorySpec) -> tuple[dict, dict, int]:
             band = p.alarm.band
             k = min(t, band.T - 1)
             up = (r.score - band.mu[k]) / band.mod[k]
-            rows[name].append((up, -up, bool(r.onset_flag), bin_masses(r.heatmap)))
+            rows[name].append((up, bool(r.onset_flag), bin_masses(r.heatmap)))
     scored = {}
     for name, p in policies.items():
-        up, low, extra, mass = zip(*rows[name])
-        two = p.alarm.band.lower_width is not None
-        scored[name] = ScoredTrajectory(np.array(up), np.array(mass), ONSET if spec.failure else None,
-                                        np.array(truths), np.array(low) if two else None, np.array(extra))
+        up, extra, mass = (np.array(c) for c in zip(*rows[name]))
+        two = p.alarm.band.lower_width is not None  # below the mean is the same deviation, negated
+        scored[name] = ScoredTrajectory(up, mass, ONSET if spec.failure else None, np.array(truths),
+                                        -up if two else None, extra)
     return scored, spent, len(truths)
 
 

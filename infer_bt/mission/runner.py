@@ -117,7 +117,7 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
             entry = check_detector(folder, cal, mission.detector, skip=detector_files(cal.get("score")))
         except ModelFolderError as e:
             raise mission.error(("detector",), f"model {mission.policy!r}: {e}") from None
-    change = entry.get("change") if "change" in entry else cal.get("change")
+    change = entry.get("change")  # band.json's top-level entry, or the named detector's (`detector_entry`)
     check_detection(mission, src, FunctionalBand.from_dict(entry["band"]), change.get("hold") if change else None)
 
 

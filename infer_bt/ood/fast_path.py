@@ -246,8 +246,6 @@ class SharedPass(nn.Module):
         return self.head(prox_features.numpy())
 
 
-
-
 @numba.njit("float32[:, ::1](float32[:, :, ::1], float32[:, :, ::1], int64, int64, int64, int64)", cache=CACHE, nogil=True,
             fastmath={"reassoc", "contract", "nsz", "arcp"})
 def change_residual(prev, cur, shift, shift_rows, cell, centre):  # pragma: no cover - compiled

@@ -33,8 +33,8 @@ class Perception:
             proximity score; else the score itself).
         lower_bound: a two-sided band's lower bound at this time index (None for a one-sided band); the tick is
             also OOD when the score is below it.
-        change, change_bound: the change channel's score (the largest cell residual against the previous frame)
-            and its bound; None without a change channel. change_held: the channel holds an alarm (its score passed
+        change, change_bound: the change channel's score (the mean of its largest cell residuals against the
+            previous frame) and its bound; None without a change channel. change_held: the channel holds an alarm (its score passed
             the bound within its last ``hold`` ticks); its bins are then OOD in ``bin_ood`` too.
     """
 

@@ -250,9 +250,8 @@ def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, ho
     rate); ``report`` gets its held-out rate."""
     if cfg.change_alpha <= 0:
         return None, None
-    H, W = model.cfg.image
     channel = ChangeChannel(hold=cfg.change_hold)
-    channel.focal_px = (W / 2) / math.tan(math.radians(model.cfg.fov_deg / 3) / 2) / channel.downsample
+    channel.focal_px = float(model.cfg.rig().focal) / channel.downsample
     windows = {}
     for k, idx in (("fit", fit_idx), ("hold", hold_idx)):
         rows = []
