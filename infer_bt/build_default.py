@@ -1,5 +1,5 @@
-"""Rebuilding the shipped default model from seeded data: collect → train → train the proximity net → calibrate
-(one command)."""
+"""Rebuilding the shipped default model from seeded data: collect → train → train the proximity net → train the
+paper's baselines → calibrate (one command)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,14 @@ from pathlib import Path
 from typing import Callable
 
 from .data.collect import collect
+from .ood.baselines import NETS, BaselineConfig, load_baselines
+from .ood.baselines.checkpoint import file_name
 from .ood.model_folder import ASSETS
 from .ood.proximity import ProximityConfig
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
 from .specfile import write_atomic
+from .training.baselines import BaselineTraining, demonstration_frames, save_baseline, train_baseline
 from .training.calibrate import calibrate
 from .training.calibration_config import CalibrationConfig
 from .training.proximity import proximity_frames, save_proximity, train_proximity
@@ -24,13 +27,15 @@ RECIPE = {
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
     "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2, "head": "conv3", "downsample": 1},
+    # the paper's external baselines (`infer-bt train-baseline all`), on the policy's demonstrations
+    "baselines": {"epochs": 8, "every": 3, "seed": 0, "threads": 1},
     "calibrate": CalibrationConfig(detector="proximity").to_dict(),  # the calibrate command's defaults otherwise
 }
 
 
 def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: Callable[[str], None] = print) -> Path:
-    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt``, ``proximity.pt``, ``patch.npz`` and
-    ``band.json`` to ``out``."""
+    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt``, ``proximity.pt``, ``patch.npz``, the
+    baseline nets and ``band.json`` to ``out``."""
     work, out = Path(work), Path(out)
     log(f"collect train ({RECIPE['train']['episodes']} episodes) → {work / 'train'}")
     collect(work / "train", RECIPE["train"]["episodes"], RECIPE["train"]["seed"], split="train", steps=RECIPE["train"]["steps"])
@@ -51,11 +56,21 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     net, pmetrics = train_proximity(images, labels, pcfg, epochs=px["epochs"], seed=px["seed"], threads=px["threads"],
                                     on_epoch=lambda m: log(f"  epoch {m['epoch']}: val mse {m['val_mse']:.4f}"))
     save_proximity(work / "model" / "proximity.pt", net, pmetrics, {**px, "frames": len(images)})
+    bl = RECIPE["baselines"]
+    bcfg = BaselineTraining(epochs=bl["epochs"], seed=bl["seed"], every=bl["every"], threads=bl["threads"])
+    frames = demonstration_frames(work / "train", bcfg.every, (cfg.v_scale, cfg.omega_scale), bcfg.val_fraction)
+    for net_name in NETS:
+        log(f"baseline {net_name} ({bcfg.epochs} epochs)")
+        bnet, bmetrics = train_baseline(frames, BaselineConfig(net_name, image=tuple(cfg.image)), bcfg,
+                                        on_epoch=lambda m: log(f"  epoch {m['epoch']}: val loss {m['val_loss']:.5f}"))
+        save_baseline(work / "model" / file_name(net_name), bnet, bmetrics, work / "train", bcfg)
     log("calibrate")
-    result = calibrate(model, work / "calibration", CalibrationConfig.from_dict(RECIPE["calibrate"]), proximity=net)
+    result = calibrate(model, work / "calibration", CalibrationConfig.from_dict(RECIPE["calibrate"]), proximity=net,
+                       baselines=load_baselines(work / "model"))
     result.write(work / "model")
     out.mkdir(parents=True, exist_ok=True)
-    for f in ("policy.pt", "proximity.pt", "patch.npz", "band.json"):  # band.json last: it names the others
+    files = ["policy.pt", "proximity.pt", "patch.npz", *(file_name(n) for n in NETS), "band.json"]
+    for f in files:  # band.json last: it names the others
         shutil.copyfile(work / "model" / f, out / f)
     write_atomic(out / "RECIPE.json", json.dumps(RECIPE, indent=2))
     log(f"wrote {out}")

@@ -234,7 +234,8 @@ def run(
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads (the benchmarks' setting is 1)"),
     detector: Optional[str] = typer.Option(None, help="which of the policy's calibrated detectors drives the tree "
                                            "(proximity: this project's, shipped default; vib_kl: the paper's KL + "
-                                           "Grad-CAM; patch; mahalanobis); default: the mission's, else the model's"),
+                                           "Grad-CAM; patch; mahalanobis; the paper's baselines flow, rnd, ae, vae_r, "
+                                           "vae_kl); default: the mission's, else the model's"),
 ) -> None:
     """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
     machine allows, and summarise the run.
@@ -332,8 +333,9 @@ def eval_cmd(
                                       "local, or a cluster address (needs the ray extra: pip install 'infer-bt\\[ray]')"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per run (the benchmarks' setting is 1)"),
     detector: Optional[str] = typer.Option(None, help="comma-separated detectors to compare, each driving the same "
-                                           "trees (proximity, vib_kl, patch, mahalanobis: those the missions' model "
-                                           "calibrated); default: each mission's own"),
+                                           "trees (proximity, vib_kl, patch, mahalanobis, and the paper's baselines "
+                                           "flow, rnd, ae, vae_r, vae_kl: those the missions' model calibrated); "
+                                           "default: each mission's own"),
 ) -> None:
     """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
     paper's Table II protocol), over seeds of the scenario missions with the mission's policy; and how many runs had a
@@ -508,6 +510,89 @@ def train_proximity_cmd(
               f"validation mse {metrics['val_mse']:.4f}, correlation {metrics['val_corr']:.3f})")
 
 
+@app.command("train-baseline")
+def train_baseline_cmd(
+    kinds: str = typer.Argument(..., help="comma-separated baselines: flow, rnd, ae, vae_r, vae_kl (vae_r and vae_kl "
+                                "share one VAE), or all"),
+    data: Path = typer.Option(..., help="the demonstrations the policy was trained on (collect --split train)"),
+    out_dir: Path = typer.Option(..., "--out", help="the model folder (beside policy.pt) to write baseline_<net>.pt into"),
+    calibration: Optional[Path] = typer.Option(None, help="also calibrate them on this nominal dataset (collect --split "
+                                               "calibration) with the folder's own calibration settings, adding "
+                                               "their entries to its band.json and leaving the others as they are"),
+    epochs: int = typer.Option(8, min=1),
+    every: int = typer.Option(3, min=1, help="train on every n-th demonstration frame"),
+    seed: int = typer.Option(0, help="fixes the initial weights (RND's target too), the batches and the split"),
+    threads: int = typer.Option(1, min=1, help="torch threads (results are deterministic for a fixed count)"),
+) -> None:
+    """Train the paper's external OOD baselines (its Table I) on the policy's demonstrations: a normalising flow
+    (zuko's MAF over a PCA embedding), RND on images + action, a convolutional autoencoder and a VAE. Each becomes a
+    detector (`--detector NAME` in run, eval and benchmark-ood) once calibrated: pass --calibration, or run
+    `infer-bt calibrate`, which fits every baseline found in the folder."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from .ood.baselines import BASELINES, NET_OF, BaselineConfig, load_baselines
+    from .ood.baselines.checkpoint import file_name
+    from .ood.model_folder import ModelFolderError, check_folder
+    from .policy.config import PolicyConfig
+    from .threads import hold_threads
+    from .training.baselines import BaselineTraining, demonstration_frames, save_baseline, train_baseline
+
+    names = list(BASELINES) if kinds.strip() == "all" else [k.strip() for k in kinds.split(",") if k.strip()]
+    for name in names:
+        _one_of("KINDS", name, BASELINES)
+    if not names:
+        _bad_input("KINDS: give at least one baseline")
+    if not (data / "manifest.json").exists():
+        _bad_input(f"{data}: not a dataset (no manifest.json)")
+    if calibration is not None and not (calibration / "manifest.json").exists():
+        _bad_input(f"{calibration}: not a dataset (no manifest.json)")
+    if calibration is not None:
+        try:
+            check_folder(out_dir)
+        except ModelFolderError as e:
+            _bad_input(f"--out: {e}; calibrate the folder first (`infer-bt calibrate --model {out_dir} --data ...`)")
+    hold_threads(threads)
+    pcfg = PolicyConfig()  # the policy's image size, and its action scales (RND's actions are normalised by them)
+    if (out_dir / "policy.pt").is_file():
+        from .policy.train import load_checkpoint
+
+        pcfg = load_checkpoint(out_dir / "policy.pt")[0].cfg
+    scale = (pcfg.v_scale, pcfg.omega_scale)
+    nets = list(dict.fromkeys(NET_OF[n] for n in names))
+    tcfg = BaselineTraining(epochs=epochs, seed=seed, every=every, threads=threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                  console=console, disable=not console.is_terminal) as bar:
+        frames = demonstration_frames(data, every, scale, tcfg.val_fraction)
+        for net_name in nets:
+            task = bar.add_task(f"train {net_name}", total=epochs, info="")
+            net, metrics = train_baseline(frames, BaselineConfig(net_name, image=tuple(pcfg.image)), tcfg,
+                                          on_epoch=lambda m, task=task: bar.update(
+                                              task, completed=m["epoch"], info=f"val loss {m['val_loss']:.5f}"))
+            save_baseline(out_dir / file_name(net_name), net, metrics, data, tcfg)
+            out.print(f"wrote {out_dir / file_name(net_name)} ({metrics['frames']} frames; validation loss "
+                      f"{metrics['val_loss'][0]:.5f} → {metrics['val_loss'][-1]:.5f})")
+    if calibration is None:
+        out.print(f"calibrate them: infer-bt train-baseline ... --calibration DATA, or infer-bt calibrate --model {out_dir}")
+        return
+    from .ood.policy import OODAwarePolicy
+    from .training.calibrate import add_to_folder, calibrate_baselines
+
+    cal = json.loads((out_dir / "band.json").read_text())
+    cfg = CalibrationConfig.from_dict(cal.get("calibration") or {})
+    model = OODAwarePolicy.load(out_dir).model
+    with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
+                  disable=not console.is_terminal) as bar:
+        task = bar.add_task("calibrate", total=None, stage="")
+        done, report = calibrate_baselines(model, calibration, load_baselines(out_dir, names), cfg,
+                                           on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
+    written = add_to_folder(out_dir, done, report)
+    for name in done:
+        out.print(f"  {name:8s} {report[name + '_chosen']} band; held-out false-alarm rate "
+                  f"{report[name + '_' + report[name + '_chosen'] + '_false_alarm_rate']:.3f}")
+    out.print(f"added {', '.join(done)} to {written}")
+
+
 _CAL = CalibrationConfig()  # the calibrate command's defaults: the shipped recipe's
 
 
@@ -554,6 +639,7 @@ def calibrate(
     (and patch.npz) beside policy.pt. The defaults are the shipped model's recipe."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
+    from .ood.baselines import load_baselines
     from .ood.detectors import SHIPPED, legacy_name
     from .ood.proximity import load_proximity
     from .policy.train import load_checkpoint
@@ -576,11 +662,13 @@ def calibrate(
                             vib_kl_sides=vib_kl_sides, vib_kl_smoothing=vib_kl_smoothing or None, vib_kl_bins=vib_kl_bins)
     net, _ = load_checkpoint(model / "policy.pt")
     proximity = load_proximity(model / "proximity.pt") if has_proximity else None
+    baselines = load_baselines(model)  # every baseline trained into the folder (`infer-bt train-baseline`)
     with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
                   disable=not console.is_terminal) as bar:
         task = bar.add_task("calibrate", total=None, stage="")
         result = do_calibrate(net, data, cfg, proximity=proximity,
-                              on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
+                              on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st),
+                              baselines=baselines)
     written = result.write(model)
     r = result.report
     out.print(f"wrote {written} (default detector {result.default}; calibrated: {', '.join(result.detectors)})")

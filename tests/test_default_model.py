@@ -1,5 +1,7 @@
 """The shipped default model loads with the current code and behaves as its report says."""
 
+import json
+
 import numpy as np
 
 from infer_bt.ood.model_folder import ASSETS
@@ -13,12 +15,17 @@ from .conftest import world_spec
 def test_shipped_default_loads_and_is_small():
     files = {p.name: p.stat().st_size for p in (ASSETS / "default").iterdir()}
     assert {"policy.pt", "proximity.pt", "band.json", "patch.npz", "RECIPE.json"} <= set(files)
+    assert {f"baseline_{n}.pt" for n in ("flow", "rnd", "ae", "vae")} <= set(files)  # the paper's baselines
     assert sum(files.values()) <= 10 * 2**20
     policy = OODAwarePolicy.load("default")
     assert policy.model.cfg.arch == "dec" and policy.band.finite
     assert policy.model.fm_shape[-1] >= 4  # at least 4 feature columns per camera for the bins
     assert policy.detector_name == "proximity" and policy.bins.measure == "level"
     assert policy.detector.proximity.net.grid == policy.model.fm_shape[1:]  # one cell grid for both terms
+    from infer_bt.ood.detectors import BASELINES, SHIPPED, calibrated_names
+
+    cal = json.loads((ASSETS / "default" / "band.json").read_text())
+    assert set(calibrated_names(cal)) == {*SHIPPED, *BASELINES}  # every detector, the baselines included
     from threadpoolctl import threadpool_info
 
     blas = [(p["filepath"], p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"]

@@ -71,7 +71,9 @@ def test_each_detector_steps_as_before(ref, shipped, old):
 
 def test_batch_scores_are_as_before(ref, shipped):
     for name, det in shipped.calibrated_detectors().items():
-        old = next(o for o, n in OLD_NAMES.items() if n == name)
+        old = next((o for o, n in OLD_NAMES.items() if n == name), None)
+        if old is None:  # a detector added after the fixture (the paper's baselines): nothing to compare with
+            continue
         np.testing.assert_allclose(det.scores(shipped.model, ref["frames"]), ref[f"batch_{old}"], rtol=1e-5, atol=1e-5,
                                    err_msg=name)
 
@@ -85,7 +87,10 @@ def test_a_model_folder_written_before_the_interface_still_loads(tmp_path, ref, 
         shutil.copyfile(shipped.folder / f, tmp_path / f)
     cal = json.loads((shipped.folder / "band.json").read_text())
     old = {k: v for k, v in cal.items() if k not in ("detector", "detectors", "calibration")}
-    old["bands"] = {**old["bands"], "kl": {"plain": json.loads(BANDS.read_text())["kl"]}}
+    before = ("kl", "mahalanobis", "patch", "proximity")  # what folders held before the interface (no baselines)
+    old["scores"] = {k: v for k, v in old["scores"].items() if k in before}
+    old["bands"] = {**{k: v for k, v in old["bands"].items() if k in before},
+                    "kl": {"plain": json.loads(BANDS.read_text())["kl"]}}
     (tmp_path / "band.json").write_text(json.dumps(old))
     policy = OODAwarePolicy.load(tmp_path)
     assert policy.detector_name == "proximity" and set(policy.calibrated_detectors()) == {"vib_kl", "mahalanobis", "patch", "proximity"}

@@ -155,7 +155,9 @@ def _entry(policy, trajs: list[ScoredTrajectory], alphas) -> dict:
     shipped = detection_points(trajs, {band.alpha: (band.width, band.lower_width)})[0]
     a90 = alpha_at_tpr(pts, 0.9)
     rec = recognition(trajs, band_widths(policy, (a90,))[a90])
+    recognises = any(np.any(t.bin_mass > 0) for t in trajs)  # False: an all-zero heatmap (flow, rnd)
     return {"detection_auc": detection_auc(pts), "points": pts, "alpha_at_tpr_0.9": a90, "shipped_alpha": band.alpha,
+            "recognises": recognises,
             "tpr_at_shipped_alpha": shipped["tpr"], "fpr_at_shipped_alpha": shipped["fpr"],
             "recognition_auc": {b: r["auc"] for b, r in rec.items()}, "recognition": rec}
 
@@ -170,7 +172,7 @@ def benchmark(policies: dict, n: int = 180, on_progress: Callable[[int, int], No
     specs = test_set(n)
     scored, step_ms = score_trajectories(policies, specs, on_progress, model, workers, ray, threads)
     report: dict = {"n": n, "failures": {f: sum(s.failure == f for s in specs) for f in MIX}, "alphas": list(alphas),
-                    "first_seed": FIRST_SEED, "detectors": {}, "alarms": {}}
+                    "first_seed": FIRST_SEED, "default": next(iter(policies), None), "detectors": {}, "alarms": {}}
     for name, p in policies.items():
         alone = [replace(t, extra=None) for t in scored[name]]
         report["detectors"][name] = {**_entry(p, alone, alphas), "step_ms": step_ms[name]}
@@ -180,7 +182,9 @@ def benchmark(policies: dict, n: int = 180, on_progress: Callable[[int, int], No
 
 
 def write_figure(report: dict, path) -> None:
-    """Four panels laid out like the paper's Fig. 3: detection across α; left, middle, right recognition."""
+    """Four panels laid out like the paper's Fig. 3: detection across α; left, middle, right recognition. Every
+    detector's score and band alone is a curve; the default detector's whole alarm is a dotted one beside it; a
+    detector without recognition has no curve in the recognition panels (its legend entry says so)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -192,22 +196,24 @@ def write_figure(report: dict, path) -> None:
     for name, d in report["detectors"].items():
         pts = sorted((p["fpr"], p["tpr"]) for p in d["points"])
         x, y = zip(*([(0.0, 0.0)] + pts + [(1.0, 1.0)]))
-        line, = axes[0].plot(x, y, marker="o", ms=3, label=f"{name} (AUC {d['detection_auc']:.2f})")
-        if name in report.get("alarms", {}):  # the same detector as a run flags: with its onset / change channels
+        recognises = d.get("recognises", True)
+        line, = axes[0].plot(x, y, marker="o", ms=3, label=f"{name} (AUC {d['detection_auc']:.2f})"
+                             + ("" if recognises else ", no recognition"))
+        if name == report.get("default", name) and name in report.get("alarms", {}):  # as a run flags: all channels
             a = report["alarms"][name]
             ax_pts = sorted((p["fpr"], p["tpr"]) for p in a["points"])
             xa, ya = zip(*([(0.0, 0.0)] + ax_pts + [(1.0, 1.0)]))
             axes[0].plot(xa, ya, ls=":", color=line.get_color(), label=f"{name}, whole alarm (AUC {a['detection_auc']:.2f})")
         for ax, b in zip(axes[1:], ("left", "middle", "right")):
             r = d["recognition"][b]
-            if r["auc"] is not None:
-                ax.plot(r["fpr"], r["tpr"], label=f"{name} (AUC {r['auc']:.2f})")
+            if r["auc"] is not None and recognises:
+                ax.plot(r["fpr"], r["tpr"], color=line.get_color(), label=f"{name} (AUC {r['auc']:.2f})")
     titles = ("detection (across α)", "recognition: left", "recognition: middle", "recognition: right")
     for ax, title in zip(axes, titles):
         ax.plot([0, 1], [0, 1], color="0.8", lw=1, ls="--")
         ax.set(title=title, xlabel="false positive rate", ylabel="true positive rate", xlim=(0, 1), ylim=(0, 1.02))
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, loc="lower right")
+            ax.legend(fontsize=6.5, loc="lower right")
         else:  # no detector had both positives and negatives in this bin
             ax.text(0.5, 0.5, "no positives here", ha="center", color="0.5")
     fig.suptitle(f"the paper's protocol: {report['n']} trajectories of 10 s, failure at 8 s")

@@ -1,9 +1,10 @@
 """The detector interface: what every OOD detector reads from the policy's forward pass and what it returns.
 
 A detector declares what it reads (`Detector.needs`): the posterior μ / logvar, the encoder's last feature map
-(with a gradient, for Grad-CAM), every block's output pooled to the cell grid (the taps), the camera images. The
-policy runs its forward once with those taps (`Detector.encode`, which a detector may replace with a fused pass
-of its own), decodes the action, and hands the pass to `Detector.evaluate`, which returns an `Evaluation`: the
+(with a gradient, for Grad-CAM), every block's output pooled to the cell grid (the taps), the camera images, the
+action the policy decoded from them. The policy runs its forward once with those taps (`Detector.encode`, which a
+detector may replace with a fused pass of its own), decodes the action, and hands the pass to `Detector.evaluate`,
+which returns an `Evaluation`: the
 score, the heatmap ``[H, 3W]`` and its left / middle / right bin masses. `Alarm` then turns the score into a flag,
 the same way for every detector.
 
@@ -31,7 +32,8 @@ POSTERIOR = "posterior"  # μ, logvar of the bottleneck
 GRADIENT = "gradient"  # the last feature map retained with requires_grad, the bottleneck run under autograd
 TAPS = "taps"  # every conv block's output pooled to the cell grid
 IMAGES = "images"  # the camera images in [0, 1]
-NEEDS = frozenset({POSTERIOR, GRADIENT, TAPS, IMAGES})
+ACTION = "action"  # the policy's normalised action of this tick (``Forward.extra["action"]`` ``[N, 2]``)
+NEEDS = frozenset({POSTERIOR, GRADIENT, TAPS, IMAGES, ACTION})
 
 
 @dataclass

@@ -8,9 +8,11 @@ calibrated with the same model (``{"detector": …, "band": …, "bins": …, "o
 
 from __future__ import annotations
 
+from . import baselines as _baselines  # noqa: F401  (registers flow, rnd, ae, vae_r, vae_kl)
 from . import posterior as _posterior  # noqa: F401  (registers vib_kl, mahalanobis)
 from . import proximity as _proximity  # noqa: F401  (registers proximity; patch via ood.patch)
 from .model_folder import (  # noqa: F401
+    BASELINES,
     SHIPPED,
     calibrated_names,
     canonical_name,

@@ -74,6 +74,8 @@ def _check_entry(entry: dict) -> None:
 
 # The shipped detector kinds, in the order tables list them: this project's own detector first, then the paper's.
 SHIPPED = ("proximity", "vib_kl", "patch", "mahalanobis")
+# the paper's external baselines (its Table I; `ood.baselines`), fitted by `infer-bt train-baseline`
+BASELINES = ("flow", "rnd", "ae", "vae_r", "vae_kl")
 ALIASES = {"kl": "vib_kl"}  # older band.json names of detector kinds
 
 

@@ -23,7 +23,7 @@ from ..robot import Observation
 from .alarm import Alarm
 from .band import FunctionalBand
 from .bins import HeatmapBins, side_of
-from .detector import Detector, load_detector, posterior_kl
+from .detector import ACTION, Detector, load_detector, posterior_kl
 from .detectors import canonical_name, detector_entry
 from .model_folder import policy_folder
 from .onset import OnsetScore
@@ -108,6 +108,8 @@ class OODAwarePolicy:
         fwd = self.detector.encode(self.model, to_input(obs.images)[None])  # [1, 3, 3, H, W]
         with torch.no_grad():
             act, self.state = self.model.decode(fwd.mu.detach()[:, None], self.state)
+        if ACTION in self.detector.needs:
+            fwd.extra["action"] = act[:, 0]
         ev = self.detector.evaluate(fwd, self.model)
         kl = ev.kl if ev.kl is not None else float(posterior_kl(fwd)[0])
         a = act.numpy()[0, 0]

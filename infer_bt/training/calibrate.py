@@ -31,7 +31,7 @@ from ..ood.bins import HeatmapBins, bin_masses
 from ..ood.change import ChangeChannel
 from ..ood.detector import Detector, Evaluation
 from ..ood.features import tapped_features
-from ..ood.model_folder import legacy_name
+from ..ood.model_folder import BASELINES, legacy_name
 from ..ood.onset import OnsetScore
 from ..ood.patch import PatchDetector, PatchGaussian
 from ..ood.policy import OODAwarePolicy
@@ -41,7 +41,9 @@ from ..policy.model import VIBPolicy, kl_divergence, to_input
 from ..specfile import write_atomic
 from .calibration_config import CalibrationConfig
 
-PAPER_CHAIN = ("vib_kl",)  # detectors calibrated without the change channel: the paper's method, as published
+# detectors calibrated without the change channel: the paper's method and its baselines, as published
+PAPER_CHAIN = ("vib_kl", *BASELINES)
+TWO_SIDED = ("vib_kl", "vae_kl")  # KL scores: both fall for a black frame, so their band is ``vib_kl_sides``-sided
 
 
 @dataclass
@@ -124,20 +126,27 @@ def false_alarm_rate(band: FunctionalBand, windows: np.ndarray) -> float:
     return float(np.mean(band.alarms(windows)))
 
 
+def _split(n: int, cfg: CalibrationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The seeded fit / held-out episode indices."""
+    order = np.random.default_rng(cfg.seed).permutation(n)
+    n_hold = int(round(n * cfg.held_out))
+    return order[n_hold:], order[:n_hold]
+
+
 def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | None = None,
               proximity: ProximityNet | None = None,
-              on_progress: Callable[[str, int, int], None] | None = None) -> CalibrationResult:
-    """Fit every detector this model supports (the proximity detector only with a ``proximity`` net), their bands,
-    onset channels and bins, and report each band on the held-out episodes."""
+              on_progress: Callable[[str, int, int], None] | None = None,
+              baselines: dict[str, Detector] | None = None) -> CalibrationResult:
+    """Fit every detector this model supports (the proximity detector only with a ``proximity`` net; the
+    ``baselines``, trained already, by name), their bands, onset channels and bins, and report each band on the
+    held-out episodes."""
     cfg = config or CalibrationConfig()
     default = cfg.detector if cfg.detector != "auto" else ("proximity" if proximity is not None else "patch")
     if default == "proximity" and proximity is None:
         raise ValueError("the proximity detector needs a proximity net")
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))
-    order = np.random.default_rng(cfg.seed).permutation(len(eps))
-    n_hold = int(round(len(eps) * cfg.held_out))
-    fit_idx, hold_idx = order[n_hold:], order[:n_hold]
+    fit_idx, hold_idx = _split(len(eps), cfg)
     fit_set = set(fit_idx.tolist())
 
     def progress(stage: str, i: int, n: int) -> None:
@@ -200,48 +209,109 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         detectors["proximity"] = ProximityDetector(patch.gaussian, prox)
         series["proximity"] = [prox.fuse(ps, prox.excess(prox.standardise(est)))
                                for ps, est in zip(series["patch"], estimates)]
+    for name, det in (baselines or {}).items():
+        if wanted(name):
+            detectors[name] = det
+            series[name] = _baseline_series(model, det, eps, name, progress)
     detectors = {n: d for n, d in detectors.items() if wanted(n)}
     report: dict = {"alpha": cfg.alpha, "T": cfg.T, "score": default, "detector": default}
     change, change_held = _fit_change(cfg, model, eps, fit_idx, hold_idx, report, progress)
     result: dict[str, CalibratedDetector] = {}
     for name in sorted(detectors, key=lambda n: n != default):  # the default first: its report keys are the plain ones
-        det = detectors[name]
-        smoother = None
-        raw = series[name]
-        if name == "vib_kl" and cfg.vib_kl_smoothing is not None:
-            smoother = KalmanSmoother.fit([raw[i] for i in fit_idx], cfg.vib_kl_smoothing)
-        sides = cfg.vib_kl_sides if name == "vib_kl" else 1
-        fit_w = chunk([raw[i] for i in fit_idx], cfg.T)
-        hold_w = chunk([raw[i] for i in hold_idx], cfg.T)
-        if smoother is not None:  # smoothed window by window from a reset, as deployed
-            fit_w = np.array([smoother.series(w) for w in fit_w]).reshape(fit_w.shape)
-            hold_w = np.array([smoother.series(w) for w in hold_w]).reshape(hold_w.shape)
-        report["n_fit_windows"], report["n_heldout_windows"] = len(fit_w), len(hold_w)
-        key = legacy_name(name)
-        fitted = {}
-        for kind in ("plain", "modulated"):
-            band = FunctionalBand.fit(fit_w, cfg.alpha, modulated=(kind == "modulated"),
-                                      rng=np.random.default_rng(cfg.seed), run=cfg.debounce, sides=sides)
-            fitted[kind] = band
-            report[f"{key}_{kind}_false_alarm_rate"] = false_alarm_rate(band, hold_w)
-            report[f"{key}_{kind}_mean_bound"] = float(band.bounds().mean())
-        pick = "modulated" if (report[f"{key}_modulated_false_alarm_rate"] < report[f"{key}_plain_false_alarm_rate"]
-                               and report[f"{key}_modulated_mean_bound"] <= report[f"{key}_plain_mean_bound"]) else "plain"
-        report[f"{key}_chosen"] = pick
-        all_s = np.concatenate(raw)
-        report[f"{key}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
-        onset = _fit_onset(cfg, name, series, fit_idx, hold_idx, report if name == default else None,
-                           fitted[pick], smoother, change_held)
-        # each detector its own channel (it keeps the previous frame); the paper's chain stays as published
-        own = ChangeChannel.from_dict(change.to_dict()) if change is not None and name not in PAPER_CHAIN else None
-        alarm = Alarm(fitted[pick], onset, smoother, own)
-        bins = _fit_bins(model, det, [eps[i].images for i in fit_idx], cfg.heatmap_every,
-                         lambda j, n, name=name: progress(f"heatmaps {name}", j, n))
-        result[name] = CalibratedDetector(name, det, alarm, bins, fitted)
+        result[name] = _calibrate_one(cfg, model, name, detectors[name], series, eps, fit_idx, hold_idx,
+                                      report, name == default, change, change_held, progress)
     report["debounce"] = cfg.debounce
     return CalibrationResult(cfg, result, default, report,
                              {"path": str(data), "digest": manifest_digest(read_manifest(data))})
 
+
+
+def _baseline_series(model: VIBPolicy, det: Detector, eps: list, name: str,
+                     progress: Callable[[str, int, int], None]) -> list[np.ndarray]:
+    out = []
+    for i, ep in enumerate(eps):
+        out.append(det.scores(model, ep.images))
+        progress(f"scores {name}", i + 1, len(eps))
+    return out
+
+
+def calibrate_baselines(model: VIBPolicy, data: str | Path, baselines: dict[str, Detector],
+                        config: CalibrationConfig | None = None,
+                        on_progress: Callable[[str, int, int], None] | None = None
+                        ) -> tuple[dict[str, CalibratedDetector], dict]:
+    """Only the ``baselines``' bands, onset channels and bins, on the same episode split `calibrate` uses with
+    ``config`` (a model folder's own ``calibration`` entry), for adding them to a calibrated folder
+    (`add_to_folder`) without refitting its other detectors. Returns (the calibrated baselines, their report
+    entries)."""
+    cfg = config or CalibrationConfig()
+    torch.set_num_threads(1)
+
+    def progress(stage: str, i: int, n: int) -> None:
+        if on_progress:
+            on_progress(stage, i, n)
+
+    eps = list(iter_episodes(data))
+    fit_idx, hold_idx = _split(len(eps), cfg)
+    series = {name: _baseline_series(model, det, eps, name, progress) for name, det in baselines.items()}
+    report: dict = {}
+    done = {name: _calibrate_one(cfg, model, name, det, series, eps, fit_idx, hold_idx, report, False, None, None,
+                                 progress) for name, det in baselines.items()}
+    return done, report
+
+
+def add_to_folder(folder: str | Path, calibrated: dict[str, CalibratedDetector], report: dict) -> Path:
+    """Add (or replace) these detectors' entries in ``folder``'s band.json, leaving every other entry as it was;
+    written atomically. Returns the band.json path."""
+    path = Path(folder) / "band.json"
+    cal = json.loads(path.read_text())
+    for name, c in calibrated.items():
+        key = legacy_name(name)
+        cal.setdefault("scores", {})[key] = c.detector.to_dict(None)
+        cal.setdefault("bands", {})[key] = {k: b.to_dict() for k, b in c.bands.items()}
+        if name != cal.get("detector"):
+            cal.setdefault("detectors", {})[name] = c.entry()
+    cal.setdefault("report", {}).update(_finite({k: v for k, v in report.items() if not k.startswith("n_")}))
+    write_atomic(path, json.dumps(cal, indent=1))
+    return path
+
+
+def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Detector, series: dict, eps: list,
+                   fit_idx, hold_idx, report: dict, is_default: bool, change: ChangeChannel | None,
+                   change_held: np.ndarray | None, progress: Callable[[str, int, int], None]) -> CalibratedDetector:
+    """One detector's bands (plain and modulated; the chosen one), onset channel, change channel and bins, from its
+    per-episode scores ``series[name]``; its held-out rates go into ``report``."""
+    smoother = None
+    raw = series[name]
+    if name == "vib_kl" and cfg.vib_kl_smoothing is not None:
+        smoother = KalmanSmoother.fit([raw[i] for i in fit_idx], cfg.vib_kl_smoothing)
+    sides = cfg.vib_kl_sides if name in TWO_SIDED else 1
+    fit_w = chunk([raw[i] for i in fit_idx], cfg.T)
+    hold_w = chunk([raw[i] for i in hold_idx], cfg.T)
+    if smoother is not None:  # smoothed window by window from a reset, as deployed
+        fit_w = np.array([smoother.series(w) for w in fit_w]).reshape(fit_w.shape)
+        hold_w = np.array([smoother.series(w) for w in hold_w]).reshape(hold_w.shape)
+    report["n_fit_windows"], report["n_heldout_windows"] = len(fit_w), len(hold_w)
+    key = legacy_name(name)
+    fitted = {}
+    for kind in ("plain", "modulated"):
+        band = FunctionalBand.fit(fit_w, cfg.alpha, modulated=(kind == "modulated"),
+                                  rng=np.random.default_rng(cfg.seed), run=cfg.debounce, sides=sides)
+        fitted[kind] = band
+        report[f"{key}_{kind}_false_alarm_rate"] = false_alarm_rate(band, hold_w)
+        report[f"{key}_{kind}_mean_bound"] = float(band.bounds().mean())
+    pick = "modulated" if (report[f"{key}_modulated_false_alarm_rate"] < report[f"{key}_plain_false_alarm_rate"]
+                           and report[f"{key}_modulated_mean_bound"] <= report[f"{key}_plain_mean_bound"]) else "plain"
+    report[f"{key}_chosen"] = pick
+    all_s = np.concatenate(raw)
+    report[f"{key}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
+    onset = _fit_onset(cfg, name, series, fit_idx, hold_idx, report if is_default else None,
+                       fitted[pick], smoother, change_held)
+    # each detector its own channel (it keeps the previous frame); the paper's chain stays as published
+    own = ChangeChannel.from_dict(change.to_dict()) if change is not None and name not in PAPER_CHAIN else None
+    alarm = Alarm(fitted[pick], onset, smoother, own)
+    bins = _fit_bins(model, det, [eps[i].images for i in fit_idx], cfg.heatmap_every,
+                     lambda j, n: progress(f"heatmaps {name}", j, n))
+    return CalibratedDetector(name, det, alarm, bins, fitted)
 
 def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, hold_idx, report: dict,
                 progress: Callable[[str, int, int], None]) -> tuple[ChangeChannel | None, np.ndarray | None]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-from ..ood.model_folder import SHIPPED
+from ..ood.model_folder import BASELINES, SHIPPED
 
 
 @dataclass
@@ -70,9 +70,10 @@ class CalibrationConfig:
             raise ValueError(f"CalibrationConfig.detector must be auto or one of {', '.join(SHIPPED)}")
         if self.detectors is not None:
             self.detectors = tuple(self.detectors)
-            bad = [d for d in self.detectors if d not in SHIPPED]
+            known = (*SHIPPED, *BASELINES)
+            bad = [d for d in self.detectors if d not in known]
             if bad:
-                raise ValueError(f"CalibrationConfig.detectors: unknown {', '.join(bad)} (known: {', '.join(SHIPPED)})")
+                raise ValueError(f"CalibrationConfig.detectors: unknown {', '.join(bad)} (known: {', '.join(known)})")
 
     def to_dict(self) -> dict:
         d = asdict(self)
