@@ -22,6 +22,7 @@ from ..data.episodes import iter_episodes, manifest_digest, read_manifest
 from ..ood.baselines.autoencoder import ConvAutoencoder
 from ..ood.baselines.checkpoint import build_net
 from ..ood.baselines.config import BaselineConfig
+from ..ood.baselines.detectors import pool_cameras
 from ..ood.baselines.flow import FlowModel
 from ..ood.baselines.rnd import RND
 from ..policy.model import kl_divergence, to_input
@@ -72,14 +73,6 @@ def _loss(net: torch.nn.Module, x: torch.Tensor, a: torch.Tensor, sample: bool) 
     return net(x).mean() / net.cfg.flow_dims
 
 
-def _pooled(images: np.ndarray, d: int) -> torch.Tensor:
-    x = to_input(images)
-    if d == 1:
-        return x
-    y = F.avg_pool2d(x.flatten(0, 1), d)
-    return y.view(*x.shape[:2], *y.shape[1:])
-
-
 def train_baseline(frames: dict, cfg: BaselineConfig, tcfg: BaselineTraining | None = None,
                    on_epoch: Callable[[dict], None] | None = None) -> tuple[torch.nn.Module, dict]:
     """Train ``cfg.net`` on `demonstration_frames`' output. Returns (the net, frozen and in eval mode, metrics: the
@@ -90,9 +83,9 @@ def train_baseline(frames: dict, cfg: BaselineConfig, tcfg: BaselineTraining | N
     torch.manual_seed(tcfg.seed)
     rng = np.random.default_rng(tcfg.seed)
     net = build_net(cfg)
-    x_tr = _pooled(frames["train"][0], cfg.downsample)
+    x_tr = pool_cameras(to_input(frames["train"][0]), cfg.downsample)
     a_tr = torch.as_tensor(frames["train"][1])
-    x_va = _pooled(frames["val"][0], cfg.downsample)
+    x_va = pool_cameras(to_input(frames["val"][0]), cfg.downsample)
     a_va = torch.as_tensor(frames["val"][1])
     if isinstance(net, FlowModel):
         with torch.no_grad():

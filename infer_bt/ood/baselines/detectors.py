@@ -30,6 +30,15 @@ from ..gradcam import fused_gradcam
 from .checkpoint import file_name, load_net
 
 
+def pool_cameras(x: torch.Tensor, d: int) -> torch.Tensor:
+    """``[N, 3, 3, H, W]`` camera images → each average-pooled by ``d`` ``[N, 3, 3, H/d, W/d]`` (what the baselines
+    read, in training and at deployment)."""
+    if d == 1:
+        return x
+    y = F.avg_pool2d(x.flatten(0, 1), d)
+    return y.view(*x.shape[:2], *y.shape[1:])
+
+
 class BaselineDetector(Detector):
     """A baseline over the pooled camera images; subclasses define `frame_scores` and, with recognition,
     `evaluate`."""
@@ -45,11 +54,7 @@ class BaselineDetector(Detector):
 
     def small(self, x: torch.Tensor) -> torch.Tensor:
         """``[N, 3, 3, H, W]`` → the pooled cameras ``[N, 3, 3, h, w]``."""
-        d = self.cfg.downsample
-        if d == 1:
-            return x
-        y = F.avg_pool2d(x.flatten(0, 1), d)
-        return y.view(*x.shape[:2], *y.shape[1:])
+        return pool_cameras(x, self.cfg.downsample)
 
     def frame_scores(self, xs: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
         """The score of each frame of the pooled cameras ``xs [N, 3, 3, h, w]`` ``[N]``."""
