@@ -1,5 +1,5 @@
 """Rebuilding the shipped default model from seeded data: collect → train → train the proximity net → train the
-paper's baselines → calibrate (one command)."""
+paper's baselines → collect the policy's rollouts → calibrate (one command)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from .data.collect import collect
 from .ood.baselines import NETS, BaselineConfig, load_baselines
 from .ood.baselines.checkpoint import file_name
 from .ood.model_folder import ASSETS
+from .ood.policy import OODAwarePolicy
 from .ood.proximity import ProximityConfig
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
@@ -24,6 +25,8 @@ from .training.proximity import proximity_frames, save_proximity, train_proximit
 RECIPE = {
     "train": {"episodes": 150, "seed": 0, "steps": 300},
     "calibration": {"episodes": 60, "seed": 0, "steps": 300},
+    # the trained policy's own nominal rollouts of the calibration worlds: the change channel's band is fitted on them
+    "rollouts": {"episodes": 60, "seed": 0, "steps": 300},
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
     "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2, "head": "conv3", "downsample": 1},
@@ -64,9 +67,15 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
         bnet, bmetrics = train_baseline(frames, BaselineConfig(net_name, image=tuple(cfg.image)), bcfg,
                                         on_epoch=lambda m: log(f"  epoch {m['epoch']}: val loss {m['val_loss']:.5f}"))
         save_baseline(work / "model" / file_name(net_name), bnet, bmetrics, work / "train", bcfg)
+    log("provisional calibration (the paper's KL alone), so the policy can drive its rollouts")
+    calibrate(model, work / "calibration", CalibrationConfig(detector="vib_kl", detectors=("vib_kl",))).write(work / "model")
+    ro = RECIPE["rollouts"]
+    log(f"collect rollouts of the policy ({ro['episodes']} episodes) → {work / 'rollouts'}")
+    collect(work / "rollouts", ro["episodes"], ro["seed"], split="calibration", steps=ro["steps"],
+            policy=OODAwarePolicy.load(work / "model"), driver=f"policy:{work / 'model'}")
     log("calibrate")
     result = calibrate(model, work / "calibration", CalibrationConfig.from_dict(RECIPE["calibrate"]), proximity=net,
-                       baselines=load_baselines(work / "model"))
+                       baselines=load_baselines(work / "model"), change_data=work / "rollouts")
     result.write(work / "model")
     out.mkdir(parents=True, exist_ok=True)
     files = ["policy.pt", "proximity.pt", "patch.npz", *(file_name(n) for n in NETS), "band.json"]

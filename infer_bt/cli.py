@@ -616,6 +616,9 @@ def calibrate(
     change_alpha: float = typer.Option(_CAL.change_alpha, min=0.0, max=0.5, help="significance level of the change "
                                        "channel (what the previous frame, shifted by the robot's motion, cannot "
                                        "explain: something that appeared within a tick); 0: off"),
+    change_data: Optional[Path] = typer.Option(None, help="fit the change channel's band on this dataset instead: the "
+                                               "policy's own nominal rollouts (`collect --driver policy --model "
+                                               "MODEL`), whose frames change as the deployed robot's do (shipped)"),
     change_hold: int = typer.Option(_CAL.change_hold, min=1, help="ticks the change channel stays OOD after its score "
                                     "passed the bound (at least the missions' detection.n_consecutive)"),
     debounce: int = typer.Option(_CAL.debounce, min=1, max=50, help="fit the bands for a detector that waits for this many "
@@ -656,6 +659,8 @@ def calibrate(
         _bad_input(f"{model}: --detector proximity needs proximity.pt there (`infer-bt train-proximity --out {model}`)")
     if not (data / "manifest.json").exists():
         _bad_input(f"{data}: not a dataset (no manifest.json)")
+    if change_data is not None and not (change_data / "manifest.json").exists():
+        _bad_input(f"--change-data: {change_data}: not a dataset (no manifest.json)")
     cfg = CalibrationConfig(detector=detector, alpha=alpha, T=chunk, onset_alpha=onset_alpha, onset_history=onset_history,
                             onset_source=onset_source, change_alpha=change_alpha, change_hold=change_hold,
                             debounce=debounce, seed=seed, patch_dims=patch_dims or None,
@@ -668,7 +673,7 @@ def calibrate(
         task = bar.add_task("calibrate", total=None, stage="")
         result = do_calibrate(net, data, cfg, proximity=proximity,
                               on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st),
-                              baselines=baselines)
+                              baselines=baselines, change_data=change_data)
     written = result.write(model)
     r = result.report
     out.print(f"wrote {written} (default detector {result.default}; calibrated: {', '.join(result.detectors)})")
@@ -682,6 +687,9 @@ def calibrate(
                   f"detector (any channel) {r['detector_false_alarm_rate']:.3f}")
     if "change_false_alarm_rate" in r:
         out.print(f"  change channel held-out false-alarm rate {r['change_false_alarm_rate']:.3f} (alpha {change_alpha})")
+        if "change_rollout_false_alarm_rate" in r:
+            out.print(f"  change channel band fitted on {change_data}; its held-out rollouts' false-alarm rate "
+                      f"{r['change_rollout_false_alarm_rate']:.3f}")
     if debounce > 1:
         out.print(f"  an alarm is {debounce} consecutive ticks outside a bound: run missions with "
                   f"detection.n_consecutive >= {debounce}")

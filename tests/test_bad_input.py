@@ -275,3 +275,10 @@ def test_benchmark_ood_refuses_an_odd_test_set_and_a_band_it_cannot_relevel(tmp_
     code, _, err = run_cli("benchmark-ood", "--model", folder, "--detector", "proximity", "--out", tmp_path / "b")
     assert code == 2 and "recalibrate" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "b" / "benchmark.json").exists()  # nothing written
+
+
+def test_calibrate_refuses_change_data_that_is_not_a_dataset(tmp_path, run_cli, tiny_trained):
+    folder = tiny_trained.save(tmp_path / "m")
+    code, _, err = run_cli("calibrate", "--model", folder, "--data", tiny_trained.calib, "--change-data", tmp_path / "no")
+    assert code == 2 and err.strip().startswith("--change-data:") and len(err.strip().splitlines()) == 1
+    assert not (folder / "band.json").exists()  # refused before any work

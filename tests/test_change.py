@@ -163,3 +163,25 @@ def test_calibrate_fits_the_channel_and_a_run_steps_it_as_calibrated(tiny_traine
     np.testing.assert_allclose(stepped, policy.alarm.change.series(ep.images[:10], ep.pose[:10, 2]), rtol=1e-6)
     off = calibrate(model, calib, CalibrationConfig(detector="patch", alpha=0.2, T=20, change_alpha=0.0, debounce=1))
     assert off.band_json()["change"] is None and "change_false_alarm_rate" not in off.report
+
+
+def test_the_change_band_is_fitted_on_the_rollouts_when_given(tiny_trained, tmp_path):
+    """``change_data``: the channel's band comes from those episodes (the policy's rollouts), the other bands and
+    the held-out rates from the calibration set; band.json names both datasets."""
+    from infer_bt.data.collect import collect
+    from infer_bt.sim.render import CameraRig
+    from infer_bt.training.calibrate import calibrate
+    from infer_bt.training.calibration_config import CalibrationConfig
+
+    other = tmp_path / "other"  # a differently seeded set stands in for rollouts: what matters is where the band comes from
+    collect(other, episodes=6, seed=7, steps=40, rig=CameraRig(width=32, height=24), length_m=20.0, split="calibration")
+    cfg = CalibrationConfig(detector="patch", alpha=0.2, T=20, change_alpha=0.2, change_hold=4, debounce=1,
+                            detectors=("patch",))
+    plain = calibrate(tiny_trained.model, tiny_trained.calib, cfg)
+    on_other = calibrate(tiny_trained.model, tiny_trained.calib, cfg, change_data=other)
+    a, b = plain.band_json(), on_other.band_json()
+    assert a["band"] == b["band"] and a["bins"] == b["bins"]  # only the change channel moves
+    assert a["change"]["band"] != b["change"]["band"]
+    assert b["data"]["change_digest"] and "change_digest" not in a["data"]
+    assert 0.0 <= on_other.report["change_rollout_false_alarm_rate"] <= 1.0
+    assert "change_rollout_false_alarm_rate" not in plain.report

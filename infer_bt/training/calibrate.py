@@ -136,10 +136,12 @@ def _split(n: int, cfg: CalibrationConfig) -> tuple[np.ndarray, np.ndarray]:
 def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | None = None,
               proximity: ProximityNet | None = None,
               on_progress: Callable[[str, int, int], None] | None = None,
-              baselines: dict[str, Detector] | None = None) -> CalibrationResult:
+              baselines: dict[str, Detector] | None = None,
+              change_data: str | Path | None = None) -> CalibrationResult:
     """Fit every detector this model supports (the proximity detector only with a ``proximity`` net; the
     ``baselines``, trained already, by name), their bands, onset channels and bins, and report each band on the
-    held-out episodes."""
+    held-out episodes. ``change_data`` (None: ``data``) is where the change channel's band is fitted: the policy's
+    own nominal rollouts (`collect --driver policy`), whose frames change the way the deployed robot's do."""
     cfg = config or CalibrationConfig()
     default = cfg.detector if cfg.detector != "auto" else ("proximity" if proximity is not None else "patch")
     if default == "proximity" and proximity is None:
@@ -215,14 +217,17 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
             series[name] = _baseline_series(model, det, eps, name, progress)
     detectors = {n: d for n, d in detectors.items() if wanted(n)}
     report: dict = {"alpha": cfg.alpha, "T": cfg.T, "score": default, "detector": default}
-    change, change_held = _fit_change(cfg, model, eps, fit_idx, hold_idx, report, progress)
+    change, change_held = _fit_change(cfg, model, eps, fit_idx, hold_idx, report, progress,
+                                      list(iter_episodes(change_data)) if change_data is not None else None)
     result: dict[str, CalibratedDetector] = {}
     for name in sorted(detectors, key=lambda n: n != default):  # the default first: its report keys are the plain ones
         result[name] = _calibrate_one(cfg, model, name, detectors[name], series, eps, fit_idx, hold_idx,
                                       report, name == default, change, change_held, progress)
     report["debounce"] = cfg.debounce
     return CalibrationResult(cfg, result, default, report,
-                             {"path": str(data), "digest": manifest_digest(read_manifest(data))})
+                             {"path": str(data), "digest": manifest_digest(read_manifest(data)),
+                              **({"change_path": str(change_data), "change_digest": manifest_digest(read_manifest(change_data))}
+                                 if change_data is not None else {})})
 
 
 
@@ -314,25 +319,36 @@ def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Det
     return CalibratedDetector(name, det, alarm, bins, fitted)
 
 def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, hold_idx, report: dict,
-                progress: Callable[[str, int, int], None]) -> tuple[ChangeChannel | None, np.ndarray | None]:
+                progress: Callable[[str, int, int], None],
+                rollouts: list | None = None) -> tuple[ChangeChannel | None, np.ndarray | None]:
     """The change channel (None when ``change_alpha`` is 0), its band fitted on the fit episodes' windows (each from
-    a reset, as deployed), and its held flags on the held-out windows ``[W, T]`` (for the detector's false-alarm
-    rate); ``report`` gets its held-out rate."""
+    a reset, as deployed) — of ``rollouts`` when given (their own seeded split), else of ``eps`` — and its held flags
+    on ``eps``' held-out windows ``[W, T]`` (for the detector's false-alarm rate); ``report`` gets the held-out rates."""
     if cfg.change_alpha <= 0:
         return None, None
     channel = ChangeChannel(hold=cfg.change_hold)
     channel.focal_px = float(model.cfg.rig().focal) / channel.downsample
-    windows = {}
-    for k, idx in (("fit", fit_idx), ("hold", hold_idx)):
+
+    def windows_of(episodes: list, idx, stage: str) -> np.ndarray:
         rows = []
         for j, i in enumerate(idx):
-            ep = eps[i]
+            ep = episodes[i]
             rows += [channel.series(ep.images[s : s + cfg.T], ep.pose[s : s + cfg.T, 2])
                      for s in range(0, len(ep) - cfg.T + 1, cfg.T)]
-            progress(f"change ({k})", j + 1, len(idx))
-        windows[k] = np.array(rows).reshape(len(rows), cfg.T)
-    channel.band = FunctionalBand.fit(windows["fit"], cfg.change_alpha, rng=np.random.default_rng(cfg.seed), run=1)
-    above = windows["hold"] > channel.band.bounds()[None]
+            progress(stage, j + 1, len(idx))
+        return np.array(rows).reshape(len(rows), cfg.T)
+
+    if rollouts is not None:
+        r_fit, r_hold = _split(len(rollouts), cfg)
+        fit = windows_of(rollouts, r_fit, "change (rollouts, fit)")
+    else:
+        fit = windows_of(eps, fit_idx, "change (fit)")
+    channel.band = FunctionalBand.fit(fit, cfg.change_alpha, rng=np.random.default_rng(cfg.seed), run=1)
+    if rollouts is not None:
+        r_above = windows_of(rollouts, r_hold, "change (rollouts, held out)") > channel.band.bounds()[None]
+        report["change_rollout_false_alarm_rate"] = float(r_above.any(1).mean()) if len(r_above) else float("nan")
+    hold = windows_of(eps, hold_idx, "change (held out)")
+    above = hold > channel.band.bounds()[None]
     held = np.zeros_like(above)
     for t in range(cfg.T):  # held for `hold` ticks from each tick above the bound
         held[:, t] = above[:, max(0, t - cfg.change_hold + 1): t + 1].any(1)
