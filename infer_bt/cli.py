@@ -637,9 +637,10 @@ def calibrate(
                                     "Grad-CAM mass) or otsu (Otsu-binarised Grad-CAM, as the authors' code)"),
     seed: int = typer.Option(_CAL.seed, help="fixes the C_mu / C_w and held-out splits (and the patch channels)"),
 ) -> None:
-    """Fit every detector the model supports, each with its functional conformal band (plain and modulated; the
-    plain one unless the modulated is better on held-out episodes), onset channel and heatmap bins; writes band.json
-    (and patch.npz) beside policy.pt. The defaults are the shipped model's recipe."""
+    """Fit every detector the model supports (the paper's baselines too, when `train-baseline` put them in the
+    folder), each with its functional conformal band (plain and modulated; the plain one unless the modulated is
+    better on held-out episodes), onset channel and heatmap bins; writes band.json (and patch.npz) beside policy.pt.
+    The defaults are the shipped model's recipe."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from .ood.baselines import load_baselines
