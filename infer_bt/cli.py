@@ -552,11 +552,12 @@ def train_baseline_cmd(
         except ModelFolderError as e:
             _bad_input(f"--out: {e}; calibrate the folder first (`infer-bt calibrate --model {out_dir} --data ...`)")
     hold_threads(threads)
-    pcfg = PolicyConfig()  # the policy's image size, and its action scales (RND's actions are normalised by them)
+    policy_model = None  # the folder's policy: its image size and action scales (RND's actions are normalised by them)
     if (out_dir / "policy.pt").is_file():
         from .policy.train import load_checkpoint
 
-        pcfg = load_checkpoint(out_dir / "policy.pt")[0].cfg
+        policy_model = load_checkpoint(out_dir / "policy.pt")[0]
+    pcfg = policy_model.cfg if policy_model is not None else PolicyConfig()
     scale = (pcfg.v_scale, pcfg.omega_scale)
     nets = list(dict.fromkeys(NET_OF[n] for n in names))
     tcfg = BaselineTraining(epochs=epochs, seed=seed, every=every, threads=threads)
@@ -575,16 +576,15 @@ def train_baseline_cmd(
     if calibration is None:
         out.print(f"calibrate them: infer-bt train-baseline ... --calibration DATA, or infer-bt calibrate --model {out_dir}")
         return
-    from .ood.policy import OODAwarePolicy
     from .training.calibrate import add_to_folder, calibrate_baselines
 
     cal = json.loads((out_dir / "band.json").read_text())
     cfg = CalibrationConfig.from_dict(cal.get("calibration") or {})
-    model = OODAwarePolicy.load(out_dir).model
+    assert policy_model is not None  # check_folder found policy.pt
     with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
                   disable=not console.is_terminal) as bar:
         task = bar.add_task("calibrate", total=None, stage="")
-        done, report = calibrate_baselines(model, calibration, load_baselines(out_dir, names), cfg,
+        done, report = calibrate_baselines(policy_model, calibration, load_baselines(out_dir, names), cfg,
                                            on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
     written = add_to_folder(out_dir, done, report)
     for name in done:

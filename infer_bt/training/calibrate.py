@@ -126,6 +126,10 @@ def false_alarm_rate(band: FunctionalBand, windows: np.ndarray) -> float:
     return float(np.mean(band.alarms(windows)))
 
 
+def _silent(stage: str, i: int, n: int) -> None:
+    """The progress callback when the caller gave none."""
+
+
 def _split(n: int, cfg: CalibrationConfig) -> tuple[np.ndarray, np.ndarray]:
     """The seeded fit / held-out episode indices."""
     order = np.random.default_rng(cfg.seed).permutation(n)
@@ -151,10 +155,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
     fit_idx, hold_idx = _split(len(eps), cfg)
     fit_set = set(fit_idx.tolist())
 
-    def progress(stage: str, i: int, n: int) -> None:
-        if on_progress:
-            on_progress(stage, i, n)
-
+    progress = on_progress or _silent
     # one pass for the posterior and the patch Gaussians' running sums
     acc = PatchGaussian.Accumulator()
     kls, mus, cams = [], [], []
@@ -251,10 +252,7 @@ def calibrate_baselines(model: VIBPolicy, data: str | Path, baselines: dict[str,
     cfg = config or CalibrationConfig()
     torch.set_num_threads(1)
 
-    def progress(stage: str, i: int, n: int) -> None:
-        if on_progress:
-            on_progress(stage, i, n)
-
+    progress = on_progress or _silent
     eps = list(iter_episodes(data))
     fit_idx, hold_idx = _split(len(eps), cfg)
     series = {name: _baseline_series(model, det, eps, name, progress) for name, det in baselines.items()}
