@@ -1,4 +1,4 @@
-"""Rebuilding the shipped default model from seeded data: collect → train → train the proximity net → train the
+"""Rebuilding the shipped default model from seeded data: collect → train → train the proximity and free-space nets → train the
 paper's baselines → collect the policy's rollouts → calibrate (one command)."""
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from .training.baselines import BaselineTraining, demonstration_frames, save_bas
 from .training.calibrate import calibrate
 from .training.calibration_config import CalibrationConfig
 from .training.proximity import proximity_frames, save_proximity, train_proximity
+from .training.ranges import RANGE_CAP, free_space_frames
 
 RECIPE = {
     "train": {"episodes": 150, "seed": 0, "steps": 300},
@@ -30,6 +31,8 @@ RECIPE = {
     "model": PolicyConfig().to_dict(),
     "training": {"epochs": 8, "seed": 0, "threads": 1},  # results are deterministic for a fixed thread count
     "proximity": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2, "head": "conv3", "downsample": 1},
+    # the free-space net the tree's guard reads (`infer-bt train-ranges`)
+    "ranges": {"episodes": 200, "seed": 0, "epochs": 16, "threads": 2},
     # the paper's external baselines (`infer-bt train-baseline all`), on the policy's demonstrations
     "baselines": {"epochs": 8, "every": 3, "seed": 0, "threads": 1},
     "calibrate": CalibrationConfig(detector="proximity").to_dict(),  # the calibrate command's defaults otherwise
@@ -37,8 +40,8 @@ RECIPE = {
 
 
 def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: Callable[[str], None] = print) -> Path:
-    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt``, ``proximity.pt``, ``patch.npz``, the
-    baseline nets and ``band.json`` to ``out``."""
+    """Run the whole recipe in ``work`` (resumable) and copy ``policy.pt``, ``proximity.pt``, ``ranges.pt``,
+    ``patch.npz``, the baseline nets and ``band.json`` to ``out``."""
     work, out = Path(work), Path(out)
     log(f"collect train ({RECIPE['train']['episodes']} episodes) → {work / 'train'}")
     collect(work / "train", RECIPE["train"]["episodes"], RECIPE["train"]["seed"], split="train", steps=RECIPE["train"]["steps"])
@@ -59,6 +62,13 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     net, pmetrics = train_proximity(images, labels, pcfg, epochs=px["epochs"], seed=px["seed"], threads=px["threads"],
                                     on_epoch=lambda m: log(f"  epoch {m['epoch']}: val mse {m['val_mse']:.4f}"))
     save_proximity(work / "model" / "proximity.pt", net, pmetrics, {**px, "frames": len(images)})
+    rg = RECIPE["ranges"]
+    log(f"free-space net ({rg['episodes']} worlds, off-centre and turned poses, {rg['epochs']} epochs)")
+    images, labels = free_space_frames(rg["episodes"], rg["seed"])
+    rnet, rmetrics = train_proximity(images, labels, ProximityConfig(cap=RANGE_CAP), epochs=rg["epochs"],
+                                     seed=rg["seed"], threads=rg["threads"],
+                                     on_epoch=lambda m: log(f"  epoch {m['epoch']}: val mse {m['val_mse']:.4f}"))
+    save_proximity(work / "model" / "ranges.pt", rnet, rmetrics, {**rg, "frames": len(images)})
     bl = RECIPE["baselines"]
     bcfg = BaselineTraining(epochs=bl["epochs"], seed=bl["seed"], every=bl["every"], threads=bl["threads"])
     frames = demonstration_frames(work / "train", bcfg.every, (cfg.v_scale, cfg.omega_scale), bcfg.val_fraction)
@@ -78,7 +88,7 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
                        baselines=load_baselines(work / "model"), change_data=work / "rollouts")
     result.write(work / "model")
     out.mkdir(parents=True, exist_ok=True)
-    files = ["policy.pt", "proximity.pt", "patch.npz", *(file_name(n) for n in NETS), "band.json"]
+    files = ["policy.pt", "proximity.pt", "ranges.pt", "patch.npz", *(file_name(n) for n in NETS), "band.json"]
     for f in files:  # band.json last: it names the others
         shutil.copyfile(work / "model" / f, out / f)
     write_atomic(out / "RECIPE.json", json.dumps(RECIPE, indent=2))

@@ -107,6 +107,28 @@ def _with_detector(mission, detector: str | None = None):
     return mission.model_copy(update={"detector": name})
 
 
+def _with_settings(mission, settings: list[str]):
+    """The mission with ``KEY=VALUE`` settings over its recovery section (checked as the file's would be: a bad key
+    or value is bad input naming the option)."""
+    import pydantic
+    import yaml
+
+    from .mission.schema import RecoverySpec
+
+    given = mission.recovery.model_dump(exclude_unset=True)
+    for item in settings:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            _bad_input(f"--set {item}: give KEY=VALUE (e.g. --set memory_radius_m=0)")
+        given[key.strip()] = yaml.safe_load(value)
+    try:
+        recovery = RecoverySpec.model_validate(given)
+    except pydantic.ValidationError as e:
+        err = e.errors()[0]
+        _bad_input(f"--set {'.'.join(map(str, err['loc']))}: {err['msg']}")
+    return mission.model_copy(update={"recovery": recovery})
+
+
 def _mission(target: str, style: str | None = None):
     """A mission file (a path always wins), a built-in mission by name, or a built-in world as a one-leg mission."""
     from .mission.schema import BUILTIN_WORLDS, builtin_mission, load_mission
@@ -336,6 +358,9 @@ def eval_cmd(
                                            "trees (proximity, vib_kl, patch, mahalanobis, and the paper's baselines "
                                            "flow, rnd, ae, vae_r, vae_kl: those the missions' model calibrated); "
                                            "default: each mission's own"),
+    settings: Optional[list[str]] = typer.Option(None, "--set", help="a tree parameter for every run, KEY=VALUE "
+                                                 "(repeatable; a mission's recovery: key, as `infer-bt params` lists "
+                                                 "them): e.g. --set memory_radius_m=0 switches the memory off"),
 ) -> None:
     """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
     paper's Table II protocol), over seeds of the scenario missions with the mission's policy; and how many runs had a
@@ -355,6 +380,8 @@ def eval_cmd(
     _outputs(tuple(Path(m._source[0]) for m in specs if m._source[0]), json=json_out)
     if without_failures:
         specs = [m.model_copy(update={"failures": []}) for m in specs]
+    if settings:
+        specs = [_with_settings(m, settings) for m in specs]
     if detector is not None:
         dets = [d.strip() for d in detector.split(",") if d.strip()]
         if not dets:
@@ -485,10 +512,8 @@ def train_proximity_cmd(
 ) -> None:
     """Train the proximity net (per-cell inverse depth from each camera) on frames rendered with random static
     objects near the robot; then `infer-bt calibrate` fits the proximity score from it."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
     from .ood.proximity import ProximityConfig
-    from .training.proximity import proximity_frames, save_proximity, train_proximity
+    from .training.proximity import proximity_frames
 
     _one_of("--head", head, ("pointwise", "conv3"))
     _one_of("--downsample", str(downsample), ("1", "2", "4"))
@@ -496,18 +521,45 @@ def train_proximity_cmd(
     default = ProximityConfig().channels
     channels = default[: len(default) - halvings]
     cfg = ProximityConfig(channels, head=head, downsample=downsample)
+    _train_cell_depth_net(out_dir / "proximity.pt", proximity_frames, cfg, episodes, epochs, seed, threads)
+
+
+def _train_cell_depth_net(path: Path, frames, cfg, episodes: int, epochs: int, seed: int, threads: int) -> None:
+    """Render ``frames(episodes, seed)``, train a `ProximityNet` of ``cfg`` on them (progress bars), write it."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from .training.proximity import save_proximity, train_proximity
+
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                   console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task("render", total=episodes, info="")
-        images, labels = proximity_frames(episodes, seed, on_progress=lambda i, n: bar.update(task, completed=i))
+        images, labels = frames(episodes, seed, on_progress=lambda i, n: bar.update(task, completed=i))
         task = bar.add_task("train", total=epochs, info="")
         net, metrics = train_proximity(images, labels, cfg, epochs=epochs, seed=seed, threads=threads,
                                        on_epoch=lambda m: bar.update(task, completed=m["epoch"],
                                                                      info=f"val mse {m['val_mse']:.4f} corr {m['val_corr']:.3f}"))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    save_proximity(out_dir / "proximity.pt", net, metrics, {"episodes": episodes, "seed": seed, "frames": len(images)})
-    out.print(f"wrote {out_dir / 'proximity.pt'} ({len(images)} frames, {metrics['train_minutes']:.1f} min; "
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_proximity(path, net, metrics, {"episodes": episodes, "seed": seed, "frames": len(images)})
+    out.print(f"wrote {path} ({len(images)} frames, {metrics['train_minutes']:.1f} min; "
               f"validation mse {metrics['val_mse']:.4f}, correlation {metrics['val_corr']:.3f})")
+
+
+@app.command("train-ranges")
+def train_ranges_cmd(
+    out_dir: Path = typer.Option(..., "--out", help="model folder to write ranges.pt into (beside policy.pt)"),
+    episodes: int = typer.Option(200, min=1, help="training-split worlds to render frames in (about 73 frames each)"),
+    epochs: int = typer.Option(16, min=1),
+    seed: int = typer.Option(0, help="fixes the worlds, the poses, the placed objects, the split and the training"),
+    threads: int = typer.Option(2, min=1, help="torch threads (results are deterministic for a fixed count)"),
+) -> None:
+    """Train the free-space net the tree's guard reads on a robot without a range sensor: per-cell inverse depth
+    from each camera, at poses off the path centre and turned away from the route (where recoveries put the robot),
+    with random static objects near it. Without one, the guard reads the proximity net."""
+    from .ood.proximity import ProximityConfig
+    from .training.ranges import RANGE_CAP, free_space_frames
+
+    _train_cell_depth_net(out_dir / "ranges.pt", free_space_frames, ProximityConfig(cap=RANGE_CAP), episodes, epochs,
+                          seed, threads)
 
 
 @app.command("train-baseline")

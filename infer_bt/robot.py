@@ -17,7 +17,9 @@ A ROS 2 driver, for example, would:
   a ``rclpy`` rate until the next period;
 * publish a zero twist (or call the base's e-stop service) in ``stop()``;
 * publish the reason on a ``/help_request`` topic (or raise an operator alert) in ``request_help(reason)``,
-  after stopping.
+  after stopping;
+* optionally, implement `RangeSensor` (``ranges()`` from a ``sensor_msgs/LaserScan``, a depth image, or the
+  bumpers), which the tree's guard then reads instead of estimating free space from the cameras.
 """
 
 from __future__ import annotations
@@ -92,4 +94,37 @@ class Robot(Protocol):
 
     def request_help(self, reason: str) -> None:
         """Stop and ask an operator for assistance, saying why."""
+        ...
+
+
+@dataclass(frozen=True)
+class RangeScan:
+    """What the robot perceives of its free space: the distance to the nearest thing along each bearing.
+
+    Attributes:
+        bearings: rad relative to the heading, left positive (0 ahead, ±π behind).
+        ranges: metres from the robot's centre to the nearest surface seen along each bearing (``inf``: nothing
+            seen out to the sensor's reach).
+        min_range: the shortest distance the sensor can report; anything nearer reads as this.
+        source: who measured it (``proximity net``, ``bumper``, ``depth camera`` …), for the guard's messages.
+    """
+
+    bearings: np.ndarray
+    ranges: np.ndarray
+    min_range: float = 0.0
+    source: str = "range sensor"
+
+
+@runtime_checkable
+class RangeSensor(Protocol):
+    """Optional: a `Robot` that also measures its free space (a depth camera, a laser, a bumper as a very short range).
+
+    When the robot implements it, the tree's guarded macro-actions read it; when it does not, they read the OOD-aware
+    policy's estimate from the camera images (the proximity net's per-cell nearness, when the model has one). A ROS 2
+    driver would fill it from a ``sensor_msgs/LaserScan`` (bearings ``angle_min + i·angle_increment``) and report a
+    pressed bumper as a range of 0 at its bearing.
+    """
+
+    def ranges(self) -> RangeScan | None:
+        """The latest scan, or None when there is none this period."""
         ...

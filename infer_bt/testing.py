@@ -4,7 +4,8 @@
 * `ScriptedPolicy` has the `OODAwarePolicy` interface (``step``, ``reset``) and returns those detections as
   `Perception` objects (with a matching heatmap, bin scores and side).
 * `RecordingRobot` implements `Robot`, integrates the commands it is sent, and records every command, stop and help
-  request for assertions.
+  request for assertions; `WalledRobot` adds walls it measures its free space against (`RangeSensor`), for the
+  guard.
 * `TreeHarness` loads any tree (a name in ``trees/`` or a YAML/XML path) with those two injected, ticks it, and
   reports per tick the root status, the active leaf and each node's status, plus the macro-actions taken, the commands
   sent and the help reason. The pytest plugin (installed with the package) exposes it as the ``tree_harness`` fixture::
@@ -32,7 +33,7 @@ import numpy as np
 
 from .ood.bins import side_of
 from .ood.perception import Perception
-from .robot import CONTROL_DT, Observation
+from .robot import CONTROL_DT, Observation, RangeScan
 from .sim.kinematics import Limits, integrate
 
 if TYPE_CHECKING:
@@ -139,6 +140,43 @@ class RecordingRobot:
         self.stop()
 
 
+@dataclass
+class WalledRobot(RecordingRobot):
+    """A `RecordingRobot` that also measures its free space (`RangeSensor`): walls are line segments
+    ``((x1, y1), (x2, y2))``, seen along ``beams`` bearings all round out to ``reach_m`` — a test's stand-in for a
+    depth camera or a laser, for the tree's guard. It never stops the robot itself: a guard that fails lets it
+    drive through."""
+
+    walls: list[tuple[tuple[float, float], tuple[float, float]]] = field(default_factory=list)
+    beams: int = 72
+    reach_m: float = 10.0
+
+    def ranges(self) -> RangeScan:
+        bearings = np.linspace(-np.pi, np.pi, self.beams, endpoint=False)
+        x, y, yaw = self.pose
+        out = np.full(self.beams, np.inf)
+        for (x1, y1), (x2, y2) in self.walls:
+            dx, dy = np.cos(yaw + bearings), np.sin(yaw + bearings)
+            ex, ey = x2 - x1, y2 - y1
+            den = dx * ey - dy * ex
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((x1 - x) * ey - (y1 - y) * ex) / den  # along the beam
+                u = ((x1 - x) * dy - (y1 - y) * dx) / den  # along the wall
+            hit = (np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1) & (t <= self.reach_m)
+            out = np.where(hit, np.minimum(out, t), out)
+        return RangeScan(bearings, out, 0.0, "test walls")
+
+    def distance_to_walls(self) -> float:
+        """The robot centre's distance to the nearest wall (for asserting that it kept clear)."""
+        p = self.pose[:2]
+        best = np.inf
+        for a, b in self.walls:
+            a, b = np.asarray(a, float), np.asarray(b, float)
+            t = np.clip(np.dot(p - a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0.0, 1.0)
+            best = min(best, float(np.linalg.norm(p - (a + t * (b - a)))))
+        return best
+
+
 class TreeHarness:
     """Tick a tree against a detection script and a recording robot.
 
@@ -159,6 +197,7 @@ class TreeHarness:
         from .bt.loader import load_tree
         from .bt.services import GuardedRobot, Services, executive_blackboard
         from .recovery.action_buffer import ActionBuffer
+        from .recovery.memory import RecoveryMemory
 
         self.policy = script if isinstance(script, ScriptedPolicy) else ScriptedPolicy(script)
         self.robot = robot or RecordingRobot()
@@ -171,12 +210,14 @@ class TreeHarness:
         self.blackboard = executive_blackboard("TreeHarness")
         self.blackboard.goal = np.asarray(goal, float)
         self.blackboard.action_buffer = ActionBuffer()
+        self.blackboard.recovery_memory = RecoveryMemory()
         for v, w in prefill or []:
             self.blackboard.action_buffer.push(v, w)
         self.statuses: list["py_trees.common.Status"] = []
         self.active: list[str] = []
         self.visited: list[dict[str, str]] = []
         self.tick_commands: list[tuple[float, float] | None] = []
+        self.poses: list[np.ndarray] = []  # the robot's pose after each tick
         self._short = {n.id: n.name.rsplit(".", 1)[-1] for n in self.root.iterate()}
 
     def node(self, name: str) -> "py_trees.behaviour.Behaviour":
@@ -198,6 +239,7 @@ class TreeHarness:
             self.active.append(self._short[tip.id] if tip is not None else "")
             self.visited.append({self._short.get(uid, str(uid)): s.value for uid, s in self.snapshot.visited.items()})
             self.tick_commands.append(self.robot.commands[-1] if len(self.robot.commands) > before else None)
+            self.poses.append(self.robot.pose.copy())
         return self.root.status
 
     def run(self, max_ticks: int = 200, until_help: bool = True) -> "TreeHarness":

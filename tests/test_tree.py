@@ -97,7 +97,7 @@ def test_no_single_side_backtracks_along_the_reversed_negated_buffer(bins):
 
 
 def test_attempts_exhausted_asks_for_help_with_a_reason(tree_harness):
-    h = tree_harness("infer", "ok*5, ood:M*400", prefill=DRIVE, params={"t_max_tries": 3, "backtrack_m": 0.5})
+    h = tree_harness("infer", "ok*5, ood:M*400", prefill=DRIVE * 3, params={"memory_radius_m": 0.0, "t_max_tries": 3, "backtrack_m": 0.5})
     h.run(300)
     assert h.macro_actions == ["backtrack"] * 3
     reason = h.help_reason
@@ -112,13 +112,13 @@ def test_attempts_exhausted_asks_for_help_with_a_reason(tree_harness):
 
 
 def test_a_view_ood_everywhere_and_unchanged_after_a_backtrack_asks_for_help_at_once(tree_harness):
-    h = tree_harness("infer", "ok*5, ood:LMR*400", prefill=DRIVE, params={"t_max_tries": 3, "backtrack_m": 0.5})
+    h = tree_harness("infer", "ok*5, ood:LMR*400", prefill=DRIVE, params={"memory_radius_m": 0.0, "t_max_tries": 3, "backtrack_m": 0.5})
     h.run(60)
     assert h.macro_actions == ["backtrack"]  # one attempt, not three: what moved with the robot is not the scene
     assert "1 recovery attempt (backtrack)" in h.help_reason and "moves with the robot" in h.help_reason
     # the same detection, localised to the middle after the backtrack: the next attempts are made
     moved = tree_harness("infer", "ok*5, ood:LMR*10, ood:M*400", prefill=DRIVE,
-                         params={"t_max_tries": 3, "backtrack_m": 0.5}).run(300)
+                         params={"memory_radius_m": 0.0, "t_max_tries": 3, "backtrack_m": 0.5}).run(300)
     assert moved.macro_actions == ["backtrack"] * 3 and "moves with the robot" not in moved.help_reason
     # OOD everywhere but changing as the robot moves (a corner, clutter all round): every attempt is made
     class Changing(ScriptedPolicy):
@@ -127,7 +127,7 @@ def test_a_view_ood_everywhere_and_unchanged_after_a_backtrack_asks_for_help_at_
             return dataclasses.replace(p, score=p.score * (1 + 0.01 * self.i), bin_scores=p.bin_scores * (1 + 0.01 * self.i))
 
     changing = tree_harness("infer", Changing("ok*5, ood:LMR*400"), prefill=DRIVE,
-                            params={"t_max_tries": 3, "backtrack_m": 0.5}).run(300)
+                            params={"memory_radius_m": 0.0, "t_max_tries": 3, "backtrack_m": 0.5}).run(300)
     assert changing.macro_actions == ["backtrack"] * 3 and "moves with the robot" not in changing.help_reason
     # the blind tree ignores the heatmap, so it makes all its attempts
     blind = tree_harness("infer_blind", "ok*5, ood:LMR*400", prefill=DRIVE, params={"t_max_tries": 3}).run(400)
@@ -155,7 +155,7 @@ def test_attempt_count_resets_only_after_real_progress():
     assert paper.value("/attempts") == 0  # the paper's rule: detection cleared, so the count reset
     assert paper.macro_actions == ["rotate_left", "rotate_left"]
     # with t_max_tries 2, two short-lived recoveries are enough to ask for help
-    give_up = TreeHarness("infer", "ok*20" + ", ood:M*3, ok*40" * 4, prefill=DRIVE, params={"t_max_tries": 2}).run(300)
+    give_up = TreeHarness("infer", "ok*20" + ", ood:M*3, ok*40" * 4, prefill=DRIVE, params={"memory_radius_m": 0.0, "t_max_tries": 2}).run(300)
     assert give_up.help_reason is not None and give_up.macro_actions == ["backtrack", "backtrack"]
 
 
@@ -244,8 +244,13 @@ def test_beside_only_trouble_is_passed_during_the_grace_but_ahead_is_not(tree_ha
     side = tree_harness("infer", "ok*10, ood:R*3, ok*20, ood:R*6, ok*40", params={**TURN, "grace_m": 1.5}).run(70)
     assert side.macro_actions == ["rotate_left"]  # the second right-only OOD came inside the grace
     ahead = tree_harness("infer", "ok*10, ood:R*3, ok*20, ood:M*6, ok*40", prefill=DRIVE,
-                         params={**TURN, "grace_m": 1.5}).run(70)
+                         params={**TURN, "grace_m": 1.5, "memory_radius_m": 0.0}).run(70)
     assert ahead.macro_actions == ["rotate_left", "backtrack"]
+    # with the memory on, the left sidestep tried here gives way to a turn to the (clear) right side first; the
+    # harness has no range scan, so the creep after it refuses and the backtrack follows in the same attempt
+    remembered = tree_harness("infer", "ok*10, ood:R*3, ok*20, ood:M*6, ok*40", prefill=DRIVE,
+                              params={**TURN, "grace_m": 1.5}).run(70)
+    assert remembered.macro_actions == ["rotate_left", "rotate_right", "creep", "backtrack"]
 
 
 def test_retime_keeps_the_path_within_the_reversing_limit():

@@ -6,6 +6,13 @@
 # since it may move off. A rotation is a sidestep by default (turn, advance, turn back, pass): the IL policy cannot
 # itself steer round what it turned away from. Each attempt is followed by a re-check, retried up to t_max_tries
 # before get_help — or sooner when, after an attempt, the whole view is OOD and unchanged (it moved with the robot).
+# Three additions, each switched off by a parameter set to 0 (docs/nodes.md):
+# - the guard: a macro-action's own driving stops, as a failed attempt, when something in its way is perceived nearer
+#   than guard_clearance_m (the robot's range sensor, or the proximity net's estimate from the cameras);
+# - the memory: what was tried within memory_radius_m in this episode (TriedHere) is not repeated — a failed sidestep
+#   direction gives way to a turn to the other side, where the heatmap allows, and the policy then creeps on under
+#   the guard; back where a backtrack did not help, a sidestep is tried after all; a second backtrack goes further;
+# - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery.
 # Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
@@ -30,12 +37,18 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   lean_margin: 0.02    # heatmap centroid offset (-1..1) that counts as leaning
   middle_lean_margin: 0.15  # ... inside the middle camera: a barrier right across the path sits centred, clutter with a gap leans
   goal_radius_m: 1.0
+  guard_clearance_m: 0.6  # guard: stop a macro-action's motion when something in its way is perceived nearer (0: off)
+  memory_radius_m: 4.0    # memory: tries this near in this episode count as tried here (0: off)
+  heat_filter: 0.0        # filter: the heatmap's per-cell exponential weight of the past per OOD tick (0: off)
+  creep_m: 1.5            # after a turn to the other side: the policy steers on, capped and guarded, up to this far
+  creep_speed: 0.4        # m/s cap of that creep
+  backtrack_far_m: 2.0    # a second backtrack at the same place retraces this far
 root:
   Sequence:
     name: Tick
     memory: false
     children:
-      - Perceive: {window: $n_consecutive}
+      - Perceive: {window: $n_consecutive, heat_filter: $heat_filter}
       - Selector:
           name: Mission
           memory: false
@@ -74,7 +87,24 @@ root:
                                         - SuddenOnset
                                         - Wait: {max_s: $wait_s, k_clear: $k_clear}
                                   - SubTree: {ID: Sidestep}
-                                  - Backtrack: {distance_m: $backtrack_m, max_speed: $backtrack_speed}
+                                  - SubTree: {ID: OtherSide}
+                                  - SubTree: {ID: SecondVisit}
+                                  - Selector:
+                                      name: BacktrackChoice
+                                      memory: true
+                                      children:
+                                        - Sequence:
+                                            name: BacktrackFurther   # a second visit: what the first undid was not enough
+                                            memory: true
+                                            children:
+                                              - TriedHere: {name: BacktrackedHere, action: backtrack, radius_m: $memory_radius_m}
+                                              - Backtrack: {distance_m: $backtrack_far_m, max_speed: $backtrack_speed, clearance_m: $guard_clearance_m}
+                                        - Sequence:
+                                            name: BacktrackFirst
+                                            memory: true
+                                            children:
+                                              - Inverter: {name: NotBacktrackedHere, child: {TriedHere: {name: BacktrackedHere, action: backtrack, radius_m: $memory_radius_m}}}
+                                              - Backtrack: {distance_m: $backtrack_m, max_speed: $backtrack_speed, clearance_m: $guard_clearance_m}
                             - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
                             - ResumeNavigation: {grace_m: $grace_m}
                   - GetHelp
@@ -97,7 +127,12 @@ subtrees:
                     - BinOOD: {name: RightOOD, bin: right}
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
-                    - RotateLeft: &step_left {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m}
+                    - Sequence: &step_left
+                        name: StepLeft
+                        memory: true
+                        children:
+                          - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
+                          - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
               - Sequence:
                   name: AwayFromLeft
                   memory: true
@@ -105,7 +140,12 @@ subtrees:
                     - BinOOD: {name: LeftOOD, bin: left}
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
-                    - RotateRight: &step_right {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m}
+                    - Sequence: &step_right
+                        name: StepRight
+                        memory: true
+                        children:
+                          - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
+                          - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
               - Sequence:
                   name: AheadLeansRight   # ahead: steer by where it sits inside the middle camera
                   memory: true
@@ -115,7 +155,7 @@ subtrees:
                         name: NotBothSides
                         child: {Sequence: {name: BothSides, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {BinOOD: {name: RightOOD, bin: right}}]}}
                     - HeatmapLeans: {name: MiddleLeansRight, side: right, region: middle, margin: $middle_lean_margin}
-                    - RotateLeft: *step_left
+                    - Sequence: *step_left
               - Sequence:
                   name: AheadLeansLeft
                   memory: true
@@ -125,7 +165,7 @@ subtrees:
                         name: NotBothSides
                         child: {Sequence: {name: BothSides, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {BinOOD: {name: RightOOD, bin: right}}]}}
                     - HeatmapLeans: {name: MiddleLeansLeft, side: left, region: middle, margin: $middle_lean_margin}
-                    - RotateRight: *step_right
+                    - Sequence: *step_right
               - Sequence:
                   name: LeansRight        # no bin OOD, but the whole heatmap's mass sits right of centre
                   memory: true
@@ -134,7 +174,7 @@ subtrees:
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - HeatmapLeans: {name: LeansRight, side: right, margin: $lean_margin}
-                    - RotateLeft: *step_left
+                    - Sequence: *step_left
               - Sequence:
                   name: LeansLeft
                   memory: true
@@ -143,4 +183,55 @@ subtrees:
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - HeatmapLeans: {name: LeansLeft, side: left, margin: $lean_margin}
-                    - RotateRight: *step_right
+                    - Sequence: *step_right
+  # A sidestep tried here did not get past (or the guard stopped it): turn to the other side instead — unless the
+  # heatmap puts the trouble on that side alone — and let the policy creep on under the guard.
+  OtherSide:
+    Selector:
+      name: OtherSide
+      memory: true
+      children:
+        - Sequence:
+            name: RightInstead
+            memory: true
+            children:
+              - TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}
+              - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
+              - Inverter:             # unless the trouble sits on the right alone
+                  name: NotRightOnly
+                  child: {Sequence: {name: RightOnly, memory: false, children: [{BinOOD: {name: RightOOD, bin: right}}, {Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}}, {Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}}]}}
+              - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
+              - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
+        - Sequence:
+            name: LeftInstead
+            memory: true
+            children:
+              - TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}
+              - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
+              - Inverter:             # unless the trouble sits on the left alone
+                  name: NotLeftOnly
+                  child: {Sequence: {name: LeftOnly, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}}, {Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}}]}}
+              - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
+              - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
+  # Back at a place where a backtrack was tried and no sidestep yet, with the trouble ahead: side-step after all,
+  # away from the side the middle camera's heatmap leans to, however little.
+  SecondVisit:
+    Sequence:
+      name: SecondVisit
+      memory: true
+      children:
+        - TriedHere: {name: BacktrackedHere, action: backtrack, radius_m: $memory_radius_m}
+        - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
+        - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
+        - BinOOD: {name: MiddleOOD, bin: middle}
+        - Selector:
+            name: AwayFromLean
+            memory: true
+            children:
+              - Sequence:
+                  name: LeansRightAtAll
+                  memory: true
+                  children:
+                    - HeatmapLeans: {name: MiddleLeansRight, side: right, region: middle, margin: 0.0}
+                    - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
+              - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}

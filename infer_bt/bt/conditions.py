@@ -9,9 +9,10 @@ from py_trees.ports import PortInformation
 
 from ..ood.bins import BIN_NAMES
 from ..ood.perception import Perception
+from ..recovery.memory import RecoveryMemory
 from .base import ServiceBehaviour
 from .macro_actions import beside_only
-from .params import Count, Fraction, PositiveMetres
+from .params import Count, Fraction, Metres, PositiveMetres
 from .services import Services
 
 
@@ -228,6 +229,48 @@ class AttemptsBelow(ServiceBehaviour):
         attempts = int(self.read("attempts", 0))
         self.feedback_message = f"{attempts} attempts failed (limit {self.n})"
         return Status.SUCCESS if attempts < self.n else Status.FAILURE
+
+
+class TriedHere(ServiceBehaviour):
+    """Was ``action`` already tried (at least ``at_least`` times) within ``radius_m`` of where the robot is, in this
+    recovery episode?
+
+    The robot is recovering here again, so what was tried here did not get it past: the tree uses this to avoid a
+    failed sidestep direction, to try the other side, and to backtrack further on a second visit. It reads the
+    `RecoveryMemory` the macro-actions record themselves in; the episode starts where ``RecoveryRetry`` says.
+
+    Args:
+        action: ``rotate_left``, ``rotate_right``, ``backtrack``, ``wait`` or ``creep``.
+        radius_m: how near counts as here; 0 switches the memory off (never tried).
+        at_least: how many tries count.
+    """
+
+    INPUT_PORTS = {
+        "recovery_memory": PortInformation(RecoveryMemory, description="written by the macro-actions", required=False),
+        "pose": PortInformation(np.ndarray, description="from Perceive"),
+        "episode_start_s": PortInformation(float, description="from RecoveryRetry", default_value=-1.0),
+    }
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"recovery_memory": "/recovery_memory", "pose": "/pose", "episode_start_s": "/episode_start_s"}
+    STATUSES = "SUCCESS if tried here in this episode (that often), else FAILURE"
+
+    def __init__(self, name: str, services: Services,
+                 action: Literal["rotate_left", "rotate_right", "backtrack", "wait", "creep"], radius_m: Metres,
+                 at_least: Count = 1, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        self.action, self.radius_m, self.at_least = action, radius_m, at_least
+
+    def update(self) -> Status:
+        memory: RecoveryMemory | None = self.read("recovery_memory")
+        pose = self.read("pose")
+        if memory is None or pose is None or self.radius_m <= 0:
+            self.feedback_message = "memory off" if self.radius_m <= 0 else "no memory"
+            return Status.FAILURE
+        tried = memory.near(self.action, pose, self.radius_m, since_s=self.read("episode_start_s", -1.0))
+        blocked = sum(e.blocked is not None for e in tried)
+        self.feedback_message = (f"{self.action} tried {len(tried)}× within {self.radius_m:g} m"
+                                 + (f" ({blocked} blocked)" if blocked else ""))
+        return Status.SUCCESS if len(tried) >= self.at_least else Status.FAILURE
 
 
 class LegReached(ServiceBehaviour):

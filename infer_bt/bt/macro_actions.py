@@ -2,6 +2,12 @@
 
 Each macro-action is one multi-tick behaviour: RUNNING while it drives (one command per tick), SUCCESS when done.
 They never decide whether the recovery worked — ``Recheck`` does, after the motion, from the detector.
+
+The motions are guarded: with ``clearance_m`` above 0, every tick of a macro-action's own driving is checked
+against what the robot perceives (`Services.ranges`: the robot's range sensor, or the proximity net's estimate from
+the cameras) and stopped, as a failed attempt, when something in its way is nearer than that (`recovery.guard`).
+Each macro-action also records itself in the `RecoveryMemory` (``recovery_memory``) when it starts, and the guard's
+reason when it is stopped, for `TriedHere`.
 """
 
 
@@ -14,13 +20,51 @@ from py_trees.ports import PortInformation
 from ..ood.bins import BIN_NAMES
 from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
+from ..recovery.guard import blocking
+from ..recovery.memory import RecoveryMemory, Tried
 from ..robot import CONTROL_DT
 from .base import ServiceBehaviour
 from .params import Count, Degrees, Metres, PositiveMetres, Seconds, Speed, TurnRate
 from .services import Services
 
 
-class _Rotate(ServiceBehaviour):
+MEMORY_PORT = PortInformation(RecoveryMemory, description="what was tried where (for TriedHere); this action is recorded",
+                              required=False)
+
+
+class _Guarded(ServiceBehaviour):
+    """A macro-action that records itself in the recovery memory and checks its motion against the guard."""
+
+    clearance_m = 0.0
+    ACTION = ""
+
+    def remember(self) -> None:
+        memory: RecoveryMemory | None = self.read("recovery_memory")
+        pose = self.read("pose")
+        if pose is None and self.services.observation is not None:
+            pose = self.services.observation.pose
+        self.entry: Tried | None = (memory.record(self.ACTION, pose, self.services.now)
+                                    if memory is not None and pose is not None else None)
+        self.services.event("recovery_action", self.ACTION)
+
+    def blocked(self, v: float) -> bool:
+        """Would driving at ``v`` this tick run into something perceived nearer than ``clearance_m``? If so the robot
+        holds, the event and the memory say why, and the caller returns FAILURE."""
+        if self.clearance_m <= 0:
+            return False
+        hit = blocking(self.services.ranges(), v, self.clearance_m)
+        if hit is None:
+            return False
+        self.robot.hold()
+        why = hit.describe()
+        if self.entry is not None:
+            self.entry.blocked = why
+        self.services.event("blocked", f"{self.ACTION} {why}")
+        self.feedback_message = why
+        return True
+
+
+class _Rotate(_Guarded):
     """Rotate in place by ``angle_deg`` at up to ``rate`` rad/s, closed-loop on the odometry yaw.
 
     The turn's commands go into the action buffer like the policy's, so the buffer always holds the path actually
@@ -41,22 +85,27 @@ class _Rotate(ServiceBehaviour):
         turn_back: after the advance, turn back by the same angle.
         pass_m: after turning back, a straight advance along the original heading (0: none) — to carry the robot
             past what it side-stepped, since the policy steers back to the path centre as soon as it drives again.
+        clearance_m: the guard (m from the robot's centre; 0: off). Something perceived nearer than this in the way
+            of the pass stops the sidestep (FAILURE); in the way of the advance, it ends the advance early — the
+            advance is there to move the robot aside, as far as it safely can — and the sidestep goes on.
     """
 
     SIGN = 0.0
-    ACTION = ""
     INPUT_PORTS = {
         "pose": PortInformation(np.ndarray, description="from Perceive"),
         "action_buffer": PortInformation(ActionBuffer, description="the turn is cached too, so a backtrack undoes it first",
                                          required=False),
+        "recovery_memory": MEMORY_PORT,
     }
     OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"pose": "/pose", "action_buffer": "/action_buffer"}
-    STATUSES = "RUNNING while turning; SUCCESS when turned; FAILURE if the robot could not turn (in 3× the time)"
+    DEFAULT_KEYS = {"pose": "/pose", "action_buffer": "/action_buffer", "recovery_memory": "/recovery_memory"}
+    STATUSES = ("RUNNING while turning; SUCCESS when turned; FAILURE if the robot could not turn (in 3× the time) or "
+                "the guard stopped it")
 
     def __init__(self, name: str, services: Services, angle_deg: Degrees, rate: TurnRate, advance_m: Metres,
-                 advance_speed: Speed, turn_back: bool, pass_m: Metres, **kwargs):
+                 advance_speed: Speed, turn_back: bool, pass_m: Metres, clearance_m: Metres = 0.0, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
+        self.clearance_m = clearance_m
         if angle_deg <= 0 or rate <= 0 or advance_m < 0 or advance_speed <= 0 or pass_m < 0:
             raise ValueError("angle_deg, rate and advance_speed must be positive, advance_m and pass_m at least 0")
         if pass_m > 0 and not turn_back:
@@ -73,9 +122,15 @@ class _Rotate(ServiceBehaviour):
         self.turned, self.ticks, self.advanced, self.passed, self.phase = 0.0, 0, 0, 0, "turn"
         pose = self.read("pose")
         self.prev_yaw = float(pose[2]) if pose is not None else None
-        self.services.event("recovery_action", self.ACTION)
+        self.remember()
 
     def update(self) -> Status:
+        try:
+            return self._update()
+        except _Stopped:
+            return Status.FAILURE
+
+    def _update(self) -> Status:
         pose = self.read("pose")
         if pose is not None and self.prev_yaw is not None:
             self.turned += abs(math.remainder(float(pose[2]) - self.prev_yaw, math.tau))
@@ -84,7 +139,7 @@ class _Rotate(ServiceBehaviour):
         if remaining <= math.radians(2.0) and self.phase == "turn":
             self.phase = "advance"
         if self.phase == "advance":
-            if self._straight("advanced", self.advance_ticks, "advancing", self.advance_v):
+            if self._straight("advanced", self.advance_ticks, "advancing", self.advance_v, cut_short=True):
                 return Status.RUNNING
             if not self.turn_back:
                 self.feedback_message = f"turned {math.degrees(self.turned):.0f}°"
@@ -98,6 +153,8 @@ class _Rotate(ServiceBehaviour):
                 return Status.RUNNING
             self.feedback_message = "side-stepped"
             return Status.SUCCESS
+        if self.blocked(0.0):
+            return Status.FAILURE
         if self.ticks >= self.max_ticks:
             self.feedback_message = f"could not turn: {math.degrees(self.turned):.0f}° of {math.degrees(self.angle):.0f}°"
             return Status.FAILURE
@@ -112,11 +169,20 @@ class _Rotate(ServiceBehaviour):
         ticks = int(math.ceil(distance / speed / CONTROL_DT - 1e-9)) if distance > 0 else 0
         return ticks, (distance / (ticks * CONTROL_DT) if ticks else speed)
 
-    def _straight(self, counter: str, total: int, label: str, v: float) -> bool:
-        """One tick of a straight drive at ``v`` counted in ``self.<counter>``; False once ``total`` ticks are done."""
+    def _straight(self, counter: str, total: int, label: str, v: float, cut_short: bool = False) -> bool:
+        """One tick of a straight drive at ``v`` counted in ``self.<counter>``; False once ``total`` ticks are done.
+        Blocked by the guard, it stops the macro-action (`_Stopped`) — or with ``cut_short`` just ends early."""
         done = getattr(self, counter)
         if done >= total:
             return False
+        if cut_short and self.clearance_m > 0:
+            hit = blocking(self.services.ranges(), v, self.clearance_m)
+            if hit is not None:
+                setattr(self, counter, total)
+                self.services.event("guard", f"{self.ACTION} {label} ended after {done}/{total} ticks: {hit.describe()}")
+                return False
+        elif self.blocked(v):
+            raise _Stopped
         setattr(self, counter, done + 1)
         self._drive(v, 0.0)
         self.feedback_message = f"{label} {done + 1}/{total}"
@@ -127,6 +193,10 @@ class _Rotate(ServiceBehaviour):
         buf = self.read("action_buffer")
         if buf is not None:  # a later backtrack retraces real motion: it must undo this turn before reversing
             buf.push(*self.robot.last_command)
+
+
+class _Stopped(Exception):
+    """The guard stopped a straight drive (the robot already holds)."""
 
 
 class RotateLeft(_Rotate):
@@ -179,7 +249,7 @@ def retime(plan: list[tuple[float, float]], max_speed: float, dt: float = CONTRO
     return out
 
 
-class Backtrack(ServiceBehaviour):
+class Backtrack(_Guarded):
     """Retrace the recent path: replay the cached commands in reverse order with negated velocities.
 
     What is replayed is removed from the buffer, so a second backtrack goes further back, and the retraced length is
@@ -190,19 +260,27 @@ class Backtrack(ServiceBehaviour):
     Args:
         distance_m: path length to retrace.
         max_speed: reversing speed cap (m/s); the robot's own reversing limit (``limits.v_min``) caps it too.
+        clearance_m: the guard: stop (FAILURE) when something behind is perceived nearer than this; 0: off. A robot
+            that sees only ahead (the simulated one: forward cameras) cannot guard a reversal — the path retraced is
+            the one just driven.
     """
 
-    INPUT_PORTS = {"action_buffer": PortInformation(ActionBuffer, description="commands of normal navigation")}
+    ACTION = "backtrack"
+    INPUT_PORTS = {"action_buffer": PortInformation(ActionBuffer, description="commands of normal navigation"),
+                   "pose": PortInformation(np.ndarray, description="from Perceive", required=False),
+                   "recovery_memory": MEMORY_PORT}
     OUTPUT_PORTS = {"odometer_m": PortInformation(float, description="path position: reduced by what is retraced",
                                                   default_value=0.0)}
-    DEFAULT_KEYS = {"action_buffer": "/action_buffer", "odometer_m": "/odometer_m"}
-    STATUSES = "RUNNING while reversing; SUCCESS when retraced; FAILURE when there is nothing to retrace"
+    DEFAULT_KEYS = {"action_buffer": "/action_buffer", "odometer_m": "/odometer_m", "pose": "/pose",
+                    "recovery_memory": "/recovery_memory"}
+    STATUSES = "RUNNING while reversing; SUCCESS when retraced; FAILURE when there is nothing to retrace or the guard stopped it"
 
-    def __init__(self, name: str, services: Services, distance_m: PositiveMetres, max_speed: Speed, **kwargs):
+    def __init__(self, name: str, services: Services, distance_m: PositiveMetres, max_speed: Speed,
+                 clearance_m: Metres = 0.0, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if distance_m <= 0 or max_speed <= 0:
             raise ValueError("distance_m and max_speed must be positive")
-        self.distance_m, self.max_speed = distance_m, max_speed
+        self.distance_m, self.max_speed, self.clearance_m = distance_m, max_speed, clearance_m
 
     def initialise(self) -> None:
         buf = self.read("action_buffer")
@@ -212,7 +290,7 @@ class Backtrack(ServiceBehaviour):
         speed = min(self.max_speed, -limits.v_min) if limits is not None and limits.v_min < 0 else self.max_speed
         self.plan = retime(undo, speed)[::-1]  # pop() from the end
         self.total = len(self.plan)
-        self.services.event("recovery_action", "backtrack")
+        self.remember()
 
     def update(self) -> Status:
         if self.total == 0:
@@ -221,9 +299,79 @@ class Backtrack(ServiceBehaviour):
         if not self.plan:
             self.feedback_message = f"retraced {self.total} ticks"
             return Status.SUCCESS
+        if self.blocked(self.plan[-1][0]):
+            return Status.FAILURE
         self.robot.command(*self.plan.pop())
         self._set_output("odometer_m", self.last("odometer_m", 0.0) - abs(self.robot.last_command[0]) * CONTROL_DT)
         self.feedback_message = f"backtracking {self.total - len(self.plan)}/{self.total}"
+        return Status.RUNNING
+
+
+class Creep(_Guarded):
+    """Let the policy steer, slowly and under the guard, for up to ``distance_m`` while the detector still flags OOD.
+
+    After a turn toward the open side (the other side of a sidestep the guard stopped, say at a corridor's corner)
+    the view is often still OOD for a second or so — a wall close beside, clutter in a side camera — though the way
+    ahead is free, and standing still never clears it. Here the policy drives, its speed capped at ``max_speed``,
+    while the guard checks every tick. It never drives blind: with no range scan at all, or a view that is OOD
+    everywhere (a blacked-out camera localises nothing), it refuses (FAILURE) without moving.
+
+    Args:
+        distance_m: the most it creeps.
+        max_speed: forward speed cap (m/s).
+        clearance_m: the guard's clearance (m). With 0 (the guard off) it refuses: this is the one macro-action that
+            follows the policy while it is OOD.
+        k_clear: consecutive in-distribution ticks that end the creep early (SUCCESS).
+    """
+
+    ACTION = "creep"
+    INPUT_PORTS = {
+        "perception": PortInformation(Perception, description="from Perceive (the policy's action this tick)"),
+        "ok_streak": PortInformation(int, description="from Perceive", default_value=0),
+        "pose": PortInformation(np.ndarray, description="from Perceive", required=False),
+        "action_buffer": PortInformation(ActionBuffer, description="the creep is cached, so a backtrack undoes it",
+                                         required=False),
+        "recovery_memory": MEMORY_PORT,
+    }
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"perception": "/perception", "ok_streak": "/ok_streak", "pose": "/pose",
+                    "action_buffer": "/action_buffer", "recovery_memory": "/recovery_memory"}
+    STATUSES = ("RUNNING while creeping; SUCCESS at distance_m or once in distribution; FAILURE if the guard stops it, "
+                "or with the guard off, without a range scan, or with the whole view OOD")
+
+    def __init__(self, name: str, services: Services, distance_m: PositiveMetres, max_speed: Speed,
+                 clearance_m: Metres, k_clear: Count, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        self.distance_m, self.max_speed, self.clearance_m, self.k_clear = distance_m, max_speed, clearance_m, k_clear
+
+    def initialise(self) -> None:
+        self.crept = 0.0
+        self.remember()
+
+    def update(self) -> Status:
+        p: Perception | None = self.read("perception")
+        if self.clearance_m <= 0:
+            self.feedback_message = "the guard is off: will not creep"
+            return Status.FAILURE
+        if p is None or p.ood_everywhere:
+            self.feedback_message = "the whole view is OOD: nothing to steer by"
+            return Status.FAILURE
+        if self.services.ranges() is None:
+            self.feedback_message = "no range scan: will not creep blind"
+            return Status.FAILURE
+        if self.crept >= self.distance_m - 1e-9 or self.read("ok_streak", 0) >= self.k_clear:
+            self.feedback_message = f"crept {self.crept:.1f} m"
+            return Status.SUCCESS
+        v, w = p.action
+        v = float(np.clip(v, 0.0, self.max_speed))
+        if self.blocked(v):
+            return Status.FAILURE
+        self.robot.command(v, w)
+        buf = self.read("action_buffer")
+        if buf is not None:
+            buf.push(*self.robot.last_command)
+        self.crept += abs(self.robot.last_command[0]) * CONTROL_DT
+        self.feedback_message = f"creeping {self.crept:.1f}/{self.distance_m:g} m"
         return Status.RUNNING
 
 
@@ -233,13 +381,13 @@ def beside_only(bins) -> bool:
     return not middle and left != right
 
 
-class Wait(ServiceBehaviour):
+class Wait(_Guarded):
     """Stand still for up to ``max_s`` for trouble that may move off by itself — a pedestrian who stepped in close.
 
     Clear means ``k_clear`` consecutive ticks with the score under the band *and* back near the level it had before
     the detection (the onset channel's recent level when the wait began, times the onset bound): the onset channel's
     own ratio is no judge here, since its level catches up with a pedestrian who simply stays. Without an onset
-    channel, clear means in distribution.
+    channel, clear means in distribution. Standing still drives nowhere, so a wait has nothing for the guard to check.
 
     SUCCESS once clear; FAILURE if still OOD after ``max_s`` — so in a selector the next option (a sidestep) follows
     in the same attempt. Turning away from a pedestrian close beside the robot would side-step towards the path edge
@@ -250,9 +398,12 @@ class Wait(ServiceBehaviour):
         k_clear: consecutive clear ticks that end the wait.
     """
 
-    INPUT_PORTS = {"perception": PortInformation(Perception, description="from Perceive")}
+    ACTION = "wait"
+    INPUT_PORTS = {"perception": PortInformation(Perception, description="from Perceive"),
+                   "pose": PortInformation(np.ndarray, description="from Perceive", required=False),
+                   "recovery_memory": MEMORY_PORT}
     OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"perception": "/perception"}
+    DEFAULT_KEYS = {"perception": "/perception", "pose": "/pose", "recovery_memory": "/recovery_memory"}
     STATUSES = "RUNNING while waiting; SUCCESS once clear; FAILURE if still OOD after max_s"
 
     def __init__(self, name: str, services: Services, max_s: Seconds, k_clear: Count, **kwargs):
@@ -265,7 +416,7 @@ class Wait(ServiceBehaviour):
         self.waited, self.clear = 0, 0
         p: Perception | None = self.read("perception")
         self.level = p.onset_level if p is not None else None
-        self.services.event("recovery_action", "wait")
+        self.remember()
 
     def _is_clear(self, p: Perception) -> bool:
         if self.level is None or p.onset_bound is None:
@@ -368,6 +519,9 @@ class GetHelp(ServiceBehaviour):
         actions = [e.detail or "" for e in self.services.events_since(start, "recovery_action")] if start >= 0 else []
         parts = [f"OOD persists after {len(actions)} recovery attempt{'s' * (len(actions) != 1)}"
                  + (f" ({', '.join(actions)})" if actions else "")]
+        blocked = [e.detail or "" for e in self.services.events_since(start, "blocked")] if start >= 0 else []
+        if blocked:
+            parts.append("; ".join(blocked))
         if p is not None:
             parts.append(p.describe())
         hot = [n for n, b in zip(BIN_NAMES, bins) if b]

@@ -26,15 +26,17 @@ from .conditions import (
     InDistribution,
     LegReached,
     SuddenOnset,
+    TriedHere,
 )
-from .macro_actions import Backtrack, GetHelp, Recheck, RotateLeft, RotateRight, Wait
+from .macro_actions import Backtrack, Creep, GetHelp, Recheck, RotateLeft, RotateRight, Wait
 from .navigation import FollowPolicy, ResumeNavigation
 from .perceive import Perceive
 from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (
     Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, FrozenView, AttemptsBelow,
-    RotateLeft, RotateRight, Backtrack, Wait, Recheck, ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
+    TriedHere,
+    RotateLeft, RotateRight, Backtrack, Creep, Wait, Recheck, ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )
 # py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).
 BUILTIN_DECORATORS = ("Inverter", "Retry", "Repeat", "SuccessIsFailure", "FailureIsSuccess", "FailureIsRunning",

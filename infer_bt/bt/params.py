@@ -25,3 +25,5 @@ TurnRate = Annotated[float, Field(ge=0.05, le=3.0)]
 """rad/s."""
 Degrees = Annotated[float, Field(gt=0.0, le=180.0)]
 Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+FilterWeight = Annotated[float, Field(ge=0.0, lt=1.0)]
+"""An exponential filter's weight of the past per update; 0 switches the filter off."""

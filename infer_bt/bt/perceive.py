@@ -10,7 +10,7 @@ from py_trees.ports import PortInformation
 
 from ..ood.perception import Perception
 from .base import ServiceBehaviour
-from .params import Count
+from .params import Count, FilterWeight
 from .services import Services
 
 
@@ -39,12 +39,20 @@ class Perceive(ServiceBehaviour):
     They forget the OOD ticks after ``window`` in-distribution ones — except during a recovery, whose later options
     (a sidestep after a wait) still need to know where the detection was.
 
+    With ``heat_filter`` above 0 the bins and the leans come instead from the heatmap filtered per cell over every
+    OOD tick of the detection and the recovery: an exponential filter, ``h ← f·h + (1 − f)·heatmap`` (``f`` is
+    ``heat_filter``, the weight of the past), so one tick's stray activation on the other side does not turn the
+    recovery round. The bins are the detector's own bin test (``policy.bins``) on the filtered map — for a policy
+    without one, its bin scores filtered the same way, OOD above 1 — plus any bin the change channel holds this tick.
+    0 keeps the window's majority.
+
     A perception that raises, or yields a non-finite image or score, is a fault: the robot is stopped, the reason
     is kept in ``services.fault`` and this node fails, so the tree fails and the runner asks for help with that
     reason. No action from a faulty perception ever reaches the robot.
 
     Args:
-        window: OOD ticks the bin majority is taken over.
+        window: OOD ticks the bin majority is taken over (and the in-distribution ticks that forget them).
+        heat_filter: the heatmap filter's weight of the past per OOD tick (0: off, the window's majority).
     """
 
     INPUT_PORTS = {"recovering": PortInformation(bool, description="from InDistribution: keep the detection's bins "
@@ -69,11 +77,14 @@ class Perceive(ServiceBehaviour):
     STATUSES = "SUCCESS every tick; FAILURE on a perception fault (robot stopped, reason in services.fault)"
     EVERY_TICK = True  # the tree's eyes: a composite with memory above it would skip it (validate warns)
 
-    def __init__(self, name: str, services: Services, window: Count, **kwargs):
+    def __init__(self, name: str, services: Services, window: Count, heat_filter: FilterWeight = 0.0, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if window < 1:
             raise ValueError("window must be at least 1")
         self.window = window
+        self.heat_filter = heat_filter
+        self._heat: np.ndarray | None = None  # the filtered heatmap (heat_filter > 0)
+        self._scores: np.ndarray | None = None  # the filtered bin scores, for a policy without a bin test
         self._bins: deque[np.ndarray] = deque(maxlen=window)
         self._lean: deque[float] = deque(maxlen=window)
         self._lean_mid: deque[float] = deque(maxlen=window)
@@ -104,9 +115,10 @@ class Perceive(ServiceBehaviour):
             ood_streak, ok_streak = ood_streak + 1, 0
             self._bins.append(np.asarray(p.bin_ood, bool))
             self._lean.append(heat_centroid(p.heatmap))
-            w = p.heatmap.shape[1] // 3
-            self._lean_mid.append(heat_centroid(p.heatmap[:, w : 2 * w]))
+            self._lean_mid.append(self._middle_lean(p.heatmap))
             self._onset.append(p.onset_flag)
+            if self.heat_filter > 0:
+                self._filter(p)
         else:
             ood_streak, ok_streak = 0, ok_streak + 1
             if ok_streak >= self.window and not self.read("recovering", False):
@@ -114,15 +126,45 @@ class Perceive(ServiceBehaviour):
                 self._lean.clear()
                 self._lean_mid.clear()
                 self._onset.clear()
+                self._heat, self._scores = None, None
         votes = np.sum(self._bins, axis=0) * 2 > len(self._bins) if self._bins else np.zeros(3, bool)
+        lean = float(np.mean(self._lean)) if self._lean else 0.0
+        lean_mid = float(np.mean(self._lean_mid)) if self._lean_mid else 0.0
+        if self.heat_filter > 0 and self._heat is not None:
+            votes, lean, lean_mid = self._filtered_bins(p), heat_centroid(self._heat), self._middle_lean(self._heat)
         self._set_output("perception", p)
         self._set_output("pose", np.asarray(obs.pose, float))
         self._set_output("ood_streak", ood_streak)
         self._set_output("ok_streak", ok_streak)
         self._set_output("detection_bins", tuple(bool(b) for b in votes))
-        self._set_output("heat_lean", float(np.mean(self._lean)) if self._lean else 0.0)
-        self._set_output("heat_lean_middle", float(np.mean(self._lean_mid)) if self._lean_mid else 0.0)
+        self._set_output("heat_lean", lean)
+        self._set_output("heat_lean_middle", lean_mid)
         self._set_output("detection_onset", bool(sum(self._onset) * 2 > len(self._onset)))
         self.feedback_message = p.describe()
         return Status.SUCCESS
 
+
+    @staticmethod
+    def _middle_lean(heatmap: np.ndarray) -> float:
+        w = heatmap.shape[1] // 3
+        return heat_centroid(heatmap[:, w : 2 * w])
+
+    def _filter(self, p: Perception) -> None:
+        f = self.heat_filter
+        heat = np.asarray(p.heatmap, np.float32)
+        scores = np.asarray(p.bin_scores, float)
+        if self._heat is None or self._heat.shape != heat.shape:
+            self._heat, self._scores = heat.copy(), scores.copy()
+        else:
+            self._heat = f * self._heat + (1.0 - f) * heat
+            self._scores = f * self._scores + (1.0 - f) * scores
+
+    def _filtered_bins(self, p: Perception) -> np.ndarray:
+        bins = getattr(self.services.policy, "bins", None)
+        if bins is not None and hasattr(bins, "classify"):
+            ood = np.asarray(bins.classify(self._heat)[1], bool)
+        else:
+            ood = np.asarray(self._scores) > 1.0
+        if p.change_held:  # the change channel's own bins (held by its own hold, not by the score's bins)
+            ood = ood | (np.asarray(p.bin_ood, bool) & ~(np.asarray(p.bin_scores) > 1.0))
+        return ood

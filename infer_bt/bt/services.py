@@ -17,7 +17,7 @@ from typing import Callable, Protocol
 import numpy as np
 import py_trees
 
-from ..robot import Limits, Observation, Robot
+from ..robot import Limits, Observation, RangeScan, RangeSensor, Robot
 
 
 class PolicyLike(Protocol):
@@ -104,6 +104,8 @@ class Services:
         events: what happened, in order (detections, recovery actions, recoveries, help).
         on_event: optional observer called with each new event (run summary, live view, Rerun).
         step_s, steps: wall time spent in the policy's step and how many steps (the run summary's ``step_ms``).
+
+    `ranges` is the guard's sensor: the robot's range sensor or the policy's estimate (never the simulator's truth).
     """
 
     robot: GuardedRobot
@@ -116,6 +118,22 @@ class Services:
     on_event: Callable[[Event], None] | None = None
     step_s: float = 0.0
     steps: int = 0
+    _scan: tuple[float, RangeScan | None] | None = field(default=None, repr=False)
+
+    def ranges(self) -> RangeScan | None:
+        """What the robot perceives of its free space now (for the guarded macro-actions): the robot's own range
+        sensor when it has one (`RangeSensor`), else the policy's estimate from the latest camera images
+        (``policy.range_scan``, the proximity net), else None. Computed once per tick, and only when asked."""
+        if self._scan is not None and self._scan[0] == self.now:
+            return self._scan[1]
+        robot = self.robot.robot
+        scan = None
+        if isinstance(robot, RangeSensor):
+            scan = robot.ranges()
+        elif self.observation is not None and hasattr(self.policy, "range_scan"):
+            scan = self.policy.range_scan(self.observation)
+        self._scan = (self.now, scan)
+        return scan
 
     def event(self, kind: str, detail: str | None = None) -> None:
         ev = Event(round(self.now, 2), kind, detail)
@@ -157,10 +175,10 @@ def _tick(tree: "py_trees.trees.BehaviourTree") -> None:
 
 
 def executive_blackboard(name: str) -> "py_trees.blackboard.Client":
-    """The blackboard client of whoever drives a tree: writes the leg ``goal``, the ``action_buffer`` and
-    ``leg_reached``; reads the ``perception``."""
+    """The blackboard client of whoever drives a tree: writes the leg ``goal``, the ``action_buffer``, the
+    ``recovery_memory`` and ``leg_reached``; reads the ``perception``."""
     bb = py_trees.blackboard.Client(name=name)
-    for key in ("goal", "action_buffer", "leg_reached"):
+    for key in ("goal", "action_buffer", "recovery_memory", "leg_reached"):
         bb.register_key(key, access=py_trees.common.Access.WRITE, remap_to="/" + key)
     bb.register_key("perception", access=py_trees.common.Access.READ, remap_to="/perception")
     return bb

@@ -22,6 +22,7 @@ from py_trees.common import Status
 from ..bt.loader import TreeSource, build_tree, check_tree, find_tree, read_tree
 from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
 from ..recovery.action_buffer import ActionBuffer
+from ..recovery.memory import RecoveryMemory
 from ..sim.robot import SimRobot
 from ..sim.route import Route
 from ..specfile import SpecError
@@ -179,6 +180,7 @@ class MissionRunner:
         self.tree.visitors.append(self.snapshot)
         self.bb = executive_blackboard("MissionRunner")
         self.bb.action_buffer = ActionBuffer()
+        self.bb.recovery_memory = RecoveryMemory()
         self.rec = RunRecord(mission=mission.name, tree=self.source.name or self.tree_name, seed=self.seed,
                              policy=mission.policy if policy is None else getattr(policy, "name", "custom"),
                              detector=getattr(self.policy, "detector_name", None),

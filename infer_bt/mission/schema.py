@@ -84,6 +84,19 @@ class RecoverySpec(BaseModel):
     middle_lean_margin: float | None = Field(default=None, ge=0.0, le=1.0,
                                              description="the same inside the middle camera, for trouble ahead")
     goal_radius_m: float | None = Field(default=None, gt=0.0, le=20.0, description="distance at which a leg's goal counts as reached")
+    guard_clearance_m: float | None = Field(default=None, ge=0.0, le=5.0,
+                                            description="guard: a macro-action's motion stops when something in its way "
+                                                        "is perceived nearer than this (m); 0 switches the guard off")
+    memory_radius_m: float | None = Field(default=None, ge=0.0, le=20.0,
+                                          description="memory: tries this near in the episode count as tried here; "
+                                                      "0 switches the memory off")
+    heat_filter: float | None = Field(default=None, ge=0.0, lt=1.0,
+                                      description="the heatmap filter's weight of the past per OOD tick; 0 switches it off")
+    creep_m: float | None = Field(default=None, gt=0.0, le=10.0,
+                                  description="after a turn to the other side: how far the policy creeps on under the guard")
+    creep_speed: float | None = Field(default=None, ge=0.05, le=1.0, description="speed cap of that creep (m/s)")
+    backtrack_far_m: float | None = Field(default=None, gt=0.0, le=20.0,
+                                          description="path length of a second backtrack at the same place")
 
 
 class MissionSpec(BaseModel):

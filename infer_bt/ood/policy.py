@@ -19,7 +19,7 @@ import torch
 
 from ..policy.model import VIBPolicy, to_input
 from ..policy.train import load_checkpoint
-from ..robot import Observation
+from ..robot import Observation, RangeScan
 from .alarm import Alarm
 from .band import FunctionalBand
 from .bins import HeatmapBins, side_of
@@ -28,6 +28,7 @@ from .detectors import canonical_name, detector_entry
 from .model_folder import policy_folder
 from .onset import OnsetScore
 from .perception import Perception
+from .proximity_ranges import ProximityRanges
 
 
 def one_blas_thread() -> None:
@@ -65,6 +66,7 @@ class OODAwarePolicy:
         self.folder: Path | None = None  # where it was loaded from (None when built in memory)
         self.state: torch.Tensor | None = None
         self.t = 0
+        self._ranges: ProximityRanges | None | bool = False  # False: not looked for yet
         for p in self.model.parameters():
             p.requires_grad_(False)  # only the feature map needs a gradient
 
@@ -95,6 +97,14 @@ class OODAwarePolicy:
         found = {canonical_name(name): self.detector if canonical_name(name) == self.detector_name
                  else load_detector(d, self.folder) for name, d in cal.get("scores", {}).items()}
         return found or {self.detector_name: self.detector}
+
+    def range_scan(self, obs: Observation) -> RangeScan | None:
+        """The free space the cameras show (`ProximityRanges`: the folder's proximity net), for the tree's guard;
+        None when the model folder has no proximity net. The net is loaded at the first call."""
+        if self._ranges is False:
+            self._ranges = (ProximityRanges.from_folder(self.folder, self.model.cfg.rig().column_angles())
+                            if self.folder is not None else None)
+        return self._ranges.scan(obs.images) if isinstance(self._ranges, ProximityRanges) else None
 
     def reset(self) -> None:
         """Reset the recurrent state, the band's time index and the alarm's recent level (leg start, end of

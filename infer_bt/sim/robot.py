@@ -28,11 +28,12 @@ class Collision:
 DEPTH_CELL = 8  # pixels per side of a depth-label cell: 64×48 cameras give the encoder's 8×6 grid
 
 
-def pooled_inverse_depth(depth: np.ndarray, cell: int = DEPTH_CELL) -> np.ndarray:
+def pooled_inverse_depth(depth: np.ndarray, cell: int = DEPTH_CELL, cap: float = 2.0) -> np.ndarray:
     """``[3, H, W]`` depth (m) → mean inverse depth per ``cell × cell`` block ``float16 [3, H/cell, W/cell]``, capped
-    at 2 m⁻¹ (0.5 m): the proximity label an encoder can be taught beside the action (``PolicyConfig.depth_weight``)."""
+    at ``cap`` m⁻¹ (2: 0.5 m): the proximity label an encoder can be taught beside the action
+    (``PolicyConfig.depth_weight``)."""
     c, h, w = depth.shape
-    inv = np.minimum(1.0 / np.maximum(depth, 1e-3), 2.0)
+    inv = np.minimum(1.0 / np.maximum(depth, 1e-3), cap)
     return inv[:, : h - h % cell, : w - w % cell].reshape(c, h // cell, cell, w // cell, cell).mean((2, 4)).astype(np.float16)
 
 

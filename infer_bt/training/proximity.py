@@ -23,6 +23,29 @@ from ..specfile import write_atomic
 # -- training data ---------------------------------------------------------------------------------------------
 
 
+def style_palette(style) -> np.ndarray:
+    """The style's non-pedestrian colours ``[K, 3]``: what placed objects are painted in (most of the time)."""
+    return np.array([style.trunk, style.pillar, *style.walls, *style.clutter, style.hedge, style.bench], float)
+
+
+def place_objects(world, pose: np.ndarray, rng: np.random.Generator, palette: np.ndarray,
+                  distance_m: tuple[float, float]) -> None:
+    """Drop 1-3 random static objects (cylinders and boxes, in the palette's colours jittered, or random ones) at
+    ``distance_m`` from the robot within ±95° of its heading (undo with ``world.mark()`` / ``world.restore()``)."""
+    for _ in range(int(rng.integers(1, 4))):
+        bearing, r = np.radians(rng.uniform(-95, 95)), rng.uniform(*distance_m)
+        c = pose[:2] + r * np.array([np.cos(pose[2] + bearing), np.sin(pose[2] + bearing)])
+        colour = (np.clip(palette[rng.integers(len(palette))] * rng.uniform(0.7, 1.3), 0, 255)
+                  if rng.random() < 0.8 else rng.uniform(0, 255, 3))
+        colour = tuple(float(v) for v in colour)
+        if rng.random() < 0.6:
+            world.add_cylinders(c, rng.uniform(0.04, 0.25), (0.0, rng.uniform(0.4, 5.0)), (colour,) * 3,
+                                (INF_SPLIT, INF_SPLIT), Kind.CLUTTER)
+        else:
+            world.add_box(c[0], c[1], rng.uniform(0.2, 1.0), rng.uniform(0.2, 1.0), rng.uniform(0, np.pi),
+                          rng.uniform(0.3, 2.0), colour)
+
+
 def proximity_frames(episodes: int, seed: int = 0, steps: int = 160, every: int = 4, length_m: float = 40.0,
                      rig=None, on_progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Frames with inverse-depth labels along expert drives in training-split worlds: at each sampled pose one
@@ -38,7 +61,6 @@ def proximity_frames(episodes: int, seed: int = 0, steps: int = 160, every: int 
         world, style = robot.world, robot.world.style
         expert = Expert(world.route)
         rng = np.random.default_rng([wseed, 77])
-        palette = np.array([style.trunk, style.pillar, *style.walls, *style.clutter, style.hedge, style.bench], float)
         for tick in range(steps):
             if tick >= 10 and tick % every == 0:
                 pose = robot.pose.copy()
@@ -46,18 +68,7 @@ def proximity_frames(episodes: int, seed: int = 0, steps: int = 160, every: int 
                 for placed in (False, True):
                     mark = world.mark()
                     if placed:
-                        for _ in range(int(rng.integers(1, 4))):
-                            bearing, r = np.radians(rng.uniform(-95, 95)), rng.uniform(0.35, 3.0)
-                            c = pose[:2] + r * np.array([np.cos(pose[2] + bearing), np.sin(pose[2] + bearing)])
-                            colour = (np.clip(palette[rng.integers(len(palette))] * rng.uniform(0.7, 1.3), 0, 255)
-                                      if rng.random() < 0.8 else rng.uniform(0, 255, 3))
-                            colour = tuple(float(v) for v in colour)
-                            if rng.random() < 0.6:
-                                world.add_cylinders(c, rng.uniform(0.04, 0.25), (0.0, rng.uniform(0.4, 5.0)), (colour,) * 3,
-                                                    (INF_SPLIT, INF_SPLIT), Kind.CLUTTER)
-                            else:
-                                world.add_box(c[0], c[1], rng.uniform(0.2, 1.0), rng.uniform(0.2, 1.0), rng.uniform(0, np.pi),
-                                              rng.uniform(0.3, 2.0), colour)
+                        place_objects(world, pose, rng, style_palette(style), (0.35, 3.0))
                     im, depth = robot.renderer.render_with_depth(pose, dynamic)
                     images.append(im)
                     labels.append(pooled_inverse_depth(depth, CELL))

@@ -1,0 +1,48 @@
+"""`RecoveryMemory`: which macro-actions the tree has tried, where, and what stopped them.
+
+A macro-action records itself when it starts (its name and the pose it started from) and, when the guard stops
+it, why. The tree's `TriedHere` condition asks it whether an action was already tried within a few metres of the
+robot in this recovery episode: the robot is recovering there again, so what was tried did not get it past. That
+is how the informed tree avoids repeating a failed sidestep direction, tries the other side, and backtracks further
+on a second visit — with the strategy in the tree file, not inside a node.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Tried:
+    """One macro-action the tree started."""
+
+    action: str
+    xy: tuple[float, float]
+    t_s: float
+    blocked: str | None = None  # the guard's reason, when it stopped the action
+
+
+class RecoveryMemory:
+    """Every macro-action started in the run, in order (a run's recoveries are a few dozen at most)."""
+
+    def __init__(self) -> None:
+        self.tried: list[Tried] = []
+
+    def __len__(self) -> int:
+        return len(self.tried)
+
+    def record(self, action: str, pose, t_s: float) -> Tried:
+        entry = Tried(action, (float(pose[0]), float(pose[1])), float(t_s))
+        self.tried.append(entry)
+        return entry
+
+    def near(self, action: str, pose, radius_m: float, since_s: float = -np.inf) -> list[Tried]:
+        """Entries of ``action`` started within ``radius_m`` of ``pose`` at or after ``since_s`` (none for a radius
+        of 0: memory off)."""
+        if radius_m <= 0:
+            return []
+        x, y = float(pose[0]), float(pose[1])
+        return [e for e in self.tried if e.action == action and e.t_s >= since_s - 1e-9
+                and np.hypot(e.xy[0] - x, e.xy[1] - y) <= radius_m]

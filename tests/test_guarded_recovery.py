@@ -1,0 +1,126 @@
+"""The guard on the tree's own motions, the memory of what was tried, and the filtered heatmap — each ticked against
+scripted detections (and, for the guard, walls the test robot measures its free space against)."""
+
+import math
+
+import numpy as np
+
+from infer_bt.recovery.guard import blocking, nearest_in_path
+from infer_bt.recovery.memory import RecoveryMemory
+from infer_bt.robot import RangeScan
+from infer_bt.testing import ScriptedPolicy, TreeHarness, WalledRobot
+
+DRIVE = [(0.5, 0.0)] * 120  # 6 m of straight driving behind the robot, for backtracks
+
+
+def scan_of(ranges: dict[float, float], beams: int = 72) -> RangeScan:
+    """A scan that is clear all round but for the given {bearing in degrees: range}."""
+    b = np.linspace(-np.pi, np.pi, beams, endpoint=False)
+    r = np.full(beams, np.inf)
+    for deg, dist in ranges.items():
+        r[int(np.argmin(np.abs(np.remainder(b - math.radians(deg) + np.pi, 2 * np.pi) - np.pi)))] = dist
+    return RangeScan(b, r, 0.0, "test")
+
+
+def test_the_guard_reads_only_what_lies_in_the_swept_corridor():
+    assert blocking(scan_of({0: 0.5}), 0.5, 0.6).distance_m == 0.5  # dead ahead, nearer than the clearance
+    assert blocking(scan_of({0: 0.8}), 0.5, 0.6) is None  # ahead but farther
+    assert blocking(scan_of({60: 0.5}), 0.5, 0.6) is None  # beside: 0.43 m off the robot's line, outside its body
+    assert blocking(scan_of({180: 0.4}), 0.5, 0.6) is None  # behind does not block going forward ...
+    assert blocking(scan_of({180: 0.4}), -0.3, 0.6).direction == "behind"  # ... but does block reversing
+    assert blocking(scan_of({0: 0.5}), 0.5, 0.0) is None  # clearance 0: the guard is off
+    assert blocking(scan_of({90: 0.2}), 0.0, 0.6).direction == "beside"  # in place, only contact counts
+    assert blocking(scan_of({26: 0.4}), 0.5, 0.6) is None  # near but wide of the cone at the clearance: beside
+    assert blocking(None, 0.5, 0.6) is None  # no scan: nothing to guard with
+    d, bearing = nearest_in_path(scan_of({0: 2.0, 10: 1.0}))
+    assert abs(d - math.cos(math.radians(10))) < 1e-6 and abs(math.degrees(bearing) - 10) < 3
+
+
+def test_a_sidestep_toward_a_wall_at_a_known_distance_stops_short_of_it(tree_harness):
+    # right-side trouble → the sidestep goes left, then passes along +x toward a wall 2.5 m ahead of the start
+    robot = WalledRobot(walls=[((2.5, -5.0), (2.5, 5.0))])
+    h = tree_harness("infer", "ok*5, ood:R*3, ok*200", prefill=DRIVE, robot=robot,
+                     params={"guard_clearance_m": 0.6, "memory_radius_m": 0.0})
+    h.run(150)
+    blocked = [d for _, kind, d in h.events if kind == "blocked"]
+    assert blocked and blocked[0].startswith("rotate_left blocked: obstacle") and "ahead" in blocked[0]
+    i = h.active.index("RotateLeft")
+    stop = next(j for j in range(i, len(h.active)) if h.active[j] != "RotateLeft")
+    x_at_stop = h.poses[stop][0]
+    assert 2.5 - 0.6 - 0.1 <= x_at_stop <= 2.5 - 0.6 + 1e-6  # stopped at the clearance (within one tick of travel)
+    assert robot.distance_to_walls() > 0.22 + 0.2  # never came near touching it
+    # the same run unguarded drives into (through) the wall
+    blind = tree_harness("infer", "ok*5, ood:R*3, ok*200", prefill=DRIVE, robot=WalledRobot(walls=robot.walls),
+                         params={"guard_clearance_m": 0.0, "memory_radius_m": 0.0}).run(150)
+    assert not [e for e in blind.events if e[1] == "blocked"] and max(p[0] for p in blind.poses) > 2.5
+
+
+def test_a_blocked_sidestep_gives_way_to_the_other_side(tree_harness):
+    # right-side trouble that, once the robot turned left, sits ahead of it: the left sidestep's pass is blocked by
+    # a wall on the left half; the memory says left was tried here, the right bin is clear, so it turns right and
+    # creeps on (the right is open), instead of backtracking
+    robot = WalledRobot(walls=[((2.0, 0.0), (2.0, 5.0))])
+    h = tree_harness("infer", "ok*5, ood:R*4, ood:M*30, ok*200", prefill=DRIVE, robot=robot,
+                     params={"guard_clearance_m": 0.6, "memory_radius_m": 3.0})
+    h.run(200)
+    assert h.macro_actions[:3] == ["rotate_left", "rotate_right", "creep"]
+    assert any(kind == "blocked" and d.startswith("rotate_left") for _, kind, d in h.events)
+    assert "backtrack" not in h.macro_actions and h.help_reason is None
+    assert robot.distance_to_walls() > 0.22 + 0.2
+    # without the memory, the tree goes straight to a backtrack after the blocked sidestep
+    forgetful = tree_harness("infer", "ok*5, ood:R*4, ood:M*30, ok*200", prefill=DRIVE,
+                             robot=WalledRobot(walls=robot.walls),
+                             params={"guard_clearance_m": 0.6, "memory_radius_m": 0.0}).run(200)
+    assert forgetful.macro_actions[:2] == ["rotate_left", "backtrack"]
+
+
+def test_the_same_place_twice_leads_to_a_different_choice(tree_harness):
+    script = "ok*5, ood:R*3, ok*30, ood:R*3, ok*60"
+    params = {"max_sidesteps": 3, "reset_after_m": 50.0, "advance_m": 0.0, "pass_m": 0.0, "turn_back": False,
+              "grace_m": 0.0}
+    forgetful = tree_harness("infer", script, prefill=DRIVE, params={**params, "memory_radius_m": 0.0}).run(120)
+    assert forgetful.macro_actions == ["rotate_left", "rotate_left"]  # the same sidestep again
+    remembering = tree_harness("infer", script, prefill=DRIVE, params={**params, "memory_radius_m": 10.0}).run(120)
+    assert remembering.macro_actions == ["rotate_left", "backtrack"]  # left failed here: not again
+
+
+def test_a_second_backtrack_at_the_same_place_goes_further(tree_harness):
+    script = "ok*5, ood:LR*400"  # both sides: no sidestep is ever chosen, so every attempt backtracks
+    h = tree_harness("infer", script, prefill=DRIVE, params={"t_max_tries": 3, "backtrack_m": 0.5,
+                                                              "backtrack_far_m": 1.5})
+    h.run(300)
+    assert h.macro_actions == ["backtrack"] * 3
+    reversing = [i for i, c in enumerate(h.tick_commands) if c is not None and c[0] < 0]
+    runs, start = [], reversing[0]
+    for a, b in zip(reversing, reversing[1:] + [None]):
+        if b != a + 1:
+            runs.append(sum(-h.tick_commands[i][0] for i in range(start, a + 1)) * 0.1)
+            start = b
+    assert len(runs) == 3 and abs(runs[0] - 0.5) < 0.06 and abs(runs[1] - 1.5) < 0.06 and abs(runs[2] - 1.5) < 0.06
+
+
+def test_memory_counts_tries_near_a_place_within_the_episode():
+    m = RecoveryMemory()
+    m.record("rotate_left", (0.0, 0.0, 0.0), 10.0)
+    m.record("backtrack", (5.0, 0.0, 0.0), 12.0)
+    assert len(m.near("rotate_left", (1.0, 1.0), 2.0)) == 1
+    assert m.near("rotate_left", (3.0, 0.0), 2.0) == []  # elsewhere
+    assert m.near("rotate_left", (0.0, 0.0), 2.0, since_s=11.0) == []  # an earlier episode
+    assert m.near("rotate_left", (0.0, 0.0), 0.0) == []  # radius 0: memory off
+
+
+def test_the_filter_holds_the_side_through_a_flickering_heatmap():
+    # right-side trouble for 6 ticks, then two ticks whose heatmap flickers to the left
+    script = "ok*3, ood:R*6, ood:L*2"
+    params = {"n_consecutive": 3}  # the window: the bins' majority over the last 3 OOD ticks
+
+    def bins_after(heat_filter: float) -> tuple:
+        h = TreeHarness("infer", ScriptedPolicy(script), params={**params, "heat_filter": heat_filter})
+        h.run(11, until_help=False)
+        return h.value("/detection_bins"), h.value("/heat_lean")
+
+    window_bins, window_lean = bins_after(0.0)
+    assert window_bins == (True, False, False)  # the last 3 ticks' majority: two flickers turn it round
+    filtered_bins, filtered_lean = bins_after(0.85)
+    assert filtered_bins == (False, False, True)  # the filtered map still says right
+    assert filtered_lean > 0 > window_lean
