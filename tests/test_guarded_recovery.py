@@ -84,20 +84,28 @@ def test_the_same_place_twice_leads_to_a_different_choice(tree_harness):
     assert remembering.macro_actions == ["rotate_left", "backtrack"]  # left failed here: not again
 
 
-def test_a_second_backtrack_at_the_same_place_goes_further(tree_harness):
-    script = "ok*5, ood:LR*400"  # both sides: no sidestep is ever chosen, so every attempt backtracks
-    h = tree_harness("infer", script, prefill=DRIVE, params={"t_max_tries": 3, "backtrack_m": 0.5,
-                                                              "backtrack_far_m": 1.5})
-    h.run(300)
-    assert h.macro_actions == ["backtrack"] * 3
+def backtrack_runs(h) -> list[float]:
+    """The length of each reversing stretch the harness robot drove (m)."""
     reversing = [i for i, c in enumerate(h.tick_commands) if c is not None and c[0] < 0]
     runs, start = [], reversing[0]
     for a, b in zip(reversing, reversing[1:] + [None]):
         if b != a + 1:
             runs.append(sum(-h.tick_commands[i][0] for i in range(start, a + 1)) * 0.1)
             start = b
-    assert len(runs) == 3 and abs(runs[0] - 0.5) < 0.06 and abs(runs[1] - 1.5) < 0.06 and abs(runs[2] - 1.5) < 0.06
+    return runs
 
+
+def test_a_second_visit_backtracks_further_but_a_second_attempt_does_not(tree_harness):
+    params = {"backtrack_m": 0.5, "backtrack_far_m": 1.5, "grace_m": 0.0}
+    # both sides OOD: no sidestep is ever chosen, so every attempt backtracks
+    revisit = tree_harness("infer", "ok*5, ood:LR*4, ok*20, ood:LR*4, ok*60", prefill=DRIVE, params=params).run(120)
+    assert revisit.macro_actions == ["backtrack", "backtrack"] and revisit.help_reason is None
+    runs = backtrack_runs(revisit)  # recovered, drove back into it: the second goes further
+    assert len(runs) == 2 and abs(runs[0] - 0.5) < 0.06 and abs(runs[1] - 1.5) < 0.06
+    # attempts of one recovery that never got going again (a dead end) keep to backtrack_m: no slower to ask for help
+    stuck = tree_harness("infer", "ok*5, ood:LR*400", prefill=DRIVE, params={**params, "t_max_tries": 3}).run(300)
+    assert stuck.macro_actions == ["backtrack"] * 3 and stuck.help_reason is not None
+    assert all(abs(r - 0.5) < 0.06 for r in backtrack_runs(stuck))
 
 def test_memory_counts_tries_near_a_place_within_the_episode():
     m = RecoveryMemory()

@@ -97,13 +97,13 @@ root:
                                             name: BacktrackFurther   # a second visit: what the first undid was not enough
                                             memory: true
                                             children:
-                                              - TriedHere: {name: BacktrackedHere, action: backtrack, radius_m: $memory_radius_m}
+                                              - TriedHere: {name: BacktrackedHereBefore, action: backtrack, radius_m: $memory_radius_m, revisit: true}
                                               - Backtrack: {distance_m: $backtrack_far_m, max_speed: $backtrack_speed, clearance_m: $guard_clearance_m}
                                         - Sequence:
                                             name: BacktrackFirst
                                             memory: true
                                             children:
-                                              - Inverter: {name: NotBacktrackedHere, child: {TriedHere: {name: BacktrackedHere, action: backtrack, radius_m: $memory_radius_m}}}
+                                              - Inverter: {name: NotBacktrackedHereBefore, child: {TriedHere: {name: BacktrackedHereBefore, action: backtrack, radius_m: $memory_radius_m, revisit: true}}}
                                               - Backtrack: {distance_m: $backtrack_m, max_speed: $backtrack_speed, clearance_m: $guard_clearance_m}
                             - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
                             - ResumeNavigation: {grace_m: $grace_m}
@@ -213,14 +213,15 @@ subtrees:
                   child: {Sequence: {name: LeftOnly, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}}, {Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}}]}}
               - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
               - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
-  # Back at a place where a backtrack was tried and no sidestep yet, with the trouble ahead: side-step after all,
-  # away from the side the middle camera's heatmap leans to, however little.
+  # Back at a place where a backtrack got the robot going (and it drove back into the trouble), no sidestep tried
+  # yet, the trouble ahead: side-step after all, away from the side the middle camera's heatmap leans to, however
+  # little. A dead end never gets here: its backtracks never end the recovery.
   SecondVisit:
     Sequence:
       name: SecondVisit
       memory: true
       children:
-        - TriedHere: {name: BacktrackedHere, action: backtrack, radius_m: $memory_radius_m}
+        - TriedHere: {name: BacktrackedHereBefore, action: backtrack, radius_m: $memory_radius_m, revisit: true}
         - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
         - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
         - BinOOD: {name: MiddleOOD, bin: middle}

@@ -9,10 +9,12 @@ from py_trees.ports import PortInformation
 
 from ..ood.bins import BIN_NAMES
 from ..ood.perception import Perception
+from ..recovery.guard import nearest_in_path
 from ..recovery.memory import RecoveryMemory
+from ..robot import RangeScan
 from .base import ServiceBehaviour
 from .macro_actions import beside_only
-from .params import Count, Fraction, Metres, PositiveMetres
+from .params import Bearing, Count, Fraction, Metres, PositiveMetres
 from .services import Services
 
 
@@ -243,6 +245,8 @@ class TriedHere(ServiceBehaviour):
         action: ``rotate_left``, ``rotate_right``, ``backtrack``, ``wait`` or ``creep``.
         radius_m: how near counts as here; 0 switches the memory off (never tried).
         at_least: how many tries count.
+        revisit: count only tries whose recovery ended (navigation resumed), so the robot drove on and came back:
+            a second visit, not a second attempt of the same recovery.
     """
 
     INPUT_PORTS = {
@@ -256,9 +260,9 @@ class TriedHere(ServiceBehaviour):
 
     def __init__(self, name: str, services: Services,
                  action: Literal["rotate_left", "rotate_right", "backtrack", "wait", "creep"], radius_m: Metres,
-                 at_least: Count = 1, **kwargs):
+                 at_least: Count = 1, revisit: bool = False, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
-        self.action, self.radius_m, self.at_least = action, radius_m, at_least
+        self.action, self.radius_m, self.at_least, self.revisit = action, radius_m, at_least, revisit
 
     def update(self) -> Status:
         memory: RecoveryMemory | None = self.read("recovery_memory")
@@ -266,11 +270,49 @@ class TriedHere(ServiceBehaviour):
         if memory is None or pose is None or self.radius_m <= 0:
             self.feedback_message = "memory off" if self.radius_m <= 0 else "no memory"
             return Status.FAILURE
-        tried = memory.near(self.action, pose, self.radius_m, since_s=self.read("episode_start_s", -1.0))
+        tried = memory.near(self.action, pose, self.radius_m, since_s=self.read("episode_start_s", -1.0),
+                            revisit=self.revisit)
         blocked = sum(e.blocked is not None for e in tried)
         self.feedback_message = (f"{self.action} tried {len(tried)}× within {self.radius_m:g} m"
+                                 + (" (then resumed)" if self.revisit else "")
                                  + (f" ({blocked} blocked)" if blocked else ""))
         return Status.SUCCESS if len(tried) >= self.at_least else Status.FAILURE
+
+
+class PathClear(ServiceBehaviour):
+    """Is the way clear for ``distance_m`` along a heading ``angle_deg`` to one ``side`` of the robot's own, as far
+    as the robot perceives (`Services.ranges`: its range sensor, or the estimate from the cameras)?
+
+    The free-space side of a choice the heatmap alone cannot make: which way to turn when the trouble lies ahead.
+    With no scan it answers FAILURE (not known to be clear).
+
+    Args:
+        side: ``left`` or ``right``.
+        angle_deg: how far off the heading to that side (0: straight ahead).
+        distance_m: how far it must be clear.
+    """
+
+    INPUT_PORTS: dict = {}
+    OUTPUT_PORTS: dict = {}
+    STATUSES = "SUCCESS if nothing is perceived in the way for distance_m, else FAILURE (or no scan)"
+
+    def __init__(self, name: str, services: Services, side: Literal["left", "right"], angle_deg: Bearing,
+                 distance_m: PositiveMetres, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if side not in ("left", "right"):
+            raise ValueError("side must be left or right")
+        self.heading, self.distance_m = np.radians(angle_deg) * (1.0 if side == "left" else -1.0), distance_m
+
+    def update(self) -> Status:
+        scan = self.services.ranges()
+        if scan is None:
+            self.feedback_message = "no range scan"
+            return Status.FAILURE
+        turned = RangeScan(np.asarray(scan.bearings) - self.heading, scan.ranges, scan.min_range, scan.source)
+        along, _ = nearest_in_path(turned, clearance_m=self.distance_m)
+        self.feedback_message = (f"clear for {self.distance_m:g} m at {np.degrees(self.heading):+.0f}°" if along >= self.distance_m
+                                 else f"something {along:.1f} m away at {np.degrees(self.heading):+.0f}°")
+        return Status.SUCCESS if along >= self.distance_m else Status.FAILURE
 
 
 class LegReached(ServiceBehaviour):

@@ -249,6 +249,59 @@ def retime(plan: list[tuple[float, float]], max_speed: float, dt: float = CONTRO
     return out
 
 
+class _Turn:
+    """An in-place stretch of a backtrack's plan, undone closed-loop on the odometry yaw.
+
+    Replaying an in-place turn's commands reversed inverts its profile: the taper that stopped the original turn
+    becomes a ramp-up, and the robot, still turning at full rate when the commands end, overshoots by the
+    deceleration's angle (about 17° at 1.5 rad/s and 4 rad/s²) before it reverses along the path — off the path it
+    is meant to retrace. So the stretch is turned by its total angle, tapering near the end like `RotateLeft`.
+    Without a pose, its commands are replayed as they are.
+    """
+
+    def __init__(self, ticks: list[tuple[float, float]]):
+        self.ticks = list(ticks)
+        self.angle = float(sum(w for _, w in ticks) * CONTROL_DT)
+        self.rate = max(abs(w) for _, w in ticks)
+        self.max_ticks = 3 * len(ticks) + 10
+
+    def start(self, pose) -> None:
+        self.remaining, self.done = self.angle, 0
+        self.prev_yaw = float(pose[2]) if pose is not None else None
+
+    def next(self, pose) -> float | None:
+        """This tick's yaw rate, or None when turned."""
+        if self.prev_yaw is None or pose is None:  # open loop
+            if self.done >= len(self.ticks):
+                return None
+            self.done += 1
+            return self.ticks[self.done - 1][1]
+        self.remaining -= math.remainder(float(pose[2]) - self.prev_yaw, math.tau)
+        self.prev_yaw = float(pose[2])
+        if abs(self.remaining) <= math.radians(1.0) or self.done >= self.max_ticks:
+            return None
+        self.done += 1
+        return math.copysign(float(np.clip(3.0 * abs(self.remaining), 0.25, self.rate)), self.remaining)
+
+
+def _turns_closed_loop(plan: list[tuple[float, float]]) -> list:
+    """The plan with each run of in-place ticks (v = 0) replaced by one `_Turn`."""
+    out: list = []
+    run: list[tuple[float, float]] = []
+    for v, w in plan:
+        if v == 0.0 and w != 0.0:
+            run.append((v, w))
+            continue
+        if run:
+            out.append(_Turn(run))
+            run = []
+        if v != 0.0:
+            out.append((v, w))
+    if run:
+        out.append(_Turn(run))
+    return out
+
+
 class Backtrack(_Guarded):
     """Retrace the recent path: replay the cached commands in reverse order with negated velocities.
 
@@ -288,16 +341,29 @@ class Backtrack(_Guarded):
         # timed for what the platform may reverse at: a clamped tick would retrace less than it takes off the buffer
         limits = getattr(self.robot, "limits", None)
         speed = min(self.max_speed, -limits.v_min) if limits is not None and limits.v_min < 0 else self.max_speed
-        self.plan = retime(undo, speed)[::-1]  # pop() from the end
+        self.plan = _turns_closed_loop(retime(undo, speed))[::-1]  # pop() from the end
         self.total = len(self.plan)
+        self.turning: _Turn | None = None
         self.remember()
 
     def update(self) -> Status:
         if self.total == 0:
             self.feedback_message = "nothing to backtrack"
             return Status.FAILURE
+        while True:
+            if self.turning is None and self.plan and isinstance(self.plan[-1], _Turn):
+                self.turning = self.plan.pop()
+                self.turning.start(self.read("pose"))
+            if self.turning is None:
+                break
+            w = self.turning.next(self.read("pose"))
+            if w is not None:
+                self.robot.command(0.0, w)
+                self.feedback_message = f"backtracking: turning back {math.degrees(self.turning.remaining):+.0f}°"
+                return Status.RUNNING
+            self.turning = None
         if not self.plan:
-            self.feedback_message = f"retraced {self.total} ticks"
+            self.feedback_message = f"retraced {self.total} steps"
             return Status.SUCCESS
         if self.blocked(self.plan[-1][0]):
             return Status.FAILURE

@@ -6,6 +6,7 @@ from py_trees.ports import PortInformation
 
 from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
+from ..recovery.memory import RecoveryMemory
 from ..robot import CONTROL_DT
 from .base import ServiceBehaviour
 from .params import CautionSpeed, Metres
@@ -67,16 +68,22 @@ class ResumeNavigation(ServiceBehaviour):
     does not start a new detection — the robot is passing what it turned away from. Anything ahead, or not
     localised, still does.
 
+    It also marks the recovery's entries in the `RecoveryMemory` as ended, so a detection near them later is a
+    revisit (`TriedHere`'s ``revisit``).
+
     Args:
         grace_m: path length of the grace stretch (0: none).
     """
 
-    INPUT_PORTS = {"odometer_m": PortInformation(float, description="from FollowPolicy", default_value=0.0)}
+    INPUT_PORTS = {"odometer_m": PortInformation(float, description="from FollowPolicy", default_value=0.0),
+                   "recovery_memory": PortInformation(RecoveryMemory, description="its entries are marked as ended",
+                                                      required=False)}
     OUTPUT_PORTS = {
         "recovering": PortInformation(bool, description="cleared here", default_value=False),
         "grace_until_m": PortInformation(float, description="odometer reading where the grace ends", default_value=-1.0),
     }
-    DEFAULT_KEYS = {"recovering": "/recovering", "odometer_m": "/odometer_m", "grace_until_m": "/grace_until_m"}
+    DEFAULT_KEYS = {"recovering": "/recovering", "odometer_m": "/odometer_m", "grace_until_m": "/grace_until_m",
+                    "recovery_memory": "/recovery_memory"}
     STATUSES = "SUCCESS"
 
     def __init__(self, name: str, services, grace_m: Metres, **kwargs):
@@ -87,6 +94,9 @@ class ResumeNavigation(ServiceBehaviour):
         self._set_output("recovering", False)
         self._set_output("grace_until_m", float(self.read("odometer_m", 0.0)) + self.grace_m if self.grace_m > 0 else -1.0)
         self.services.policy.reset()
+        memory = self.read("recovery_memory")
+        if memory is not None:
+            memory.resumed()
         self.services.event("recovered")
         self.feedback_message = "resumed navigation"
         return Status.SUCCESS

@@ -25,6 +25,7 @@ from .conditions import (
     HeatmapLeans,
     InDistribution,
     LegReached,
+    PathClear,
     SuddenOnset,
     TriedHere,
 )
@@ -35,7 +36,7 @@ from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (
     Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, FrozenView, AttemptsBelow,
-    TriedHere,
+    TriedHere, PathClear,
     RotateLeft, RotateRight, Backtrack, Creep, Wait, Recheck, ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )
 # py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).

@@ -27,3 +27,5 @@ Degrees = Annotated[float, Field(gt=0.0, le=180.0)]
 Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
 FilterWeight = Annotated[float, Field(ge=0.0, lt=1.0)]
 """An exponential filter's weight of the past per update; 0 switches the filter off."""
+Bearing = Annotated[float, Field(ge=0.0, le=180.0)]
+"""Degrees off the robot's heading, to a side the node names."""

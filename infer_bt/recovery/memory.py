@@ -4,7 +4,8 @@ A macro-action records itself when it starts (its name and the pose it started f
 it, why. The tree's `TriedHere` condition asks it whether an action was already tried within a few metres of the
 robot in this recovery episode: the robot is recovering there again, so what was tried did not get it past. That
 is how the informed tree avoids repeating a failed sidestep direction, tries the other side, and backtracks further
-on a second visit — with the strategy in the tree file, not inside a node.
+on a second visit — with the strategy in the tree file, not inside a node. ``ResumeNavigation`` marks the entries
+of a recovery that ended: a try marked so, with the robot recovering near it again, is a revisit.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ class Tried:
     xy: tuple[float, float]
     t_s: float
     blocked: str | None = None  # the guard's reason, when it stopped the action
+    recovered: bool = False  # the recovery it was part of ended (navigation resumed) — and yet the robot is back
 
 
 class RecoveryMemory:
@@ -38,11 +40,16 @@ class RecoveryMemory:
         self.tried.append(entry)
         return entry
 
-    def near(self, action: str, pose, radius_m: float, since_s: float = -np.inf) -> list[Tried]:
+    def resumed(self) -> None:
+        """Navigation resumed: every entry so far belongs to a recovery that ended (see `near`'s ``revisit``)."""
+        for e in self.tried:
+            e.recovered = True
+
+    def near(self, action: str, pose, radius_m: float, since_s: float = -np.inf, revisit: bool = False) -> list[Tried]:
         """Entries of ``action`` started within ``radius_m`` of ``pose`` at or after ``since_s`` (none for a radius
-        of 0: memory off)."""
+        of 0: memory off); with ``revisit``, only those whose recovery ended — the robot drove on and is back."""
         if radius_m <= 0:
             return []
         x, y = float(pose[0]), float(pose[1])
-        return [e for e in self.tried if e.action == action and e.t_s >= since_s - 1e-9
+        return [e for e in self.tried if e.action == action and e.t_s >= since_s - 1e-9 and (e.recovered or not revisit)
                 and np.hypot(e.xy[0] - x, e.xy[1] - y) <= radius_m]
