@@ -176,7 +176,7 @@ def damage_garble(f):
 
 @pytest.mark.parametrize("name,damage", [
     ("policy.pt", damage_truncate), ("policy.pt", damage_garble), ("patch.npz", damage_garble),
-    ("proximity.pt", lambda f: f.unlink()), ("band.json", damage_truncate),
+    ("proximity.pt", lambda f: f.unlink()), ("ranges.pt", damage_truncate), ("band.json", damage_truncate),
     ("band.json", lambda f: f.write_text(json.dumps({k: v for k, v in json.loads(f.read_text()).items() if k != "bins"}))),
     ("band.json", lambda f: f.write_text(f.read_text().replace('"width": ', '"width": NaN, "x": ', 1))),
 ])

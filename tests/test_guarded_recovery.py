@@ -8,7 +8,7 @@ import numpy as np
 from infer_bt.recovery.guard import blocking, nearest_in_path
 from infer_bt.recovery.memory import RecoveryMemory
 from infer_bt.robot import RangeScan
-from infer_bt.testing import ScriptedPolicy, TreeHarness, WalledRobot
+from infer_bt.testing import RecordingRobot, ScriptedPolicy, TreeHarness, WalledRobot
 
 DRIVE = [(0.5, 0.0)] * 120  # 6 m of straight driving behind the robot, for backtracks
 
@@ -132,3 +132,65 @@ def test_the_filter_holds_the_side_through_a_flickering_heatmap():
     filtered_bins, filtered_lean = bins_after(0.85)
     assert filtered_bins == (False, False, True)  # the filtered map still says right
     assert filtered_lean > 0 > window_lean
+
+
+def creep_said(h) -> str:
+    """The feedback of the Creep node that ran."""
+    return " ".join(n.feedback_message for n in h.root.iterate() if n.name.endswith("Creep") and n.feedback_message)
+
+
+def test_the_creep_never_drives_blind(tree_harness):
+    # after a left sidestep tried here, the other side: turn right, then creep — which needs a scan and the guard on
+    script = "ok*5, ood:R*3, ok*20, ood:M*6, ok*40"
+    params = {"advance_m": 0.0, "turn_back": False, "pass_m": 0.0, "grace_m": 0.0}
+    no_scan = tree_harness("infer", script, prefill=DRIVE, params=params).run(70)  # RecordingRobot: no RangeSensor
+    assert "creep" in no_scan.macro_actions and "no range scan" in creep_said(no_scan)
+    assert "Creep" not in no_scan.active  # refused on its first tick, without driving
+    guard_off = tree_harness("infer", script, prefill=DRIVE, robot=WalledRobot(),
+                             params={**params, "guard_clearance_m": 0.0}).run(70)
+    assert "guard is off" in creep_said(guard_off)
+    still_ood = "ok*5, ood:R*3, ok*20, ood:M*40, ok*40"  # OOD through the creep: it drives its whole distance
+    ok = tree_harness("infer", still_ood, prefill=DRIVE, robot=WalledRobot(), params=params).run(90)
+    crept = [c for c, a in zip(ok.tick_commands, ok.active) if a == "Creep" and c is not None]
+    assert crept and all(0 < v <= 0.4 + 1e-9 for v, _ in crept)  # the policy's 0.5 m/s, capped
+
+
+def test_path_clear_looks_along_a_heading_to_one_side():
+    from infer_bt.bt.conditions import PathClear
+    from infer_bt.bt.services import GuardedRobot, Services
+    from py_trees.common import Status
+
+    # a wall to the front-left: 45° left is blocked, 45° right and straight ahead are clear
+    robot = WalledRobot(walls=[((0.5, 0.3), (0.5, 3.0))])
+    services = Services(GuardedRobot(robot), ScriptedPolicy("ok*5"))
+    services.observation = robot.observe()
+
+    def status(side, angle):
+        node = PathClear(name="c", services=services, side=side, angle_deg=angle, distance_m=1.0)
+        node.tick_once()
+        return node.status
+
+    assert status("left", 45.0) == Status.FAILURE
+    assert status("right", 45.0) == Status.SUCCESS
+    assert status("left", 0.0) == Status.SUCCESS
+    services_blind = Services(GuardedRobot(RecordingRobot()), ScriptedPolicy("ok"))
+    node = PathClear(name="c", services=services_blind, side="left", angle_deg=0.0, distance_m=1.0)
+    node.tick_once()
+    assert node.status == Status.FAILURE and node.feedback_message == "no range scan"
+
+
+def test_the_simulated_robot_is_guarded_by_the_camera_estimate_not_the_simulator():
+    from infer_bt.bt.services import GuardedRobot, Services
+    from infer_bt.ood.policy import OODAwarePolicy
+    from infer_bt.robot import RangeSensor
+    from infer_bt.sim.robot import SimRobot
+    from infer_bt.sim.spec import WorldSpec
+
+    robot = SimRobot(WorldSpec.model_validate({"style": "campus", "segments": [{"kind": "corridor", "length_m": 20}]}),
+                     seed=3)
+    assert not isinstance(robot, RangeSensor)  # the simulator offers no range sensor: its geometry is ground truth
+    services = Services(GuardedRobot(robot), OODAwarePolicy.load("default"))
+    services.observation = robot.observe()
+    scan = services.ranges()
+    assert scan is not None and scan.source == "free-space net" and len(scan.ranges) == 24
+    assert np.all(np.isfinite(scan.ranges)) and scan.ranges.min() >= scan.min_range

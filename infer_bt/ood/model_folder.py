@@ -169,6 +169,8 @@ def check_folder(folder: Path, detector: str | None = None) -> dict:
         raise ModelFolderError(f"{folder} lacks {' and '.join(missing)}")
     cal = read_calibration(folder)
     _check_file(folder, "policy.pt")
+    if (folder / "ranges.pt").exists():  # optional: the guard's free-space net
+        _check_archive(folder / "ranges.pt")
     default = check_detector(folder, cal, None)
     if detector is not None:
         check_detector(folder, cal, detector, skip=detector_files(default["detector"]))
