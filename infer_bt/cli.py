@@ -748,6 +748,39 @@ def calibrate(
                   f"detection.n_consecutive >= {debounce}")
 
 
+@app.command("guard-report")
+def guard_report_cmd(
+    model: str = typer.Option("default", help="`default` (shipped) or a model folder (with ranges.pt or proximity.pt)"),
+    episodes: int = typer.Option(30, min=1, help="held-out worlds to render frames in (about 73 frames each)"),
+    seed: int = typer.Option(7, help="the frames' seed (the shipped free-space net was trained on seed 0)"),
+    clearance: float = typer.Option(0.6, min=0.1, max=5.0, help="the guard's clearance (m) to score it at"),
+    json_flag: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
+) -> None:
+    """How well the folder's camera-based free-space estimate serves the tree's guard, frame by frame, against the
+    renderer's depth: how often it would stop a straight drive with the way clear (false blocks), and how often it
+    would miss something nearer than the clearance in the way (misses, in that one frame)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from .evaluation.guard_report import guard_report
+
+    policy = _load_policy(model, None)
+    with Progress(TextColumn("guard-report: render"), BarColumn(), MofNCompleteColumn(), console=console,
+                  transient=True) as bar:
+        task = bar.add_task("render", total=episodes)
+        report = guard_report(policy.folder, policy.model.cfg.rig().column_angles(), episodes, seed, clearance,
+                              on_progress=lambda i, n: bar.update(task, completed=i))
+    if json_flag:
+        print(json.dumps(report))
+        return
+    t = Table(title=f"guard report · {model} · clearance {clearance:g} m · {report['frames']} frames (seed {seed})")
+    for c in ("net", f"false blocks (of {report['clear_frames']})", f"misses (of {report['near_frames']})"):
+        t.add_column(c)
+    for name, r in report["nets"].items():
+        fb, miss = r["false_block_rate"], r["miss_rate"]
+        t.add_row(name, "-" if fb is None else f"{fb:.3f}", "-" if miss is None else f"{miss:.3f}")
+    out.print(t)
+
+
 @app.command("ood-report")
 def ood_report(
     model: str = typer.Option("default", help="`default` (shipped) or a folder with policy.pt and band.json"),

@@ -194,3 +194,15 @@ def test_the_simulated_robot_is_guarded_by_the_camera_estimate_not_the_simulator
     scan = services.ranges()
     assert scan is not None and scan.source == "free-space net" and len(scan.ranges) == 24
     assert np.all(np.isfinite(scan.ranges)) and scan.ranges.min() >= scan.min_range
+
+
+def test_the_guard_report_scores_both_shipped_nets_against_the_renderers_depth():
+    from infer_bt.evaluation.guard_report import guard_report
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    policy = OODAwarePolicy.load("default")
+    r = guard_report(policy.folder, policy.model.cfg.rig().column_angles(), episodes=2, seed=7)
+    assert set(r["nets"]) == {"ranges.pt", "proximity.pt"} and r["frames"] > 50
+    assert r["clear_frames"] + r["near_frames"] <= r["frames"]
+    for v in r["nets"].values():
+        assert v["false_block_rate"] is None or 0.0 <= v["false_block_rate"] <= 1.0

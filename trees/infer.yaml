@@ -98,7 +98,7 @@ root:
                                             memory: true
                                             children:
                                               - TriedHere: {name: BacktrackedHereBefore, action: backtrack, radius_m: $memory_radius_m, revisit: true}
-                                              - Backtrack: {distance_m: $backtrack_far_m, max_speed: $backtrack_speed, clearance_m: $guard_clearance_m}
+                                              - Backtrack: {name: BacktrackFar, distance_m: $backtrack_far_m, max_speed: $backtrack_speed, clearance_m: $guard_clearance_m}
                                         - Sequence:
                                             name: BacktrackFirst
                                             memory: true

@@ -13,8 +13,9 @@ from ..robot import CONTROL_DT
 from ..specfile import write_atomic
 
 MARKERS = {"ood_detected": ("v", "#f0a000", "detected"), "recovered": ("o", "#2ca02c", "recovered"),
-           "get_help": ("X", "#d62728", "get_help"), "collision": ("*", "#000000", "collision")}
-EVENT_ROWS = ("ood_detected", "recovery_action", "recovered", "get_help", "collision", "leg_done")
+           "get_help": ("X", "#d62728", "get_help"), "collision": ("*", "#000000", "collision"),
+           "blocked": ("s", "#9467bd", "guard stop")}
+EVENT_ROWS = ("ood_detected", "recovery_action", "blocked", "recovered", "get_help", "collision", "leg_done")
 
 
 @dataclass

@@ -35,7 +35,7 @@ from ..sim.world import Kind
 from .tree_layout import TreeLayout
 
 EVENT_LEVELS = {"ood_detected": "WARN", "collision": "ERROR", "get_help": "ERROR", "recovery_action": "INFO",
-                "recovered": "INFO", "leg_done": "INFO"}
+                "recovered": "INFO", "leg_done": "INFO", "blocked": "WARN", "guard": "INFO"}
 KIND_COLOURS = {Kind.WALL: (90, 90, 90), Kind.BARRIER: (230, 40, 40), Kind.FAILURE_CLUTTER: (230, 40, 40)}
 
 
