@@ -240,3 +240,22 @@ def test_every_subpackage_is_in_the_wheel():
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     found = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "infer_bt").rglob("__init__.py")}
     assert found - {"infer_bt.trees", "infer_bt.missions"} <= listed, found - listed
+
+
+def test_eval_set_is_checked_like_a_missions_recovery_section():
+    for arg, says in (("nope=1", "--set nope: Extra inputs are not permitted"),
+                      ("memory_radius_m=abc", "--set memory_radius_m: Input should be a valid number"),
+                      ("guard_clearance_m", "--set guard_clearance_m: give KEY=VALUE")):
+        r = cli("eval", "nf1_sensor_failure", "--seeds", "1", "--trees", "infer", "--set", arg)
+        assert r.returncode == 2 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_eval_set_overrides_the_missions_recovery_section():
+    from infer_bt.cli import _with_settings
+    from infer_bt.mission.runner import mission_tree
+    from infer_bt.mission.schema import load_mission
+
+    mission = _with_settings(load_mission(ROOT / "missions/campus_300m.yaml"), ["memory_radius_m=0", "heat_filter=0.8"])
+    src, _ = mission_tree(mission)
+    assert src.effective["memory_radius_m"].value == 0 and src.effective["heat_filter"].value == 0.8
+    assert mission.detection.n_consecutive == 4  # the rest of the mission is as it was
