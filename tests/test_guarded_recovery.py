@@ -156,9 +156,10 @@ def test_the_creep_never_drives_blind(tree_harness):
 
 
 def test_path_clear_looks_along_a_heading_to_one_side():
+    from py_trees.common import Status
+
     from infer_bt.bt.conditions import PathClear
     from infer_bt.bt.services import GuardedRobot, Services
-    from py_trees.common import Status
 
     # a wall to the front-left: 45° left is blocked, 45° right and straight ahead are clear
     robot = WalledRobot(walls=[((0.5, 0.3), (0.5, 3.0))])

@@ -155,7 +155,8 @@ def test_attempt_count_resets_only_after_real_progress():
     assert paper.value("/attempts") == 0  # the paper's rule: detection cleared, so the count reset
     assert paper.macro_actions == ["rotate_left", "rotate_left"]
     # with t_max_tries 2, two short-lived recoveries are enough to ask for help
-    give_up = TreeHarness("infer", "ok*20" + ", ood:M*3, ok*40" * 4, prefill=DRIVE, params={"memory_radius_m": 0.0, "t_max_tries": 2}).run(300)
+    give_up = TreeHarness("infer", "ok*20" + ", ood:M*3, ok*40" * 4, prefill=DRIVE,
+                          params={"memory_radius_m": 0.0, "t_max_tries": 2}).run(300)
     assert give_up.help_reason is not None and give_up.macro_actions == ["backtrack", "backtrack"]
 
 

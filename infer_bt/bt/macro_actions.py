@@ -27,7 +27,6 @@ from .base import ServiceBehaviour
 from .params import Count, Degrees, Metres, PositiveMetres, Seconds, Speed, TurnRate
 from .services import Services
 
-
 MEMORY_PORT = PortInformation(RecoveryMemory, description="what was tried where (for TriedHere); this action is recorded",
                               required=False)
 

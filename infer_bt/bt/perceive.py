@@ -153,7 +153,7 @@ class Perceive(ServiceBehaviour):
         f = self.heat_filter
         heat = np.asarray(p.heatmap, np.float32)
         scores = np.asarray(p.bin_scores, float)
-        if self._heat is None or self._heat.shape != heat.shape:
+        if self._heat is None or self._scores is None or self._heat.shape != heat.shape:
             self._heat, self._scores = heat.copy(), scores.copy()
         else:
             self._heat = f * self._heat + (1.0 - f) * heat

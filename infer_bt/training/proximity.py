@@ -46,37 +46,48 @@ def place_objects(world, pose: np.ndarray, rng: np.random.Generator, palette: np
                           rng.uniform(0.3, 2.0), colour)
 
 
-def proximity_frames(episodes: int, seed: int = 0, steps: int = 160, every: int = 4, length_m: float = 40.0,
-                     rig=None, on_progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Frames with inverse-depth labels along expert drives in training-split worlds: at each sampled pose one
-    nominal frame and one with 1-3 random static objects 0.35-3 m around the robot (deterministic for a seed).
+def depth_frames(episodes: int, seed: int, first_index: int, stream: int, pose_of: Callable, distance_m: tuple[float, float],
+                 cap: float = 2.0, steps: int = 160, every: int = 4, length_m: float = 40.0, rig=None,
+                 on_progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Frames with inverse-depth labels (capped at ``cap``) round expert drives in training-split worlds (episode
+    indices from ``first_index``): every ``every`` ticks, ``pose_of(robot, rng)`` picks a pose (None: skip), and it
+    is rendered as it is and with 1-3 random static objects ``distance_m`` away. Deterministic for a seed.
 
     Returns:
         (images ``uint8 [N, 3, H, W, 3]``, inverse depth per cell ``float16 [N, 3, h, w]``).
     """
     images, labels = [], []
     for e in range(episodes):
-        spec, wseed = episode_world(seed, "train", 10_000 + e, None, length_m, 12.0)
+        spec, wseed = episode_world(seed, "train", first_index + e, None, length_m, 12.0)
         robot = SimRobot(spec, seed=wseed, rig=rig or CameraRig())
-        world, style = robot.world, robot.world.style
+        world = robot.world
         expert = Expert(world.route)
-        rng = np.random.default_rng([wseed, 77])
+        rng = np.random.default_rng([wseed, stream])
+        palette = style_palette(world.style)
         for tick in range(steps):
-            if tick >= 10 and tick % every == 0:
-                pose = robot.pose.copy()
+            pose = pose_of(robot, rng) if tick >= 10 and tick % every == 0 else None
+            if pose is not None:
                 dynamic = robot.crowd.dynamic(pose[:2])
                 for placed in (False, True):
                     mark = world.mark()
                     if placed:
-                        place_objects(world, pose, rng, style_palette(style), (0.35, 3.0))
+                        place_objects(world, pose, rng, palette, distance_m)
                     im, depth = robot.renderer.render_with_depth(pose, dynamic)
                     images.append(im)
-                    labels.append(pooled_inverse_depth(depth, CELL))
+                    labels.append(pooled_inverse_depth(depth, CELL, cap))
                     world.restore(mark)
             robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
         if on_progress:
             on_progress(e + 1, episodes)
     return np.stack(images), np.stack(labels)
+
+
+def proximity_frames(episodes: int, seed: int = 0, steps: int = 160, every: int = 4, length_m: float = 40.0,
+                     rig=None, on_progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Frames with inverse-depth labels along expert drives in training-split worlds: at each sampled pose one
+    nominal frame and one with 1-3 random static objects 0.35-3 m around the robot (deterministic for a seed)."""
+    return depth_frames(episodes, seed, 10_000, 77, lambda robot, rng: robot.pose.copy(), (0.35, 3.0), 2.0, steps,
+                        every, length_m, rig, on_progress)
 
 
 # -- training --------------------------------------------------------------------------------------------------

@@ -12,13 +12,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..data.collect import episode_world
-from ..ood.proximity import CELL
-from ..sim.expert import Expert
-from ..sim.render import CameraRig
-from ..sim.robot import SimRobot, pooled_inverse_depth
 from ..sim.world import ROBOT_RADIUS
-from .proximity import place_objects, style_palette
+from .proximity import depth_frames
 
 RANGE_CAP = 4.0  # m⁻¹: nearest readable range 0.25 m, inside any clearance the guard uses
 
@@ -33,31 +28,15 @@ def free_space_frames(episodes: int, seed: int = 0, steps: int = 160, every: int
     Returns:
         (images ``uint8 [N, 3, H, W, 3]``, inverse depth per cell ``float16 [N, 3, h, w]``).
     """
-    images, labels = [], []
-    for e in range(episodes):
-        spec, wseed = episode_world(seed, "train", 20_000 + e, None, length_m, 12.0)
-        robot = SimRobot(spec, seed=wseed, rig=rig or CameraRig())
-        world, route = robot.world, robot.world.route
-        expert = Expert(route)
-        rng = np.random.default_rng([wseed, 78])
-        palette = style_palette(world.style)
-        for tick in range(steps):
-            if tick >= 10 and tick % every == 0:
-                idx, s, _ = route.project(robot.pose[:2])
-                reach = max(float(route.half_width[idx]) - ROBOT_RADIUS - 0.1, 0.0)
-                pose = route.pose_at(s, float(rng.uniform(-reach, reach)))
-                pose[2] += np.radians(rng.uniform(-75, 75))
-                if world.collision(pose[:2], ROBOT_RADIUS) is None:
-                    dynamic = robot.crowd.dynamic(pose[:2])
-                    for placed in (False, True):
-                        mark = world.mark()
-                        if placed:
-                            place_objects(world, pose, rng, palette, (0.3, 2.5))
-                        im, depth = robot.renderer.render_with_depth(pose, dynamic)
-                        images.append(im)
-                        labels.append(pooled_inverse_depth(depth, CELL, RANGE_CAP))
-                        world.restore(mark)
-            robot.command(*expert.act(robot.pose, robot.pedestrian_states()))
-        if on_progress:
-            on_progress(e + 1, episodes)
-    return np.stack(images), np.stack(labels)
+    return depth_frames(episodes, seed, 20_000, 78, off_centre_pose, (0.3, 2.5), RANGE_CAP, steps, every, length_m,
+                        rig, on_progress)
+
+
+def off_centre_pose(robot, rng: np.random.Generator) -> np.ndarray | None:
+    """A pose across the path from where the robot is, turned off the route; None when it is inside something."""
+    route = robot.world.route
+    idx, s, _ = route.project(robot.pose[:2])
+    reach = max(float(route.half_width[idx]) - ROBOT_RADIUS - 0.1, 0.0)
+    pose = route.pose_at(s, float(rng.uniform(-reach, reach)))
+    pose[2] += np.radians(rng.uniform(-75, 75))
+    return pose if robot.world.collision(pose[:2], ROBOT_RADIUS) is None else None
