@@ -4,8 +4,8 @@ Each macro-action is one multi-tick behaviour: RUNNING while it drives (one comm
 They never decide whether the recovery worked — ``Recheck`` does, after the motion, from the detector.
 
 The motions are guarded: with ``clearance_m`` above 0, every tick of a macro-action's own driving is checked
-against what the robot perceives (`Services.ranges`: the robot's range sensor, or the proximity net's estimate from
-the cameras) and stopped, as a failed attempt, when something in its way is nearer than that (`recovery.guard`).
+against what the robot perceives (`Services.ranges`: the robot's range sensor, or the free-space estimate from the
+cameras) and stopped, as a failed attempt, when something in its way is nearer than that (`recovery.guard`).
 Each macro-action also records itself in the `RecoveryMemory` (``recovery_memory``) when it starts, and the guard's
 reason when it is stopped, for `TriedHere`.
 """
@@ -20,7 +20,7 @@ from py_trees.ports import PortInformation
 from ..ood.bins import BIN_NAMES
 from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
-from ..recovery.guard import blocking
+from ..recovery.guard import Blocked, blocking
 from ..recovery.memory import RecoveryMemory, Tried
 from ..robot import CONTROL_DT
 from .base import ServiceBehaviour
@@ -46,12 +46,14 @@ class _Guarded(ServiceBehaviour):
                                     if memory is not None and pose is not None else None)
         self.services.event("recovery_action", self.ACTION)
 
+    def hit(self, v: float) -> Blocked | None:
+        """What driving at ``v`` this tick would run into nearer than ``clearance_m`` (None: clear, or the guard off)."""
+        return blocking(self.services.ranges(), v, self.clearance_m) if self.clearance_m > 0 else None
+
     def blocked(self, v: float) -> bool:
         """Would driving at ``v`` this tick run into something perceived nearer than ``clearance_m``? If so the robot
         holds, the event and the memory say why, and the caller returns FAILURE."""
-        if self.clearance_m <= 0:
-            return False
-        hit = blocking(self.services.ranges(), v, self.clearance_m)
+        hit = self.hit(v)
         if hit is None:
             return False
         self.robot.hold()
@@ -124,12 +126,6 @@ class _Rotate(_Guarded):
         self.remember()
 
     def update(self) -> Status:
-        try:
-            return self._update()
-        except _Stopped:
-            return Status.FAILURE
-
-    def _update(self) -> Status:
         pose = self.read("pose")
         if pose is not None and self.prev_yaw is not None:
             self.turned += abs(math.remainder(float(pose[2]) - self.prev_yaw, math.tau))
@@ -138,8 +134,9 @@ class _Rotate(_Guarded):
         if remaining <= math.radians(2.0) and self.phase == "turn":
             self.phase = "advance"
         if self.phase == "advance":
-            if self._straight("advanced", self.advance_ticks, "advancing", self.advance_v, cut_short=True):
-                return Status.RUNNING
+            step = self._straight("advanced", self.advance_ticks, "advancing", self.advance_v, cut_short=True)
+            if step is not None:
+                return step
             if not self.turn_back:
                 self.feedback_message = f"turned {math.degrees(self.turned):.0f}°"
                 return Status.SUCCESS
@@ -148,8 +145,9 @@ class _Rotate(_Guarded):
         if self.phase == "back" and remaining <= math.radians(2.0):
             self.phase = "pass"
         if self.phase == "pass":
-            if self._straight("passed", self.pass_ticks, "passing", self.pass_v):
-                return Status.RUNNING
+            step = self._straight("passed", self.pass_ticks, "passing", self.pass_v)
+            if step is not None:
+                return step
             self.feedback_message = "side-stepped"
             return Status.SUCCESS
         if self.blocked(0.0):
@@ -168,34 +166,30 @@ class _Rotate(_Guarded):
         ticks = int(math.ceil(distance / speed / CONTROL_DT - 1e-9)) if distance > 0 else 0
         return ticks, (distance / (ticks * CONTROL_DT) if ticks else speed)
 
-    def _straight(self, counter: str, total: int, label: str, v: float, cut_short: bool = False) -> bool:
-        """One tick of a straight drive at ``v`` counted in ``self.<counter>``; False once ``total`` ticks are done.
-        Blocked by the guard, it stops the macro-action (`_Stopped`) — or with ``cut_short`` just ends early."""
+    def _straight(self, counter: str, total: int, label: str, v: float, cut_short: bool = False) -> Status | None:
+        """One tick of a straight drive at ``v`` counted in ``self.<counter>``: RUNNING; None once ``total`` ticks are
+        done. Blocked by the guard: FAILURE (the macro-action stops), or with ``cut_short`` None (it just ends early)."""
         done = getattr(self, counter)
         if done >= total:
-            return False
-        if cut_short and self.clearance_m > 0:
-            hit = blocking(self.services.ranges(), v, self.clearance_m)
+            return None
+        if cut_short:
+            hit = self.hit(v)
             if hit is not None:
                 setattr(self, counter, total)
                 self.services.event("guard", f"{self.ACTION} {label} ended after {done}/{total} ticks: {hit.describe()}")
-                return False
+                return None
         elif self.blocked(v):
-            raise _Stopped
+            return Status.FAILURE
         setattr(self, counter, done + 1)
         self._drive(v, 0.0)
         self.feedback_message = f"{label} {done + 1}/{total}"
-        return True
+        return Status.RUNNING
 
     def _drive(self, v: float, w: float) -> None:
         self.robot.command(v, w)
         buf = self.read("action_buffer")
         if buf is not None:  # a later backtrack retraces real motion: it must undo this turn before reversing
             buf.push(*self.robot.last_command)
-
-
-class _Stopped(Exception):
-    """The guard stopped a straight drive (the robot already holds)."""
 
 
 class RotateLeft(_Rotate):

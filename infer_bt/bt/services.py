@@ -123,7 +123,7 @@ class Services:
     def ranges(self) -> RangeScan | None:
         """What the robot perceives of its free space now (for the guarded macro-actions): the robot's own range
         sensor when it has one (`RangeSensor`), else the policy's estimate from the latest camera images
-        (``policy.range_scan``, the proximity net), else None. Computed once per tick, and only when asked."""
+        (``policy.range_scan``: the model folder's free-space net), else None. Computed once per tick, and only when asked."""
         if self._scan is not None and self._scan[0] == self.now:
             return self._scan[1]
         robot = self.robot.robot

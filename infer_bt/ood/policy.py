@@ -99,8 +99,8 @@ class OODAwarePolicy:
         return found or {self.detector_name: self.detector}
 
     def range_scan(self, obs: Observation) -> RangeScan | None:
-        """The free space the cameras show (`ProximityRanges`: the folder's proximity net), for the tree's guard;
-        None when the model folder has no proximity net. The net is loaded at the first call."""
+        """The free space the cameras show (`ProximityRanges`: the folder's free-space net, else its proximity net),
+        for the tree's guard; None when the model folder has neither. The net is loaded at the first call."""
         if self._ranges is False:
             self._ranges = (ProximityRanges.from_folder(self.folder, self.model.cfg.rig().column_angles())
                             if self.folder is not None else None)
