@@ -207,3 +207,86 @@ def test_the_guard_report_scores_both_shipped_nets_against_the_renderers_depth()
     assert r["clear_frames"] + r["near_frames"] <= r["frames"]
     for v in r["nets"].values():
         assert v["false_block_rate"] is None or 0.0 <= v["false_block_rate"] <= 1.0
+
+
+def test_the_guard_says_on_which_side_it_saw_what_stopped_a_motion():
+    assert blocking(scan_of({12: 0.5}), 0.5, 0.6).side == "left"
+    assert blocking(scan_of({-12: 0.5}), 0.5, 0.6).side == "right"
+    assert blocking(scan_of({0: 0.5}), 0.5, 0.6).side == "ahead"
+    m = RecoveryMemory()
+    m.record("rotate_left", (0.0, 0.0, 0.0), 1.0).blocked_side = "right"
+    m.record("rotate_left", (0.0, 0.0, 0.0), 2.0)  # a try the guard never stopped
+    assert len(m.near("rotate_left", (0.0, 0.0), 1.0)) == 2
+    assert len(m.near("rotate_left", (0.0, 0.0), 1.0, blocked_on="right")) == 1
+    assert m.near("rotate_left", (0.0, 0.0), 1.0, blocked_on="left") == []
+
+
+def test_a_sidestep_stopped_by_what_it_stepped_away_from_steps_further_the_same_way(tree_harness):
+    # trouble on the right; what the robot steps away from reaches 0.75 m left of its line, so the left sidestep's
+    # pass runs into its end, on the robot's right: the step was too short, and the tree steps left again, further
+    robot = WalledRobot(walls=[((2.0, -5.0), (2.0, 0.75))])
+    h = tree_harness("infer", "ok*5, ood:R*4, ood:M*30, ok*200", prefill=DRIVE, robot=robot,
+                     params={"guard_clearance_m": 0.6, "memory_radius_m": 3.0})
+    h.run(250)
+    blocked = [d for _, kind, d in h.events if kind == "blocked"]
+    assert blocked and blocked[0].startswith("rotate_left blocked") and blocked[0].split("(")[0].endswith("right ")
+    assert h.macro_actions[:2] == ["rotate_left", "rotate_left"] and h.help_reason is None
+    assert max(p[0] for p in h.poses) > 2.5 and min(p[1] for p in h.poses[-20:]) > 0.75 + 0.22  # past its end
+    assert robot.distance_to_walls() > 0.22 + 0.2
+    # where the pass is stopped on the side it stepped to (a wall across the way it went), the other side is tried
+    walled = tree_harness("infer", "ok*5, ood:R*4, ood:M*30, ok*200", prefill=DRIVE,
+                          robot=WalledRobot(walls=[((2.0, 0.0), (2.0, 5.0))]),
+                          params={"guard_clearance_m": 0.6, "memory_radius_m": 3.0}).run(200)
+    assert walled.macro_actions[:2] == ["rotate_left", "rotate_right"]
+
+
+class SluggishRobot(RecordingRobot):
+    """A harness robot whose yaw rate follows its commands within the platform's angular acceleration limit, as the
+    simulated one's does: a turn's commands and the angle it turns then differ."""
+
+    def __init__(self):
+        super().__init__()
+        self.omega = 0.0
+
+    def command(self, v: float, omega: float) -> None:
+        v, omega = self.limits.clamp(v, omega)
+        step = self.limits.alpha * 0.1
+        self.omega = float(np.clip(omega, self.omega - step, self.omega + step))
+        super().command(v, self.omega)
+
+
+def test_a_backtrack_undoes_a_sidestep_back_to_the_heading_it_started_from(tree_harness):
+    # trouble on the right that stays after the sidestep (both sides then): the sidestep left is followed by a
+    # backtrack, which must undo the sidestep's turns to the headings they began at, not by their commanded angles
+    script = "ok*5, ood:R*4, ood:LR*120"
+    params = {"guard_clearance_m": 0.0, "memory_radius_m": 0.0, "backtrack_m": 3.2, "t_max_tries": 2}
+    h = tree_harness("infer", script, prefill=DRIVE, robot=SluggishRobot(), params=params).run(200)
+    assert h.macro_actions[:2] == ["rotate_left", "backtrack"]
+    i = h.active.index("Backtrack")
+    end = next(j for j in range(i, len(h.active)) if h.active[j] != "Backtrack")
+    start_yaw = h.poses[h.active.index("RotateLeft")][2]
+    assert abs(math.degrees(math.remainder(h.poses[end][2] - start_yaw, math.tau))) < 2.0
+    # and the retraced path ends where the sidestep began (the straight stretches replayed, reversed)
+    start_xy = np.asarray(h.poses[h.active.index("RotateLeft")][:2])
+    assert np.linalg.norm(np.asarray(h.poses[end][:2]) - start_xy) < 0.15
+
+
+def test_an_undone_turn_aims_at_the_recorded_heading_not_the_commanded_angle():
+    from infer_bt.bt.macro_actions import _Turn, undo_plan
+    from infer_bt.recovery.action_buffer import ActionBuffer
+    buf = ActionBuffer()
+    buf.push(0.5, 0.0, yaw=0.0)
+    for k in range(6):  # 0.9 rad commanded; the robot, lagging, turned 0.7 rad (the yaws recorded before each tick)
+        buf.push(0.0, 1.5, yaw=0.7 * k / 6)
+    buf.push(0.5, 0.0, yaw=0.7)
+    plan = undo_plan(buf.take_reverse_with_yaw(), max_speed=0.5)
+    turns = [p for p in plan if isinstance(p, _Turn)]
+    assert len(plan) == 3 and len(turns) == 1 and plan[0][0] < 0 and plan[2][0] < 0
+    turns[0].start(np.array([0.0, 0.0, 0.72]))
+    assert abs(turns[0].remaining - (-0.72)) < 1e-9  # back to the heading the turn began at
+    unrecorded = ActionBuffer()
+    for _ in range(6):
+        unrecorded.push(0.0, 1.5)
+    (fallback,) = undo_plan(unrecorded.take_reverse_with_yaw(), max_speed=0.5)
+    fallback.start(np.array([0.0, 0.0, 0.72]))
+    assert abs(fallback.remaining - (-0.9)) < 1e-9  # no heading recorded: the commanded angle, as before

@@ -9,9 +9,11 @@
 # Three additions, each switched off by a parameter set to 0 (docs/nodes.md):
 # - the guard: a macro-action's own driving stops, as a failed attempt, when something in its way is perceived nearer
 #   than guard_clearance_m (the robot's range sensor, or the proximity net's estimate from the cameras);
-# - the memory: what was tried within memory_radius_m in this episode (TriedHere) is not repeated — a failed sidestep
-#   direction gives way to a turn to the other side, where the heatmap allows, and the policy then creeps on under
-#   the guard; back where a backtrack did not help, a sidestep is tried after all; a second backtrack goes further;
+# - the memory: what was tried within memory_radius_m in this episode (TriedHere) is not repeated — a sidestep whose
+#   pass the guard stopped on the side it stepped away from fell short, and steps again the same way, further; one
+#   stopped otherwise gives way to a turn to the other side, where the heatmap allows, and the policy then creeps
+#   on under the guard; back where a backtrack did not help, a sidestep is tried after all; a second backtrack goes
+#   further;
 # - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery.
 # Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
@@ -43,6 +45,8 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   creep_m: 1.5            # after a turn to the other side: the policy steers on, capped and guarded, up to this far
   creep_speed: 0.4        # m/s cap of that creep
   backtrack_far_m: 2.0    # a second backtrack at the same place retraces this far
+  further_deg: 25.0       # a sidestep that fell short (its pass stopped by what it stepped away from) steps again: turn ...
+  further_m: 0.8          # ... and advance, then the same turn back and pass
 root:
   Sequence:
     name: Tick
@@ -87,6 +91,7 @@ root:
                                         - SuddenOnset
                                         - Wait: {max_s: $wait_s, k_clear: $k_clear}
                                   - SubTree: {ID: Sidestep}
+                                  - SubTree: {ID: StepFurther}
                                   - SubTree: {ID: OtherSide}
                                   - SubTree: {ID: SecondVisit}
                                   - Selector:
@@ -184,6 +189,27 @@ subtrees:
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - HeatmapLeans: {name: LeansLeft, side: left, margin: $lean_margin}
                     - Sequence: *step_right
+  # The guard stopped a sidestep's pass with the obstacle on the side it stepped away from: the step fell short of
+  # what it side-stepped (in a corridor, boxes along the wall cut the advance short). Step the same way again, once.
+  StepFurther:
+    Selector:
+      name: StepFurther
+      memory: true
+      children:
+        - Sequence:
+            name: LeftFurther
+            memory: true
+            children:
+              - TriedHere: {name: LeftStoppedOnRight, action: rotate_left, radius_m: $memory_radius_m, blocked_on: right}
+              - Inverter: {name: LeftNotTriedTwice, child: {TriedHere: {name: LeftTriedTwice, action: rotate_left, radius_m: $memory_radius_m, at_least: 2}}}
+              - RotateLeft: {angle_deg: $further_deg, rate: $rotate_rate, advance_m: $further_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
+        - Sequence:
+            name: RightFurther
+            memory: true
+            children:
+              - TriedHere: {name: RightStoppedOnLeft, action: rotate_right, radius_m: $memory_radius_m, blocked_on: left}
+              - Inverter: {name: RightNotTriedTwice, child: {TriedHere: {name: RightTriedTwice, action: rotate_right, radius_m: $memory_radius_m, at_least: 2}}}
+              - RotateRight: {angle_deg: $further_deg, rate: $rotate_rate, advance_m: $further_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
   # A sidestep tried here did not get past (or the guard stopped it): turn to the other side instead — unless the
   # heatmap puts the trouble on that side alone — and let the policy creep on under the guard.
   OtherSide:

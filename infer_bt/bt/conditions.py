@@ -247,6 +247,9 @@ class TriedHere(ServiceBehaviour):
         at_least: how many tries count.
         revisit: count only tries whose recovery ended (navigation resumed), so the robot drove on and came back:
             a second visit, not a second attempt of the same recovery.
+        blocked_on: count only tries the guard stopped with the obstacle on this side of the motion (``left``,
+            ``right`` or ``ahead``; empty: every try) — a sidestep's pass stopped by what it stepped away from
+            was too short, one stopped on the side it stepped to met a wall.
     """
 
     INPUT_PORTS = {
@@ -260,9 +263,11 @@ class TriedHere(ServiceBehaviour):
 
     def __init__(self, name: str, services: Services,
                  action: Literal["rotate_left", "rotate_right", "backtrack", "wait", "creep"], radius_m: Metres,
-                 at_least: Count = 1, revisit: bool = False, **kwargs):
+                 at_least: Count = 1, revisit: bool = False, blocked_on: Literal["", "left", "right", "ahead"] = "",
+                 **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.action, self.radius_m, self.at_least, self.revisit = action, radius_m, at_least, revisit
+        self.blocked_on = blocked_on or None
 
     def update(self) -> Status:
         memory: RecoveryMemory | None = self.read("recovery_memory")
@@ -271,10 +276,11 @@ class TriedHere(ServiceBehaviour):
             self.feedback_message = "memory off" if self.radius_m <= 0 else "no memory"
             return Status.FAILURE
         tried = memory.near(self.action, pose, self.radius_m, since_s=self.read("episode_start_s", -1.0),
-                            revisit=self.revisit)
+                            revisit=self.revisit, blocked_on=self.blocked_on)
         blocked = sum(e.blocked is not None for e in tried)
         self.feedback_message = (f"{self.action} tried {len(tried)}× within {self.radius_m:g} m"
                                  + (" (then resumed)" if self.revisit else "")
+                                 + (f" (blocked on the {self.blocked_on})" if self.blocked_on else "")
                                  + (f" ({blocked} blocked)" if blocked else ""))
         return Status.SUCCESS if len(tried) >= self.at_least else Status.FAILURE
 

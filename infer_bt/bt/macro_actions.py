@@ -59,7 +59,7 @@ class _Guarded(ServiceBehaviour):
         self.robot.hold()
         why = hit.describe()
         if self.entry is not None:
-            self.entry.blocked = why
+            self.entry.blocked, self.entry.blocked_side = why, hit.side
         self.services.event("blocked", f"{self.ACTION} {why}")
         self.feedback_message = why
         return True
@@ -189,7 +189,8 @@ class _Rotate(_Guarded):
         self.robot.command(v, w)
         buf = self.read("action_buffer")
         if buf is not None:  # a later backtrack retraces real motion: it must undo this turn before reversing
-            buf.push(*self.robot.last_command)
+            pose = self.read("pose")
+            buf.push(*self.robot.last_command, yaw=float(pose[2]) if pose is not None else None)
 
 
 class RotateLeft(_Rotate):
@@ -248,19 +249,24 @@ class _Turn:
     Replaying an in-place turn's commands reversed inverts its profile: the taper that stopped the original turn
     becomes a ramp-up, and the robot, still turning at full rate when the commands end, overshoots by the
     deceleration's angle (about 17° at 1.5 rad/s and 4 rad/s²) before it reverses along the path — off the path it
-    is meant to retrace. So the stretch is turned by its total angle, tapering near the end like `RotateLeft`.
-    Without a pose, its commands are replayed as they are.
+    is meant to retrace. So the stretch is turned closed-loop, tapering near the end like `RotateLeft`: back to
+    the heading the robot had when the turn began, when the buffer recorded it, else by the commanded angle (which
+    the acceleration limits make differ from the angle turned: 52° of commands for a 45° turn). Without a pose,
+    its commands are replayed as they are.
     """
 
-    def __init__(self, ticks: list[tuple[float, float]]):
+    def __init__(self, ticks: list[tuple[float, float]], target_yaw: float = float("nan")):
         self.ticks = list(ticks)
         self.angle = float(sum(w for _, w in ticks) * CONTROL_DT)
         self.rate = max(abs(w) for _, w in ticks)
+        self.target_yaw = target_yaw
         self.max_ticks = 3 * len(ticks) + 10
 
     def start(self, pose) -> None:
         self.remaining, self.done = self.angle, 0
         self.prev_yaw = float(pose[2]) if pose is not None else None
+        if pose is not None and math.isfinite(self.target_yaw):
+            self.remaining = math.remainder(self.target_yaw - float(pose[2]), math.tau)
 
     def next(self, pose) -> float | None:
         """This tick's yaw rate, or None when turned."""
@@ -277,21 +283,28 @@ class _Turn:
         return math.copysign(float(np.clip(3.0 * abs(self.remaining), 0.25, self.rate)), self.remaining)
 
 
-def _turns_closed_loop(plan: list[tuple[float, float]]) -> list:
-    """The plan with each run of in-place ticks (v = 0) replaced by one `_Turn`."""
+def undo_plan(undo: list[tuple[float, float, float]], max_speed: float) -> list:
+    """A backtrack's plan from the buffer's reversed steps (v, ω, heading when sent): each run of in-place ticks
+    (v = 0) becomes one `_Turn` back to the heading the turn began at (the run's last step, in reverse order), and
+    the motion between is re-timed to ``max_speed`` (`retime`)."""
     out: list = []
-    run: list[tuple[float, float]] = []
-    for v, w in plan:
+    moving: list[tuple[float, float]] = []
+    turn: list[tuple[float, float, float]] = []
+    for v, w, yaw in undo + [(0.0, 0.0, float("nan"))]:  # a standstill sentinel flushes the last run
         if v == 0.0 and w != 0.0:
-            run.append((v, w))
+            if moving:
+                out += retime(moving, max_speed)
+                moving = []
+            turn.append((v, w, yaw))
             continue
-        if run:
-            out.append(_Turn(run))
-            run = []
+        if turn:
+            out.append(_Turn([(a, b) for a, b, _ in turn], target_yaw=turn[-1][2]))
+            turn = []
         if v != 0.0:
-            out.append((v, w))
-    if run:
-        out.append(_Turn(run))
+            moving.append((v, w))
+        elif moving:  # a standstill: nothing to undo, and the motions either side are timed apart
+            out += retime(moving, max_speed)
+            moving = []
     return out
 
 
@@ -330,11 +343,11 @@ class Backtrack(_Guarded):
 
     def initialise(self) -> None:
         buf = self.read("action_buffer")
-        undo = buf.take_reverse(max_distance_m=self.distance_m) if buf is not None else []
+        undo = buf.take_reverse_with_yaw(max_distance_m=self.distance_m) if buf is not None else []
         # timed for what the platform may reverse at: a clamped tick would retrace less than it takes off the buffer
         limits = getattr(self.robot, "limits", None)
         speed = min(self.max_speed, -limits.v_min) if limits is not None and limits.v_min < 0 else self.max_speed
-        self.plan = _turns_closed_loop(retime(undo, speed))[::-1]  # pop() from the end
+        self.plan = undo_plan(undo, speed)[::-1]  # pop() from the end
         self.total = len(self.plan)
         self.turning: _Turn | None = None
         self.remember()
@@ -428,7 +441,8 @@ class Creep(_Guarded):
         self.robot.command(v, w)
         buf = self.read("action_buffer")
         if buf is not None:
-            buf.push(*self.robot.last_command)
+            pose = self.read("pose")
+            buf.push(*self.robot.last_command, yaw=float(pose[2]) if pose is not None else None)
         self.crept += abs(self.robot.last_command[0]) * CONTROL_DT
         self.feedback_message = f"creeping {self.crept:.1f}/{self.distance_m:g} m"
         return Status.RUNNING

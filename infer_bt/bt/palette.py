@@ -187,8 +187,8 @@ def palette_markdown() -> str:
             lines += [f"### `{n.tag}` ({n.kind})", "", n.doc, ""]
             if n.params:
                 lines += ["| parameter | type | default |", "|---|---|---|"]
-                lines += [f"| `{k}` | {p.type_name()} | {'required' if p.required else f'`{p.default!r}`'} |"
-                          for k, p in n.params.items()]
+                lines += [f"| `{k}` | {p.type_name().replace('|', chr(92) + '|')} | "  # a pipe inside a cell: escaped
+                          f"{'required' if p.required else f'`{p.default!r}`'} |" for k, p in n.params.items()]
                 lines.append("")
             if n.ports:
                 lines += ["| port | direction | type | default key | description |", "|---|---|---|---|---|"]

@@ -97,6 +97,10 @@ class RecoverySpec(BaseModel):
     creep_speed: float | None = Field(default=None, ge=0.05, le=1.0, description="speed cap of that creep (m/s)")
     backtrack_far_m: float | None = Field(default=None, gt=0.0, le=20.0,
                                           description="path length of a second backtrack at the same place")
+    further_deg: float | None = Field(default=None, gt=0.0, le=90.0,
+                                      description="a second sidestep the same way, after the first one's pass ran into "
+                                                  "what it stepped away from: its turn")
+    further_m: float | None = Field(default=None, ge=0.0, le=5.0, description="... and its straight advance")
 
 
 class MissionSpec(BaseModel):

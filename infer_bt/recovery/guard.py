@@ -13,6 +13,7 @@ reading inside the robot's own footprint plus the margin (a pressed bumper) bloc
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,7 @@ from ..robot import CONTROL_DT, RangeScan
 
 ROBOT_RADIUS_M = 0.22  # the default robot's body (a disc); a platform with another footprint passes its own
 SIDE_MARGIN_M = 0.0  # how far beside the body the swept corridor reaches
+TIE_M = 0.1  # readings this much farther than the nearest in the corridor are part of the same obstacle
 
 
 @dataclass(frozen=True)
@@ -32,9 +34,15 @@ class Blocked:
     direction: str  # "ahead", "behind" or "beside"
     source: str
 
+    @property
+    def side(self) -> str:
+        """Where the obstacle sat: ``left`` or ``right`` of the motion, or ``ahead`` (within 5°; behind, reversing)."""
+        if abs(self.bearing_rad) < np.radians(5) or self.direction == "behind":
+            return "ahead"
+        return "left" if self.bearing_rad > 0 else "right"
+
     def describe(self) -> str:
-        side = "" if abs(self.bearing_rad) < np.radians(5) or self.direction == "behind" else \
-            f", {abs(np.degrees(self.bearing_rad)):.0f}° {'left' if self.bearing_rad > 0 else 'right'}"
+        side = "" if self.side == "ahead" else f", {abs(np.degrees(self.bearing_rad)):.0f}° {self.side}"
         return f"blocked: obstacle {self.distance_m:.1f} m {self.direction}{side} ({self.source})"
 
 
@@ -46,18 +54,30 @@ def nearest_in_path(scan: RangeScan, reverse: bool = False, radius_m: float = RO
     Nearer than ``clearance_m`` only the cone the corridor fills at the clearance counts: whatever a straight drive
     could reach was inside it while still that far away, so a reading nearer and wider is beside the robot — a wall
     it drives along, which a camera-based estimate reads too near when the wall fills its view."""
-    b = np.asarray(scan.bearings, float)
+    along, bearing = free_distance(scan, np.array([math.pi if reverse else 0.0]), radius_m, margin_m, clearance_m)
+    return float(along[0]), float(bearing[0])
+
+
+def free_distance(scan: RangeScan, headings: np.ndarray, radius_m: float = ROBOT_RADIUS_M,
+                  margin_m: float = SIDE_MARGIN_M, clearance_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """For each heading (rad, left positive, relative to the robot's): how far a straight drive that way could go
+    before the nearest reading in its swept corridor (inf: none seen), and where that obstacle sits — the mean
+    bearing (robot frame) of the corridor's readings within ``TIE_M`` of the nearest, so a wall across the way reads
+    straight ahead and a box's edge reads on its side. The same corridor and clearance cone as `nearest_in_path`."""
+    b = np.asarray(scan.bearings, float)[None, :]
     r = np.maximum(np.asarray(scan.ranges, float), scan.min_range)
-    seen = np.isfinite(r)
+    seen = np.isfinite(r)[None, :]
     r = np.where(seen, r, 0.0)
-    along = r * np.cos(b) * (-1.0 if reverse else 1.0)
-    lateral = np.abs(r * np.sin(b))
+    rel = b - np.asarray(headings, float)[:, None]
+    along = r * np.cos(rel)
+    lateral = np.abs(r * np.sin(rel))
     width = radius_m + margin_m
     hit = seen & (along > 0) & (lateral <= width) & (lateral * max(clearance_m, 0.0) <= width * along)
-    if not hit.any():
-        return float("inf"), 0.0
-    i = int(np.argmin(np.where(hit, along, np.inf)))
-    return float(along[i]), float(b[i])
+    masked = np.where(hit, along, np.inf)
+    nearest = masked.min(axis=1)
+    tie = hit & (masked <= nearest[:, None] + TIE_M)
+    bearing = (np.where(tie, b, 0.0).sum(axis=1) / np.maximum(tie.sum(axis=1), 1))
+    return nearest, np.where(np.isfinite(nearest), bearing, 0.0)
 
 
 def blocking(scan: RangeScan | None, v: float, clearance_m: float, radius_m: float = ROBOT_RADIUS_M,

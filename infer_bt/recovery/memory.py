@@ -23,6 +23,7 @@ class Tried:
     xy: tuple[float, float]
     t_s: float
     blocked: str | None = None  # the guard's reason, when it stopped the action
+    blocked_side: str | None = None  # where what stopped it sat: "left", "right" or "ahead" (`Blocked.side`)
     recovered: bool = False  # the recovery it was part of ended (navigation resumed) — and yet the robot is back
 
 
@@ -45,11 +46,14 @@ class RecoveryMemory:
         for e in self.tried:
             e.recovered = True
 
-    def near(self, action: str, pose, radius_m: float, since_s: float = -np.inf, revisit: bool = False) -> list[Tried]:
+    def near(self, action: str, pose, radius_m: float, since_s: float = -np.inf, revisit: bool = False,
+             blocked_on: str | None = None) -> list[Tried]:
         """Entries of ``action`` started within ``radius_m`` of ``pose`` at or after ``since_s`` (none for a radius
-        of 0: memory off); with ``revisit``, only those whose recovery ended — the robot drove on and is back."""
+        of 0: memory off); with ``revisit``, only those whose recovery ended — the robot drove on and is back; with
+        ``blocked_on``, only those the guard stopped with the obstacle on that side."""
         if radius_m <= 0:
             return []
         x, y = float(pose[0]), float(pose[1])
         return [e for e in self.tried if e.action == action and e.t_s >= since_s - 1e-9 and (e.recovered or not revisit)
+                and (blocked_on is None or e.blocked_side == blocked_on)
                 and np.hypot(e.xy[0] - x, e.xy[1] - y) <= radius_m]
