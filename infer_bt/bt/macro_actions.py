@@ -46,6 +46,14 @@ class _Guarded(ServiceBehaviour):
                                     if memory is not None and pose is not None else None)
         self.services.event("recovery_action", self.ACTION)
 
+    def cache(self) -> None:
+        """Put this tick's command in the action buffer, with the heading it was sent at, so a later backtrack
+        retraces the real motion and undoes a turn to where it began."""
+        buf = self.read("action_buffer")
+        if buf is not None:
+            pose = self.read("pose")
+            buf.push(*self.robot.last_command, yaw=float(pose[2]) if pose is not None else None)
+
     def hit(self, v: float) -> Blocked | None:
         """What driving at ``v`` this tick would run into nearer than ``clearance_m`` (None: clear, or the guard off)."""
         return blocking(self.services.ranges(), v, self.clearance_m) if self.clearance_m > 0 else None
@@ -187,10 +195,7 @@ class _Rotate(_Guarded):
 
     def _drive(self, v: float, w: float) -> None:
         self.robot.command(v, w)
-        buf = self.read("action_buffer")
-        if buf is not None:  # a later backtrack retraces real motion: it must undo this turn before reversing
-            pose = self.read("pose")
-            buf.push(*self.robot.last_command, yaw=float(pose[2]) if pose is not None else None)
+        self.cache()  # a later backtrack must undo this turn before reversing
 
 
 class RotateLeft(_Rotate):
@@ -439,10 +444,7 @@ class Creep(_Guarded):
         if self.blocked(v):
             return Status.FAILURE
         self.robot.command(v, w)
-        buf = self.read("action_buffer")
-        if buf is not None:
-            pose = self.read("pose")
-            buf.push(*self.robot.last_command, yaw=float(pose[2]) if pose is not None else None)
+        self.cache()
         self.crept += abs(self.robot.last_command[0]) * CONTROL_DT
         self.feedback_message = f"creeping {self.crept:.1f}/{self.distance_m:g} m"
         return Status.RUNNING

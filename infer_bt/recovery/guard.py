@@ -49,35 +49,27 @@ class Blocked:
 def nearest_in_path(scan: RangeScan, reverse: bool = False, radius_m: float = ROBOT_RADIUS_M,
                     margin_m: float = SIDE_MARGIN_M, clearance_m: float = 0.0) -> tuple[float, float]:
     """(distance along the motion, bearing) of the nearest reading in the corridor a straight drive forward (or in
-    reverse) sweeps; (inf, 0) when the scan sees nothing there.
+    reverse) sweeps; (inf, 0) when the scan sees nothing there. The bearing (robot frame) is where the obstacle
+    sits: the mean over the corridor's readings within ``TIE_M`` of the nearest, so a wall across the way reads
+    straight ahead and a box's edge reads on its side.
 
     Nearer than ``clearance_m`` only the cone the corridor fills at the clearance counts: whatever a straight drive
     could reach was inside it while still that far away, so a reading nearer and wider is beside the robot — a wall
     it drives along, which a camera-based estimate reads too near when the wall fills its view."""
-    along, bearing = free_distance(scan, np.array([math.pi if reverse else 0.0]), radius_m, margin_m, clearance_m)
-    return float(along[0]), float(bearing[0])
-
-
-def free_distance(scan: RangeScan, headings: np.ndarray, radius_m: float = ROBOT_RADIUS_M,
-                  margin_m: float = SIDE_MARGIN_M, clearance_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """For each heading (rad, left positive, relative to the robot's): how far a straight drive that way could go
-    before the nearest reading in its swept corridor (inf: none seen), and where that obstacle sits — the mean
-    bearing (robot frame) of the corridor's readings within ``TIE_M`` of the nearest, so a wall across the way reads
-    straight ahead and a box's edge reads on its side. The same corridor and clearance cone as `nearest_in_path`."""
-    b = np.asarray(scan.bearings, float)[None, :]
+    heading = math.pi if reverse else 0.0
     r = np.maximum(np.asarray(scan.ranges, float), scan.min_range)
-    seen = np.isfinite(r)[None, :]
+    seen = np.isfinite(r)
     r = np.where(seen, r, 0.0)
-    rel = b - np.asarray(headings, float)[:, None]
+    rel = np.remainder(np.asarray(scan.bearings, float) - heading + math.pi, math.tau) - math.pi
     along = r * np.cos(rel)
     lateral = np.abs(r * np.sin(rel))
     width = radius_m + margin_m
     hit = seen & (along > 0) & (lateral <= width) & (lateral * max(clearance_m, 0.0) <= width * along)
-    masked = np.where(hit, along, np.inf)
-    nearest = masked.min(axis=1)
-    tie = hit & (masked <= nearest[:, None] + TIE_M)
-    bearing = (np.where(tie, b, 0.0).sum(axis=1) / np.maximum(tie.sum(axis=1), 1))
-    return nearest, np.where(np.isfinite(nearest), bearing, 0.0)
+    if not hit.any():
+        return float("inf"), 0.0
+    nearest = float(along[hit].min())
+    tie = hit & (along <= nearest + TIE_M)
+    return nearest, float(math.remainder(heading + float(rel[tie].mean()), math.tau))
 
 
 def blocking(scan: RangeScan | None, v: float, clearance_m: float, radius_m: float = ROBOT_RADIUS_M,
