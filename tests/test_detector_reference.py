@@ -4,7 +4,8 @@
 frames) and what the shipped model's detectors made of them, written by the code before the detector interface
 (commit "Detector reference fixture"): each detector stepped tick by tick (a reset at each episode start, the
 shipped onset channel), and every detector's batch scores. The refactor must give the same numbers, bit for bit
-or within 1e-5 where summation order changed.
+or within 1e-5 where summation order changed (heatmaps: within 1e-5 of their scale), and the same OOD flags and
+bins exactly.
 """
 
 import json
@@ -65,8 +66,11 @@ def test_each_detector_steps_as_before(ref, shipped, old):
     np.testing.assert_array_equal(np.array(got["bin_ood"]), ref[f"{old}_bin_ood"])
     for k in ("action", "score", "bound", "onset", "onset_input", "bin_scores", "kl"):
         np.testing.assert_allclose(np.array(got[k], float), ref[f"{old}_{k}"], rtol=1e-5, atol=1e-6, err_msg=k)
-    np.testing.assert_allclose(np.array(got["heat_proj"]), ref[f"{old}_heat_proj"], rtol=1e-5, atol=1e-4)
-    np.testing.assert_allclose(np.stack(full), ref[f"{old}_heatmaps"], rtol=1e-5, atol=1e-6)
+    # heatmaps: within 1e-5 of the map's scale. A cell's excess is a distance of 80-300 less the dimension (80), so
+    # one float32 rounding step in the features (the compiled ELU's ulp) moves a cell near zero by ~1e-5 of the scale
+    for key, value in (("heat_proj", np.array(got["heat_proj"])), ("heatmaps", np.stack(full))):
+        expected = ref[f"{old}_{key}"]
+        np.testing.assert_allclose(value, expected, rtol=1e-5, atol=1e-5 * float(np.abs(expected).max()), err_msg=key)
 
 
 def test_batch_scores_are_as_before(ref, shipped):

@@ -111,18 +111,20 @@ def test_shared_pass_equals_the_two_nets_run_apart(head):
     torch.manual_seed(0)
     policy_net = VIBPolicy(PolicyConfig(image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8), seq_len=8)).encoder.net
     prox = ProximityNet(ProximityConfig(channels=(8, 8, 8), image=(24, 32), head=head))
-    x = torch.rand(5, 3, 24, 32)
     shared = SharedPass(policy_net, prox)
-    with torch.no_grad():
-        fm, taps, prox_features = shared.pooled(x, (3, 4))
-        estimate = shared.estimate(prox_features)
-        np.testing.assert_allclose(estimate, prox(x).numpy(), rtol=1e-5, atol=1e-5)
-        y = x
-        for layer in policy_net:
-            y = layer(y)
-        torch.testing.assert_close(fm, y, rtol=1e-5, atol=1e-6)
-        _, separate = tapped_features(policy_net, x, (3, 4))
-        torch.testing.assert_close(taps, separate, rtol=1e-5, atol=1e-6)  # pooled with both nets, then sliced
+    contiguous = torch.rand(5, 3, 24, 32)
+    # channels-last, as camera images come (the compiled ELU + pooling pass), and contiguous (the plain pooling)
+    for x in (contiguous.contiguous(memory_format=torch.channels_last), contiguous):
+        with torch.no_grad():
+            fm, taps, prox_features = shared.pooled(x, (3, 4))
+            estimate = shared.estimate(prox_features)
+            np.testing.assert_allclose(estimate, prox(x).numpy(), rtol=1e-5, atol=1e-5)
+            y = x
+            for layer in policy_net:
+                y = layer(y)
+            torch.testing.assert_close(fm, y, rtol=1e-5, atol=1e-6)
+            _, separate = tapped_features(policy_net, x, (3, 4))
+            torch.testing.assert_close(taps, separate, rtol=1e-5, atol=1e-6)
     assert not SharedPass.compatible(policy_net, ProximityNet(ProximityConfig(channels=(8, 8, 16), image=(24, 32))))
 
 
@@ -143,6 +145,26 @@ def test_the_numpy_head_equals_the_torch_head(head):
     # the ELU is exact at and around zero
     np.testing.assert_allclose(NumpyHead._elu(np.array([-3.0, -1e-6, 0.0, 1e-6, 2.0], np.float32)),
                                torch.nn.functional.elu(torch.tensor([-3.0, -1e-6, 0.0, 1e-6, 2.0])).numpy(), rtol=1e-6)
+
+
+
+def test_the_compiled_elu_equals_torchs_in_place_in_every_layout():
+    from infer_bt.ood.fast_path import elu_
+
+    sweep = np.concatenate([np.linspace(-100, 5, 200_001), [0.0, -0.0, 1e-30, -1e-30, np.inf, -np.inf]]).astype(np.float32)
+    expected = torch.nn.functional.elu(torch.from_numpy(sweep)).numpy()
+    got = elu_(sweep.copy())
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-7)
+    assert np.isnan(elu_(np.array([np.nan], np.float32)))[0]  # a NaN feature stays visible
+    x = torch.randn(2, 8, 6, 5)
+    for t in (x.clone(), x.clone().contiguous(memory_format=torch.channels_last)):  # the convs give channels-last maps
+        ptr = t.data_ptr()
+        out = elu_(t)
+        assert out.data_ptr() == ptr  # in place
+        torch.testing.assert_close(out, torch.nn.functional.elu(x), rtol=0, atol=1e-7)
+    odd = x.transpose(1, 2)  # neither layout: the library's ELU, same values
+    torch.testing.assert_close(elu_(odd), torch.nn.functional.elu(odd), rtol=0, atol=0)
+    np.testing.assert_allclose(elu_(x.double().numpy()), torch.nn.functional.elu(x.double()).numpy(), rtol=1e-12)
 
 
 def test_a_downsampled_net_keeps_the_cell_grid_and_runs_apart_from_the_encoder():

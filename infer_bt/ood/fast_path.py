@@ -1,7 +1,7 @@
 """The compiled and fused fast paths of the shipped detector, each equal to a plain path kept beside it.
 
-Every function here has a reference it is tested against (tests/test_fast_path.py and the detector reference
-fixture), so each detector's plain path stays readable top to bottom and these can be switched off by not calling
+Every function here has a reference it is tested against (tests/test_patch.py, test_proximity.py, test_change.py
+and the detector reference fixture), so each detector's plain path stays readable top to bottom and these can be switched off by not calling
 them:
 
 * `packed_mahalanobis` — the patch Gaussians' per-cell distances, reading each precision matrix's upper triangle
@@ -9,6 +9,9 @@ them:
 * `top_k_means` — the patch score, the mean of each frame's k largest cells (reference: ``np.sort`` + mean).
 * `proximity_tail` — one frame's proximity score, heatmap cells and bin masses in one compiled pass (reference:
   `ProximityScore.fuse` / `excess` / `PatchGaussian.cell_map` and ``bin_weights @ cells``).
+* `elu_` — the ELU in place, compiled (reference: ``torch.nn.functional.elu``); `elu_pool_` — the same on a
+  channels-last block, pooling its first channels to the cell grid in the same pass (reference: `elu_`, then
+  `features.pool_to`).
 * `NumpyHead` — the proximity net's head as numpy matmuls (reference: `ProximityNet.from_features`).
 * `SharedPass` — the policy encoder's conv blocks and the proximity net's as one grouped conv stack (reference: the
   two nets run apart).
@@ -120,6 +123,111 @@ def proximity_tail(dmap, estimate, mean, std, offset, weight, k, dim, bin_w, cel
 
 
 
+# Cody-Waite split of ln 2 and Cephes' expf polynomial: exp(r) on |r| ≤ ln2 / 2 to about one float32 ulp
+_LOG2E = np.float32(1.4426950408889634)
+_LN2_HI = np.float32(0.693359375)
+_LN2_LO = np.float32(-2.12194440e-4)
+
+
+@numba.njit("void(float32[::1])", cache=CACHE, nogil=True, fastmath={"contract", "nsz", "arcp"})
+def _elu_kernel(x):  # pragma: no cover - compiled
+    """ELU in place on a contiguous float32 array: ``x`` where ``x ≥ 0`` (or NaN), ``exp(x) − 1`` below.
+
+    Branch-free so that LLVM vectorises it: exp(t) = 2^k · p(r) with k = round(t / ln 2), and 2^k built from k's
+    bits by selects (t is clamped to [−24, 0], where exp(t) − 1 rounds to −1 in float32 below −17). No
+    reassociation: the Cody-Waite reduction depends on its order of operations.
+    """
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    for j in range(x.size):
+        v = x[j]
+        t = max(min(v, zero), np.float32(-24.0))
+        k = np.int32(t * _LOG2E - np.float32(0.5))  # t ≤ 0: truncation toward zero of y − ½ rounds y
+        kf = np.float32(k)
+        r = (t - kf * _LN2_HI) - kf * _LN2_LO
+        p = np.float32(1.9875691500e-4)
+        p = p * r + np.float32(1.3981999507e-3)
+        p = p * r + np.float32(8.3334519073e-3)
+        p = p * r + np.float32(4.1665795894e-2)
+        p = p * r + np.float32(1.6666665459e-1)
+        p = p * r + np.float32(5.0000001201e-1)
+        p = p * r * r + r + one
+        m = -k  # 0 … 35
+        s = np.float32(0.5) if (m & 1) else one
+        s = s * (np.float32(0.25) if (m & 2) else one)
+        s = s * (np.float32(0.0625) if (m & 4) else one)
+        s = s * (np.float32(0.00390625) if (m & 8) else one)
+        s = s * (np.float32(1.52587890625e-05) if (m & 16) else one)
+        s = s * (np.float32(2.3283064365386963e-10) if (m & 32) else one)
+        # the sum, not a select: a select compiles to a masked store, microcoded and slow on AMD cores (p·s − 1 is
+        # exactly 0 for v ≥ 0, and NaN stays NaN through max)
+        x[j] = (p * s - one) + max(v, zero)
+
+
+def elu_(x):
+    """ELU in place (alpha 1) on a float32 numpy array or CPU tensor, returned; equal to ``F.elu`` within 1e-7
+    (tested over [−100, 5]). Torch's elementwise ELU was a third of the shared conv stack's time, numpy's expm1
+    slower still; this runs at about a third of torch's. Anything it cannot take in place (not contiguous, another
+    dtype, a tensor needing a gradient) goes through the library's ELU instead."""
+    if isinstance(x, torch.Tensor):
+        if x.dtype != torch.float32 or x.requires_grad or x.device.type != "cpu":
+            return F.elu(x)
+        if x.is_contiguous():
+            _elu_kernel(x.numpy().reshape(-1))
+        elif x.dim() == 4 and x.is_contiguous(memory_format=torch.channels_last):  # what the convs give for camera images
+            _elu_kernel(x.permute(0, 2, 3, 1).numpy().reshape(-1))
+        else:
+            return F.elu(x)
+        return x
+    if x.dtype != np.float32 or not x.flags.c_contiguous:
+        return NumpyHead._elu(x)
+    _elu_kernel(x.reshape(-1))
+    return x
+
+
+@numba.njit("void(float32[:, :, :, ::1], int64, float32[:, :, :, ::1], int64)", cache=CACHE, nogil=True,
+            fastmath={"contract", "nsz", "arcp"})
+def _elu_pool_kernel(x, keep, taps, first):  # pragma: no cover - compiled
+    """ELU in place on a channels-last block ``x [N, H, W, C]``; the mean of its channels ``0 … keep−1`` over each
+    window of the grid written to ``taps[:, first : first + keep]`` (``taps [N, ΣC, gh, gw]``; H, W multiples of
+    gh, gw)."""
+    n_, h_, w_, c_ = x.shape
+    gh, gw = taps.shape[2], taps.shape[3]
+    sy, sx = h_ // gh, w_ // gw
+    inv = np.float32(1.0 / (sy * sx))
+    acc = np.empty((gh, gw, keep), np.float32)
+    for n in range(n_):
+        acc[:] = 0.0
+        for y in range(h_):
+            row = x[n, y]
+            _elu_kernel(row.reshape(w_ * c_))  # one contiguous run of W·C values
+            a = acc[y // sy]
+            for q in range(w_):
+                cell, v = a[q // sx], row[q]
+                for c in range(keep):
+                    cell[c] += v[c]
+        for gy in range(gh):
+            for gx in range(gw):
+                for c in range(keep):
+                    taps[n, first + c, gy, gx] = acc[gy, gx, c] * inv
+
+
+def elu_pool_(block: torch.Tensor, keep: int, taps: np.ndarray, first: int) -> bool:
+    """`elu_` on a conv block, and its first ``keep`` channels average-pooled into ``taps[:, first : first + keep]``
+    in the same pass; True when done. False, with nothing touched, when the block is not a channels-last float32
+    map whose sides are multiples of the grid's: the caller then runs `elu_` and `features.pool_to`. The step's
+    blocks are channels-last (the cameras' HWC images make the convs keep that layout), and reading each block
+    once more for the pooling cost a tenth of the step."""
+    if (block.dim() != 4 or block.dtype != torch.float32 or block.requires_grad or block.device.type != "cpu"
+            or not block.is_contiguous(memory_format=torch.channels_last)):
+        return False
+    h, w = block.shape[2:]
+    if h % taps.shape[2] or w % taps.shape[3]:
+        return False
+    _elu_pool_kernel(block.permute(0, 2, 3, 1).numpy(), keep, taps, first)
+    return True
+
+
 class NumpyHead:
     """The proximity net's head (full-height column conv, k×k conv, 1×1 conv) as numpy matmuls, for one frame's
     three cameras at inference.
@@ -151,6 +259,7 @@ class NumpyHead:
 
     @staticmethod
     def _elu(x: np.ndarray) -> np.ndarray:
+        """The plain path of `elu_` (any dtype or layout; ``x`` is overwritten)."""
         neg = np.expm1(np.minimum(x, 0.0))  # max(x, 0) + expm1(min(x, 0)) is ELU exactly
         return np.maximum(x, 0.0, out=x).__iadd__(neg)
 
@@ -174,7 +283,7 @@ class NumpyHead:
         n, c, h, w = a.shape
         k, r = self.k, self.k // 2
         pad, cols, col_pad, windows, col_windows = self._buffers_for(n, c, h, w)
-        col = self._elu(a.transpose(0, 3, 1, 2).reshape(n * w, c * h) @ self.col_w + self.col_b)  # [N·w, C]
+        col = elu_(a.transpose(0, 3, 1, 2).reshape(n * w, c * h) @ self.col_w + self.col_b)  # [N·w, C]
         col_pad[:, r : r + w] = col.reshape(n, w, c)
         per_row = (col_windows.reshape(n * w, k * c) @ self.col_conv_w).reshape(n, w, k, -1)  # [N, w, kernel row, O]
         col_term = np.matmul(self.rows, per_row).transpose(0, 2, 1, 3)  # [N, h, w, O]
@@ -182,7 +291,7 @@ class NumpyHead:
         cols[..., :-1].reshape(n, h, w, k, k, c)[...] = windows  # splitting the last axis: a view of cols
         hidden = (cols.reshape(n * h * w, -1) @ self.feat_w).reshape(n, h, w, -1)
         hidden += col_term
-        hidden = self._elu(hidden.reshape(n * h * w, -1))
+        hidden = elu_(hidden.reshape(n * h * w, -1))
         return (hidden @ self.out_w).reshape(n, h, w) + self.out_b
 
 
@@ -222,24 +331,24 @@ class SharedPass(nn.Module):
                     else type(m) for m in net]
         return prox.cfg.downsample == 1 and shape(policy_net) == shape(prox.encoder)
 
-    def _blocks(self, x: torch.Tensor) -> list[torch.Tensor]:
-        out = []
-        for conv in self.convs:
-            x = F.elu(conv(x), inplace=True)  # the conv's fresh output: no second buffer
-            out.append(x)
-        return out
-
     def pooled(self, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``x [N, 3, H, W]`` → (the policy encoder's last feature map, its blocks pooled to ``grid`` as
         `pooled_taps` gives them, and the proximity net's last block, for `estimate`).
 
-        Each block is pooled with both nets' channels and the policy's sliced off after: picking channels before
-        pooling (``index_select``) copied every block and cost several times as long.
+        Each block's ELU and the pooling of the policy's channels are one compiled pass (`elu_pool_`); where that
+        does not apply, the block is pooled with both nets' channels and the policy's sliced off after (picking
+        channels before pooling, ``index_select``, copied every block and cost several times as long).
         The head is left to `estimate` so the caller can run it with its other numpy work.
         """
-        both = self._blocks(x)
-        taps = torch.cat([pool_to(b, grid)[:, :c] for b, c in zip(both, self.split)], 1)
-        return both[-1][:, : self.split[-1]], taps, both[-1][:, self.split[-1]:]
+        taps = np.empty((x.shape[0], sum(self.split), *grid), np.float32)
+        first, h = 0, x
+        for conv, c in zip(self.convs, self.split):
+            h = conv(h)
+            if not elu_pool_(h, c, taps, first):  # a contiguous or odd-sized block: the plain ELU and pooling
+                h = elu_(h)
+                taps[:, first: first + c] = pool_to(h, grid)[:, :c].numpy()
+            first += c
+        return h[:, : self.split[-1]], torch.from_numpy(taps), h[:, self.split[-1]:]
 
     def estimate(self, prox_features: torch.Tensor) -> np.ndarray:
         """The proximity net's estimate ``[N, h, w]`` from its last block (`pooled`'s third output)."""
