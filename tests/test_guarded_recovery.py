@@ -81,7 +81,22 @@ def test_the_same_place_twice_leads_to_a_different_choice(tree_harness):
     forgetful = tree_harness("infer", script, prefill=DRIVE, params={**params, "memory_radius_m": 0.0}).run(120)
     assert forgetful.macro_actions == ["rotate_left", "rotate_left"]  # the same sidestep again
     remembering = tree_harness("infer", script, prefill=DRIVE, params={**params, "memory_radius_m": 10.0}).run(120)
-    assert remembering.macro_actions == ["rotate_left", "backtrack"]  # left failed here: not again
+    # left got it going, and the trouble is back on the right alone: turn left again and creep on, not the same
+    # sidestep; the harness robot has no range sensor, so the creep does not drive blind, and a backtrack follows
+    assert remembering.macro_actions == ["rotate_left", "rotate_left", "creep", "backtrack"]
+
+
+def test_trouble_back_on_the_side_stepped_from_turns_that_way_again_once(tree_harness):
+    params = {"max_sidesteps": 3, "reset_after_m": 50.0, "advance_m": 0.0, "pass_m": 0.0, "turn_back": False,
+              "grace_m": 0.0, "memory_radius_m": 10.0}
+    robot = WalledRobot(walls=[((40.0, -20.0), (40.0, 20.0))])  # far off: the guard sees free space all round
+    h = tree_harness("infer", "ok*5, ood:R*3, ok*30, ood:R*3, ok*30, ood:R*3, ok*80", prefill=DRIVE, robot=robot,
+                     params=params).run(250)
+    assert h.macro_actions == ["rotate_left", "rotate_left", "creep", "backtrack"]  # the third time: not left again
+    assert h.help_reason is None
+    assert math.degrees(h.poses[-1][2]) > 80  # two left turns of 45°, neither turned back
+    kinds = [(k, d) for _, k, d in h.events]
+    assert kinds.index(("recovery_action", "creep")) == kinds.index(("recovery_action", "rotate_left"), 2) + 1
 
 
 def backtrack_runs(h) -> list[float]:

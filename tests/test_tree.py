@@ -148,7 +148,8 @@ def test_backtrack_is_timed_for_the_platforms_reversing_limit(tree_harness):
 
 def test_attempt_count_resets_only_after_real_progress():
     script = "ok*20, ood:R*3, ok*30, ood:R*3, ok*80"
-    quick = TreeHarness("infer", script, params={"reset_after_m": 3.0, **TURN}).run(90)
+    # the count alone (memory off: with it, trouble back on the right after a left turn turns left again)
+    quick = TreeHarness("infer", script, params={"reset_after_m": 3.0, "memory_radius_m": 0.0, **TURN}).run(90)
     assert quick.macro_actions == ["rotate_left", "backtrack"]  # one sidestep/turn per episode, then retreat
     assert quick.value("/attempts") == 1  # the first recovery did not hold: ~1.5 m driven before re-detection
     paper = TreeHarness("infer", script, params={"reset_after_m": 0.0, **TURN}).run(90)

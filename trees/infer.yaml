@@ -9,11 +9,12 @@
 # Three additions, each switched off by a parameter set to 0 (docs/nodes.md):
 # - the guard: a macro-action's own driving stops, as a failed attempt, when something in its way is perceived nearer
 #   than guard_clearance_m (the robot's range sensor, or the proximity net's estimate from the cameras);
-# - the memory: what was tried within memory_radius_m in this episode (TriedHere) is not repeated — a sidestep whose
-#   pass the guard stopped on the side it stepped away from fell short, and steps again the same way, further; one
-#   stopped otherwise gives way to a turn to the other side, where the heatmap allows, and the policy then creeps
-#   on under the guard; back where a backtrack did not help, a sidestep is tried after all; a second backtrack goes
-#   further;
+# - the memory: what was tried within memory_radius_m in this episode (TriedHere) is not repeated — a sidestep that
+#   got the robot going, with the trouble soon back on the side it stepped away from, turns that way again and
+#   creeps on; one whose pass the guard stopped on the side it stepped away from fell short, and steps again the
+#   same way, further; one stopped otherwise gives way to a turn to the other side, where the heatmap allows, and
+#   the policy then creeps on under the guard; back where a backtrack did not help, a sidestep is tried after all;
+#   a second backtrack goes further;
 # - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery.
 # Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
@@ -91,6 +92,7 @@ root:
                                         - SuddenOnset
                                         - Wait: {max_s: $wait_s, k_clear: $k_clear}
                                   - SubTree: {ID: Sidestep}
+                                  - SubTree: {ID: SameSideAgain}
                                   - SubTree: {ID: StepFurther}
                                   - SubTree: {ID: OtherSide}
                                   - SubTree: {ID: SecondVisit}
@@ -189,6 +191,36 @@ subtrees:
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - HeatmapLeans: {name: LeansLeft, side: left, margin: $lean_margin}
                     - Sequence: *step_right
+  # The sidestep got the robot going, and soon after (within memory_radius_m of where it began), the trouble is back
+  # on the side it stepped away from alone: it was not yet past, or the way bends toward the side it stepped to (a
+  # corner). Turn that way again, without turning back, and let the policy creep on under the guard — once.
+  SameSideAgain:
+    Selector:
+      name: SameSideAgain
+      memory: true
+      children:
+        - Sequence:
+            name: LeftAgainAfterResuming
+            memory: true
+            children:
+              - TriedHere: {name: LeftResumedHere, action: rotate_left, radius_m: $memory_radius_m, revisit: true}
+              - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
+              - Inverter: {name: LeftNotTriedTwice, child: {TriedHere: {name: LeftTriedTwice, action: rotate_left, radius_m: $memory_radius_m, at_least: 2}}}
+              - BinOOD: {name: RightOOD, bin: right}
+              - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
+              - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
+              - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
+        - Sequence:
+            name: RightAgainAfterResuming
+            memory: true
+            children:
+              - TriedHere: {name: RightResumedHere, action: rotate_right, radius_m: $memory_radius_m, revisit: true}
+              - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
+              - Inverter: {name: RightNotTriedTwice, child: {TriedHere: {name: RightTriedTwice, action: rotate_right, radius_m: $memory_radius_m, at_least: 2}}}
+              - BinOOD: {name: LeftOOD, bin: left}
+              - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
+              - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
+              - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
   # The guard stopped a sidestep's pass with the obstacle on the side it stepped away from: the step fell short of
   # what it side-stepped (in a corridor, boxes along the wall cut the advance short). Step the same way again, once.
   StepFurther:
