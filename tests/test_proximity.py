@@ -162,6 +162,10 @@ def test_the_compiled_elu_equals_torchs_in_place_in_every_layout():
         out = elu_(t)
         assert out.data_ptr() == ptr  # in place
         torch.testing.assert_close(out, torch.nn.functional.elu(x), rtol=0, atol=1e-7)
+    from infer_bt.ood.fast_path import elu_pool_
+
+    with pytest.raises(ValueError, match="channels"):  # the compiled pass does not check bounds: the wrapper does
+        elu_pool_(x.clone().contiguous(memory_format=torch.channels_last), 9, np.zeros((2, 9, 3, 5), np.float32), 0)
     odd = x.transpose(1, 2)  # neither layout: the library's ELU, same values
     torch.testing.assert_close(elu_(odd), torch.nn.functional.elu(odd), rtol=0, atol=0)
     np.testing.assert_allclose(elu_(x.double().numpy()), torch.nn.functional.elu(x.double()).numpy(), rtol=1e-12)

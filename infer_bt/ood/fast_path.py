@@ -221,7 +221,10 @@ def elu_pool_(block: torch.Tensor, keep: int, taps: np.ndarray, first: int) -> b
     if (block.dim() != 4 or block.dtype != torch.float32 or block.requires_grad or block.device.type != "cpu"
             or not block.is_contiguous(memory_format=torch.channels_last)):
         return False
-    h, w = block.shape[2:]
+    n, c, h, w = block.shape
+    if not (0 < keep <= c and 0 <= first and first + keep <= taps.shape[1] and taps.shape[0] == n):
+        raise ValueError(f"elu_pool_: {keep} channels of a {c}-channel block into taps[{first}:{first + keep}] "
+                         f"of {tuple(taps.shape)}")  # the kernel does not check its bounds
     if h % taps.shape[2] or w % taps.shape[3]:
         return False
     _elu_pool_kernel(block.permute(0, 2, 3, 1).numpy(), keep, taps, first)
