@@ -1,8 +1,8 @@
 """The compiled and fused fast paths of the shipped detector, each equal to a plain path kept beside it.
 
 Every function here has a reference it is tested against (tests/test_patch.py, test_proximity.py, test_change.py
-and the detector reference fixture), so each detector's plain path stays readable top to bottom and these can be switched off by not calling
-them:
+and the detector reference fixture), so each detector's plain path stays readable top to bottom and these can be
+switched off by not calling them:
 
 * `packed_mahalanobis` — the patch Gaussians' per-cell distances, reading each precision matrix's upper triangle
   (reference: `PatchGaussian.distance_map_reference`).
@@ -164,13 +164,18 @@ def _elu_kernel(x):  # pragma: no cover - compiled
         x[j] = (p * s - one) + max(v, zero)
 
 
+def _compiled_can_take(t: torch.Tensor) -> bool:
+    """A tensor the compiled kernels may overwrite through its numpy view: float32, on the CPU, no gradient."""
+    return t.dtype == torch.float32 and not t.requires_grad and t.device.type == "cpu"
+
+
 def elu_(x):
     """ELU in place (alpha 1) on a float32 numpy array or CPU tensor, returned; equal to ``F.elu`` within 1e-7
-    (tested over [−100, 5]). Torch's elementwise ELU was a third of the shared conv stack's time, numpy's expm1
-    slower still; this runs at about a third of torch's. Anything it cannot take in place (not contiguous, another
-    dtype, a tensor needing a gradient) goes through the library's ELU instead."""
+    (tested over [−100, 5]). On the step's small maps torch's elementwise ELU, and numpy's expm1 more so, cost a
+    large share of the conv stack. Anything it cannot take in place (not contiguous, another dtype, a tensor needing
+    a gradient) goes through the library's ELU instead."""
     if isinstance(x, torch.Tensor):
-        if x.dtype != torch.float32 or x.requires_grad or x.device.type != "cpu":
+        if not _compiled_can_take(x):
             return F.elu(x)
         if x.is_contiguous():
             _elu_kernel(x.numpy().reshape(-1))
@@ -216,10 +221,9 @@ def elu_pool_(block: torch.Tensor, keep: int, taps: np.ndarray, first: int) -> b
     """`elu_` on a conv block, and its first ``keep`` channels average-pooled into ``taps[:, first : first + keep]``
     in the same pass; True when done. False, with nothing touched, when the block is not a channels-last float32
     map whose sides are multiples of the grid's: the caller then runs `elu_` and `features.pool_to`. The step's
-    blocks are channels-last (the cameras' HWC images make the convs keep that layout), and reading each block
-    once more for the pooling cost a tenth of the step."""
-    if (block.dim() != 4 or block.dtype != torch.float32 or block.requires_grad or block.device.type != "cpu"
-            or not block.is_contiguous(memory_format=torch.channels_last)):
+    blocks are channels-last (the cameras' HWC images make the convs keep that layout), so the pooling reads each
+    block while the ELU has it in cache instead of once more afterwards."""
+    if not (block.dim() == 4 and _compiled_can_take(block) and block.is_contiguous(memory_format=torch.channels_last)):
         return False
     n, c, h, w = block.shape
     if not (0 < keep <= c and 0 <= first and first + keep <= taps.shape[1] and taps.shape[0] == n):
