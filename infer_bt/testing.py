@@ -187,11 +187,13 @@ class TreeHarness:
         seed: seeds the blind tree's random choices.
         goal: the leg goal (x, y, yaw); by default far away, so the leg never ends.
         prefill: commands put in the action buffer first, as if the robot had been driving (v, ω) pairs.
+        leg_path: the leg's path, ``(x, y)`` points; by default the straight line from the origin to the goal.
     """
 
     def __init__(self, tree: str | Path = "infer", script: str | ScriptedPolicy = "ok*20", params: dict | None = None,
                  seed: int = 0, goal: tuple[float, float, float] = (1000.0, 0.0, 0.0),
-                 prefill: list[tuple[float, float]] | None = None, robot: RecordingRobot | None = None):
+                 prefill: list[tuple[float, float]] | None = None, robot: RecordingRobot | None = None,
+                 leg_path: list[tuple[float, float]] | None = None):
         import py_trees
 
         from .bt.loader import load_tree
@@ -209,6 +211,7 @@ class TreeHarness:
         self.tree.visitors.append(self.snapshot)
         self.blackboard = executive_blackboard("TreeHarness")
         self.blackboard.goal = np.asarray(goal, float)
+        self.blackboard.leg_path = np.asarray(leg_path if leg_path is not None else [(0.0, 0.0), goal[:2]], float)
         self.blackboard.action_buffer = ActionBuffer()
         self.blackboard.recovery_memory = RecoveryMemory()
         for v, w in prefill or []:

@@ -4,8 +4,11 @@ scripted detections (and, for the guard, walls the test robot measures its free 
 import math
 
 import numpy as np
+import py_trees
+import pytest
 
 from infer_bt.recovery.guard import blocking, nearest_in_path
+from infer_bt.recovery.leg_path import LegPath
 from infer_bt.recovery.memory import RecoveryMemory
 from infer_bt.robot import RangeScan
 from infer_bt.testing import RecordingRobot, ScriptedPolicy, TreeHarness, WalledRobot
@@ -97,6 +100,46 @@ def test_trouble_back_on_the_side_stepped_from_turns_that_way_again_once(tree_ha
     assert math.degrees(h.poses[-1][2]) > 80  # two left turns of 45°, neither turned back
     kinds = [(k, d) for _, k, d in h.events]
     assert kinds.index(("recovery_action", "creep")) == kinds.index(("recovery_action", "rotate_left"), 2) + 1
+
+
+def left_bend(sign: float = 1.0) -> list[tuple[float, float]]:
+    """A leg path that runs 2 m along x, then bends 90° left (or right, ``sign=-1``) on a 3 m radius."""
+    a = np.linspace(0.0, np.pi / 2, 12)
+    return [(0.0, 0.0)] + [(2.0 + 3 * np.sin(t), sign * (3 - 3 * np.cos(t))) for t in a] + [(5.0, sign * 20.0)]
+
+
+def test_a_sidestep_toward_where_the_route_bends_passes_along_the_bend(tree_harness):
+    # trouble on the right alone, and the leg's path bends left ahead: the sidestep's turn back and pass follow the
+    # path at the offset its advance reached, instead of the original heading (which points at the bend's outer wall)
+    robot = WalledRobot(walls=[((40.0, -20.0), (40.0, 20.0))])  # far off: the guard sees free space all round
+    script = "ok*5, ood:R*4, ood:R*10, ok*100"
+    h = tree_harness("infer", script, prefill=DRIVE, robot=robot, leg_path=left_bend()).run(150)
+    assert h.macro_actions[:1] == ["rotate_left"] and h.help_reason is None
+    leg = LegPath.of(left_bend())
+    passed = [i for i, a in enumerate(h.active) if a == "RotateLeft"][-1]
+    s_end, lane = leg.locate(h.poses[passed])
+    assert 0.5 < lane < 1.1  # still in the lane the advance reached, on the bend's inner side
+    assert math.degrees(h.poses[passed][2]) > 15  # turning with the bend, not back to the heading it started at
+    # the same trouble on a straight leg, or with the route off: the usual sidestep, back to the original heading
+    for kwargs, params in (({}, {}), ({"leg_path": left_bend()}, {"route_ahead_m": 0.0})):
+        plain = tree_harness("infer", script, prefill=DRIVE, robot=WalledRobot(walls=robot.walls), params=params,
+                             **kwargs).run(150)
+        assert plain.macro_actions[:1] == ["rotate_left"]
+        assert abs(math.degrees(plain.poses[-1][2])) < 3
+    # a bend the other way does not change the side (the trouble is still on the right) nor the pass
+    away = tree_harness("infer", script, prefill=DRIVE, robot=WalledRobot(walls=robot.walls),
+                        leg_path=left_bend(-1.0)).run(150)
+    assert away.macro_actions[:1] == ["rotate_left"] and abs(math.degrees(away.poses[-1][2])) < 3
+
+
+def test_a_pass_along_the_route_is_guarded_too(tree_harness):
+    # a wall across the lane the advance reached, 1 m on: the pass along the bend stops short of it, as a failure
+    robot = WalledRobot(walls=[((2.6, 0.4), (2.6, 2.5))])
+    h = tree_harness("infer", "ok*5, ood:R*4, ood:R*10, ok*100", prefill=DRIVE, robot=robot, leg_path=left_bend(),
+                     params={"guard_clearance_m": 0.6}).run(150)
+    assert h.macro_actions[0] == "rotate_left"
+    assert any(kind == "blocked" and d.startswith("rotate_left") for _, kind, d in h.events)
+    assert robot.distance_to_walls() > 0.22 + 0.2
 
 
 def backtrack_runs(h) -> list[float]:
@@ -305,3 +348,43 @@ def test_an_undone_turn_aims_at_the_recorded_heading_not_the_commanded_angle():
     (fallback,) = undo_plan(unrecorded.take_reverse_with_yaw(), max_speed=0.5)
     fallback.start(np.array([0.0, 0.0, 0.72]))
     assert abs(fallback.remaining - (-0.9)) < 1e-9  # no heading recorded: the commanded angle, as before
+
+
+def test_route_turns_looks_along_the_leg_path_from_the_robot():
+    from py_trees.common import Status
+
+    from infer_bt.bt.conditions import RouteTurns
+    from infer_bt.bt.services import GuardedRobot, Services, executive_blackboard
+
+    # an L-shaped path: 5 m east, then north; the robot 1 m before the corner, heading east
+    path = np.array([(float(x), 0.0) for x in range(6)] + [(5.0, float(y)) for y in range(1, 6)])
+    pose = np.array([4.0, 0.0, 0.0])
+    leg = LegPath.of(path)
+    assert leg.bearing_ahead(pose, 0.5) == pytest.approx(0.0)
+    assert np.degrees(leg.bearing_ahead(pose, 3.0)) == pytest.approx(63.4, abs=0.1)  # the point (5, 2)
+    assert np.degrees(leg.bearing_ahead(pose, 100.0)) == pytest.approx(78.7, abs=0.1)  # past the end: its last point
+    # facing north already, the same point lies to the right
+    assert leg.bearing_ahead(np.array([4.0, 0.0, np.pi / 2]), 3.0) < 0
+    # where the robot is along it: 0.5 m right of the first stretch, 1 m left of the second (after the corner)
+    assert leg.locate((2.0, -0.5)) == pytest.approx((2.0, -0.5))
+    assert leg.locate((4.0, 3.0)) == pytest.approx((8.0, 1.0))
+    assert leg.point(8.0, 1.0) == pytest.approx((4.0, 3.0))
+
+    services = Services(GuardedRobot(RecordingRobot()), ScriptedPolicy("ok"))
+    bb = executive_blackboard("test")
+    bb.leg_path = path
+    writer = py_trees.blackboard.Client(name="pose")
+    writer.register_key("pose", access=py_trees.common.Access.WRITE, remap_to="/pose")
+    writer.pose = pose
+
+    def status(side, ahead_m, min_deg=20.0):
+        node = RouteTurns(name="r", services=services, side=side, ahead_m=ahead_m, min_deg=min_deg)
+        node.setup_ports(RouteTurns.DEFAULT_KEYS)
+        node.tick_once()
+        return node.status, node.feedback_message
+
+    assert status("left", 3.0) == (Status.SUCCESS, "the path 3 m on lies +63° off the heading")
+    assert status("right", 3.0)[0] == Status.FAILURE
+    assert status("left", 3.0, min_deg=70.0)[0] == Status.FAILURE
+    assert status("left", 0.5)[0] == Status.FAILURE  # not yet at the corner
+    assert status("left", 0.0) == (Status.FAILURE, "route off")

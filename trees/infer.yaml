@@ -48,6 +48,8 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   backtrack_far_m: 2.0    # a second backtrack at the same place retraces this far
   further_deg: 25.0       # a sidestep that fell short (its pass stopped by what it stepped away from) steps again: turn ...
   further_m: 0.8          # ... and advance, then the same turn back and pass
+  route_ahead_m: 6.0      # route: a sidestep toward where the leg's path bends within this far turns into the bend (0: off)
+  route_min_deg: 25.0     # ... when the path there lies at least this far off the heading
 root:
   Sequence:
     name: Tick
@@ -134,12 +136,23 @@ subtrees:
                     - BinOOD: {name: RightOOD, bin: right}
                     - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
-                    - Sequence: &step_left
+                    - Selector: &step_left
                         name: StepLeft
                         memory: true
                         children:
-                          - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
-                          - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
+                          - Sequence:
+                              name: LeftIntoTheBend     # the route bends this way: the pass follows it, not the heading
+                              memory: true
+                              children:
+                                - RouteTurns: {name: RouteBendsLeft, side: left, ahead_m: $route_ahead_m, min_deg: $route_min_deg}
+                                - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
+                                - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m, pass_along: route}
+                          - Sequence:
+                              name: LeftSidestep
+                              memory: true
+                              children:
+                                - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
+                                - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
               - Sequence:
                   name: AwayFromLeft
                   memory: true
@@ -147,12 +160,23 @@ subtrees:
                     - BinOOD: {name: LeftOOD, bin: left}
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
-                    - Sequence: &step_right
+                    - Selector: &step_right
                         name: StepRight
                         memory: true
                         children:
-                          - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
-                          - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
+                          - Sequence:
+                              name: RightIntoTheBend     # the route bends this way: the pass follows it, not the heading
+                              memory: true
+                              children:
+                                - RouteTurns: {name: RouteBendsRight, side: right, ahead_m: $route_ahead_m, min_deg: $route_min_deg}
+                                - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
+                                - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m, pass_along: route}
+                          - Sequence:
+                              name: RightSidestep
+                              memory: true
+                              children:
+                                - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
+                                - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m, clearance_m: $guard_clearance_m}
               - Sequence:
                   name: AheadLeansRight   # ahead: steer by where it sits inside the middle camera
                   memory: true
@@ -162,7 +186,7 @@ subtrees:
                         name: NotBothSides
                         child: {Sequence: {name: BothSides, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {BinOOD: {name: RightOOD, bin: right}}]}}
                     - HeatmapLeans: {name: MiddleLeansRight, side: right, region: middle, margin: $middle_lean_margin}
-                    - Sequence: *step_left
+                    - Selector: *step_left
               - Sequence:
                   name: AheadLeansLeft
                   memory: true
@@ -172,7 +196,7 @@ subtrees:
                         name: NotBothSides
                         child: {Sequence: {name: BothSides, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {BinOOD: {name: RightOOD, bin: right}}]}}
                     - HeatmapLeans: {name: MiddleLeansLeft, side: left, region: middle, margin: $middle_lean_margin}
-                    - Sequence: *step_right
+                    - Selector: *step_right
               - Sequence:
                   name: LeansRight        # no bin OOD, but the whole heatmap's mass sits right of centre
                   memory: true
@@ -181,7 +205,7 @@ subtrees:
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - HeatmapLeans: {name: LeansRight, side: right, margin: $lean_margin}
-                    - Sequence: *step_left
+                    - Selector: *step_left
               - Sequence:
                   name: LeansLeft
                   memory: true
@@ -190,7 +214,7 @@ subtrees:
                     - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
                     - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
                     - HeatmapLeans: {name: LeansLeft, side: left, margin: $lean_margin}
-                    - Sequence: *step_right
+                    - Selector: *step_right
   # The sidestep got the robot going, and soon after (within memory_radius_m of where it began), the trouble is back
   # on the side it stepped away from alone: it was not yet past, or the way bends toward the side it stepped to (a
   # corner). Turn that way again, without turning back, and let the policy creep on under the guard — once.

@@ -10,6 +10,7 @@ from py_trees.ports import PortInformation
 from ..ood.bins import BIN_NAMES
 from ..ood.perception import Perception
 from ..recovery.guard import nearest_in_path
+from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory
 from ..robot import RangeScan
 from .base import ServiceBehaviour
@@ -319,6 +320,45 @@ class PathClear(ServiceBehaviour):
         self.feedback_message = (f"clear for {self.distance_m:g} m at {np.degrees(self.heading):+.0f}°" if along >= self.distance_m
                                  else f"something {along:.1f} m away at {np.degrees(self.heading):+.0f}°")
         return Status.SUCCESS if along >= self.distance_m else Status.FAILURE
+
+
+class RouteTurns(ServiceBehaviour):
+    """Does the leg's path turn to ``side`` within ``ahead_m`` of where the robot is?
+
+    The heatmap says where the trouble is, not where the way goes (`infer_bt.recovery.leg_path`). This node looks
+    along the leg's path from the point nearest the robot, ``ahead_m`` further on, and answers SUCCESS when that
+    point lies at least ``min_deg`` to ``side`` of the robot's heading.
+
+    Args:
+        side: ``left`` or ``right``.
+        ahead_m: how far along the path to look; 0 switches it off (never turns).
+        min_deg: how far off the heading the point must lie.
+    """
+
+    INPUT_PORTS = {
+        "pose": PortInformation(np.ndarray, description="from Perceive"),
+        "leg_path": PortInformation(np.ndarray, description="(N, 2) points along the leg, written by the runner",
+                                    required=False),
+    }
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"pose": "/pose", "leg_path": "/leg_path"}
+    STATUSES = "SUCCESS if the path ahead lies that way, else FAILURE (or no path)"
+
+    def __init__(self, name: str, services: Services, side: Literal["left", "right"], ahead_m: Metres,
+                 min_deg: Bearing, **kwargs):
+        super().__init__(name=name, services=services, **kwargs)
+        if side not in ("left", "right"):
+            raise ValueError("side must be left or right")
+        self.sign, self.ahead_m, self.min_deg = (1.0 if side == "left" else -1.0), ahead_m, min_deg
+
+    def update(self) -> Status:
+        pose, path = self.read("pose"), self.read("leg_path")
+        if self.ahead_m <= 0 or pose is None or path is None or len(path) < 2:
+            self.feedback_message = "route off" if self.ahead_m <= 0 else "no leg path"
+            return Status.FAILURE
+        bearing = np.degrees(LegPath.of(path).bearing_ahead(pose, self.ahead_m))
+        self.feedback_message = f"the path {self.ahead_m:g} m on lies {bearing:+.0f}° off the heading"
+        return Status.SUCCESS if self.sign * bearing >= self.min_deg else Status.FAILURE
 
 
 class LegReached(ServiceBehaviour):

@@ -12,6 +12,7 @@ reason when it is stopped, for `TriedHere`.
 
 
 import math
+from typing import Literal
 
 import numpy as np
 from py_trees.common import Status
@@ -21,6 +22,7 @@ from ..ood.bins import BIN_NAMES
 from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.guard import Blocked, blocking
+from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory, Tried
 from ..robot import CONTROL_DT
 from .base import ServiceBehaviour
@@ -97,6 +99,10 @@ class _Rotate(_Guarded):
         clearance_m: the guard (m from the robot's centre; 0: off). Something perceived nearer than this in the way
             of the pass stops the sidestep (FAILURE); in the way of the advance, it ends the advance early — the
             advance is there to move the robot aside, as far as it safely can — and the sidestep goes on.
+        pass_along: ``heading`` (the pass runs along the original heading) or ``route``: the turn back aims along
+            the leg's path at the offset the advance reached (at most `LANE_MAX_M`), and the pass follows the path
+            there (pure pursuit) — round a bend, where the original heading points at its outer wall. Without a leg
+            path, ``heading``.
     """
 
     SIGN = 0.0
@@ -105,16 +111,25 @@ class _Rotate(_Guarded):
         "action_buffer": PortInformation(ActionBuffer, description="the turn is cached too, so a backtrack undoes it first",
                                          required=False),
         "recovery_memory": MEMORY_PORT,
+        "leg_path": PortInformation(np.ndarray, description="the leg's path, for a pass along the route", required=False),
     }
     OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"pose": "/pose", "action_buffer": "/action_buffer", "recovery_memory": "/recovery_memory"}
+    DEFAULT_KEYS = {"pose": "/pose", "action_buffer": "/action_buffer", "recovery_memory": "/recovery_memory",
+                    "leg_path": "/leg_path"}
     STATUSES = ("RUNNING while turning; SUCCESS when turned; FAILURE if the robot could not turn (in 3× the time) or "
                 "the guard stopped it")
+    LOOKAHEAD_M = 1.5  # the pursuit point of a pass along the route: this far along the path
+    AIMED_DEG = 2.0  # a turn back along the route ends this near the pursuit point's bearing
+    LANE_MAX_M = 0.6  # ... and its lane at most this far off the path: nearer a wall, boxes along it are in the way
 
     def __init__(self, name: str, services: Services, angle_deg: Degrees, rate: TurnRate, advance_m: Metres,
-                 advance_speed: Speed, turn_back: bool, pass_m: Metres, clearance_m: Metres = 0.0, **kwargs):
+                 advance_speed: Speed, turn_back: bool, pass_m: Metres, clearance_m: Metres = 0.0,
+                 pass_along: Literal["heading", "route"] = "heading", **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.clearance_m = clearance_m
+        if pass_along not in ("heading", "route"):
+            raise ValueError("pass_along must be heading or route")
+        self.pass_along = pass_along
         if angle_deg <= 0 or rate <= 0 or advance_m < 0 or advance_speed <= 0 or pass_m < 0:
             raise ValueError("angle_deg, rate and advance_speed must be positive, advance_m and pass_m at least 0")
         if pass_m > 0 and not turn_back:
@@ -131,7 +146,41 @@ class _Rotate(_Guarded):
         self.turned, self.ticks, self.advanced, self.passed, self.phase = 0.0, 0, 0, 0, "turn"
         pose = self.read("pose")
         self.prev_yaw = float(pose[2]) if pose is not None else None
+        path = self.read("leg_path") if self.pass_along == "route" else None
+        self.route: LegPath | None = LegPath.of(path) if path is not None and len(path) >= 2 else None
+        self.lane = 0.0  # a pass along the route keeps to this offset from the path (left positive)
         self.remember()
+
+    def _aim(self, pose) -> float:
+        """Bearing of the pursuit point: `LOOKAHEAD_M` along the path, at the lane's offset."""
+        assert self.route is not None
+        return self.route.bearing_ahead(pose, self.LOOKAHEAD_M, self.lane)
+
+    def _along_route(self, pose) -> Status:
+        """The turn back and the pass of a sidestep along the route: aim at the pursuit point, then follow it."""
+        aim = self._aim(pose)
+        if self.phase == "back":
+            if abs(aim) > math.radians(self.AIMED_DEG):
+                if self.blocked(0.0):
+                    return Status.FAILURE
+                if self.ticks >= self.max_ticks:
+                    self.feedback_message = f"could not turn along the route: {math.degrees(aim):+.0f}° off"
+                    return Status.FAILURE
+                self.ticks += 1
+                self._drive(0.0, math.copysign(float(np.clip(3.0 * abs(aim), 0.25, self.rate)), aim))
+                self.feedback_message = f"turning along the route: {math.degrees(aim):+.0f}° off"
+                return Status.RUNNING
+            self.phase = "pass"
+        if self.passed >= self.pass_ticks:
+            self.feedback_message = "side-stepped along the route"
+            return Status.SUCCESS
+        if self.blocked(self.pass_v):
+            return Status.FAILURE
+        self.passed += 1
+        omega = float(np.clip(2.0 * self.pass_v * math.sin(aim) / self.LOOKAHEAD_M, -self.rate, self.rate))
+        self._drive(self.pass_v, omega)
+        self.feedback_message = f"passing along the route {self.passed}/{self.pass_ticks}"
+        return Status.RUNNING
 
     def update(self) -> Status:
         pose = self.read("pose")
@@ -150,6 +199,10 @@ class _Rotate(_Guarded):
                 return Status.SUCCESS
             self.phase, self.turned, self.ticks = "back", 0.0, 0
             remaining = self.angle
+            if self.route is not None and pose is not None:
+                self.lane = float(np.clip(self.route.locate(pose)[1], -self.LANE_MAX_M, self.LANE_MAX_M))
+        if self.route is not None and pose is not None and self.phase in ("back", "pass"):
+            return self._along_route(pose)
         if self.phase == "back" and remaining <= math.radians(2.0):
             self.phase = "pass"
         if self.phase == "pass":

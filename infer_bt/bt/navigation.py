@@ -48,9 +48,10 @@ class FollowPolicy(ServiceBehaviour):
             self.feedback_message = "no perception"
             return Status.FAILURE
         v, w = p.action
-        cautious = self.caution_v is not None and bool(self.read("suspect", False))
-        if cautious:
-            v = min(v, self.caution_v)
+        cap = self.caution_v
+        cautious = cap is not None and bool(self.read("suspect", False))
+        if cap is not None and cautious:
+            v = min(v, cap)
         self.robot.command(v, w)
         v, w = self.robot.last_command
         buf = self.read("action_buffer")

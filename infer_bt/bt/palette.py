@@ -26,6 +26,7 @@ from .conditions import (
     InDistribution,
     LegReached,
     PathClear,
+    RouteTurns,
     SuddenOnset,
     TriedHere,
 )
@@ -36,7 +37,7 @@ from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (
     Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, FrozenView, AttemptsBelow,
-    TriedHere, PathClear,
+    TriedHere, PathClear, RouteTurns,
     RotateLeft, RotateRight, Backtrack, Creep, Wait, Recheck, ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )
 # py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).

@@ -41,6 +41,17 @@ def leg_ends_m(mission: MissionSpec, route: Route) -> list[float]:
     return ends
 
 
+LEG_PATH_STEP_M = 0.5
+LEG_PATH_MARGIN_M = 5.0  # before the leg's start and past its end: a robot backed up or overshooting still finds it
+
+
+def leg_path(route: Route, start_m: float, end_m: float) -> np.ndarray:
+    """The leg's path for the tree (``/leg_path``, read by `RouteTurns`): ``(N, 2)`` centreline points every
+    `LEG_PATH_STEP_M` from the leg's start to its end, with a margin either side."""
+    s = np.arange(start_m - LEG_PATH_MARGIN_M, end_m + LEG_PATH_MARGIN_M + 1e-9, LEG_PATH_STEP_M)
+    return np.stack([route.pose_at(float(si))[:2] for si in s])
+
+
 def mission_tree(mission: MissionSpec, tree: str | Path | None = None) -> tuple[TreeSource, list[str]]:
     """Read and check the tree a mission runs, its parameters set from the tree's defaults and the mission's overrides.
 
@@ -211,6 +222,8 @@ class MissionRunner:
     def _start_leg(self) -> None:
         route = self.robot.world.route
         self.bb.goal = np.asarray(route.pose_at(self.ends_m[self.leg_i]), float)
+        start_m = self.ends_m[self.leg_i - 1] if self.leg_i else 0.0
+        self.bb.leg_path = leg_path(route, start_m, self.ends_m[self.leg_i])
         self.bb.leg_reached = False
         self.leg_t0 = self.robot.t
         self.policy.reset()
