@@ -77,3 +77,15 @@ def test_node_constructors_have_no_defaults_that_a_tree_sets():
                     if nt is not None and v.startswith("$") and k in nt.params:
                         p = nt.params[k]
                         assert p.required or p.default in (None, False), f"{el.tag}.{k} has a default of its own"
+
+
+def test_a_mission_can_set_every_parameter_of_the_built_in_trees():
+    """Each parameter a built-in tree declares is a `recovery:` (or `detection:`) key a mission, and `eval --set`, can
+    override — a parameter the schema lacks would be refused as an unknown key."""
+    from infer_bt.bt.loader import find_tree, read_tree
+    from infer_bt.mission.schema import DetectionSpec, RecoverySpec
+
+    settable = set(RecoverySpec.model_fields) | set(DetectionSpec.model_fields)
+    for name in ("infer", "infer_blind", "il_only"):
+        missing = set(read_tree(find_tree(name)).parameters) - settable
+        assert not missing, f"{name}: {sorted(missing)}"

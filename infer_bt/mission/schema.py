@@ -101,6 +101,11 @@ class RecoverySpec(BaseModel):
                                       description="a second sidestep the same way, after the first one's pass ran into "
                                                   "what it stepped away from: its turn")
     further_m: float | None = Field(default=None, ge=0.0, le=5.0, description="... and its straight advance")
+    route_ahead_m: float | None = Field(default=None, ge=0.0, le=30.0,
+                                        description="route: a sidestep toward where the leg's path bends within this "
+                                                    "far passes along the path; 0 switches it off")
+    route_min_deg: float | None = Field(default=None, ge=0.0, le=90.0,
+                                        description="... when the path there lies at least this far off the heading")
 
 
 class MissionSpec(BaseModel):
