@@ -161,15 +161,9 @@ class _Rotate(_Guarded):
         aim = self._aim(pose)
         if self.phase == "back":
             if abs(aim) > math.radians(self.AIMED_DEG):
-                if self.blocked(0.0):
-                    return Status.FAILURE
-                if self.ticks >= self.max_ticks:
-                    self.feedback_message = f"could not turn along the route: {math.degrees(aim):+.0f}° off"
-                    return Status.FAILURE
-                self.ticks += 1
-                self._drive(0.0, math.copysign(float(np.clip(3.0 * abs(aim), 0.25, self.rate)), aim))
-                self.feedback_message = f"turning along the route: {math.degrees(aim):+.0f}° off"
-                return Status.RUNNING
+                return self._turn_tick(math.copysign(float(np.clip(3.0 * abs(aim), 0.25, self.rate)), aim),
+                                       f"along the route: {math.degrees(aim):+.0f}° off",
+                                       f"could not turn along the route: {math.degrees(aim):+.0f}° off")
             self.phase = "pass"
         if self.passed >= self.pass_ticks:
             self.feedback_message = "side-stepped along the route"
@@ -211,15 +205,21 @@ class _Rotate(_Guarded):
                 return step
             self.feedback_message = "side-stepped"
             return Status.SUCCESS
+        sign = self.SIGN if self.phase == "turn" else -self.SIGN
+        return self._turn_tick(sign * float(np.clip(3.0 * remaining, 0.25, self.rate)),
+                               f"{'back' if self.phase == 'back' else self.ACTION[7:]}: {math.degrees(self.turned):.0f}°",
+                               f"could not turn: {math.degrees(self.turned):.0f}° of {math.degrees(self.angle):.0f}°")
+
+    def _turn_tick(self, omega: float, doing: str, could_not: str) -> Status:
+        """One tick of turning in place at ``omega``: RUNNING; FAILURE if the guard stops it or it took too long."""
         if self.blocked(0.0):
             return Status.FAILURE
         if self.ticks >= self.max_ticks:
-            self.feedback_message = f"could not turn: {math.degrees(self.turned):.0f}° of {math.degrees(self.angle):.0f}°"
+            self.feedback_message = could_not
             return Status.FAILURE
         self.ticks += 1
-        sign = self.SIGN if self.phase == "turn" else -self.SIGN
-        self._drive(0.0, sign * float(np.clip(3.0 * remaining, 0.25, self.rate)))
-        self.feedback_message = f"turning {'back' if self.phase == 'back' else self.ACTION[7:]}: {math.degrees(self.turned):.0f}°"
+        self._drive(0.0, omega)
+        self.feedback_message = f"turning {doing}"
         return Status.RUNNING
 
     @staticmethod
