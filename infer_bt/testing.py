@@ -199,6 +199,7 @@ class TreeHarness:
         from .bt.loader import load_tree
         from .bt.services import GuardedRobot, Services, executive_blackboard
         from .recovery.action_buffer import ActionBuffer
+        from .recovery.leg_path import LegPath
         from .recovery.memory import RecoveryMemory
 
         self.policy = script if isinstance(script, ScriptedPolicy) else ScriptedPolicy(script)
@@ -211,7 +212,7 @@ class TreeHarness:
         self.tree.visitors.append(self.snapshot)
         self.blackboard = executive_blackboard("TreeHarness")
         self.blackboard.goal = np.asarray(goal, float)
-        self.blackboard.leg_path = np.asarray(leg_path if leg_path is not None else [(0.0, 0.0), goal[:2]], float)
+        self.blackboard.leg_path = LegPath.of(leg_path if leg_path is not None else [(0.0, 0.0), goal[:2]])
         self.blackboard.action_buffer = ActionBuffer()
         self.blackboard.recovery_memory = RecoveryMemory()
         for v, w in prefill or []:

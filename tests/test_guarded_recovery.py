@@ -372,7 +372,7 @@ def test_route_turns_looks_along_the_leg_path_from_the_robot():
 
     services = Services(GuardedRobot(RecordingRobot()), ScriptedPolicy("ok"))
     bb = executive_blackboard("test")
-    bb.leg_path = path
+    bb.leg_path = leg
     writer = py_trees.blackboard.Client(name="pose")
     writer.register_key("pose", access=py_trees.common.Access.WRITE, remap_to="/pose")
     writer.pose = pose

@@ -6,7 +6,7 @@
 # since it may move off. A rotation is a sidestep by default (turn, advance, turn back, pass): the IL policy cannot
 # itself steer round what it turned away from. Each attempt is followed by a re-check, retried up to t_max_tries
 # before get_help — or sooner when, after an attempt, the whole view is OOD and unchanged (it moved with the robot).
-# Three additions, each switched off by a parameter set to 0 (docs/nodes.md):
+# Four additions, each switched off by a parameter set to 0 (docs/nodes.md):
 # - the guard: a macro-action's own driving stops, as a failed attempt, when something in its way is perceived nearer
 #   than guard_clearance_m (the robot's range sensor, or the proximity net's estimate from the cameras);
 # - the memory: what was tried within memory_radius_m in this episode (TriedHere) is not repeated — a sidestep that
@@ -15,7 +15,9 @@
 #   same way, further; one stopped otherwise gives way to a turn to the other side, where the heatmap allows, and
 #   the policy then creeps on under the guard; back where a backtrack did not help, a sidestep is tried after all;
 #   a second backtrack goes further;
-# - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery.
+# - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery;
+# - the route: a sidestep toward where the leg's path bends within route_ahead_m turns back along the path and
+#   passes along it (RouteTurns, pass_along: route), not along the old heading, which faces the bend's outer wall.
 # Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
@@ -48,7 +50,7 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   backtrack_far_m: 2.0    # a second backtrack at the same place retraces this far
   further_deg: 25.0       # a sidestep that fell short (its pass stopped by what it stepped away from) steps again: turn ...
   further_m: 0.8          # ... and advance, then the same turn back and pass
-  route_ahead_m: 6.0      # route: a sidestep toward where the leg's path bends within this far turns into the bend (0: off)
+  route_ahead_m: 6.0      # route: a sidestep toward where the leg's path bends within this far passes along it (0: off)
   route_min_deg: 25.0     # ... when the path there lies at least this far off the heading
 root:
   Sequence:

@@ -337,8 +337,7 @@ class RouteTurns(ServiceBehaviour):
 
     INPUT_PORTS = {
         "pose": PortInformation(np.ndarray, description="from Perceive"),
-        "leg_path": PortInformation(np.ndarray, description="(N, 2) points along the leg, written by the runner",
-                                    required=False),
+        "leg_path": PortInformation(LegPath, description="the leg's path, written by the runner", required=False),
     }
     OUTPUT_PORTS: dict = {}
     DEFAULT_KEYS = {"pose": "/pose", "leg_path": "/leg_path"}
@@ -353,10 +352,10 @@ class RouteTurns(ServiceBehaviour):
 
     def update(self) -> Status:
         pose, path = self.read("pose"), self.read("leg_path")
-        if self.ahead_m <= 0 or pose is None or path is None or len(path) < 2:
+        if self.ahead_m <= 0 or pose is None or path is None:
             self.feedback_message = "route off" if self.ahead_m <= 0 else "no leg path"
             return Status.FAILURE
-        bearing = np.degrees(LegPath.of(path).bearing_ahead(pose, self.ahead_m))
+        bearing = np.degrees(path.bearing_ahead(pose, self.ahead_m))
         self.feedback_message = f"the path {self.ahead_m:g} m on lies {bearing:+.0f}° off the heading"
         return Status.SUCCESS if self.sign * bearing >= self.min_deg else Status.FAILURE
 

@@ -111,7 +111,7 @@ class _Rotate(_Guarded):
         "action_buffer": PortInformation(ActionBuffer, description="the turn is cached too, so a backtrack undoes it first",
                                          required=False),
         "recovery_memory": MEMORY_PORT,
-        "leg_path": PortInformation(np.ndarray, description="the leg's path, for a pass along the route", required=False),
+        "leg_path": PortInformation(LegPath, description="the leg's path, for a pass along the route", required=False),
     }
     OUTPUT_PORTS: dict = {}
     DEFAULT_KEYS = {"pose": "/pose", "action_buffer": "/action_buffer", "recovery_memory": "/recovery_memory",
@@ -146,8 +146,7 @@ class _Rotate(_Guarded):
         self.turned, self.ticks, self.advanced, self.passed, self.phase = 0.0, 0, 0, 0, "turn"
         pose = self.read("pose")
         self.prev_yaw = float(pose[2]) if pose is not None else None
-        path = self.read("leg_path") if self.pass_along == "route" else None
-        self.route: LegPath | None = LegPath.of(path) if path is not None and len(path) >= 2 else None
+        self.route: LegPath | None = self.read("leg_path") if self.pass_along == "route" else None
         self.lane = 0.0  # a pass along the route keeps to this offset from the path (left positive)
         self.remember()
 

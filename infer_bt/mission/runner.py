@@ -22,6 +22,7 @@ from py_trees.common import Status
 from ..bt.loader import TreeSource, build_tree, check_tree, find_tree, read_tree
 from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
 from ..recovery.action_buffer import ActionBuffer
+from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory
 from ..sim.robot import SimRobot
 from ..sim.route import Route
@@ -45,11 +46,11 @@ LEG_PATH_STEP_M = 0.5
 LEG_PATH_MARGIN_M = 5.0  # before the leg's start and past its end: a robot backed up or overshooting still finds it
 
 
-def leg_path(route: Route, start_m: float, end_m: float) -> np.ndarray:
-    """The leg's path for the tree (``/leg_path``, read by `RouteTurns`): ``(N, 2)`` centreline points every
-    `LEG_PATH_STEP_M` from the leg's start to its end, with a margin either side."""
+def leg_path(route: Route, start_m: float, end_m: float) -> LegPath:
+    """The leg's path for the tree (``/leg_path``, read by `RouteTurns` and a sidestep's pass along the route):
+    centreline points every `LEG_PATH_STEP_M` from the leg's start to its end, with a margin either side."""
     s = np.arange(start_m - LEG_PATH_MARGIN_M, end_m + LEG_PATH_MARGIN_M + 1e-9, LEG_PATH_STEP_M)
-    return np.stack([route.pose_at(float(si))[:2] for si in s])
+    return LegPath.of([route.pose_at(float(si))[:2] for si in s])
 
 
 def mission_tree(mission: MissionSpec, tree: str | Path | None = None) -> tuple[TreeSource, list[str]]:

@@ -3,12 +3,13 @@ runner at each leg's start), with where the robot is along it and where it leads
 
 The heatmap says where the trouble is, not where the way goes. At clutter by a corner both sides can look passable
 and only one leads on: `RouteTurns` asks which way the path bends ahead, and a sidestep's pass can follow the path
-(`LegPath.pursuit_bearing`) instead of a fixed heading. Only the mission's route and odometry are read here, never
+(`LegPath.bearing_ahead` at the lane's offset) instead of a fixed heading. Only the mission's route and odometry are read here, never
 the simulator's obstacles.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +54,7 @@ class LegPath:
     def bearing_to(self, pose, target) -> float:
         """Bearing (radians, left positive, −π … π) of ``target`` from ``pose`` (x, y, yaw)."""
         d = np.asarray(target, float) - np.asarray(pose, float)[:2]
-        return float(np.angle(np.exp(1j * (np.arctan2(d[1], d[0]) - float(pose[2])))))
+        return math.remainder(math.atan2(d[1], d[0]) - float(pose[2]), math.tau)
 
     def bearing_ahead(self, pose, ahead_m: float, lateral: float = 0.0) -> float:
         """Bearing from ``pose`` to the point ``ahead_m`` along the path past the one nearest the robot, shifted
