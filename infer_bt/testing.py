@@ -75,10 +75,13 @@ class ScriptedPolicy:
         action: the (v, ω) the 'policy' proposes on every tick.
         bound: the band bound reported; scores are 2× it when OOD and 0.5× otherwise.
         image_hw: per-camera image size of the synthetic heatmap.
+        live_view: the scores move a little with the robot's pose, as a working camera's do (by default they are
+            the same on every tick of a kind, as a dead camera's are: `Perceive`'s ``view_still``).
     """
 
     def __init__(self, script: str | list[ScriptedTick], action: tuple[float, float] = (0.5, 0.0), bound: float = 10.0,
-                 image_hw: tuple[int, int] = (48, 64)):
+                 image_hw: tuple[int, int] = (48, 64), live_view: bool = False):
+        self.live_view = live_view
         self.ticks = parse_script(script) if isinstance(script, str) else list(script)
         self.action = action
         self.bound = bound
@@ -102,6 +105,8 @@ class ScriptedPolicy:
         bin_ood = np.array(tick.bins)
         side = side_of(tick.bins)
         score = self.bound * (2.0 if tick.ood and not tick.onset else 0.5)
+        if self.live_view:  # a working camera: the view changes as the robot moves or turns
+            score *= 1.0 + 0.01 * (float(np.sum(np.abs(np.asarray(obs.pose, float)))) % 1.0)
         t = self.t
         self.t += 1
         onset = 4.0 if tick.onset else 1.0  # the onset channel's ratio against a bound of 2

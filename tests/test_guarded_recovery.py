@@ -202,8 +202,9 @@ def test_the_creep_never_drives_blind(tree_harness):
     script = "ok*5, ood:R*3, ok*20, ood:M*6, ok*40"
     params = {"advance_m": 0.0, "turn_back": False, "pass_m": 0.0, "grace_m": 0.0}
     no_scan = tree_harness("infer", script, prefill=DRIVE, params=params).run(70)  # RecordingRobot: no RangeSensor
-    assert "creep" in no_scan.macro_actions and "no range scan" in creep_said(no_scan)
-    assert "Creep" not in no_scan.active  # refused on its first tick, without driving
+    # without a scan no heading is known to be clear: neither the turn nor the creep starts
+    assert "rotate_right" not in no_scan.macro_actions and "Creep" not in no_scan.active
+    assert no_scan.macro_actions[:2] == ["rotate_left", "backtrack"]
     guard_off = tree_harness("infer", script, prefill=DRIVE, robot=WalledRobot(),
                              params={**params, "guard_clearance_m": 0.0}).run(70)
     assert "guard is off" in creep_said(guard_off)
@@ -211,6 +212,41 @@ def test_the_creep_never_drives_blind(tree_harness):
     ok = tree_harness("infer", still_ood, prefill=DRIVE, robot=WalledRobot(), params=params).run(90)
     crept = [c for c, a in zip(ok.tick_commands, ok.active) if a == "Creep" and c is not None]
     assert crept and all(0 < v <= 0.4 + 1e-9 for v, _ in crept)  # the policy's 0.5 m/s, capped
+
+
+def test_the_creep_goes_on_with_a_view_ood_everywhere_only_while_that_view_changes(tree_harness):
+    # after a left sidestep tried here, the other side: turn right, then creep, with every bin OOD (a wall beside,
+    # clutter behind). A working camera's view changes as the robot turns: the creep drives, capped. A dead
+    # camera's does not (the same scores tick after tick): it refuses without driving.
+    script = "ok*5, ood:R*3, ok*20, ood:LMR*40, ok*40"
+    params = {"advance_m": 0.0, "turn_back": False, "pass_m": 0.0, "grace_m": 0.0}
+    live = tree_harness("infer", ScriptedPolicy(script, live_view=True), prefill=DRIVE, robot=WalledRobot(),
+                        params=params).run(90)
+    assert live.macro_actions[:3] == ["rotate_left", "rotate_right", "creep"]
+    crept = [c for c, a in zip(live.tick_commands, live.active) if a == "Creep" and c is not None]
+    assert crept and all(0 < v <= 0.4 + 1e-9 for v, _ in crept)
+    dead = tree_harness("infer", ScriptedPolicy(script), prefill=DRIVE, robot=WalledRobot(), params=params).run(90)
+    assert dead.macro_actions[:3] == ["rotate_left", "rotate_right", "creep"]
+    assert "still" in creep_said(dead) and "Creep" not in dead.active
+
+
+def test_the_other_side_turns_only_where_it_would_face_free_space(tree_harness):
+    # the left sidestep was tried; right of the robot, 45° off its heading, stands a short wall about 0.45 m away
+    # (the robot is at (0.82, 0.44), heading 0.6 rad, when the trouble ahead comes), and ahead is clear: turning
+    # right would face the wall, so the robot creeps on from the heading it has
+    def run(walls):
+        return tree_harness("infer", "ok*5, ood:R*3, ok*20, ood:M*30, ok*60", prefill=DRIVE, robot=WalledRobot(walls=walls),
+                            params={"advance_m": 0.0, "turn_back": False, "pass_m": 0.0, "grace_m": 0.0}).run(120)
+
+    h = run([])  # nothing near: turn right, then creep
+    assert h.macro_actions[:3] == ["rotate_left", "rotate_right", "creep"]
+    wall = run([((1.25, 0.15), (1.32, 0.40))])  # across the right-45° ray
+    assert wall.macro_actions[:2] == ["rotate_left", "creep"] and "RotateRight" not in wall.active
+    creep_at = wall.active.index("Creep")
+    assert abs(wall.poses[creep_at][2] - wall.poses[27][2]) < 0.05  # no turn between the detection and the creep
+    crept = [c for c, a in zip(wall.tick_commands, wall.active) if a == "Creep" and c is not None]
+    assert crept and all(0 < v <= 0.4 + 1e-9 for v, _ in crept)
+    assert "rotate_right" not in wall.macro_actions
 
 
 def test_path_clear_looks_along_a_heading_to_one_side():

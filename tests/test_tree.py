@@ -248,11 +248,12 @@ def test_beside_only_trouble_is_passed_during_the_grace_but_ahead_is_not(tree_ha
     ahead = tree_harness("infer", "ok*10, ood:R*3, ok*20, ood:M*6, ok*40", prefill=DRIVE,
                          params={**TURN, "grace_m": 1.5, "memory_radius_m": 0.0}).run(70)
     assert ahead.macro_actions == ["rotate_left", "backtrack"]
-    # with the memory on, the left sidestep tried here gives way to a turn to the (clear) right side first; the
-    # harness has no range scan, so the creep after it refuses and the backtrack follows in the same attempt
+    # with the memory on, the left sidestep tried here gives way to the other side, whose turn and creep need a
+    # heading known to be clear; the harness robot has no range scan, so the backtrack follows in the same attempt
     remembered = tree_harness("infer", "ok*10, ood:R*3, ok*20, ood:M*6, ok*40", prefill=DRIVE,
                               params={**TURN, "grace_m": 1.5}).run(70)
-    assert remembered.macro_actions == ["rotate_left", "rotate_right", "creep", "backtrack"]
+    assert remembered.macro_actions == ["rotate_left", "backtrack"]
+    assert "no range scan" in remembered.node("RightClearToCreep").feedback_message
 
 
 def test_retime_keeps_the_path_within_the_reversing_limit():

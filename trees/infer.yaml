@@ -47,6 +47,8 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   heat_filter: 0.0        # filter: the heatmap's per-cell exponential weight of the past per OOD tick (0: off)
   creep_m: 1.5            # after a turn to the other side: the policy steers on, capped and guarded, up to this far
   creep_speed: 0.4        # m/s cap of that creep
+  turn_clear_m: 0.6       # ... and that turn only where the heading it would face is clear this far (as the guard's
+                          # clearance: where the creep could start at all); else the creep goes on from where it faces
   backtrack_far_m: 2.0    # a second backtrack at the same place retraces this far
   further_deg: 25.0       # a sidestep that fell short (its pass stopped by what it stepped away from) steps again: turn ...
   further_m: 0.8          # ... and advance, then the same turn back and pass
@@ -284,8 +286,23 @@ subtrees:
               - Inverter:             # unless the trouble sits on the right alone
                   name: NotRightOnly
                   child: {Sequence: {name: RightOnly, memory: false, children: [{BinOOD: {name: RightOOD, bin: right}}, {Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}}, {Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}}]}}
-              - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
-              - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
+              - Selector:
+                  name: TurnRightOrCreepOn
+                  memory: true
+                  children:
+                    - Sequence:
+                        name: TurnRightAndCreep
+                        memory: true
+                        children:
+                          - PathClear: {name: RightClearToCreep, side: right, angle_deg: $rotate_deg, distance_m: $turn_clear_m}
+                          - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
+                          - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
+                    - Sequence:
+                        name: CreepOn         # the turn would face something near: creep on from here instead
+                        memory: true
+                        children:
+                          - PathClear: {name: AheadClearToCreep, side: left, angle_deg: 0.0, distance_m: $turn_clear_m}
+                          - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
         - Sequence:
             name: LeftInstead
             memory: true
@@ -295,8 +312,23 @@ subtrees:
               - Inverter:             # unless the trouble sits on the left alone
                   name: NotLeftOnly
                   child: {Sequence: {name: LeftOnly, memory: false, children: [{BinOOD: {name: LeftOOD, bin: left}}, {Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}}, {Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}}]}}
-              - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
-              - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
+              - Selector:
+                  name: TurnLeftOrCreepOn
+                  memory: true
+                  children:
+                    - Sequence:
+                        name: TurnLeftAndCreep
+                        memory: true
+                        children:
+                          - PathClear: {name: LeftClearToCreep, side: left, angle_deg: $rotate_deg, distance_m: $turn_clear_m}
+                          - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
+                          - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
+                    - Sequence:
+                        name: CreepOn         # the turn would face something near: creep on from here instead
+                        memory: true
+                        children:
+                          - PathClear: {name: AheadClearToCreep, side: left, angle_deg: 0.0, distance_m: $turn_clear_m}
+                          - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
   # Back at a place where a backtrack got the robot going (and it drove back into the trouble), no sidestep tried
   # yet, the trouble ahead: side-step after all, away from the side the middle camera's heatmap leans to, however
   # little. A dead end never gets here: its backtracks never end the recovery.

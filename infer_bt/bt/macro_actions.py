@@ -443,7 +443,9 @@ class Creep(_Guarded):
     the view is often still OOD for a second or so — a wall close beside, clutter in a side camera — though the way
     ahead is free, and standing still never clears it. Here the policy drives, its speed capped at ``max_speed``,
     while the guard checks every tick. It never drives blind: with no range scan at all, or a view that is OOD
-    everywhere (a blacked-out camera localises nothing), it refuses (FAILURE) without moving.
+    everywhere and still (``view_still``: the same scores as the tick before, as a blacked-out camera gives), it
+    refuses (FAILURE) without moving. A view OOD everywhere that changes as the robot turns is a working camera
+    close to things — a wall beside, clutter behind — and the guard judges the way ahead from it.
 
     Args:
         distance_m: the most it creeps.
@@ -457,16 +459,18 @@ class Creep(_Guarded):
     INPUT_PORTS = {
         "perception": PortInformation(Perception, description="from Perceive (the policy's action this tick)"),
         "ok_streak": PortInformation(int, description="from Perceive", default_value=0),
+        "view_still": PortInformation(bool, description="from Perceive: the scores as at the previous tick",
+                                      default_value=False),
         "pose": PortInformation(np.ndarray, description="from Perceive", required=False),
         "action_buffer": PortInformation(ActionBuffer, description="the creep is cached, so a backtrack undoes it",
                                          required=False),
         "recovery_memory": MEMORY_PORT,
     }
     OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"perception": "/perception", "ok_streak": "/ok_streak", "pose": "/pose",
+    DEFAULT_KEYS = {"perception": "/perception", "ok_streak": "/ok_streak", "view_still": "/view_still", "pose": "/pose",
                     "action_buffer": "/action_buffer", "recovery_memory": "/recovery_memory"}
     STATUSES = ("RUNNING while creeping; SUCCESS at distance_m or once in distribution; FAILURE if the guard stops it, "
-                "or with the guard off, without a range scan, or with the whole view OOD")
+                "or with the guard off, without a range scan, or with the whole view OOD and still")
 
     def __init__(self, name: str, services: Services, distance_m: PositiveMetres, max_speed: Speed,
                  clearance_m: Metres, k_clear: Count, **kwargs):
@@ -482,8 +486,8 @@ class Creep(_Guarded):
         if self.clearance_m <= 0:
             self.feedback_message = "the guard is off: will not creep"
             return Status.FAILURE
-        if p is None or p.ood_everywhere:
-            self.feedback_message = "the whole view is OOD: nothing to steer by"
+        if p is None or (p.ood_everywhere and self.read("view_still", False)):
+            self.feedback_message = "the whole view is OOD and still (a dead camera?): will not creep blind"
             return Status.FAILURE
         if self.services.ranges() is None:
             self.feedback_message = "no range scan: will not creep blind"

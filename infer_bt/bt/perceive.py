@@ -34,6 +34,8 @@ class Perceive(ServiceBehaviour):
     but still leans right.
     ``heat_lean_middle`` is that centroid inside the middle camera alone (−1 its left edge, +1 its right): where
     trouble ahead sits, undisturbed by something hot in a side camera.
+    ``view_still`` says whether the score and every bin's score are those of the previous tick (to 1e-6, relative):
+    a blacked-out camera gives the same frame wherever the robot is, and so does a still scene to a standing robot.
     ``detection_onset`` says whether a sudden onset (`Perception.onset_flag`: the onset channel's jump of the score,
     or the change channel's appearance between two frames) flagged most of those ticks.
     They forget the OOD ticks after ``window`` in-distribution ones — except during a recovery, whose later options
@@ -69,11 +71,13 @@ class Perceive(ServiceBehaviour):
         "heat_lean_middle": PortInformation(float, description="the same inside the middle camera only", default_value=0.0),
         "detection_onset": PortInformation(bool, description="the onset or the change channel flagged most recent OOD ticks",
                                            default_value=False),
+        "view_still": PortInformation(bool, description="the score and every bin's score as at the previous tick (a dead "
+                                      "camera's frame, or a still scene from a standing robot)", default_value=False),
     }
     DEFAULT_KEYS = {"perception": "/perception", "pose": "/pose", "ood_streak": "/ood_streak",
                     "ok_streak": "/ok_streak", "detection_bins": "/detection_bins",
                     "heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle",
-                    "detection_onset": "/detection_onset", "recovering": "/recovering"}
+                    "detection_onset": "/detection_onset", "view_still": "/view_still", "recovering": "/recovering"}
     STATUSES = "SUCCESS every tick; FAILURE on a perception fault (robot stopped, reason in services.fault)"
     EVERY_TICK = True  # the tree's eyes: a composite with memory above it would skip it (validate warns)
 
@@ -89,6 +93,7 @@ class Perceive(ServiceBehaviour):
         self._lean: deque[float] = deque(maxlen=window)
         self._lean_mid: deque[float] = deque(maxlen=window)
         self._onset: deque[bool] = deque(maxlen=window)
+        self._previous: np.ndarray | None = None  # last tick's score and bin scores, for view_still
 
     def update(self) -> Status:
         svc = self.services
@@ -140,6 +145,11 @@ class Perceive(ServiceBehaviour):
         self._set_output("heat_lean", lean)
         self._set_output("heat_lean_middle", lean_mid)
         self._set_output("detection_onset", bool(sum(self._onset) * 2 > len(self._onset)))
+        values = np.array([p.score, *np.asarray(p.bin_scores, float)], float)
+        still = self._previous is not None and bool(
+            np.all(np.abs(values - self._previous) <= 1e-6 * np.maximum(np.abs(self._previous), 1e-9)))
+        self._previous = values
+        self._set_output("view_still", still)
         self.feedback_message = p.describe()
         return Status.SUCCESS
 

@@ -95,6 +95,9 @@ class RecoverySpec(BaseModel):
     creep_m: float | None = Field(default=None, gt=0.0, le=10.0,
                                   description="after a turn to the other side: how far the policy creeps on under the guard")
     creep_speed: float | None = Field(default=None, ge=0.05, le=1.0, description="speed cap of that creep (m/s)")
+    turn_clear_m: float | None = Field(default=None, gt=0.0, le=5.0,
+                                       description="that turn only where the heading it would face is perceived clear "
+                                                   "this far; else the creep goes on from the heading the robot has")
     backtrack_far_m: float | None = Field(default=None, gt=0.0, le=20.0,
                                           description="path length of a second backtrack at the same place")
     further_deg: float | None = Field(default=None, gt=0.0, le=90.0,
