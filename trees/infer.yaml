@@ -12,8 +12,8 @@
 # - the memory: what was tried within memory_radius_m in this episode (TriedHere) is not repeated — a sidestep that
 #   got the robot going, with the trouble soon back on the side it stepped away from, turns that way again and
 #   creeps on; one whose pass the guard stopped on the side it stepped away from fell short, and steps again the
-#   same way, further; one stopped otherwise gives way to a turn to the other side, where the heatmap allows, and
-#   the policy then creeps on under the guard; back where a backtrack did not help, a sidestep is tried after all;
+#   same way, further; one stopped otherwise gives way to a turn to the other side, where the heatmap allows and
+#   the heading it would face is clear (else no turn), and the policy then creeps on under the guard; back where a backtrack did not help, a sidestep is tried after all;
 #   a second backtrack goes further;
 # - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery;
 # - the route: a sidestep toward where the leg's path bends within route_ahead_m turns back along the path and
