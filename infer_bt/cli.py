@@ -347,6 +347,8 @@ def eval_cmd(
     trees: str = typer.Option("infer,infer_blind,il_only", help="comma-separated trees to compare"),
     seeds: int = typer.Option(10, min=1, help="seeds per mission and tree (the first N of the split's stream)"),
     split: str = typer.Option("dev", help="seed stream: dev (seeds 0.., to tune on) or test (seeds 100000.., to report)"),
+    skip: int = typer.Option(0, min=0, help="start this far into the split's stream: seeds not yet run (e.g. --split "
+                             "test --skip 60 --seeds 60 runs 100060..100119)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write every run's summary and the table (JSON)"),
     without_failures: bool = typer.Option(False, "--without-failures", help="drop the missions' failures (nominal runs)"),
     workers: int = typer.Option(1, min=1, help="local worker processes (each loads the model once); the results are "
@@ -407,7 +409,7 @@ def eval_cmd(
         task = bar.add_task("runs", total=len(specs) * len(names) * seeds)
         try:
             result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task), split=split,
-                              workers=workers, ray=ray, threads=threads)
+                              workers=workers, ray=ray, threads=threads, skip=skip)
         except ValueError as e:  # --ray without Ray, or no cluster at the address
             _bad_input(str(e))
     t = Table(title=f"scenario missions · {seeds} {split} seeds (from {result['first_seed']})")

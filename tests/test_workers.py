@@ -32,6 +32,13 @@ def test_two_workers_give_the_serial_sweep_byte_for_byte(serial_sweep):
     assert json.dumps(without_wall_time(parallel)) == json.dumps(without_wall_time(serial))
 
 
+def test_skip_starts_further_into_the_split_and_gives_those_seeds_runs(serial_sweep):
+    missions, serial = serial_sweep
+    later = evaluate(missions, ["infer"], 1, split="test", skip=1)
+    assert later["first_seed"] == 100_001 and [r["seed"] for r in later["runs"]] == [100_001]
+    assert json.dumps(without_wall_time(later)["runs"][0]) == json.dumps(without_wall_time(serial)["runs"][1])
+
+
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is an optional extra")
 def test_a_local_ray_instance_gives_the_serial_sweep(serial_sweep):
     missions, serial = serial_sweep
