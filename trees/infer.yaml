@@ -297,7 +297,7 @@ subtrees:
                           - PathClear: {name: RightClearToCreep, side: right, angle_deg: $rotate_deg, distance_m: $turn_clear_m}
                           - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
                           - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
-                    - Sequence:
+                    - Sequence: &creep_on
                         name: CreepOn         # the turn would face something near: creep on from here instead
                         memory: true
                         children:
@@ -323,12 +323,7 @@ subtrees:
                           - PathClear: {name: LeftClearToCreep, side: left, angle_deg: $rotate_deg, distance_m: $turn_clear_m}
                           - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
                           - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
-                    - Sequence:
-                        name: CreepOn         # the turn would face something near: creep on from here instead
-                        memory: true
-                        children:
-                          - PathClear: {name: AheadClearToCreep, side: left, angle_deg: 0.0, distance_m: $turn_clear_m}
-                          - Creep: {distance_m: $creep_m, max_speed: $creep_speed, clearance_m: $guard_clearance_m, k_clear: $k_clear}
+                    - Sequence: *creep_on
   # Back at a place where a backtrack got the robot going (and it drove back into the trouble), no sidestep tried
   # yet, the trouble ahead: side-step after all, away from the side the middle camera's heatmap leans to, however
   # little. A dead end never gets here: its backtracks never end the recovery.

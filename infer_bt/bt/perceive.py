@@ -146,8 +146,7 @@ class Perceive(ServiceBehaviour):
         self._set_output("heat_lean_middle", lean_mid)
         self._set_output("detection_onset", bool(sum(self._onset) * 2 > len(self._onset)))
         values = np.array([p.score, *np.asarray(p.bin_scores, float)], float)
-        still = self._previous is not None and bool(
-            np.all(np.abs(values - self._previous) <= 1e-6 * np.maximum(np.abs(self._previous), 1e-9)))
+        still = self._previous is not None and bool(np.allclose(values, self._previous, rtol=1e-6, atol=0.0))
         self._previous = values
         self._set_output("view_still", still)
         self.feedback_message = p.describe()

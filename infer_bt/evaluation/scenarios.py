@@ -93,9 +93,9 @@ def failed_run(mission: MissionSpec, tree: str, seed: int, error: object) -> dic
 def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies: dict | None = None,
              on_run: Callable[[dict], None] | None = None, split: str = "dev", workers: int = 1,
              ray: str | None = None, threads: int = 1, skip: int = 0) -> dict:
-    """Every (mission, tree, seed) run on ``seeds`` seeds of the ``split`` stream (from its ``skip``-th), and the table. The runs go to
-    ``workers`` local processes or to Ray (`workers.run_jobs`); the result is the same, in the same order, for any
-    number of workers. ``policies`` are already-loaded policies by name, used by runs in this process."""
+    """Every (mission, tree, seed) run on ``seeds`` seeds of the ``split`` stream (from its ``skip``-th), and the
+    table. The runs go to ``workers`` local processes or to Ray (`workers.run_jobs`); the result is the same, in the
+    same order, for any number of workers. ``policies`` are already-loaded policies by name, used by runs in this process."""
     from ..ood.policy import sharing
     from ..workers import JobError, run_jobs
     if skip < 0:
