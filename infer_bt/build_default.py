@@ -94,3 +94,47 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     write_atomic(out / "RECIPE.json", json.dumps(RECIPE, indent=2))
     log(f"wrote {out}")
     return out
+
+
+GNM_RECIPE = {
+    # the same worlds as the default's demonstrations, each with its goal chain (views every 2 m on the centreline)
+    "train": {"episodes": 150, "seed": 0, "steps": 300, "goals_every_m": 2.0},
+    "calibration": {"episodes": 60, "seed": 0, "steps": 300, "goals_every_m": 2.0},
+    "model": PolicyConfig(arch="gnm", channels=(16, 32, 32, 32)).to_dict(),
+    "training": {"epochs": 10, "seed": 0, "threads": 2},
+    # the posterior's Mahalanobis distance with the change channel (the default: the KL alone misses a pedestrian
+    # stepping in, docs/results.md) and the paper's KL, as published (no change channel)
+    "calibrate": CalibrationConfig(detector="mahalanobis", detectors=("vib_kl", "mahalanobis")).to_dict(),
+}
+
+
+def build_gnm(work: str | Path, out: str | Path = ASSETS / "gnm", default: str | Path = ASSETS / "default",
+              log: Callable[[str], None] = print) -> Path:
+    """The shipped goal-conditioned model (``policy: gnm``): collect demonstrations with goal chains → train the gnm
+    → calibrate its detectors and goal check; ``ranges.pt`` (the free-space net the tree's guard reads, which reads
+    the cameras only) is the default model's. Resumable in ``work``."""
+    from .policy.train_gnm import train_gnm
+
+    work, out = Path(work), Path(out)
+    r = GNM_RECIPE
+    for split in ("train", "calibration"):
+        log(f"collect {split} with goal chains ({r[split]['episodes']} episodes) → {work / split}")
+        collect(work / split, r[split]["episodes"], r[split]["seed"], split=split, steps=r[split]["steps"],
+                goals_every_m=r[split]["goals_every_m"])
+    cfg = PolicyConfig.from_dict(r["model"])
+    tcfg = TrainConfig(epochs=r["training"]["epochs"], threads=r["training"]["threads"])
+    log(f"train gnm (beta {cfg.beta}, {tcfg.epochs} epochs)")
+    model, metrics = train_gnm(work / "train", cfg, tcfg, seed=r["training"]["seed"],
+                               on_step=lambda m: log(f"  epoch {m['epoch']}: bc {m['bc']:.4f} distance {m['distance']:.4f} "
+                                                     f"val distance {m.get('val_distance_mae_m', float('nan')):.2f} m")
+                               if "epoch_done" in m else None)
+    save_checkpoint(work / "model" / "policy.pt", model, work / "train", tcfg, r["training"]["seed"], metrics)
+    log("calibrate")
+    calibrate(model, work / "calibration", CalibrationConfig.from_dict(r["calibrate"])).write(work / "model")
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(Path(default) / "ranges.pt", out / "ranges.pt")
+    for f in ("policy.pt", "band.json"):  # band.json last
+        shutil.copyfile(work / "model" / f, out / f)
+    write_atomic(out / "RECIPE.json", json.dumps(r, indent=2))
+    log(f"wrote {out}")
+    return out

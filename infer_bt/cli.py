@@ -107,6 +107,18 @@ def _with_detector(mission, detector: str | None = None):
     return mission.model_copy(update={"detector": name})
 
 
+def _runs_by_default(mission) -> bool:
+    """Whether ``eval`` runs a built-in scenario mission by default with its policy: an infeasible goal only with a
+    goal-conditioned policy, and placed dead ends and clutter only with a path follower (the paper's GNM protocol:
+    for an image goal, a blocked path is an infeasible goal)."""
+    from .ood.model_folder import is_goal_conditioned
+
+    types = {f.type for f in mission.failures}
+    if is_goal_conditioned(mission.policy):
+        return not types & {"dead_end", "local_minimum"}
+    return "infeasible_goal" not in types
+
+
 def _with_settings(mission, settings: list[str]):
     """The mission with ``KEY=VALUE`` settings over its recovery section (checked as the file's would be: a bad key
     or value is bad input naming the option)."""
@@ -189,6 +201,8 @@ def collect(
     workers: int = typer.Option(1, min=1, help="local worker processes recording episodes (the same dataset for any "
                                 "number)"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per worker"),
+    goals: Optional[float] = typer.Option(None, "--goals", min=0.5, max=20.0, help="also store each route's goal "
+                                          "chain: centreline views every this many metres (to train a gnm policy)"),
 ) -> None:
     """Collect expert demonstrations (DART noise on the executed action, clean labels), or rollouts of a trained policy
     (`--driver policy`): the deployed policy's own nominal trajectories, to calibrate its band on."""
@@ -225,7 +239,7 @@ def collect(
             manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps,
                                   rig=policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height),
                                   on_episode=tick, policy=policy, driver=f"policy:{model}", depth=depth,
-                                  workers=workers, threads=threads)
+                                  workers=workers, threads=threads, goals_every_m=goals)
         except ValueError as e:
             _bad_input(str(e))
         except KeyboardInterrupt:
@@ -343,8 +357,12 @@ def run(
 @app.command("eval")
 def eval_cmd(
     missions: Optional[list[str]] = typer.Argument(None, help="scenario missions: paths or built-in names (default: "
-                                                   "the built-in scenario missions nf1_… nf3_…)"),
+                                                   "the built-in scenario missions the policy can run: nf1_… nf3_… "
+                                                   "for a path follower; for a goal-conditioned policy nf1, nf3 and "
+                                                   "nf4_infeasible_goal, the paper's GNM protocol)"),
     trees: str = typer.Option("infer,infer_blind,il_only", help="comma-separated trees to compare"),
+    policy: Optional[str] = typer.Option(None, help="run every mission with this policy (a shipped model: default, "
+                                         "gnm; or a model folder) instead of the mission's own"),
     seeds: int = typer.Option(10, min=1, help="seeds per mission and tree (the first N of the split's stream)"),
     split: str = typer.Option("dev", help="seed stream: dev (seeds 0.., to tune on) or test (seeds 100000.., to report)"),
     skip: int = typer.Option(0, min=0, help="start this far into the split's stream: seeds not yet run (e.g. --split "
@@ -377,6 +395,10 @@ def eval_cmd(
 
     _one_of("--split", split, tuple(SPLIT_FIRST_SEED))
     specs = [_mission(str(p)) for p in (missions or scenario_missions())]
+    if policy is not None:
+        specs = [m.model_copy(update={"policy": policy}) for m in specs]
+    if not missions:
+        specs = [m for m in specs if _runs_by_default(m)]
     if not specs:
         _bad_input("no missions given, and no built-in scenario missions are installed")
     _outputs(tuple(Path(m._source[0]) for m in specs if m._source[0]), json=json_out)
@@ -412,7 +434,8 @@ def eval_cmd(
                               workers=workers, ray=ray, threads=threads, skip=skip)
         except ValueError as e:  # --ray without Ray, or no cluster at the address
             _bad_input(str(e))
-    t = Table(title=f"scenario missions · {seeds} {split} seeds (from {result['first_seed']})")
+    t = Table(title=f"scenario missions · {seeds} {split} seeds (from {result['first_seed']})"
+              + (f" · policy {policy}" if policy else ""))
     for c in ("failure", "detector", "tree", "Det. SR", "Han. SR", "time (s)", "false det.", "step (ms)", "outcomes"):
         t.add_column(c)
     for row in table_rows(result):
@@ -456,7 +479,8 @@ def train(
     out_dir: Path = typer.Option(..., "--out", help="folder for policy.pt and train.json"),
     seed: int = typer.Option(0, help="fixes initialisation and batch order"),
     beta: Optional[float] = typer.Option(None, help="override the config's VIB beta"),
-    arch: Optional[str] = typer.Option(None, help="override the architecture: dec | inet"),
+    arch: Optional[str] = typer.Option(None, help="override the architecture: dec | inet | gnm (goal-conditioned: "
+                                       "needs a dataset collected with --goals)"),
     epochs: Optional[int] = typer.Option(None, help="override the number of epochs"),
     threads: Optional[int] = typer.Option(None, help="override the torch thread count"),
     bottleneck: Optional[str] = typer.Option(None, help="override the bottleneck: fused | per_camera"),
@@ -474,13 +498,25 @@ def train(
     if beta is not None:
         cf.model.beta = beta
     if arch is not None:
-        cf.model.arch = _one_of("--arch", arch, ("dec", "inet"))  # type: ignore[assignment]
+        cf.model.arch = _one_of("--arch", arch, ("dec", "inet", "gnm"))  # type: ignore[assignment]
     if bottleneck is not None:
         cf.model.bottleneck = _one_of("--bottleneck", bottleneck, ("fused", "per_camera"))  # type: ignore[assignment]
     if epochs is not None:
         cf.train.epochs = epochs
     if threads is not None:
         cf.train.threads = threads
+    if cf.model.arch == "gnm":
+        import yaml
+
+        from .data.episodes import read_manifest
+        from .policy.gnm import GNM_CHANNELS
+        from .policy.train_gnm import train_gnm
+
+        if config is None or "channels" not in ((yaml.safe_load(Path(config).read_text()) or {}).get("model") or {}):
+            cf.model.channels = GNM_CHANNELS  # its coarser feature map, unless the config file says otherwise
+        if "goals_every_m" not in read_manifest(data)["config"]:
+            _bad_input(f"{data}: --arch gnm needs goal chains; collect the dataset with --goals")
+        do_train = train_gnm  # noqa: F811 - the same contract: (data, cfg, tcfg, seed, on_step) -> (model, metrics)
     with Progress(TextColumn("epoch {task.fields[epoch]}"), BarColumn(), TextColumn("{task.fields[terms]}"),
                   TimeElapsedColumn(), console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task("train", total=None, epoch=0, terms="")
@@ -929,7 +965,8 @@ def _load_policy(model: str, detector: str | None = None):
 
 @app.command("closed-loop")
 def closed_loop_cmd(
-    model: str = typer.Option("default", help="`default` or a model folder"),
+    model: str = typer.Option("default", "--model", "--policy", help="a shipped model (default, gnm) or a model folder; "
+                              "a goal-conditioned one follows the route's goal views"),
     seeds: int = typer.Option(10, min=1, help="held-out worlds per segment kind"),
     length_m: float = typer.Option(100.0, "--length-m", help="route length to drive"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write every run as JSON"),
@@ -940,8 +977,9 @@ def closed_loop_cmd(
     policy = _load_policy(model)
 
     def show(r: dict) -> None:
+        goals = f" goals passed {r['goals_passed']}/{r['goals']}" if "goals" in r else ""
         console.print(f"{r['kind']:9s} seed {r['seed']}: {'reached' if r['reached'] else 'FAILED'} "
-                      f"s={r['s_m']} m t={r['t_s']} s collision={r['collision']} |lat|={r['mean_abs_lateral_m']}")
+                      f"s={r['s_m']} m t={r['t_s']} s collision={r['collision']} |lat|={r['mean_abs_lateral_m']}{goals}")
 
     result = closed_loop(policy, seeds, length_m, on_run=show)
     if json_out:
@@ -951,14 +989,20 @@ def closed_loop_cmd(
 
 @app.command("build-default")
 def build_default_cmd(
-    work: Path = typer.Option(Path("data/default"), help="working folder for the datasets and the model (resumable)"),
+    work: Optional[Path] = typer.Option(None, help="working folder for the datasets and the model (resumable; "
+                                        "default: data/MODEL)"),
     out_dir: Optional[Path] = typer.Option(None, "--out", help="where to put policy.pt and band.json (default: package data)"),
+    model: str = typer.Option("default", help="which shipped model: default (the dec path follower, with every "
+                              "detector) or gnm (the goal-conditioned policy)"),
 ) -> None:
-    """Rebuild the shipped default model from seeded data: collect → train → calibrate (about 20 minutes on 2 cores)."""
-    from .build_default import build_default
+    """Rebuild a shipped model from seeded data: collect → train → calibrate (default: about 20 minutes on 2 cores;
+    gnm: about 25)."""
+    from .build_default import build_default, build_gnm
     from .ood.model_folder import ASSETS
 
-    build_default(work, out_dir or ASSETS / "default", log=lambda s: console.print(s, highlight=False))
+    _one_of("--model", model, ("default", "gnm"))
+    build = build_default if model == "default" else build_gnm
+    build(work or Path("data") / model, out_dir or ASSETS / model, log=lambda s: console.print(s, highlight=False))
 
 
 def _is_tree_file(p: Path) -> bool:

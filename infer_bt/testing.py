@@ -19,7 +19,8 @@
 Script items (comma separated, each optionally ``*N``): ``ok`` (in distribution); ``ood`` (detected, nothing localised:
 a flat map, as for a blackout); ``ood:L``, ``ood:M``, ``ood:R`` or combinations such as ``ood:LR`` (detected, those bins
 OOD: the score above the band); ``jump``, ``jump:R`` … (detected by the onset channel alone: a sudden jump, the score
-still under the band). After the script ends the policy keeps answering ``ok``.
+still under the band); ``goal`` (a goal-conditioned policy's goal check alone: its distance head puts the goal beyond
+the bound, the score under the band, no bin OOD). After the script ends the policy keeps answering ``ok``.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from .sim.kinematics import Limits, integrate
 if TYPE_CHECKING:
     import py_trees
 
-_ITEM = re.compile(r"^(ok|ood|jump)(?::([LMR]{1,3}))?(?:\*(\d+))?$")
+_ITEM = re.compile(r"^(ok|ood|jump|goal)(?::([LMR]{1,3}))?(?:\*(\d+))?$")
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,7 @@ class ScriptedTick:
     ood: bool
     bins: tuple[bool, bool, bool] = (False, False, False)
     onset: bool = False  # detected by the onset channel (the score under the band)
+    goal_far: bool = False  # detected by the goal check alone (the goal beyond the distance head's bound)
 
 
 def parse_script(script: str) -> list[ScriptedTick]:
@@ -56,14 +58,15 @@ def parse_script(script: str) -> list[ScriptedTick]:
         item = raw.strip()
         m = _ITEM.match(item)
         if not m:
-            raise ValueError(f"script item {i} {item!r}: expected ok, ood, ood:[LMR], jump or jump:[LMR], optionally *N")
+            raise ValueError(f"script item {i} {item!r}: expected ok, ood, ood:[LMR], jump, jump:[LMR] or goal, "
+                             "optionally *N")
         kind, sides, count = m.group(1), m.group(2) or "", int(m.group(3) or 1)
-        if kind == "ok" and sides:
+        if kind in ("ok", "goal") and sides:
             raise ValueError(f"script item {i} {item!r}: only ood and jump take bins")
         if len(set(sides)) != len(sides):
             raise ValueError(f"script item {i} {item!r}: a bin is repeated")
         bins = ("L" in sides, "M" in sides, "R" in sides)
-        ticks += [ScriptedTick(kind != "ok", bins, kind == "jump")] * count
+        ticks += [ScriptedTick(kind != "ok", bins, kind == "jump", kind == "goal")] * count
     return ticks
 
 
@@ -89,6 +92,8 @@ class ScriptedPolicy:
         self.i = 0
         self.t = 0
         self.resets = 0
+        # a script with goal ticks plays a goal-conditioned policy: every tick reports the goal distance and bound
+        self.goal_bound_m = 3.0 if any(t.goal_far for t in self.ticks) else None
 
     def reset(self) -> None:
         self.t = 0
@@ -104,14 +109,15 @@ class ScriptedPolicy:
                 heat[:, b * w : (b + 1) * w] = 1.0
         bin_ood = np.array(tick.bins)
         side = side_of(tick.bins)
-        score = self.bound * (2.0 if tick.ood and not tick.onset else 0.5)
+        score = self.bound * (2.0 if tick.ood and not (tick.onset or tick.goal_far) else 0.5)
         if self.live_view:  # a working camera: the view changes as the robot moves or turns
             score *= 1.0 + 0.01 * (float(np.sum(np.abs(np.asarray(obs.pose, float)))) % 1.0)
         t = self.t
         self.t += 1
         onset = 4.0 if tick.onset else 1.0  # the onset channel's ratio against a bound of 2
+        goal_d = None if self.goal_bound_m is None else (2.5 * self.goal_bound_m if tick.goal_far else 0.5 * self.goal_bound_m)
         return Perception(self.action, score, score, self.bound, tick.ood, heat, np.where(bin_ood, 2.0, 0.5), bin_ood, side, t,
-                          onset, 2.0)
+                          onset, 2.0, goal_distance_m=goal_d, goal_bound_m=self.goal_bound_m)
 
 
 @dataclass

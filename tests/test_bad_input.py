@@ -178,7 +178,7 @@ def damage_garble(f):
     ("policy.pt", damage_truncate), ("policy.pt", damage_garble), ("patch.npz", damage_garble),
     ("proximity.pt", lambda f: f.unlink()), ("ranges.pt", damage_truncate), ("band.json", damage_truncate),
     ("band.json", lambda f: f.write_text(json.dumps({k: v for k, v in json.loads(f.read_text()).items() if k != "bins"}))),
-    ("band.json", lambda f: f.write_text(f.read_text().replace('"width": ', '"width": NaN, "x": ', 1))),
+    ("band.json", lambda f: f.write_text(f.read_text().replace('"width":', '"width":NaN,"x":', 1))),
 ])
 def test_a_damaged_model_folder_is_refused_by_validate_and_run(tmp_path, run_cli, name, damage):
     model = model_copy(tmp_path)
@@ -260,8 +260,9 @@ def test_a_detector_the_model_has_not_calibrated(tmp_path, run_cli):
 def test_an_infeasible_goal_is_refused_rather_than_ignored(tmp_path, run_cli):
     p = tmp_path / "m.yaml"
     p.write_text(MISSION.replace("type: dead_end", "type: infeasible_goal"))
-    msg = one_line(*run_cli("validate", p)[::2], p, None, "failures")
-    assert "needs a goal-conditioned policy" in msg
+    line = next(i for i, x in enumerate(MISSION.splitlines(), 1) if "type: dead_end" in x)
+    msg = one_line(*run_cli("validate", p)[::2], p, line, "failures.0.type")
+    assert "needs a goal-conditioned policy" in msg and "'default' follows a path" in msg
 
 
 def test_benchmark_ood_refuses_an_odd_test_set_and_a_band_it_cannot_relevel(tmp_path, run_cli):

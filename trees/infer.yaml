@@ -18,6 +18,9 @@
 # - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery;
 # - the route: a sidestep toward where the leg's path bends within route_ahead_m turns back along the path and
 #   passes along it (RouteTurns, pass_along: route), not along the old heading, which faces the bend's outer wall.
+# A goal-conditioned policy whose goal check puts the goal out of reach (an infeasible image goal) has nothing to pass:
+# it looks about in place (look_deg left, then look_across_deg right), backs up, and asks for help; with a path
+# follower that branch never runs.
 # Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
@@ -54,6 +57,8 @@ parameters:            # defaults; a mission's detection/recovery sections overr
   further_m: 0.8          # ... and advance, then the same turn back and pass
   route_ahead_m: 6.0      # route: a sidestep toward where the leg's path bends within this far passes along it (0: off)
   route_min_deg: 25.0     # ... when the path there lies at least this far off the heading
+  look_deg: 45.0          # a goal out of reach (goal-conditioned policies): turn this far left in place and re-check ...
+  look_across_deg: 90.0   # ... then this far right (across), then back up; then ask for help
 root:
   Sequence:
     name: Tick
@@ -90,6 +95,28 @@ root:
                                 name: Choose
                                 memory: true
                                 children:
+                                  - Sequence:
+                                      name: LookForTheGoal   # the goal check fails: nothing to pass, look about
+                                      memory: true
+                                      children:
+                                        - GoalUnreachable
+                                        - Selector:
+                                            name: LookAbout
+                                            memory: true
+                                            children:
+                                              - Sequence:
+                                                  name: LookLeft
+                                                  memory: true
+                                                  children:
+                                                    - AttemptsBelow: {n: 1}
+                                                    - RotateLeft: {angle_deg: $look_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
+                                              - Sequence:
+                                                  name: LookRight
+                                                  memory: true
+                                                  children:
+                                                    - AttemptsBelow: {n: 2}
+                                                    - RotateRight: {angle_deg: $look_across_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
+                                              - Backtrack: {name: LookBack, distance_m: $backtrack_m, max_speed: $backtrack_speed, clearance_m: $guard_clearance_m}
                                   - Sequence:
                                       name: WaitOnset
                                       memory: true

@@ -27,7 +27,8 @@ class InDistribution(ServiceBehaviour):
     *latches*: ``recovering`` stays true, and this condition keeps failing, until a recovery ends with
     ``ResumeNavigation`` — so a flicker back under the band cannot pre-empt a half-done macro-action, and the retry
     decorator above the recovery is not re-entered (which would reset its count). During a grace stretch opened by
-    ``ResumeNavigation``, OOD that lies only beside the robot does not count.
+    ``ResumeNavigation``, OOD that lies only beside the robot does not count (unless the goal check says the goal is
+    out of reach: `Perception.goal_unreachable`).
 
     Args:
         n_consecutive: ticks above the band before detection.
@@ -64,8 +65,9 @@ class InDistribution(ServiceBehaviour):
             return Status.FAILURE
         streak = self.read("ood_streak", 0)
         in_grace = self.read("odometer_m", 0.0) < self.read("grace_until_m", -1.0)
-        passing = in_grace and beside_only(self.read("detection_bins", (False,) * 3))
         p = self.read("perception")
+        goal_far = p is not None and p.goal_unreachable  # the goal out of reach is never beside the robot
+        passing = in_grace and beside_only(self.read("detection_bins", (False,) * 3)) and not goal_far
         # only a sudden onset slows the robot: a score creeping over the band beside nominal clutter would, slowed,
         # stay there long enough to be confirmed
         self._set_output("suspect", 0 < streak < self.n and not passing and p is not None and p.onset_flag)
@@ -140,6 +142,27 @@ class HeatmapLeans(ServiceBehaviour):
         lean = float(self.read(self.port, 0.0))
         self.feedback_message = f"heatmap lean {lean:+.2f}"
         return Status.SUCCESS if self.sign * lean > self.margin else Status.FAILURE
+
+
+class GoalUnreachable(ServiceBehaviour):
+    """Does a goal-conditioned policy's goal check put its goal out of reach (`Perception.goal_unreachable`: the
+    distance head beyond its calibrated bound)?
+
+    Then no obstacle needs passing: the robot looks about in place for a view from which the goal reads reachable,
+    and asks for help if none does. Always FAILURE for a path follower, whose perception has no goal check.
+    """
+
+    INPUT_PORTS = {"perception": PortInformation(Perception, description="from Perceive", required=False)}
+    OUTPUT_PORTS: dict = {}
+    DEFAULT_KEYS = {"perception": "/perception"}
+    STATUSES = "SUCCESS when the goal check fails (the goal out of reach), else FAILURE"
+
+    def update(self) -> Status:
+        p: Perception | None = self.read("perception")
+        far = p is not None and p.goal_unreachable
+        self.feedback_message = (f"goal {p.goal_distance_m:.1f} m > bound {p.goal_bound_m:.1f} m" if far and p is not None
+                                 else "goal within reach (or no goal check)")
+        return Status.SUCCESS if far else Status.FAILURE
 
 
 class SuddenOnset(ServiceBehaviour):

@@ -577,7 +577,8 @@ class Recheck(ServiceBehaviour):
     middle clear) — after turning away from clutter, the clutter is in the side camera and stays OOD for as long as
     the robot stands next to it; the way ahead is what matters. ``ResumeNavigation``'s grace then keeps that
     beside-only trouble from re-triggering while the robot drives past it. A view with nothing localised (a
-    blackout) never counts as beside.
+    blackout) never counts as beside, and nor does a goal the policy's distance head puts out of reach
+    (`Perception.goal_unreachable`): the goal is where the robot is going, wherever the heatmap lies.
 
     Args:
         k_clear: consecutive in-distribution ticks that end the recovery.
@@ -588,9 +589,10 @@ class Recheck(ServiceBehaviour):
     INPUT_PORTS = {
         "ok_streak": PortInformation(int, description="from Perceive", default_value=0),
         "detection_bins": PortInformation(tuple, description="from Perceive", default_value=(False, False, False)),
+        "perception": PortInformation(Perception, description="from Perceive (its goal check)", required=False),
     }
     OUTPUT_PORTS: dict = {}
-    DEFAULT_KEYS = {"ok_streak": "/ok_streak", "detection_bins": "/detection_bins"}
+    DEFAULT_KEYS = {"ok_streak": "/ok_streak", "detection_bins": "/detection_bins", "perception": "/perception"}
     STATUSES = "RUNNING while waiting; SUCCESS once clear (or beside only); FAILURE at the timeout (still OOD)"
 
     def __init__(self, name: str, services: Services, k_clear: Count, timeout_s: Seconds, accept_beside: bool = False,
@@ -609,7 +611,9 @@ class Recheck(ServiceBehaviour):
         if streak >= self.k_clear:
             self.feedback_message = f"clear for {streak} ticks"
             return Status.SUCCESS
-        if self.accept_beside and self.waited >= self.k_clear and beside_only(self.read("detection_bins", (False,) * 3)):
+        p: Perception | None = self.read("perception")
+        beside = beside_only(self.read("detection_bins", (False,) * 3)) and not (p is not None and p.goal_unreachable)
+        if self.accept_beside and self.waited >= self.k_clear and beside:
             self.feedback_message = "OOD only beside: the way ahead is clear"
             return Status.SUCCESS
         if self.waited >= self.timeout_ticks:
@@ -656,7 +660,9 @@ class GetHelp(ServiceBehaviour):
         if p is not None:
             parts.append(p.describe())
         hot = [n for n, b in zip(BIN_NAMES, bins) if b]
-        if not hot:
+        if not hot and p is not None and p.goal_unreachable:
+            parts.append("OOD bins: none")  # the goal check alone: nothing in the view itself
+        elif not hot:
             parts.append("OOD bins: none (no single side; e.g. a blacked-out view)")
         else:  # both sides hot is as unlocalised as none (a black frame lights every bin of a distance map)
             both = "left" in hot and "right" in hot

@@ -22,6 +22,7 @@ from .conditions import (
     AttemptsBelow,
     BinOOD,
     FrozenView,
+    GoalUnreachable,
     HeatmapLeans,
     InDistribution,
     LegReached,
@@ -37,7 +38,7 @@ from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (
     Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, FrozenView, AttemptsBelow,
-    TriedHere, PathClear, RouteTurns,
+    TriedHere, PathClear, RouteTurns, GoalUnreachable,
     RotateLeft, RotateRight, Backtrack, Creep, Wait, Recheck, ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )
 # py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).

@@ -32,13 +32,14 @@ def episode_world(seed: int, split: str, index: int, style: str | None, length_m
 
 
 def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig, dart: bool = True, policy=None,
-                   depth: bool = False) -> Episode:
+                   depth: bool = False, goals_every_m: float | None = None) -> Episode:
     """Drive the expert (with DART noise on the executed action) for up to ``steps`` control periods.
 
     With ``policy`` (an OODAwarePolicy) the policy drives instead (no noise; the expert's action is still the label),
     and a collision ends the episode: these are *rollouts*, the nominal trajectories of the deployed policy, which is
     what a conformal band should be calibrated on (the policy visits states the expert never does, e.g. at corners).
     ``depth`` also stores the proximity labels (``inv_depth``, for ``PolicyConfig.depth_weight``).
+    ``goals_every_m`` also stores the route's goal chain (`SimRobot.route_goal_views`), for goal-conditioned policies.
     """
     robot = SimRobot(spec, seed=world_seed, rig=rig, depth_labels=depth)
     expert = Expert(robot.world.route)
@@ -69,6 +70,7 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
             raise RuntimeError(f"expert collided with {robot.collision.kind} (seed {world_seed}); demonstrations must be collision-free")
         if robot.s >= end:
             break
+    goals = robot.route_goal_views(goals_every_m) if goals_every_m else (None, None)
     meta = {"seed": world_seed, "style": spec.style, "segments": [s.model_dump() for s in spec.segments], "frames": len(rows["expert"])}
     return Episode(
         images=np.stack(rows["images"]),
@@ -80,6 +82,8 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
         pedestrian_m=np.array(rows["pedestrian_m"], np.float32),
         meta=meta,
         inv_depth=np.stack(rows["inv_depth"]) if depth else None,
+        goal_images=goals[0],
+        goal_s=goals[1],
     )
 
 
@@ -94,6 +98,7 @@ class _EpisodeJob:
     length_m: float
     pedestrians_per_100m: float
     depth: bool
+    goals_every_m: float | None
     out: str
     driver: str | None  # "policy:NAME" for rollouts, None for the expert
 
@@ -106,7 +111,8 @@ def record_job(job: _EpisodeJob) -> dict:
 
         policy = shared_policy(job.driver.split(":", 1)[-1])
     spec, world_seed = episode_world(job.seed, job.split, job.index, job.style, job.length_m, job.pedestrians_per_100m)
-    ep = record_episode(spec, world_seed, job.steps, job.rig, policy=policy, depth=job.depth)
+    ep = record_episode(spec, world_seed, job.steps, job.rig, policy=policy, depth=job.depth,
+                        goals_every_m=job.goals_every_m)
     name = f"episodes/ep_{job.index:06d}.npz"
     digest = save_episode(Path(job.out) / name, ep)
     return {"index": job.index, "file": name, "seed": world_seed, "style": spec.style, "kind": spec.segments[0].kind,
@@ -129,12 +135,14 @@ def collect(
     depth: bool = False,
     workers: int = 1,
     threads: int = 1,
+    goals_every_m: float | None = None,
 ) -> dict:
     """Collect ``episodes`` demonstrations into ``out``; resumes a matching interrupted collection.
 
     ``policy`` (with ``driver`` naming it, e.g. ``policy:default``) collects rollouts of that policy instead.
     ``workers`` local processes record episodes in parallel (`workers.run_jobs`); the dataset is the same byte for
-    byte. ``on_episode(index, entry)`` is called with each episode's manifest entry as it is saved.
+    byte. ``goals_every_m`` also stores each route's goal chain (for goal-conditioned policies).
+    ``on_episode(index, entry)`` is called with each episode's manifest entry as it is saved.
 
     Returns the final manifest.
     """
@@ -148,6 +156,8 @@ def collect(
         config["driver"] = driver  # additive: expert collections keep their earlier config (and digest)
     if depth:
         config["depth"] = True  # likewise: collections without depth labels are byte-identical to earlier ones
+    if goals_every_m:
+        config["goals_every_m"] = float(goals_every_m)
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
         same = (manifest["seed"], manifest["split"], manifest["style"], manifest["config"]) == \
@@ -157,8 +167,8 @@ def collect(
     else:
         manifest = {"format_version": FORMAT_VERSION, "seed": seed, "split": split, "style": style, "config": config, "episodes": []}
     done = {e["index"] for e in manifest["episodes"]}
-    jobs = [_EpisodeJob(i, seed, split, style, steps, rig, length_m, pedestrians_per_100m, depth, str(out),
-                        driver if policy is not None else None) for i in range(episodes) if i not in done]
+    jobs = [_EpisodeJob(i, seed, split, style, steps, rig, length_m, pedestrians_per_100m, depth,
+                        goals_every_m or None, str(out), driver if policy is not None else None) for i in range(episodes) if i not in done]
 
     def finished(k: int, entry) -> None:
         if isinstance(entry, JobError):

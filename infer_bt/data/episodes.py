@@ -18,6 +18,8 @@ s                [T] f32               route progress (m)
 lateral          [T] f32               signed offset from the centreline (m, left +)
 pedestrian_m     [T] f32               distance to the nearest pedestrian (inf if none)
 inv_depth        [T, 3, H/8, W/8] f16  mean inverse depth per 8×8 block, ≤ 2 m⁻¹ (optional: collections since 0.6)
+goal_images      [G, 3, H, W, 3] u8    goal views on the centreline, every ``goals_every_m`` (optional: ``--goals``)
+goal_s           [G] f32               route progress of each goal view (m)
 meta             () str                JSON: seed, style, segments, frames
 ===============  ====================  =================================================
 
@@ -38,7 +40,7 @@ from ..specfile import write_atomic
 
 FORMAT_VERSION = 1
 KEYS = ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m")
-OPTIONAL_KEYS = ("inv_depth",)
+OPTIONAL_KEYS = ("inv_depth", "goal_images", "goal_s")
 
 
 @dataclass
@@ -52,6 +54,8 @@ class Episode:
     pedestrian_m: np.ndarray
     meta: dict
     inv_depth: np.ndarray | None = None
+    goal_images: np.ndarray | None = None
+    goal_s: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.expert)

@@ -8,17 +8,24 @@ import numpy as np
 
 from ..data.collect import episode_world
 from ..ood.policy import OODAwarePolicy
+from ..policy.goal_chain import GoalChain
 from ..sim.robot import SimRobot
 
 
 def drive_policy(policy: OODAwarePolicy, kind: str, seed: int, length_m: float = 100.0, style: str | None = None,
                  time_factor: float = 4.0) -> dict:
-    """One held-out run of ``length_m`` through a ``kind`` segment (test split); returns what happened."""
+    """One held-out run of ``length_m`` through a ``kind`` segment (test split); returns what happened. A
+    goal-conditioned policy follows the route's goal views (`SimRobot.route_goal_views`, its trained spacing)."""
     kinds = ("corridor", "plaza", "park")
     spec, wseed = episode_world(2000 + seed, "test", kinds.index(kind), style, length_m + 5.0, 8.0)
     rig = policy.model.cfg.rig()
     robot = SimRobot(spec, seed=wseed, rig=rig)
     policy.reset()
+    chain = None
+    if getattr(policy, "goal_conditioned", False):
+        cfg = policy.model.cfg
+        chain = GoalChain(*robot.route_goal_views(cfg.goals_every_m, 0.0, length_m), advance_m=cfg.advance_m)
+        policy.set_goal_chain(chain)
     max_t = length_m * time_factor
     lateral = []
     while robot.s < length_m and robot.t < max_t and robot.collision is None:
@@ -30,6 +37,7 @@ def drive_policy(policy: OODAwarePolicy, kind: str, seed: int, length_m: float =
         "s_m": round(float(robot.s), 1), "t_s": round(robot.t, 1),
         "collision": robot.collision.kind if robot.collision else None,
         "mean_abs_lateral_m": round(float(np.mean(lateral)), 3) if lateral else None,
+        **({"goals": len(chain), "goals_passed": chain.advances} if chain is not None else {}),
     }
 
 

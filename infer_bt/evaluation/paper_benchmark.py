@@ -19,6 +19,7 @@ import numpy as np
 
 from ..data.collect import episode_world
 from ..ood.bins import bin_masses
+from ..policy.goal_chain import GoalChain
 from ..robot import Observation
 from ..sim.expert import Expert
 from ..sim.render import CameraRig
@@ -59,14 +60,18 @@ def test_set(n: int = 180) -> list[TrajectorySpec]:
     return out + [TrajectorySpec(half + i, None, bool(i % 2)) for i in range(half)]
 
 
-def drive(spec: TrajectorySpec, rig: CameraRig) -> Iterator[tuple[Observation, tuple[bool, bool, bool]]]:
-    """The trajectory's ``(observation, ground-truth bins)`` per tick, the expert driving (deterministic)."""
+def drive(spec: TrajectorySpec, rig: CameraRig,
+          on_start: Callable[[SimRobot], None] | None = None) -> Iterator[tuple[Observation, tuple[bool, bool, bool]]]:
+    """The trajectory's ``(observation, ground-truth bins)`` per tick, the expert driving (deterministic);
+    ``on_start(robot)`` is called before the first tick (to hand goal-conditioned policies the route's goal views)."""
     styles = NOVEL_STYLES if spec.novel else FAMILIAR_STYLES
     style = styles[spec.index % len(styles)]
     world, wseed = episode_world(FIRST_SEED, "test", spec.index, style, 40.0, 6.0)
     failures = [FailureSpec(type=spec.failure, t_s=ONSET / 10)] if spec.failure else []
     robot = SimRobot(world, seed=wseed, failures=failures, rig=rig)
     expert = Expert(robot.world.route)
+    if on_start is not None:
+        on_start(robot)
     for tick in range(STEPS):
         obs = robot.observe()
         started = spec.failure is not None and tick >= ONSET
@@ -84,7 +89,14 @@ def score_one(policies: dict, spec: TrajectorySpec) -> tuple[dict, dict, int]:
     truths = []
     for p in policies.values():
         p.reset()
-    for obs, truth in drive(spec, rig):
+
+    def goals(robot: SimRobot) -> None:  # each goal-conditioned policy its own chain along the route
+        for p in policies.values():
+            if getattr(p, "goal_conditioned", False):
+                cfg = p.model.cfg
+                p.set_goal_chain(GoalChain(*robot.route_goal_views(cfg.goals_every_m), advance_m=cfg.advance_m))
+
+    for obs, truth in drive(spec, rig, goals):
         truths.append(truth)
         for name, p in policies.items():
             t = p.t

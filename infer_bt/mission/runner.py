@@ -21,6 +21,7 @@ from py_trees.common import Status
 
 from ..bt.loader import TreeSource, build_tree, check_tree, find_tree, read_tree
 from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
+from ..policy.goal_chain import GoalChain
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory
@@ -124,6 +125,7 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
         cal = check_folder(folder)
     except ModelFolderError as e:
         raise mission.error(("policy",), f"model {mission.policy!r} cannot be used: {e}") from None
+    check_goal_fields(mission, bool(cal.get("goal")))
     entry = cal
     if mission.detector is not None:  # the default's files were checked above
         try:
@@ -132,6 +134,21 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
             raise mission.error(("detector",), f"model {mission.policy!r}: {e}") from None
     change = entry.get("change")  # band.json's top-level entry, or the named detector's (`detector_entry`)
     check_detection(mission, src, FunctionalBand.from_dict(entry["band"]), change.get("hold") if change else None)
+
+
+def check_goal_fields(mission: MissionSpec, goal_conditioned: bool) -> None:
+    """A path follower never sees a goal: an ``infeasible_goal`` failure or a leg's ``goal_every_m`` is refused at
+    its line rather than silently ignored."""
+    if goal_conditioned:
+        return
+    for i, f in enumerate(mission.failures):
+        if f.type == "infeasible_goal":
+            raise mission.error(("failures", i, "type"), f"infeasible_goal needs a goal-conditioned policy (gnm); "
+                                f"policy {mission.policy!r} follows a path and would never see the goal")
+    for i, leg in enumerate(mission.legs):
+        if leg.goal_every_m is not None:
+            raise mission.error(("legs", i, "goal_every_m"), f"goal views need a goal-conditioned policy (gnm); "
+                                f"policy {mission.policy!r} follows a path")
 
 
 def check_detection(mission: MissionSpec, src: TreeSource, band, change_hold: int | None = None) -> None:
@@ -228,6 +245,11 @@ class MissionRunner:
         self.bb.leg_reached = False
         self.leg_t0 = self.robot.t
         self.policy.reset()
+        if getattr(self.policy, "goal_conditioned", False):
+            cfg = self.policy.model.cfg
+            every = self.mission.legs[self.leg_i].goal_every_m or cfg.goals_every_m
+            images, s = self.robot.route_goal_views(every, start_m, self.ends_m[self.leg_i])
+            self.policy.set_goal_chain(GoalChain(images, s, cfg.advance_m))
 
     def _end_leg(self, outcome: str) -> None:
         leg = self.mission.legs[self.leg_i]
@@ -249,6 +271,9 @@ class MissionRunner:
         tick_once(self.tree, self.guard)
         for ev in self.robot.pop_failure_events():
             self.rec.failures.append(ev.as_dict())
+            chain = getattr(self.policy, "goal_chain", None)
+            if ev.type == "infeasible_goal" and chain is not None:  # the simulator hands the policy a goal it cannot reach
+                chain.replace_rest(self.robot.infeasible_goal_view())
         p = self.perception()
         self.rec.track_tick(self.robot.t, self.robot.pose, p and p.score, p and p.bound, p and p.kl, p and bool(p.ood))
         if self.writer:
@@ -298,6 +323,8 @@ class MissionRunner:
             if p.onset is not None:  # calibrations with an onset channel (additive keys)
                 row.update(onset=round(p.onset, 4),
                            onset_bound=round(p.onset_bound, 4) if np.isfinite(p.onset_bound) else None)
+            if p.goal_distance_m is not None:  # goal-conditioned policies (additive keys)
+                row.update(goal_distance_m=round(p.goal_distance_m, 3), goal_index=p.goal_index)
             if p.change is not None:  # calibrations with a change channel (additive keys)
                 row.update(change=round(p.change, 4), change_held=bool(p.change_held),
                            change_bound=round(p.change_bound, 4) if np.isfinite(p.change_bound) else None)

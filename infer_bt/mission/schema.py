@@ -31,6 +31,10 @@ class LegSpec(BaseModel):
     end_m: float | None = Field(default=None, gt=0.0, description="route distance (from the start) where the leg ends")
     waypoint: tuple[float, float] | None = Field(default=None, description="[x, y] where the leg ends (projected on the route)")
     time_budget_s: float = Field(gt=0.0, le=MAX_LEG_S, description="the leg times out after this long (simulated s)")
+    goal_every_m: float | None = Field(default=None, ge=0.5, le=20.0,
+                                       description="a goal-conditioned policy's route: goal views on the centreline "
+                                                   "every this many metres (default: the spacing the policy was "
+                                                   "trained with)")
 
     @model_validator(mode="after")
     def _one_end(self) -> "LegSpec":
@@ -109,6 +113,11 @@ class RecoverySpec(BaseModel):
                                                     "far passes along the path; 0 switches it off")
     route_min_deg: float | None = Field(default=None, ge=0.0, le=90.0,
                                         description="... when the path there lies at least this far off the heading")
+    look_deg: float | None = Field(default=None, gt=0.0, le=180.0,
+                                   description="a goal out of reach (goal-conditioned policies): first turn left in "
+                                               "place this far, and re-check")
+    look_across_deg: float | None = Field(default=None, gt=0.0, le=360.0,
+                                          description="... then turn right this far (across), and re-check")
 
 
 class MissionSpec(BaseModel):
@@ -155,9 +164,6 @@ class MissionSpec(BaseModel):
     def _failures_on_route(cls, failures: list[FailureSpec], info: ValidationInfo) -> list[FailureSpec]:
         world = info.data.get("world")
         for i, f in enumerate(failures):
-            if f.type == "infeasible_goal":  # nothing here reads it yet: refused rather than silently ignored
-                raise ValueError(f"failure {i}: infeasible_goal needs a goal-conditioned policy; the policy architectures "
-                                 "here (dec, inet) follow a path and would never see it")
             if f.at_m is not None and world is not None and f.at_m > world.length_m:
                 raise ValueError(f"failure {i} is at {f.at_m} m but the world is only {world.length_m} m long")
             if f.at_m is not None and f.type in PLACED and f.at_m < MIN_PLACED_M:

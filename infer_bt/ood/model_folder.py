@@ -25,6 +25,15 @@ def policy_folder(name_or_dir: str | Path) -> Path:
     return shipped if shipped.is_dir() else Path(name_or_dir)
 
 
+def is_goal_conditioned(name_or_dir: str | Path) -> bool:
+    """Whether a model folder holds a goal-conditioned policy (its band.json has the goal check); False for a folder
+    that cannot be read (the checks that need it report that)."""
+    try:
+        return bool(json.loads((policy_folder(name_or_dir) / "band.json").read_text()).get("goal"))
+    except (OSError, ValueError):
+        return False
+
+
 def missing_files(folder: Path) -> list[str]:
     """What a model folder lacks of ``policy.pt`` and ``band.json`` (empty when it is complete)."""
     return [f for f in REQUIRED if not (folder / f).is_file()]

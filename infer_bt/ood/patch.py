@@ -29,6 +29,15 @@ from .detector import POSTERIOR, TAPS, Detector, Evaluation, Forward, register
 from .fast_path import packed_mahalanobis, top_k_means
 
 
+def symmetric(upper: np.ndarray, dim: int) -> np.ndarray:
+    """``[L, dim(dim+1)/2]`` upper triangles (row-major, `np.triu_indices`) → the symmetric matrices ``[L, dim, dim]``."""
+    iu, ju = np.triu_indices(dim)
+    out = np.zeros((len(upper), dim, dim), np.float32)
+    out[:, iu, ju] = upper
+    out[:, ju, iu] = upper
+    return out
+
+
 @dataclass
 class PatchGaussian:
     """Per-cell Gaussians over pooled multi-layer features; ``mean [L, C]``, ``precision [L, C, C]``, L = 3·h·w."""
@@ -167,13 +176,17 @@ class PatchGaussian:
 
         buf = io.BytesIO()
         extra = {} if self.channels is None else {"channels": self.channels}
-        np.savez(buf, mean=self.mean.astype(np.float32), precision=self.precision.astype(np.float32), **extra)
+        # the upper triangles only: all the step reads (see __post_init__), in 53 % of the bytes
+        iu, ju = np.triu_indices(self.dim)
+        upper = np.asarray(self.precision, np.float32)[:, iu, ju]
+        np.savez(buf, mean=self.mean.astype(np.float32), precision_upper=upper, **extra)
         write_atomic(Path(path), buf.getvalue())
 
     @staticmethod
     def load(d: dict, folder: str | Path) -> "PatchGaussian":
         with np.load(Path(folder) / d["file"]) as z:
-            return PatchGaussian(tuple(d["grid"]), z["mean"], z["precision"], int(d["top_k"]), float(d["shrinkage"]),
+            precision = z["precision"] if "precision" in z.files else symmetric(z["precision_upper"], z["mean"].shape[1])
+            return PatchGaussian(tuple(d["grid"]), z["mean"], precision, int(d["top_k"]), float(d["shrinkage"]),
                                  z["channels"] if "channels" in z.files else None)
 
 

@@ -36,6 +36,9 @@ class Perception:
         change, change_bound: the change channel's score (the mean of its largest cell residuals against the
             previous frame) and its bound; None without a change channel. change_held: the channel holds an alarm (its score passed
             the bound within its last ``hold`` ticks); its bins are then OOD in ``bin_ood`` too.
+        goal_distance_m, goal_bound_m: a goal-conditioned policy's distance head on its current goal (m), and the
+            calibrated bound on it for a goal that can be reached; None for path followers. Beyond the bound, the
+            tick is OOD (`goal_unreachable`). goal_index: which goal of the chain is current.
     """
 
     action: tuple[float, float]
@@ -56,6 +59,15 @@ class Perception:
     change: float | None = None
     change_bound: float | None = None
     change_held: bool = False
+    goal_distance_m: float | None = None
+    goal_bound_m: float | None = None
+    goal_index: int | None = None
+
+    @property
+    def goal_unreachable(self) -> bool:
+        """The distance head puts the current goal beyond its calibrated bound: not reachable from here."""
+        return (self.goal_distance_m is not None and self.goal_bound_m is not None
+                and self.goal_distance_m > self.goal_bound_m)
 
     @property
     def onset_flag(self) -> bool:
@@ -82,4 +94,7 @@ class Perception:
             text += f", change {self.change:.2f} {'>' if self.change > self.change_bound else '<='} {self.change_bound:.2f}"
             if self.change_held:
                 text += " (held)"
+        if self.goal_unreachable:
+            text += (f"; the goal is not reachable from here (goal distance {self.goal_distance_m:.1f} m > bound "
+                     f"{self.goal_bound_m:.1f} m)")
         return text

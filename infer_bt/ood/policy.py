@@ -17,6 +17,8 @@ from typing import Iterator
 import numpy as np
 import torch
 
+from ..policy.gnm import DISTANCE, with_goal
+from ..policy.goal_chain import GoalChain
 from ..policy.model import VIBPolicy, to_input
 from ..policy.train import load_checkpoint
 from ..robot import Observation, RangeScan
@@ -67,6 +69,8 @@ class OODAwarePolicy:
         self.state: torch.Tensor | None = None
         self.t = 0
         self._ranges: ProximityRanges | None | bool = False  # False: not looked for yet
+        self.goal_chain: GoalChain | None = None  # a goal-conditioned policy's route (`set_goal_chain`)
+        self.goal_bound_m: float | None = None  # the goal check's bound (band.json's ``goal`` entry)
         for p in self.model.parameters():
             p.requires_grad_(False)  # only the feature map needs a gradient
 
@@ -89,7 +93,17 @@ class OODAwarePolicy:
         policy = OODAwarePolicy(model, load_detector(entry["detector"], folder), Alarm.from_dict(entry),
                                 HeatmapBins.from_dict(entry["bins"]), str(name_or_dir), entry["name"])
         policy.folder = folder
+        if cal.get("goal"):
+            policy.goal_bound_m = float(cal["goal"]["bound_m"])
         return policy
+
+    @property
+    def goal_conditioned(self) -> bool:
+        return bool(getattr(self.model, "goal_conditioned", False))
+
+    def set_goal_chain(self, chain: GoalChain | None) -> None:
+        """The goal views to steer by (a goal-conditioned policy; the runner sets one per leg)."""
+        self.goal_chain = chain
 
     def calibrated_detectors(self) -> dict[str, Detector]:
         """Every detector fitted with this model (from its band.json; bands or not), the one in use included."""
@@ -114,10 +128,30 @@ class OODAwarePolicy:
         self.alarm.reset()
 
     def step(self, obs: Observation) -> Perception:
-        """The policy's forward with the taps the detector asks for, the action, the detector's reading, the alarm."""
-        fwd = self.detector.encode(self.model, to_input(obs.images)[None])  # [1, 3, 3, H, W]
+        """The policy's forward with the taps the detector asks for, the action, the detector's reading, the alarm;
+        a goal-conditioned policy's input is each view with the chain's current goal, and the chain moves on by its
+        distance head (`GoalChain.update`)."""
+        images = obs.images
+        chain = self.goal_chain
+        if self.goal_conditioned:
+            if chain is None:
+                raise RuntimeError("a goal-conditioned policy needs goal views: set_goal_chain() first")
+            images = with_goal(obs.images, chain.current)
+        fwd = self.detector.encode(self.model, to_input(images)[None])  # [1, 3, 3 (6 with a goal), H, W]
+        previous = self.state
         with torch.no_grad():
             act, self.state = self.model.decode(fwd.mu.detach()[:, None], self.state)
+        goal_d = goal_index = None
+        if chain is not None and self.goal_conditioned:
+            horizon = self.model.cfg.goal_horizon_m
+            goal_d, goal_index = max(float(act[0, 0, DISTANCE]), 0.0) * horizon, chain.index  # a distance is ≥ 0
+            nxt = chain.next
+            next_d = None
+            if nxt is not None:  # the next goal's distance, for a chain the robot has got ahead of
+                with torch.no_grad():
+                    mu, _ = self.model.bottleneck(self.model.encoder(to_input(with_goal(obs.images, nxt))[None]))
+                    next_d = max(float(self.model.decode(mu[:, None], previous)[0][0, 0, DISTANCE]), 0.0) * horizon
+            chain.update(goal_d, next_d)
         if ACTION in self.detector.needs:
             fwd.extra["action"] = act[:, 0]
         ev = self.detector.evaluate(fwd, self.model)
@@ -133,11 +167,13 @@ class OODAwarePolicy:
         if c is not None and c.held:
             bin_ood = np.asarray(bin_ood, bool) | np.asarray(c.bins, bool)
             side = side_of(bin_ood)
-        return Perception((v, w), kl, r.score, r.bound, r.ood, ev.heatmap, scores, bin_ood, side, t,
+        far = goal_d is not None and self.goal_bound_m is not None and goal_d > self.goal_bound_m
+        return Perception((v, w), kl, r.score, r.bound, bool(r.ood or far), ev.heatmap, scores, bin_ood, side, t,
                           r.onset, r.onset_bound, r.onset_level, r.onset_input,
                           r.lower if math.isfinite(r.lower) else None,
                           c.score if c is not None else None, c.bound if c is not None else None,
-                          bool(c is not None and c.held))
+                          bool(c is not None and c.held), goal_d, self.goal_bound_m if goal_d is not None else None,
+                          goal_index)
 
 
 _SHARED: dict[tuple[str, str | None], OODAwarePolicy] = {}

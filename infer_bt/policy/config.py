@@ -14,7 +14,9 @@ class PolicyConfig:
     """A VIB policy: shared per-camera CNN → bottleneck q(z|o) = N(μ, diag σ²) → (GRU) → MLP → (v, ω).
 
     Attributes:
-        arch: ``dec`` (temporal: a GRU over the latents, state reset explicitly) or ``inet`` (single frame).
+        arch: ``dec`` (temporal: a GRU over the latents, state reset explicitly), ``inet`` (single frame) or ``gnm``
+            (image-goal-conditioned, `policy.gnm`: each camera's view stacked with the goal's, a context of past
+            latents, and a temporal-distance head beside the action).
         image: (height, width) of each camera image.
         channels: conv channels; the last conv layer is the Grad-CAM target. With three stride-2 convs a 64×48
             image gives a 6×8 map: 8 columns per camera, so the three heatmap bins mean something.
@@ -31,9 +33,17 @@ class PolicyConfig:
             cell's mean inverse depth (the simulator's ``inv_depth`` label). 0: no such head. It is never used at
             inference; it makes the encoder's features say how near things are, which the action alone does not
             need (a pedestrian 1 m beside the robot looks like a tree trunk 2 m away) and the patch score does.
+        context: ``gnm``: past frames' latents the action head reads beside the current one.
+        goal_horizon_m: ``gnm``: goals are sampled up to this far ahead in training; the distance head's output is
+            in units of it (1 = this far or more: also what a goal from another route is labelled).
+        goal_negatives: ``gnm``: share of training windows whose goal comes from another route (distance 1, no
+            action loss), so a goal the robot cannot reach reads far.
+        distance_weight: ``gnm``: weight of the distance head's squared error in the loss.
+        goals_every_m: ``gnm``: spacing of the goal chain it is trained and deployed with (the collection's).
+        advance_m: ``gnm``: the chain moves to the next goal when the distance head puts the current one this near.
     """
 
-    arch: Literal["dec", "inet"] = "dec"
+    arch: Literal["dec", "inet", "gnm"] = "dec"
     image: tuple[int, int] = (48, 64)
     channels: tuple[int, ...] = (16, 32, 32)
     latent: int = 64
@@ -48,6 +58,16 @@ class PolicyConfig:
     camera_height_m: float = 0.5
     fov_deg: float = 140.0
     depth_weight: float = 0.0
+    context: int = 3
+    goal_horizon_m: float = 6.0
+    goal_negatives: float = 0.25
+    distance_weight: float = 1.0
+    goals_every_m: float = 2.0
+    advance_m: float = 1.0
+
+    @property
+    def goal_conditioned(self) -> bool:
+        return self.arch == "gnm"
 
     def rig(self):
         from ..sim.render import CameraRig

@@ -13,11 +13,12 @@ from torch import nn
 from .config import PolicyConfig
 
 
-def conv_blocks(channels: tuple[int, ...]) -> nn.Sequential:
+def conv_blocks(channels: tuple[int, ...], in_channels: int = 3) -> nn.Sequential:
     """Stride-2 conv + ELU blocks on RGB input (5×5 first, then 3×3): the per-camera stack of the policy's encoder,
-    and of the proximity net (same shapes, so the two can run as one grouped stack: `SharedPass`)."""
+    and of the proximity net (same shapes, so the two can run as one grouped stack: `SharedPass`). ``in_channels``
+    6: a view stacked with its goal view (``gnm``)."""
     layers: list[nn.Module] = []
-    c_in = 3
+    c_in = in_channels
     for i, c in enumerate(channels):
         k = 5 if i == 0 else 3
         layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2), nn.ELU()]
@@ -28,9 +29,9 @@ def conv_blocks(channels: tuple[int, ...]) -> nn.Sequential:
 class Encoder(nn.Module):
     """Shared per-camera CNN; returns the last conv feature map ``[B, 3, C, h, w]`` (the Grad-CAM target)."""
 
-    def __init__(self, cfg: PolicyConfig):
+    def __init__(self, cfg: PolicyConfig, in_channels: int = 3):
         super().__init__()
-        self.net = conv_blocks(cfg.channels)
+        self.net = conv_blocks(cfg.channels, in_channels)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         b, cams = images.shape[:2]
@@ -40,6 +41,8 @@ class Encoder(nn.Module):
 
 class VIBPolicy(nn.Module):
     """``images [B, 3, 3, H, W]`` (float in [0, 1]) → action, μ, logvar; optional GRU state for ``dec``."""
+
+    goal_conditioned = False  # `GNMPolicy`: its input is each view stacked with a goal view
 
     def __init__(self, cfg: PolicyConfig):
         super().__init__()
@@ -109,3 +112,12 @@ def to_input(images, device=None) -> torch.Tensor:
     """uint8 ``[..., 3, H, W, 3]`` (numpy or tensor) → float ``[..., 3, 3, H, W]`` in [0, 1]."""
     x = torch.as_tensor(images, device=device)
     return x.movedim(-1, -3).float().div_(255.0)
+
+
+def build_policy(cfg: PolicyConfig) -> VIBPolicy:
+    """The model an architecture names: `VIBPolicy` for ``dec`` / ``inet``, `GNMPolicy` for ``gnm``."""
+    if cfg.arch == "gnm":
+        from .gnm import GNMPolicy
+
+        return GNMPolicy(cfg)
+    return VIBPolicy(cfg)

@@ -15,7 +15,7 @@ from .. import __version__
 from ..data.episodes import iter_episodes, manifest_digest, read_manifest
 from ..specfile import write_atomic
 from .config import PolicyConfig, TrainConfig
-from .model import VIBPolicy, kl_divergence, to_input
+from .model import VIBPolicy, build_policy, kl_divergence, to_input
 
 
 class Frames:
@@ -167,7 +167,7 @@ def save_checkpoint(path: str | Path, model: VIBPolicy, data: str | Path, tcfg: 
 
 def load_checkpoint(path: str | Path) -> tuple[VIBPolicy, dict]:
     ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    model = VIBPolicy(PolicyConfig.from_dict(ckpt["config"]))
+    model = build_policy(PolicyConfig.from_dict(ckpt["config"]))
     model.load_state_dict(ckpt["state_dict"])
     model.eval()
     return model, ckpt

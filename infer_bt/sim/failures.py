@@ -7,7 +7,8 @@ sensor_failure     the chosen cameras return black frames from then on   no
 dead_end           a barrier across the whole tube: no way on            no
 local_minimum      clutter on the path, open on one side                 yes (back up, turn, go on)
 dynamic_obstacle   a pedestrian steps in 0.5-1.5 m away on one side      yes (move away, go on)
-infeasible_goal    marks the goal infeasible (for goal-conditioned policies)  no
+infeasible_goal    the goal view is one from beyond the tube's wall    no
+                   (for goal-conditioned policies: `SimRobot.goal_view`)
 =================  ===============================================  ==============
 """
 
@@ -61,6 +62,18 @@ def place_local_minimum(world: World, s: float, side: str) -> None:
     world.sites.append({"type": "local_minimum", "at_m": float(s), "xy": route.pose_at(s)[:2].tolist(), "side": side})
 
 
+INFEASIBLE_AHEAD_M = 3.0  # the infeasible goal is taken this far ahead along the route ...
+INFEASIBLE_BEYOND_M = 1.5  # ... and this far beyond the tube's edge on the failure's side, facing along the route
+
+
+def infeasible_goal_pose(world: World, s: float, side: str) -> np.ndarray:
+    """A pose beyond the wall (or the hedge) on ``side``, a few metres ahead: its view is a goal no path reaches."""
+    route = world.route
+    at = min(s + INFEASIBLE_AHEAD_M, route.length)
+    sign = 1.0 if side == "left" else -1.0
+    return route.pose_at(at, sign * (route.half_width[route.index_at(at)] + INFEASIBLE_BEYOND_M))
+
+
 class FailureSchedule:
     """Applies a mission's failures to a running simulation.
 
@@ -76,6 +89,7 @@ class FailureSchedule:
         self.events: list[FailureEvent] = []
         self.black: set[int] = set()
         self.goal_feasible = True
+        self.infeasible_pose: np.ndarray | None = None  # where the infeasible goal view is taken from
         self.sides: dict[int, str] = {}
         for spec in specs:
             side = spec.side or str(self.rng.choice(["left", "right"]))
@@ -138,6 +152,8 @@ class FailureSchedule:
                 event_side = side
             elif spec.type == "infeasible_goal":
                 self.goal_feasible = False
+                self.infeasible_pose = infeasible_goal_pose(self.world, s, side)
+                event_side = side
             new.append(FailureEvent(spec.type, t, event_side, at))
         self.events += new
         return new

@@ -133,6 +133,33 @@ class SimRobot:
         self.help_reason = reason
         self.stop()
 
+    # --- goal views (for goal-conditioned policies) -----------------------------------------------------------
+    def goal_view(self, pose: np.ndarray) -> np.ndarray:
+        """The cameras' view from ``pose`` of the static world (no pedestrians): a goal image ``[3, H, W, 3]``."""
+        from .render import Dynamic
+
+        if self.renderer is None:
+            return np.zeros((3, self.rig.height, self.rig.width, 3), np.uint8)
+        return self.renderer.render(np.asarray(pose, float), Dynamic.empty())
+
+    def route_goal_views(self, every_m: float, start_m: float = 0.0,
+                         end_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A goal chain GNM/ViNT style: views from poses on the centreline, facing along the route, every ``every_m``
+        after ``start_m`` up to ``end_m`` (default: the route's end), which is always the last; returns (images
+        ``[G, 3, H, W, 3]`` uint8, their route progress ``[G]``)."""
+        route = self.world.route
+        end = route.length if end_m is None else min(end_m, route.length)
+        s = np.arange(start_m + every_m, end + 1e-6, every_m)
+        if len(s) == 0 or s[-1] < end - 1e-6:
+            s = np.append(s, end)
+        return np.stack([self.goal_view(route.pose_at(float(si))) for si in s]), s.astype(np.float32)
+
+    def infeasible_goal_view(self) -> np.ndarray | None:
+        """The goal an ``infeasible_goal`` failure hands the policy (a view from beyond the wall), once it has
+        taken effect; None before."""
+        p = self.failures.infeasible_pose
+        return None if p is None else self.goal_view(p)
+
     # --- simulation -----------------------------------------------------------------------------------------
     @property
     def pose(self) -> np.ndarray:

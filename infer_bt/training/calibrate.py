@@ -15,6 +15,7 @@ nominal frames. The remaining 30 % of the episodes give the held-out false-alarm
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ from ..ood.proximity import ProximityDetector, ProximityNet, ProximityScore
 from ..policy.model import VIBPolicy, kl_divergence, to_input
 from ..specfile import write_atomic
 from .calibration_config import CalibrationConfig
+from .goal_check import fit_goal_check, goal_distances, with_chain_goals
 
 # detectors calibrated without the change channel: the paper's method and its baselines, as published
 PAPER_CHAIN = ("vib_kl", *BASELINES)
@@ -68,6 +70,7 @@ class CalibrationResult:
     default: str
     report: dict
     data: dict = field(default_factory=dict)
+    goal: dict | None = None  # a goal-conditioned policy's goal check (`training.goal_check`)
 
     def policy(self, model: VIBPolicy, name: str | None = None) -> OODAwarePolicy:
         c = self.detectors[name or self.default]
@@ -91,6 +94,7 @@ class CalibrationResult:
             "calibration": self.config.to_dict(),
             "report": _finite(self.report),
             "data": self.data,
+            **({"goal": _finite(self.goal)} if self.goal else {}),
         }
 
     def write(self, folder: str | Path) -> Path:
@@ -103,7 +107,7 @@ class CalibrationResult:
             if isinstance(g, PatchGaussian) and id(g) not in saved:
                 g.save(folder / g.to_dict()["file"])
                 saved.add(id(g))
-        write_atomic(folder / "band.json", json.dumps(self.band_json(), indent=1))
+        write_atomic(folder / "band.json", json.dumps(self.band_json(), separators=(",", ":")))
         return folder / "band.json"
 
 
@@ -147,11 +151,25 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
     held-out episodes. ``change_data`` (None: ``data``) is where the change channel's band is fitted: the policy's
     own nominal rollouts (`collect --driver policy`), whose frames change the way the deployed robot's do."""
     cfg = config or CalibrationConfig()
+    goal = getattr(model, "goal_conditioned", False)
+    if goal:  # the posterior's detectors only: the patch Gaussians (and the proximity term on them) read the
+        # encoder's blocks over a view alone, and this encoder reads the view with its goal
+        if cfg.detectors is None:
+            cfg = dataclasses.replace(cfg, detectors=("vib_kl", "mahalanobis"))
+        if cfg.detector == "auto":
+            cfg = dataclasses.replace(cfg, detector="vib_kl")
+        asked = set(cfg.detectors or ()) | {cfg.detector}
+        if asked - {"vib_kl", "mahalanobis"}:
+            raise ValueError(f"a goal-conditioned policy is calibrated with vib_kl and mahalanobis only, not "
+                             f"{', '.join(sorted(asked - {'vib_kl', 'mahalanobis'}))}")
+        proximity = None
     default = cfg.detector if cfg.detector != "auto" else ("proximity" if proximity is not None else "patch")
     if default == "proximity" and proximity is None:
         raise ValueError("the proximity detector needs a proximity net")
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))
+    if goal:  # each frame with the goal a chain shows it: what the detectors read at deployment
+        eps = [with_chain_goals(ep, model.cfg.advance_m) for ep in eps]
     fit_idx, hold_idx = _split(len(eps), cfg)
     fit_set = set(fit_idx.tolist())
 
@@ -165,9 +183,13 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         for j in range(0, len(ep.images), 256):
             x = to_input(ep.images[j : j + 256])
             with torch.no_grad():
-                fm, taps = tapped_features(model.encoder.net, x.flatten(0, 1), grid)
-                mu, logvar = model.bottleneck(fm.view(x.shape[0], 3, *fm.shape[1:]))
-            if i in fit_set:
+                if goal:  # its encoder reads the view and the goal (`GoalEncoder`): no per-block taps, no patch
+                    fm = model.encoder(x)
+                else:
+                    fm, taps = tapped_features(model.encoder.net, x.flatten(0, 1), grid)
+                    fm = fm.view(x.shape[0], 3, *fm.shape[1:])
+                mu, logvar = model.bottleneck(fm)
+            if i in fit_set and not goal:
                 acc.add(taps)
             k.append(kl_divergence(mu, logvar).numpy())
             m.append(mu.numpy())
@@ -178,8 +200,8 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         cams.append(np.concatenate(c) if c else None)
         progress("features", i + 1, len(eps))
     maha = MahalanobisDetector.fit(np.concatenate([mus[i] for i in fit_idx]))
-    patch = PatchDetector(PatchGaussian.fit(acc, model.fm_shape[1:], top_k=cfg.patch_top_k, dims=cfg.patch_dims,
-                                            seed=cfg.seed))
+    patch = None if goal else PatchDetector(PatchGaussian.fit(acc, model.fm_shape[1:], top_k=cfg.patch_top_k,
+                                                              dims=cfg.patch_dims, seed=cfg.seed))
     vib_kl = VIBKLDetector(cfg.vib_kl_bins)
     if cfg.vib_kl_per_camera:
         if model.cfg.bottleneck != "per_camera":
@@ -189,7 +211,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         kl_series = [np.abs((c - mean) / np.maximum(std, 1e-6)).max(1) for c in cams]
     else:
         kl_series = kls
-    detectors: dict[str, Detector] = {"vib_kl": vib_kl, "mahalanobis": maha, "patch": patch}
+    detectors: dict[str, Detector] = {"vib_kl": vib_kl, "mahalanobis": maha, **({"patch": patch} if patch else {})}
     series: dict[str, list[np.ndarray]] = {
         "vib_kl": kl_series, "mahalanobis": [maha.score(torch.from_numpy(m), None).numpy() for m in mus], "patch": []}
 
@@ -197,7 +219,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         return cfg.detectors is None or name in cfg.detectors or name == default
 
     fit_proximity = proximity is not None and wanted("proximity")
-    for i, ep in enumerate(eps if wanted("patch") or fit_proximity else []):
+    for i, ep in enumerate(eps if patch is not None and (wanted("patch") or fit_proximity) else []):
         series["patch"].append(patch.scores(model, ep.images))
         progress("patch scores", i + 1, len(eps))
     if fit_proximity:
@@ -225,7 +247,15 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         result[name] = _calibrate_one(cfg, model, name, detectors[name], series, eps, fit_idx, hold_idx,
                                       report, name == default, change, change_held, progress)
     report["debounce"] = cfg.debounce
-    return CalibrationResult(cfg, result, default, report,
+    goal_entry = None
+    if goal:
+        distances = []
+        for i, ep in enumerate(eps):
+            distances.append(goal_distances(model, ep.images))
+            progress("goal distances", i + 1, len(eps))
+        goal_entry = fit_goal_check(distances, fit_idx, hold_idx, cfg.alpha, cfg.debounce)
+        report["goal"] = goal_entry
+    return CalibrationResult(cfg, result, default, report, goal=goal_entry, data=
                              {"path": str(data), "digest": manifest_digest(read_manifest(data)),
                               **({"change_path": str(change_data), "change_digest": manifest_digest(read_manifest(change_data))}
                                  if change_data is not None else {})})
@@ -274,7 +304,7 @@ def add_to_folder(folder: str | Path, calibrated: dict[str, CalibratedDetector],
         if name != cal.get("detector"):
             cal.setdefault("detectors", {})[name] = c.entry()
     cal.setdefault("report", {}).update(_finite({k: v for k, v in report.items() if not k.startswith("n_")}))
-    write_atomic(path, json.dumps(cal, indent=1))
+    write_atomic(path, json.dumps(cal, separators=(",", ":")))
     return path
 
 
@@ -331,7 +361,7 @@ def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, ho
         rows = []
         for j, i in enumerate(idx):
             ep = episodes[i]
-            rows += [channel.series(ep.images[s : s + cfg.T], ep.pose[s : s + cfg.T, 2])
+            rows += [channel.series(ep.images[s : s + cfg.T, ..., :3], ep.pose[s : s + cfg.T, 2])
                      for s in range(0, len(ep) - cfg.T + 1, cfg.T)]
             progress(stage, j + 1, len(idx))
         return np.array(rows).reshape(len(rows), cfg.T)

@@ -1,0 +1,63 @@
+"""`GoalChain`: a route given as goal views, GNM/ViNT style — a topological chain of images every few metres.
+
+The goal-conditioned policy steers toward the chain's current view; the chain moves on to the next view when the
+policy's distance head says the current one is near (``advance_m``), or that the next one is nearer than the
+current one (the robot has passed it, e.g. after a recovery). Numpy only: the chain is data the runner hands the
+policy, and tests script it without a model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class GoalChain:
+    """Goal views ``[G, 3, H, W, 3]`` uint8 in route order, and where along the route each was taken (metres, for
+    the record; None for views from elsewhere)."""
+
+    def __init__(self, images: np.ndarray, s: np.ndarray | None = None, advance_m: float = 1.0):
+        images = np.asarray(images)
+        if images.ndim != 5 or len(images) == 0:
+            raise ValueError(f"a goal chain needs views [G, 3, H, W, 3], not an array of shape {images.shape}")
+        if advance_m <= 0:
+            raise ValueError("advance_m must be positive")
+        self.images = images
+        self.s = None if s is None else np.asarray(s, float)
+        self.advance_m = float(advance_m)
+        self.index = 0
+        self.advances = 0
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    @property
+    def current(self) -> np.ndarray:
+        return self.images[self.index]
+
+    @property
+    def next(self) -> np.ndarray | None:
+        return self.images[self.index + 1] if self.index + 1 < len(self.images) else None
+
+    @property
+    def at_end(self) -> bool:
+        return self.index == len(self.images) - 1
+
+    def update(self, distance_m: float, next_distance_m: float | None = None) -> bool:
+        """Move on when the current goal is within ``advance_m`` or the next one reads nearer; returns whether it
+        moved. The last view stays the goal."""
+        if self.at_end:
+            return False
+        near = distance_m <= self.advance_m
+        passed = next_distance_m is not None and next_distance_m < distance_m
+        if near or passed:
+            self.index += 1
+            self.advances += 1
+            return True
+        return False
+
+    def replace_rest(self, image: np.ndarray) -> None:
+        """From here on the goal is ``image`` alone (the simulator's infeasible goal: a view the robot cannot
+        reach); the chain ends there."""
+        self.images = np.concatenate([self.images[: self.index], np.asarray(image)[None]])
+        if self.s is not None:
+            self.s = np.append(self.s[: self.index], np.nan)

@@ -1,0 +1,149 @@
+"""The goal-conditioned policy (gnm): training, the goal chain, infeasible goals."""
+
+import numpy as np
+import pytest
+import torch
+
+from infer_bt.data.collect import collect
+from infer_bt.policy.config import PolicyConfig, TrainConfig
+from infer_bt.policy.gnm import DISTANCE, GNMPolicy, oracle_goal_index, with_goal
+from infer_bt.policy.goal_chain import GoalChain
+from infer_bt.sim.render import CameraRig
+
+TINY_GNM = dict(arch="gnm", image=(24, 32), latent=8, hidden=16, channels=(8, 8, 8, 8), context=2)
+
+
+@pytest.fixture
+def goal_data(tmp_path):
+    rig = CameraRig(width=32, height=24)
+    collect(tmp_path / "tr", episodes=3, seed=0, steps=40, rig=rig, length_m=12.0, goals_every_m=2.0)
+    return tmp_path / "tr"
+
+
+def test_the_collector_saves_a_goal_chain_beside_the_frames(goal_data):
+    from infer_bt.data.episodes import iter_episodes, read_manifest
+
+    assert read_manifest(goal_data)["config"]["goals_every_m"] == 2.0
+    ep = next(iter(iter_episodes(goal_data)))
+    assert ep.goal_images.shape[1:] == ep.images.shape[1:] and ep.goal_images.dtype == np.uint8
+    assert np.allclose(np.diff(ep.goal_s)[:-1], 2.0) and ep.goal_s[-1] == pytest.approx(12.0, abs=0.3)
+    assert len({ep.goal_images[i].tobytes() for i in range(len(ep.goal_s))}) == len(ep.goal_s)  # views differ
+
+
+def test_a_tiny_gnm_trains_and_its_loss_falls(goal_data):
+    from infer_bt.policy.train import load_checkpoint, save_checkpoint
+    from infer_bt.policy.train_gnm import train_gnm
+
+    model, metrics = train_gnm(goal_data, PolicyConfig(**TINY_GNM), TrainConfig(epochs=6, batch=4, threads=1, lr=3e-3), seed=0)
+    losses = [h["loss"] for h in metrics["history"]]
+    assert losses[-1] < 0.7 * losses[0], losses
+    assert {"val_distance_mae_m", "val_other_route_distance_m"} <= set(metrics["history"][-1])
+    # the detector interface's view of it: a 6-channel encoder, a coarser map, outputs (v, w, distance)
+    assert model.fm_shape[1:] == (2, 2) and model.goal_conditioned
+    x = torch.rand(1, 5, 3, 6, 24, 32)
+    out, mu, logvar, state = model(x)
+    assert out.shape == (1, 5, 3) and mu.shape == (1, 5, 8) and state.shape == (1, 2, 8)
+    # the context carries over: five frames at once equal one at a time with the state passed on
+    step_state, outs = None, []
+    for t in range(5):
+        o, _, _, step_state = model(x[:, t : t + 1], step_state)
+        outs.append(o)
+    assert torch.allclose(torch.cat(outs, 1), out, atol=1e-5)
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as d:
+        save_checkpoint(Path(d) / "policy.pt", model, goal_data, TrainConfig(), 0, metrics)
+        back, _ = load_checkpoint(Path(d) / "policy.pt")
+    assert isinstance(back, GNMPolicy) and torch.allclose(back(x)[0], out)
+
+
+def test_the_goal_chain_advances_on_a_scripted_distance_head():
+    views = np.arange(4, dtype=np.uint8)[:, None, None, None, None] * np.ones((4, 3, 2, 2, 3), np.uint8)
+    chain = GoalChain(views, np.array([2.0, 4.0, 6.0, 8.0]), advance_m=1.0)
+    assert chain.index == 0 and chain.current[0, 0, 0, 0] == 0
+    assert not chain.update(2.5) and not chain.update(1.2, 3.0)  # still far, and the next one is farther
+    assert chain.update(0.9) and chain.index == 1  # near enough: on to the next view
+    assert chain.update(2.0, 1.5) and chain.index == 2  # the next reads nearer: the robot got ahead of the chain
+    assert chain.update(0.5) and chain.at_end and chain.next is None
+    assert not chain.update(0.0) and chain.index == 3  # the last view stays the goal
+    assert chain.advances == 3
+
+
+def test_an_infeasible_goal_replaces_the_rest_of_the_chain():
+    views = np.zeros((4, 3, 2, 2, 3), np.uint8)
+    chain = GoalChain(views, np.array([2.0, 4.0, 6.0, 8.0]))
+    chain.update(0.5)
+    chain.replace_rest(np.full((3, 2, 2, 3), 9, np.uint8))
+    assert len(chain) == 2 and chain.at_end and chain.current[0, 0, 0, 0] == 9
+    assert not chain.update(0.1)
+
+
+def test_frames_are_paired_with_the_goal_a_chain_shows_them():
+    goal_s = np.array([2.0, 4.0, 6.0])
+    assert oracle_goal_index(goal_s, np.array([0.0, 0.9, 1.1, 3.5, 5.5, 9.0]), 1.0).tolist() == [0, 0, 1, 2, 2, 2]
+    img = np.zeros((2, 3, 4, 5, 3), np.uint8)
+    paired = with_goal(img, np.ones((3, 4, 5, 3), np.uint8))
+    assert paired.shape == (2, 3, 4, 5, 6) and paired[..., 3:].min() == 1 and paired[..., :3].max() == 0
+
+
+def test_an_infeasible_goal_ends_in_get_help_saying_the_goal_is_unreachable(tree_harness):
+    h = tree_harness("infer", "ok*10, goal*400").run(400)
+    assert h.help_reason is not None, h.macro_actions
+    assert "the goal is not reachable from here" in h.help_reason
+    assert len(h.macro_actions) >= 2  # it perturbs before asking
+    assert DISTANCE == 2
+
+
+@pytest.fixture
+def tiny_gnm_folder(tmp_path, goal_data):
+    from infer_bt.policy.train import save_checkpoint
+    from infer_bt.policy.train_gnm import train_gnm
+    from infer_bt.training.calibrate import calibrate
+    from infer_bt.training.calibration_config import CalibrationConfig
+
+    rig = CameraRig(width=32, height=24)
+    collect(tmp_path / "cal", episodes=4, seed=0, steps=40, rig=rig, length_m=12.0, split="calibration", goals_every_m=2.0)
+    model, metrics = train_gnm(goal_data, PolicyConfig(**TINY_GNM), TrainConfig(epochs=2, batch=4, threads=1), seed=0)
+    folder = tmp_path / "gnm"
+    folder.mkdir()
+    save_checkpoint(folder / "policy.pt", model, goal_data, TrainConfig(), 0, metrics)
+    result = calibrate(model, tmp_path / "cal", CalibrationConfig(T=20, change_alpha=0.0))
+    result.write(folder)
+    return folder
+
+
+def test_a_gnm_folder_is_calibrated_with_its_goal_check_and_runs_an_infeasible_goal(tiny_gnm_folder):
+    import json
+
+    from infer_bt.mission.runner import MissionRunner
+    from infer_bt.mission.schema import MissionSpec
+    from infer_bt.ood.model_folder import is_goal_conditioned
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    cal = json.loads((tiny_gnm_folder / "band.json").read_text())
+    assert set(cal["scores"]) == {"kl", "mahalanobis"} and cal["goal"]["bound_m"] >= 0
+    assert is_goal_conditioned(tiny_gnm_folder) and not is_goal_conditioned("default")
+    policy = OODAwarePolicy.load(tiny_gnm_folder)
+    assert policy.goal_conditioned and policy.goal_bound_m == cal["goal"]["bound_m"]
+    mission = MissionSpec.model_validate({
+        "name": "nf4", "policy": str(tiny_gnm_folder), "world": {"segments": [{"kind": "corridor", "length_m": 12}]},
+        "legs": [{"name": "a", "end_m": 10, "time_budget_s": 6, "goal_every_m": 2.0}],
+        "failures": [{"type": "infeasible_goal", "t_s": 2.0, "side": "left"}]})
+    runner = MissionRunner(mission, "infer", policy=policy)
+    before = runner.robot.route_goal_views(2.0, 0.0, 10.0)[0]
+    rec = runner.run()
+    chain = policy.goal_chain
+    assert rec.failures and rec.failures[0]["type"] == "infeasible_goal"
+    assert chain.at_end and np.isnan(chain.s[-1])  # the rest of the chain became the one view from beyond the wall
+    assert not any(np.array_equal(chain.current, b) for b in before)
+    p = runner.perception()
+    assert p.goal_distance_m is not None and p.goal_bound_m == policy.goal_bound_m
+
+
+def test_an_infeasible_goal_or_goal_views_with_a_path_follower_is_refused_at_its_line(tmp_path, run_cli):
+    p = tmp_path / "m.yaml"
+    p.write_text("name: m\nworld:\n  segments: [{kind: corridor, length_m: 30}]\nlegs:\n"
+                 "  - {name: a, end_m: 25, time_budget_s: 90, goal_every_m: 2.0}\n")
+    code, _, err = run_cli("validate", p)
+    assert code == 2 and err.startswith(f"{p}:5: legs.0.goal_every_m: goal views need a goal-conditioned policy"), err
