@@ -107,14 +107,14 @@ def _with_detector(mission, detector: str | None = None):
     return mission.model_copy(update={"detector": name})
 
 
-def _runs_by_default(mission) -> bool:
-    """Whether ``eval`` runs a built-in scenario mission by default with its policy: an infeasible goal only with a
+def _runs_by_default(mission, policy: str) -> bool:
+    """Whether ``eval`` runs a built-in scenario mission by default with ``policy``: an infeasible goal only with a
     goal-conditioned policy, and placed dead ends and clutter only with a path follower (the paper's GNM protocol:
     for an image goal, a blocked path is an infeasible goal)."""
     from .ood.model_folder import is_goal_conditioned
 
     types = {f.type for f in mission.failures}
-    if is_goal_conditioned(mission.policy):
+    if is_goal_conditioned(policy):
         return not types & {"dead_end", "local_minimum"}
     return "infeasible_goal" not in types
 
@@ -397,8 +397,8 @@ def eval_cmd(
     specs = [_mission(str(p)) for p in (missions or scenario_missions())]
     if policy is not None:
         specs = [m.model_copy(update={"policy": policy}) for m in specs]
-    if not missions:
-        specs = [m for m in specs if _runs_by_default(m)]
+    if not missions:  # the built-in set for the policy run (--policy, else the shipped default)
+        specs = [m for m in specs if _runs_by_default(m, policy or "default")]
     if not specs:
         _bad_input("no missions given, and no built-in scenario missions are installed")
     _outputs(tuple(Path(m._source[0]) for m in specs if m._source[0]), json=json_out)

@@ -9,7 +9,7 @@ world:
   segments:
     - {kind: corridor, length_m: 60, turns: 2}
     - {kind: plaza, length_m: 90}
-    - {kind: park, length_m: 150}
+    - {kind: park, length_m: 155}   # 5 m past the last goal: a goal view at the world's very end faces its edge
 detection:
   n_consecutive: 4   # the patch score's nominal peaks (close side objects) pass the band for 3 ticks now and then
 legs:

@@ -70,6 +70,16 @@ def test_the_goal_chain_advances_on_a_scripted_distance_head():
     assert chain.advances == 3
 
 
+def test_the_chain_does_not_run_ahead_of_the_robot():
+    views = np.zeros((6, 3, 2, 2, 3), np.uint8)
+    chain = GoalChain(views, np.arange(2.0, 14.0, 2.0), advance_m=1.0, min_travel_m=1.0)
+    assert chain.update(0.5, xy=(0.0, 0.0)) and chain.index == 1
+    # the head reads the next goal nearer on every tick while the robot stands still: the chain waits for travel
+    assert not chain.update(3.0, 2.9, xy=(0.2, 0.0)) and not chain.update(0.5, xy=(0.9, 0.0))
+    assert chain.update(3.0, 2.9, xy=(1.1, 0.0)) and chain.index == 2
+    assert not chain.update(0.2, xy=(1.5, 0.0)) and chain.index == 2
+
+
 def test_an_infeasible_goal_replaces_the_rest_of_the_chain():
     views = np.zeros((4, 3, 2, 2, 3), np.uint8)
     chain = GoalChain(views, np.array([2.0, 4.0, 6.0, 8.0]))
@@ -91,7 +101,14 @@ def test_an_infeasible_goal_ends_in_get_help_saying_the_goal_is_unreachable(tree
     h = tree_harness("infer", "ok*10, goal*400").run(400)
     assert h.help_reason is not None, h.macro_actions
     assert "the goal is not reachable from here" in h.help_reason
-    assert len(h.macro_actions) >= 2  # it perturbs before asking
+    # it looks left, then right across, in place; the third attempt (nothing localised) backs up
+    assert h.macro_actions == ["rotate_left", "rotate_right", "backtrack"]
+
+
+def test_a_path_follower_never_takes_the_goal_branch(tree_harness):
+    h = tree_harness("infer", "ok*10, ood*400").run(400)
+    assert h.help_reason is not None and "goal" not in h.help_reason
+    assert "rotate_left" not in h.macro_actions  # nothing localised: backtracks, as before
     assert DISTANCE == 2
 
 
@@ -147,3 +164,31 @@ def test_an_infeasible_goal_or_goal_views_with_a_path_follower_is_refused_at_its
                  "  - {name: a, end_m: 25, time_budget_s: 90, goal_every_m: 2.0}\n")
     code, _, err = run_cli("validate", p)
     assert code == 2 and err.startswith(f"{p}:5: legs.0.goal_every_m: goal views need a goal-conditioned policy"), err
+
+
+def test_eval_runs_by_default_the_scenarios_each_policy_can_run():
+    from infer_bt.cli import _runs_by_default
+    from infer_bt.mission.schema import load_mission
+    from infer_bt.shipped import scenario_missions
+
+    missions = [load_mission(p) for p in scenario_missions()]
+    path_follower = sorted(m.name for m in missions if _runs_by_default(m, "default"))
+    goal_conditioned = sorted(m.name for m in missions if _runs_by_default(m, "gnm"))
+    assert path_follower == ["nf1_sensor_failure", "nf2_dead_end", "nf2_local_minimum", "nf3_dynamic_obstacle"]
+    assert goal_conditioned == ["nf1_sensor_failure", "nf3_dynamic_obstacle", "nf4_infeasible_goal"]
+
+
+def test_goal_views_are_recorded_without_the_missions_failures():
+    from infer_bt.sim.render import Dynamic
+    from infer_bt.sim.robot import SimRobot
+    from infer_bt.sim.spec import FailureSpec
+
+    from .conftest import world_spec
+
+    spec = world_spec("corridor", 20.0)
+    blocked = SimRobot(spec, seed=3, failures=[FailureSpec(type="local_minimum", at_m=6.0, side="right")], rig=CameraRig(32, 24))
+    clear = SimRobot(spec, seed=3, rig=CameraRig(32, 24))
+    pose = blocked.world.route.pose_at(4.5)
+    with_clutter = blocked.renderer.render(pose, Dynamic.empty())
+    assert not np.array_equal(with_clutter, clear.goal_view(pose))  # the clutter is in the robot's own view ...
+    assert np.array_equal(blocked.goal_view(pose), clear.goal_view(pose))  # ... not in the route's goal views

@@ -18,9 +18,9 @@
 # - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery;
 # - the route: a sidestep toward where the leg's path bends within route_ahead_m turns back along the path and
 #   passes along it (RouteTurns, pass_along: route), not along the old heading, which faces the bend's outer wall.
-# A goal-conditioned policy whose goal check puts the goal out of reach (an infeasible image goal) has nothing to pass:
-# it looks about in place (look_deg left, then look_across_deg right), backs up, and asks for help; with a path
-# follower that branch never runs.
+# A goal-conditioned policy whose goal check puts the goal out of reach (an infeasible image goal) first looks about in
+# place (look_deg left, then look_across_deg right); later attempts take the branches below (clutter that hides the
+# goal fails the goal check too). With a path follower that branch never runs.
 # Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
@@ -116,7 +116,6 @@ root:
                                                   children:
                                                     - AttemptsBelow: {n: 2}
                                                     - RotateRight: {angle_deg: $look_across_deg, rate: $rotate_rate, advance_m: 0.0, advance_speed: $advance_speed, turn_back: false, pass_m: 0.0, clearance_m: $guard_clearance_m}
-                                              - Backtrack: {name: LookBack, distance_m: $backtrack_m, max_speed: $backtrack_speed, clearance_m: $guard_clearance_m}
                                   - Sequence:
                                       name: WaitOnset
                                       memory: true

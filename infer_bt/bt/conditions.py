@@ -148,8 +148,8 @@ class GoalUnreachable(ServiceBehaviour):
     """Does a goal-conditioned policy's goal check put its goal out of reach (`Perception.goal_unreachable`: the
     distance head beyond its calibrated bound)?
 
-    Then no obstacle needs passing: the robot looks about in place for a view from which the goal reads reachable,
-    and asks for help if none does. Always FAILURE for a path follower, whose perception has no goal check.
+    Then the robot first looks about in place for a view from which the goal reads reachable (the tree's
+    ``LookForTheGoal``). Always FAILURE for a path follower, whose perception has no goal check.
     """
 
     INPUT_PORTS = {"perception": PortInformation(Perception, description="from Perceive", required=False)}

@@ -24,7 +24,8 @@ def drive_policy(policy: OODAwarePolicy, kind: str, seed: int, length_m: float =
     chain = None
     if getattr(policy, "goal_conditioned", False):
         cfg = policy.model.cfg
-        chain = GoalChain(*robot.route_goal_views(cfg.goals_every_m, 0.0, length_m), advance_m=cfg.advance_m)
+        chain = GoalChain(*robot.route_goal_views(cfg.goals_every_m, 0.0, length_m), advance_m=cfg.advance_m,
+                          min_travel_m=cfg.goals_every_m / 2)
         policy.set_goal_chain(chain)
     max_t = length_m * time_factor
     lateral = []

@@ -94,7 +94,8 @@ def score_one(policies: dict, spec: TrajectorySpec) -> tuple[dict, dict, int]:
         for p in policies.values():
             if getattr(p, "goal_conditioned", False):
                 cfg = p.model.cfg
-                p.set_goal_chain(GoalChain(*robot.route_goal_views(cfg.goals_every_m), advance_m=cfg.advance_m))
+                p.set_goal_chain(GoalChain(*robot.route_goal_views(cfg.goals_every_m), advance_m=cfg.advance_m,
+                                           min_travel_m=cfg.goals_every_m / 2))
 
     for obs, truth in drive(spec, rig, goals):
         truths.append(truth)

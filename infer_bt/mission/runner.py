@@ -249,7 +249,7 @@ class MissionRunner:
             cfg = self.policy.model.cfg
             every = self.mission.legs[self.leg_i].goal_every_m or cfg.goals_every_m
             images, s = self.robot.route_goal_views(every, start_m, self.ends_m[self.leg_i])
-            self.policy.set_goal_chain(GoalChain(images, s, cfg.advance_m))
+            self.policy.set_goal_chain(GoalChain(images, s, cfg.advance_m, min_travel_m=every / 2))
 
     def _end_leg(self, outcome: str) -> None:
         leg = self.mission.legs[self.leg_i]

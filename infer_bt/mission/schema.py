@@ -117,7 +117,7 @@ class RecoverySpec(BaseModel):
                                    description="a goal out of reach (goal-conditioned policies): first turn left in "
                                                "place this far, and re-check")
     look_across_deg: float | None = Field(default=None, gt=0.0, le=360.0,
-                                          description="... then turn right this far (across), and re-check")
+                                          description="... then turn right this far (across), and re-check; later attempts as usual")
 
 
 class MissionSpec(BaseModel):

@@ -151,7 +151,7 @@ class OODAwarePolicy:
                 with torch.no_grad():
                     mu, _ = self.model.bottleneck(self.model.encoder(to_input(with_goal(obs.images, nxt))[None]))
                     next_d = max(float(self.model.decode(mu[:, None], previous)[0][0, 0, DISTANCE]), 0.0) * horizon
-            chain.update(goal_d, next_d)
+            chain.update(goal_d, next_d, obs.pose)
         if ACTION in self.detector.needs:
             fwd.extra["action"] = act[:, 0]
         ev = self.detector.evaluate(fwd, self.model)

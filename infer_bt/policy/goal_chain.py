@@ -2,8 +2,10 @@
 
 The goal-conditioned policy steers toward the chain's current view; the chain moves on to the next view when the
 policy's distance head says the current one is near (``advance_m``), or that the next one is nearer than the
-current one (the robot has passed it, e.g. after a recovery). Numpy only: the chain is data the runner hands the
-policy, and tests script it without a model.
+current one (the robot has passed it, e.g. after a recovery) — but not before the robot has travelled
+``min_travel_m`` (odometry) since the last move: views a few metres apart in a plain corridor look alike, and a
+distance head that reads two of them alike would otherwise run the chain ahead of the robot. Numpy only: the chain
+is data the runner hands the policy, and tests script it without a model.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ class GoalChain:
     """Goal views ``[G, 3, H, W, 3]`` uint8 in route order, and where along the route each was taken (metres, for
     the record; None for views from elsewhere)."""
 
-    def __init__(self, images: np.ndarray, s: np.ndarray | None = None, advance_m: float = 1.0):
+    def __init__(self, images: np.ndarray, s: np.ndarray | None = None, advance_m: float = 1.0,
+                 min_travel_m: float = 0.0):
         images = np.asarray(images)
         if images.ndim != 5 or len(images) == 0:
             raise ValueError(f"a goal chain needs views [G, 3, H, W, 3], not an array of shape {images.shape}")
@@ -23,9 +26,13 @@ class GoalChain:
             raise ValueError("advance_m must be positive")
         self.images = images
         self.s = None if s is None else np.asarray(s, float)
+        if min_travel_m < 0:
+            raise ValueError("min_travel_m must be at least 0")
         self.advance_m = float(advance_m)
+        self.min_travel_m = float(min_travel_m)
         self.index = 0
         self.advances = 0
+        self._since: np.ndarray | None = None  # where (x, y) the chain last moved on
 
     def __len__(self) -> int:
         return len(self.images)
@@ -42,16 +49,25 @@ class GoalChain:
     def at_end(self) -> bool:
         return self.index == len(self.images) - 1
 
-    def update(self, distance_m: float, next_distance_m: float | None = None) -> bool:
-        """Move on when the current goal is within ``advance_m`` or the next one reads nearer; returns whether it
-        moved. The last view stays the goal."""
+    def update(self, distance_m: float, next_distance_m: float | None = None, xy=None) -> bool:
+        """Move on when the current goal is within ``advance_m`` or the next one reads nearer, and the robot (at
+        odometry ``xy``; None: not checked) has come ``min_travel_m`` since the last move; returns whether it moved.
+        The last view stays the goal."""
         if self.at_end:
             return False
+        if xy is not None:
+            here = np.asarray(xy, float)[:2]
+            if self._since is None:
+                self._since = here
+            if self.advances and float(np.hypot(*(here - self._since))) < self.min_travel_m:
+                return False
         near = distance_m <= self.advance_m
         passed = next_distance_m is not None and next_distance_m < distance_m
         if near or passed:
             self.index += 1
             self.advances += 1
+            if xy is not None:
+                self._since = np.asarray(xy, float)[:2]
             return True
         return False
 

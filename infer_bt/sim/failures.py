@@ -91,6 +91,7 @@ class FailureSchedule:
         self.goal_feasible = True
         self.infeasible_pose: np.ndarray | None = None  # where the infeasible goal view is taken from
         self.sides: dict[int, str] = {}
+        self._specs = list(specs)
         for spec in specs:
             side = spec.side or str(self.rng.choice(["left", "right"]))
             self.sides[id(spec)] = side
@@ -99,6 +100,11 @@ class FailureSchedule:
                 self.static_sites.append((spec, spec.at_m, side))
             else:
                 self.pending.append(spec)
+
+    @property
+    def placed(self) -> bool:
+        """Has any failure put geometry in the world (now, or scheduled to)?"""
+        return any(f.type in ("dead_end", "local_minimum") for f in self._specs)
 
     def _place(self, spec: FailureSpec, s: float, side: str) -> None:
         if spec.type == "dead_end":

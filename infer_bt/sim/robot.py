@@ -71,12 +71,15 @@ class SimRobot:
         renderer: str = "compiled",
     ):
         self.world = world if isinstance(world, World) else build_world(world, seed)
+        self._spec = None if isinstance(world, World) else world  # for the goal views' world, without failures
+        self._goal_renderer = None
         self.seed = seed
         self.depth_labels = depth_labels
         self.rig = rig or CameraRig()
         self.limits = limits or Limits()
         self.render_enabled = render
         self.renderer = make_renderer(self.world, self.rig, renderer) if render else None
+        self.renderer_kind = renderer
         route = self.world.route
         self.crowd = nominal_crowd(route, self.world.style, np.random.default_rng([seed, 2])) if pedestrians else Crowd()
         self.failures = FailureSchedule(list(failures or []), self.world, seed)
@@ -135,12 +138,18 @@ class SimRobot:
 
     # --- goal views (for goal-conditioned policies) -----------------------------------------------------------
     def goal_view(self, pose: np.ndarray) -> np.ndarray:
-        """The cameras' view from ``pose`` of the static world (no pedestrians): a goal image ``[3, H, W, 3]``."""
+        """The cameras' view from ``pose`` of the static world as it is without the mission's failures, and without
+        pedestrians: a goal image ``[3, H, W, 3]``. A route's goal views are recorded before the run, so clutter or a
+        barrier placed on it is not in them. (A robot built on a ready `World` renders that world as it is.)"""
         from .render import Dynamic
 
         if self.renderer is None:
             return np.zeros((3, self.rig.height, self.rig.width, 3), np.uint8)
-        return self.renderer.render(np.asarray(pose, float), Dynamic.empty())
+        if self._goal_renderer is None:
+            nominal = self._spec is not None and self.failures.placed
+            self._goal_renderer = (make_renderer(build_world(self._spec, self.seed), self.rig, self.renderer_kind)
+                                   if nominal else self.renderer)
+        return self._goal_renderer.render(np.asarray(pose, float), Dynamic.empty())
 
     def route_goal_views(self, every_m: float, start_m: float = 0.0,
                          end_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
