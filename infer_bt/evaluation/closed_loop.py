@@ -8,7 +8,6 @@ import numpy as np
 
 from ..data.collect import episode_world
 from ..ood.policy import OODAwarePolicy
-from ..policy.goal_chain import GoalChain
 from ..sim.robot import SimRobot
 
 
@@ -23,10 +22,7 @@ def drive_policy(policy: OODAwarePolicy, kind: str, seed: int, length_m: float =
     policy.reset()
     chain = None
     if getattr(policy, "goal_conditioned", False):
-        cfg = policy.model.cfg
-        chain = GoalChain(*robot.route_goal_views(cfg.goals_every_m, 0.0, length_m), advance_m=cfg.advance_m,
-                          min_travel_m=cfg.goals_every_m / 2)
-        policy.set_goal_chain(chain)
+        chain = policy.follow_goal_views(*robot.route_goal_views(policy.model.cfg.goals_every_m, 0.0, length_m))
     max_t = length_m * time_factor
     lateral = []
     while robot.s < length_m and robot.t < max_t and robot.collision is None:

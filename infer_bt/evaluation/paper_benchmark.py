@@ -19,7 +19,6 @@ import numpy as np
 
 from ..data.collect import episode_world
 from ..ood.bins import bin_masses
-from ..policy.goal_chain import GoalChain
 from ..robot import Observation
 from ..sim.expert import Expert
 from ..sim.render import CameraRig
@@ -93,9 +92,7 @@ def score_one(policies: dict, spec: TrajectorySpec) -> tuple[dict, dict, int]:
     def goals(robot: SimRobot) -> None:  # each goal-conditioned policy its own chain along the route
         for p in policies.values():
             if getattr(p, "goal_conditioned", False):
-                cfg = p.model.cfg
-                p.set_goal_chain(GoalChain(*robot.route_goal_views(cfg.goals_every_m), advance_m=cfg.advance_m,
-                                           min_travel_m=cfg.goals_every_m / 2))
+                p.follow_goal_views(*robot.route_goal_views(p.model.cfg.goals_every_m))
 
     for obs, truth in drive(spec, rig, goals):
         truths.append(truth)

@@ -21,7 +21,6 @@ from py_trees.common import Status
 
 from ..bt.loader import TreeSource, build_tree, check_tree, find_tree, read_tree
 from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
-from ..policy.goal_chain import GoalChain
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory
@@ -246,10 +245,8 @@ class MissionRunner:
         self.leg_t0 = self.robot.t
         self.policy.reset()
         if getattr(self.policy, "goal_conditioned", False):
-            cfg = self.policy.model.cfg
-            every = self.mission.legs[self.leg_i].goal_every_m or cfg.goals_every_m
-            images, s = self.robot.route_goal_views(every, start_m, self.ends_m[self.leg_i])
-            self.policy.set_goal_chain(GoalChain(images, s, cfg.advance_m, min_travel_m=every / 2))
+            every = self.mission.legs[self.leg_i].goal_every_m or self.policy.model.cfg.goals_every_m
+            self.policy.follow_goal_views(*self.robot.route_goal_views(every, start_m, self.ends_m[self.leg_i]))
 
     def _end_leg(self, outcome: str) -> None:
         leg = self.mission.legs[self.leg_i]

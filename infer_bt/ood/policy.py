@@ -17,7 +17,7 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from ..policy.gnm import DISTANCE, with_goal
+from ..policy.gnm import with_goal
 from ..policy.goal_chain import GoalChain
 from ..policy.model import VIBPolicy, to_input
 from ..policy.train import load_checkpoint
@@ -70,6 +70,7 @@ class OODAwarePolicy:
         self.t = 0
         self._ranges: ProximityRanges | None | bool = False  # False: not looked for yet
         self.goal_chain: GoalChain | None = None  # a goal-conditioned policy's route (`set_goal_chain`)
+        self._next_goal: tuple | None = None  # ((chain views, index), the next goal's features)
         self.goal_bound_m: float | None = None  # the goal check's bound (band.json's ``goal`` entry)
         for p in self.model.parameters():
             p.requires_grad_(False)  # only the feature map needs a gradient
@@ -104,6 +105,29 @@ class OODAwarePolicy:
     def set_goal_chain(self, chain: GoalChain | None) -> None:
         """The goal views to steer by (a goal-conditioned policy; the runner sets one per leg)."""
         self.goal_chain = chain
+        self._next_goal = None
+
+    def follow_goal_views(self, images: np.ndarray, s: np.ndarray) -> GoalChain:
+        """Steer by these goal views (taken at route progress ``s``): a `GoalChain` that moves on at the model's
+        ``advance_m``; returns it."""
+        chain = GoalChain(images, s, self.model.cfg.advance_m)
+        self.set_goal_chain(chain)
+        return chain
+
+    def _next_goal_distance(self, fm: torch.Tensor, chain: GoalChain, state: torch.Tensor | None) -> float | None:
+        """The distance head on the chain's next goal, from this tick's view features (the first half of the fused
+        map ``fm``) and that goal's features, computed once per goal; None at the chain's end."""
+        nxt = chain.next
+        if nxt is None:
+            return None
+        key = (id(chain.images), chain.index)
+        enc = self.model.encoder
+        with torch.no_grad():
+            if self._next_goal is None or self._next_goal[0] != key:
+                self._next_goal = (key, enc.features(to_input(nxt)[None]))
+            view = fm.detach()[:, :, : fm.shape[2] // 2]
+            mu, _ = self.model.bottleneck(enc.fuse(view, self._next_goal[1]))
+            return self.model.distance_m(self.model.decode(mu[:, None], state)[0])
 
     def calibrated_detectors(self) -> dict[str, Detector]:
         """Every detector fitted with this model (from its band.json; bands or not), the one in use included."""
@@ -143,15 +167,9 @@ class OODAwarePolicy:
             act, self.state = self.model.decode(fwd.mu.detach()[:, None], self.state)
         goal_d = goal_index = None
         if chain is not None and self.goal_conditioned:
-            horizon = self.model.cfg.goal_horizon_m
-            goal_d, goal_index = max(float(act[0, 0, DISTANCE]), 0.0) * horizon, chain.index  # a distance is ≥ 0
-            nxt = chain.next
-            next_d = None
-            if nxt is not None:  # the next goal's distance, for a chain the robot has got ahead of
-                with torch.no_grad():
-                    mu, _ = self.model.bottleneck(self.model.encoder(to_input(with_goal(obs.images, nxt))[None]))
-                    next_d = max(float(self.model.decode(mu[:, None], previous)[0][0, 0, DISTANCE]), 0.0) * horizon
-            chain.update(goal_d, next_d, obs.pose)
+            goal_d, goal_index = self.model.distance_m(act), chain.index
+            # the next goal's distance too, for a chain the robot has got ahead of
+            chain.update(goal_d, self._next_goal_distance(fwd.fm, chain, previous), obs.pose)
         if ACTION in self.detector.needs:
             fwd.extra["action"] = act[:, 0]
         ev = self.detector.evaluate(fwd, self.model)

@@ -19,6 +19,7 @@ its frames — the step, calibration, the benchmark — hands the gnm the view a
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -103,6 +104,12 @@ class GNMPolicy(VIBPolicy):
         goal = enc.features(goals)[:, None]
         return self._from_features(enc.fuse(view, goal).flatten(0, 1), b, t, state, sample)
 
+    def distance_m(self, out: torch.Tensor):
+        """The distance head's reading in metres (never below 0) from outputs ``[..., T, 3]``: a float for one
+        tick's ``[1, 1, 3]``, else an array ``[..., T]``."""
+        d = np.maximum(out[..., DISTANCE].detach().numpy(), 0.0) * self.cfg.goal_horizon_m
+        return float(d.reshape(-1)[0]) if d.size == 1 else d
+
     def _from_features(self, fm: torch.Tensor, b: int, t: int, state: torch.Tensor | None, sample: bool):
         mu, logvar = self.bottleneck(fm)
         z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
@@ -113,8 +120,6 @@ class GNMPolicy(VIBPolicy):
 def with_goal(images, goals):
     """Views uint8 ``[..., 3, H, W, 3]`` and goal views of the same (or a broadcastable) shape → the 6-channel input
     ``[..., 3, H, W, 6]`` (each camera's view, then its goal view), what `to_input` turns into the encoder's input."""
-    import numpy as np
-
     images = np.asarray(images)
     return np.concatenate([images, np.broadcast_to(np.asarray(goals), images.shape)], axis=-1)
 
@@ -123,7 +128,5 @@ def oracle_goal_index(goal_s, s, advance_m: float):
     """Which goal of a chain at route progress ``goal_s`` is current at progress ``s`` (scalar or array), for a chain
     that moves on within ``advance_m``: the first goal more than ``advance_m`` ahead (the last at the end). Used to
     pair recorded frames with the goal a chain would show them (training's validation, calibration)."""
-    import numpy as np
-
     idx = np.searchsorted(np.asarray(goal_s, float), np.asarray(s, float) + advance_m, side="right")
     return np.minimum(idx, len(goal_s) - 1)

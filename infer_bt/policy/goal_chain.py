@@ -14,11 +14,11 @@ import numpy as np
 
 
 class GoalChain:
-    """Goal views ``[G, 3, H, W, 3]`` uint8 in route order, and where along the route each was taken (metres, for
-    the record; None for views from elsewhere)."""
+    """Goal views ``[G, 3, H, W, 3]`` uint8 in route order, and where along the route each was taken (metres; None
+    for views from elsewhere). ``min_travel_m`` None: half the chain's median spacing (0 without ``s``)."""
 
     def __init__(self, images: np.ndarray, s: np.ndarray | None = None, advance_m: float = 1.0,
-                 min_travel_m: float = 0.0):
+                 min_travel_m: float | None = None):
         images = np.asarray(images)
         if images.ndim != 5 or len(images) == 0:
             raise ValueError(f"a goal chain needs views [G, 3, H, W, 3], not an array of shape {images.shape}")
@@ -26,6 +26,9 @@ class GoalChain:
             raise ValueError("advance_m must be positive")
         self.images = images
         self.s = None if s is None else np.asarray(s, float)
+        if min_travel_m is None:
+            gaps = np.diff(np.asarray(s, float)) if s is not None else np.zeros(0)
+            min_travel_m = float(np.median(gaps)) / 2 if len(gaps) else 0.0
         if min_travel_m < 0:
             raise ValueError("min_travel_m must be at least 0")
         self.advance_m = float(advance_m)

@@ -16,7 +16,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from ..policy.gnm import DISTANCE, GNMPolicy, oracle_goal_index, with_goal
+from ..policy.gnm import GNMPolicy, oracle_goal_index, with_goal
 from ..policy.model import to_input
 
 
@@ -36,7 +36,7 @@ def goal_distances(model: GNMPolicy, paired_images: np.ndarray, batch: int = 256
     for i in range(0, len(paired_images), batch):
         x = to_input(paired_images[i : i + batch])[None]
         o, _, _, state = model(x, state)
-        out.append(np.maximum(o[0, :, DISTANCE].numpy(), 0.0) * model.cfg.goal_horizon_m)  # as the step reads it
+        out.append(model.distance_m(o[0]))  # as the step reads it
     return np.concatenate(out)
 
 
