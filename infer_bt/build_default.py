@@ -97,9 +97,10 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
 
 
 GNM_RECIPE = {
-    # the same worlds as the default's demonstrations, each with its goal chain (views every 2 m on the centreline)
-    "train": {"episodes": 150, "seed": 0, "steps": 300, "goals_every_m": 2.0},
-    "calibration": {"episodes": 60, "seed": 0, "steps": 300, "goals_every_m": 2.0},
+    # the default's kinds of world, each with its goal chain (views every 2 m on the centreline); every corridor
+    # turns a corner, since a view paired with a goal round a bend is what the gnm must learn (and its band cover)
+    "train": {"episodes": 150, "seed": 0, "steps": 300, "goals_every_m": 2.0, "corridor_turns": 1},
+    "calibration": {"episodes": 60, "seed": 0, "steps": 300, "goals_every_m": 2.0, "corridor_turns": 1},
     "model": PolicyConfig(arch="gnm", channels=(16, 32, 32, 32)).to_dict(),
     "training": {"epochs": 10, "seed": 0, "threads": 2},
     # the posterior's Mahalanobis distance with the change channel (the default: the KL alone misses a pedestrian
@@ -120,7 +121,7 @@ def build_gnm(work: str | Path, out: str | Path = ASSETS / "gnm", default: str |
     for split in ("train", "calibration"):
         log(f"collect {split} with goal chains ({r[split]['episodes']} episodes) → {work / split}")
         collect(work / split, r[split]["episodes"], r[split]["seed"], split=split, steps=r[split]["steps"],
-                goals_every_m=r[split]["goals_every_m"])
+                goals_every_m=r[split]["goals_every_m"], corridor_turns=r[split].get("corridor_turns"))
     cfg = PolicyConfig.from_dict(r["model"])
     tcfg = TrainConfig(epochs=r["training"]["epochs"], threads=r["training"]["threads"])
     log(f"train gnm (beta {cfg.beta}, {tcfg.epochs} epochs)")

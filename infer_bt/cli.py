@@ -203,6 +203,9 @@ def collect(
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per worker"),
     goals: Optional[float] = typer.Option(None, "--goals", min=0.5, max=20.0, help="also store each route's goal "
                                           "chain: centreline views every this many metres (to train a gnm policy)"),
+    corridor_turns: Optional[int] = typer.Option(None, "--corridor-turns", min=0, max=20, help="give every corridor "
+                                                 "episode this many 90° corners, as many as its length holds "
+                                                 "(default: seeded, 0 up to that many)"),
 ) -> None:
     """Collect expert demonstrations (DART noise on the executed action, clean labels), or rollouts of a trained policy
     (`--driver policy`): the deployed policy's own nominal trajectories, to calibrate its band on."""
@@ -239,7 +242,8 @@ def collect(
             manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps,
                                   rig=policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height),
                                   on_episode=tick, policy=policy, driver=f"policy:{model}", depth=depth,
-                                  workers=workers, threads=threads, goals_every_m=goals)
+                                  workers=workers, threads=threads, goals_every_m=goals,
+                                  corridor_turns=corridor_turns)
         except ValueError as e:
             _bad_input(str(e))
         except KeyboardInterrupt:

@@ -139,7 +139,7 @@ def test_a_gnm_folder_is_calibrated_with_its_goal_check_and_runs_an_infeasible_g
     from infer_bt.ood.policy import OODAwarePolicy
 
     cal = json.loads((tiny_gnm_folder / "band.json").read_text())
-    assert set(cal["scores"]) == {"kl", "mahalanobis"} and cal["goal"]["bound_m"] >= 0
+    assert set(cal["scores"]) == {"kl", "mahalanobis", "patch"} and cal["goal"]["bound_m"] >= 0
     assert is_goal_conditioned(tiny_gnm_folder) and not is_goal_conditioned("default")
     policy = OODAwarePolicy.load(tiny_gnm_folder)
     assert policy.goal_conditioned and policy.goal_bound_m == cal["goal"]["bound_m"]
@@ -192,3 +192,55 @@ def test_goal_views_are_recorded_without_the_missions_failures():
     with_clutter = blocked.renderer.render(pose, Dynamic.empty())
     assert not np.array_equal(with_clutter, clear.goal_view(pose))  # the clutter is in the robot's own view ...
     assert np.array_equal(blocked.goal_view(pose), clear.goal_view(pose))  # ... not in the route's goal views
+
+
+def test_the_patch_gaussians_read_a_gnm_view_alone_whatever_its_goal(tiny_gnm_folder):
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    rng = np.random.default_rng(0)
+    views = rng.integers(0, 255, (6, 3, 24, 32, 3), dtype=np.uint8)
+    goal_a, goal_b = (rng.integers(0, 255, (3, 24, 32, 3), dtype=np.uint8) for _ in range(2))
+    patch = OODAwarePolicy.load(tiny_gnm_folder, "patch")
+    maha = OODAwarePolicy.load(tiny_gnm_folder, "mahalanobis")
+
+    def scores(p, goal):
+        return p.detector.scores(p.model, with_goal(views, goal))
+
+    assert np.allclose(scores(patch, goal_a), scores(patch, goal_b))  # the taps are the view's
+    assert not np.allclose(scores(maha, goal_a), scores(maha, goal_b))  # μ reads the goal too
+    # and the step runs with it: a heatmap over the three cameras, bins from its cells
+    patch.follow_goal_views(np.stack([goal_a, goal_b]), np.array([2.0, 4.0]))
+    from infer_bt.robot import Observation
+
+    p = patch.step(Observation(images=views[0], pose=np.zeros(3), t=0.0))
+    assert np.isfinite(p.score) and p.heatmap.shape == (24, 96)
+
+
+def test_the_goal_check_reads_the_nearer_of_the_current_and_next_goals(goal_data, tiny_gnm_folder):
+    from infer_bt.data.episodes import iter_episodes
+    from infer_bt.policy.train import load_checkpoint
+    from infer_bt.training.goal_check import chain_distances, goal_distances, with_chain_goals
+
+    model, _ = load_checkpoint(tiny_gnm_folder / "policy.pt")
+    ep = next(iter(iter_episodes(goal_data)))
+    now = with_chain_goals(ep, 1.0)
+    after = with_chain_goals(now, 1.0, ahead=1)  # a paired episode pairs again from its views
+    idx = oracle_goal_index(ep.goal_s, ep.s, 1.0)
+    nxt = np.minimum(idx + 1, len(ep.goal_s) - 1)
+    assert np.array_equal(after.images[..., 3:], ep.goal_images[nxt])
+    assert np.array_equal(after.images[..., :3], ep.images)
+    d = chain_distances(model, ep, 1.0)
+    assert np.allclose(d, np.minimum(goal_distances(model, now.images), goal_distances(model, after.images)))
+
+
+def test_corridor_turns_gives_every_corridor_episode_its_corners():
+    from infer_bt.data.collect import KINDS, episode_world
+    from infer_bt.sim.world import build_world
+
+    for index in range(6):
+        spec, seed = episode_world(0, "train", index, None, 28.0, 6.0, corridor_turns=1)
+        kind = KINDS[index % len(KINDS)]
+        assert spec.segments[0].kind == kind and spec.segments[0].turns == (1 if kind == "corridor" else None)
+        if kind == "corridor":
+            heading = build_world(spec, seed).route.heading
+            assert abs(abs(heading[-1] - heading[0]) - np.pi / 2) < 0.05  # one 90° corner

@@ -424,3 +424,12 @@ def test_route_turns_looks_along_the_leg_path_from_the_robot():
     assert status("left", 3.0, min_deg=70.0)[0] == Status.FAILURE
     assert status("left", 0.5)[0] == Status.FAILURE  # not yet at the corner
     assert status("left", 0.0) == (Status.FAILURE, "route off")
+
+
+def test_a_second_visit_with_the_trouble_placed_nowhere_sidesteps(tree_harness):
+    # a coarse heatmap (the gnm's) can flag the way ahead with no bin OOD: backtracking again would only bring the
+    # robot back to it, so the second visit sidesteps as when the middle bin is OOD
+    params = {"backtrack_m": 0.5, "grace_m": 0.0}
+    unplaced = tree_harness("infer", "ok*5, ood*4, ok*20, ood*4, ok*60", prefill=DRIVE, params=params).run(120)
+    assert unplaced.macro_actions[0] == "backtrack"
+    assert unplaced.macro_actions[1] in ("rotate_left", "rotate_right") and unplaced.help_reason is None

@@ -361,7 +361,17 @@ subtrees:
         - TriedHere: {name: BacktrackedHereBefore, action: backtrack, radius_m: $memory_radius_m, revisit: true}
         - Inverter: {name: LeftNotTriedHere, child: {TriedHere: {name: LeftTriedHere, action: rotate_left, radius_m: $memory_radius_m}}}
         - Inverter: {name: RightNotTriedHere, child: {TriedHere: {name: RightTriedHere, action: rotate_right, radius_m: $memory_radius_m}}}
-        - BinOOD: {name: MiddleOOD, bin: middle}
+        - Selector:
+            name: AheadOrUnplaced   # the trouble lies ahead, or the heatmap places it nowhere (a coarse map far off)
+            memory: true
+            children:
+              - BinOOD: {name: MiddleOOD, bin: middle}
+              - Sequence:
+                  name: NoSideOOD
+                  memory: true
+                  children:
+                    - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
+                    - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
         - Selector:
             name: AwayFromLean
             memory: true

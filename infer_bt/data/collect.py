@@ -22,12 +22,15 @@ KINDS = ("corridor", "plaza", "park")
 
 
 def episode_world(seed: int, split: str, index: int, style: str | None, length_m: float,
-                  pedestrians_per_100m: float) -> tuple[WorldSpec, int]:
-    """The world of one episode: kind, style and layout seed drawn from (seed, split, index)."""
+                  pedestrians_per_100m: float, corridor_turns: int | None = None) -> tuple[WorldSpec, int]:
+    """The world of one episode: kind, style and layout seed drawn from (seed, split, index). ``corridor_turns``
+    gives every corridor that many 90° corners (as many as its length holds; default: seeded, 0 to that many)."""
     rng = np.random.default_rng([seed, SPLIT_STREAM[split], index])
     kind = KINDS[index % len(KINDS)]  # balanced over segment kinds
     chosen = style or FAMILIAR_STYLES[int(rng.integers(len(FAMILIAR_STYLES)))]
-    spec = WorldSpec(style=chosen, segments=[SegmentSpec(kind=kind, length_m=length_m, pedestrians_per_100m=pedestrians_per_100m)])
+    turns = corridor_turns if kind == "corridor" else None
+    spec = WorldSpec(style=chosen, segments=[SegmentSpec(kind=kind, length_m=length_m, turns=turns,
+                                                         pedestrians_per_100m=pedestrians_per_100m)])
     return spec, int(rng.integers(2**31))
 
 
@@ -101,6 +104,7 @@ class _EpisodeJob:
     goals_every_m: float | None
     out: str
     driver: str | None  # "policy:NAME" for rollouts, None for the expert
+    corridor_turns: int | None = None
 
 
 def record_job(job: _EpisodeJob) -> dict:
@@ -110,7 +114,8 @@ def record_job(job: _EpisodeJob) -> dict:
         from ..ood.policy import shared_policy
 
         policy = shared_policy(job.driver.split(":", 1)[-1])
-    spec, world_seed = episode_world(job.seed, job.split, job.index, job.style, job.length_m, job.pedestrians_per_100m)
+    spec, world_seed = episode_world(job.seed, job.split, job.index, job.style, job.length_m, job.pedestrians_per_100m,
+                                      job.corridor_turns)
     ep = record_episode(spec, world_seed, job.steps, job.rig, policy=policy, depth=job.depth,
                         goals_every_m=job.goals_every_m)
     name = f"episodes/ep_{job.index:06d}.npz"
@@ -136,12 +141,14 @@ def collect(
     workers: int = 1,
     threads: int = 1,
     goals_every_m: float | None = None,
+    corridor_turns: int | None = None,
 ) -> dict:
     """Collect ``episodes`` demonstrations into ``out``; resumes a matching interrupted collection.
 
     ``policy`` (with ``driver`` naming it, e.g. ``policy:default``) collects rollouts of that policy instead.
     ``workers`` local processes record episodes in parallel (`workers.run_jobs`); the dataset is the same byte for
-    byte. ``goals_every_m`` also stores each route's goal chain (for goal-conditioned policies).
+    byte. ``goals_every_m`` also stores each route's goal chain (for goal-conditioned policies). ``corridor_turns``
+    gives every corridor episode that many corners (`episode_world`).
     ``on_episode(index, entry)`` is called with each episode's manifest entry as it is saved.
 
     Returns the final manifest.
@@ -158,6 +165,8 @@ def collect(
         config["depth"] = True  # likewise: collections without depth labels are byte-identical to earlier ones
     if goals_every_m:
         config["goals_every_m"] = float(goals_every_m)
+    if corridor_turns is not None:
+        config["corridor_turns"] = int(corridor_turns)  # additive, as above
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
         same = (manifest["seed"], manifest["split"], manifest["style"], manifest["config"]) == \
@@ -168,7 +177,8 @@ def collect(
         manifest = {"format_version": FORMAT_VERSION, "seed": seed, "split": split, "style": style, "config": config, "episodes": []}
     done = {e["index"] for e in manifest["episodes"]}
     jobs = [_EpisodeJob(i, seed, split, style, steps, rig, length_m, pedestrians_per_100m, depth,
-                        goals_every_m or None, str(out), driver if policy is not None else None) for i in range(episodes) if i not in done]
+                        goals_every_m or None, str(out), driver if policy is not None else None, corridor_turns)
+            for i in range(episodes) if i not in done]
 
     def finished(k: int, entry) -> None:
         if isinstance(entry, JobError):

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from ..policy.model import VIBPolicy, kl_divergence, to_input
-from .features import tapped_features
+from .features import encoder_taps
 
 POSTERIOR = "posterior"  # μ, logvar of the bottleneck
 GRADIENT = "gradient"  # the last feature map retained with requires_grad, the bottleneck run under autograd
@@ -104,8 +104,7 @@ class Detector(ABC):
         with torch.no_grad():
             if TAPS not in self.needs:
                 return model.encoder(x), None
-            fm, taps = tapped_features(model.encoder.net, x.flatten(0, 1), self.grid or model.fm_shape[1:])
-            return fm.view(x.shape[0], x.shape[1], *fm.shape[1:]), taps
+            return encoder_taps(model, x, self.grid or model.fm_shape[1:])
 
     def encode(self, model: VIBPolicy, x: torch.Tensor) -> Forward:
         """The policy's forward pass over ``x [N, 3, 3, H, W]`` with what this detector reads."""

@@ -22,6 +22,19 @@ def tapped_features(net: nn.Sequential, x: torch.Tensor, grid: tuple[int, int]) 
     return x, pooled_taps(blocks, grid)
 
 
+def encoder_taps(model, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """A policy encoder's pass over ``x [N, 3, ch, H, W]`` with its taps: (the feature map the bottleneck reads
+    ``[N, 3, C, h, w]``, the taps ``[N·3, ΣC, h, w]``). A goal-conditioned encoder (`GoalEncoder`: each camera's view
+    and goal view, 6 channels) is tapped on the view alone, so a detector on the taps judges what the cameras see
+    whatever the goal; its goal views go through the same CNN untapped, and the two are fused as its forward does."""
+    enc = model.encoder
+    if getattr(model, "goal_conditioned", False):
+        view, taps = tapped_features(enc.net, x[:, :, :3].flatten(0, 1), grid)
+        return enc.fuse(view.view(*x.shape[:2], *view.shape[1:]), enc.features(x[:, :, 3:])), taps
+    fm, taps = tapped_features(enc.net, x.flatten(0, 1), grid)
+    return fm.view(*x.shape[:2], *fm.shape[1:]), taps
+
+
 def pooled_taps(blocks: list[torch.Tensor], grid: tuple[int, int]) -> torch.Tensor:
     """Every block's output average-pooled to ``grid`` and concatenated ``[N, ΣC, h, w]``."""
     return torch.cat([pool_to(b, grid) for b in blocks], 1)

@@ -36,9 +36,11 @@ class Perception:
         change, change_bound: the change channel's score (the mean of its largest cell residuals against the
             previous frame) and its bound; None without a change channel. change_held: the channel holds an alarm (its score passed
             the bound within its last ``hold`` ticks); its bins are then OOD in ``bin_ood`` too.
-        goal_distance_m, goal_bound_m: a goal-conditioned policy's distance head on its current goal (m), and the
-            calibrated bound on it for a goal that can be reached; None for path followers. Beyond the bound, the
-            tick is OOD (`goal_unreachable`). goal_index: which goal of the chain is current.
+        goal_distance_m, goal_bound_m: a goal-conditioned policy's distance head on the nearer of its chain's
+            current and next goals (m), and the calibrated bound on it for a goal that can be reached; None for
+            path followers. Beyond the bound, the tick is OOD (`goal_unreachable`): the way on is lost, not one
+            goal view the head misreads (a box close beside a goal's pose). goal_index: which goal of the chain
+            is current.
     """
 
     action: tuple[float, float]
@@ -65,7 +67,8 @@ class Perception:
 
     @property
     def goal_unreachable(self) -> bool:
-        """The distance head puts the current goal beyond its calibrated bound: not reachable from here."""
+        """The distance head puts the chain's current and next goals beyond its calibrated bound: not reachable
+        from here."""
         return (self.goal_distance_m is not None and self.goal_bound_m is not None
                 and self.goal_distance_m > self.goal_bound_m)
 

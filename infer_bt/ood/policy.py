@@ -167,9 +167,13 @@ class OODAwarePolicy:
             act, self.state = self.model.decode(fwd.mu.detach()[:, None], self.state)
         goal_d = goal_index = None
         if chain is not None and self.goal_conditioned:
-            goal_d, goal_index = self.model.distance_m(act), chain.index
+            here, goal_index = self.model.distance_m(act), chain.index
             # the next goal's distance too, for a chain the robot has got ahead of
-            chain.update(goal_d, self._next_goal_distance(fwd.fm, chain, previous), obs.pose)
+            next_d = self._next_goal_distance(fwd.fm, chain, previous)
+            chain.update(here, next_d, obs.pose)
+            # the goal check reads the nearer of the two: one goal view the head misreads (a box close beside its
+            # pose) does not make the route unreachable; an infeasible goal ends the chain, so it is read alone
+            goal_d = here if next_d is None else min(here, next_d)
         if ACTION in self.detector.needs:
             fwd.extra["action"] = act[:, 0]
         ev = self.detector.evaluate(fwd, self.model)

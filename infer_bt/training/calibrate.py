@@ -31,7 +31,7 @@ from ..ood.band import FunctionalBand, chunk, sustained
 from ..ood.bins import HeatmapBins, bin_masses
 from ..ood.change import ChangeChannel
 from ..ood.detector import Detector, Evaluation
-from ..ood.features import tapped_features
+from ..ood.features import encoder_taps
 from ..ood.model_folder import BASELINES, legacy_name
 from ..ood.onset import OnsetScore
 from ..ood.patch import PatchDetector, PatchGaussian
@@ -41,7 +41,7 @@ from ..ood.proximity import ProximityDetector, ProximityNet, ProximityScore
 from ..policy.model import VIBPolicy, kl_divergence, to_input
 from ..specfile import write_atomic
 from .calibration_config import CalibrationConfig
-from .goal_check import fit_goal_check, goal_distances, with_chain_goals
+from .goal_check import chain_distances, fit_goal_check, with_chain_goals
 
 # detectors calibrated without the change channel: the paper's method and its baselines, as published
 PAPER_CHAIN = ("vib_kl", *BASELINES)
@@ -141,6 +141,11 @@ def _split(n: int, cfg: CalibrationConfig) -> tuple[np.ndarray, np.ndarray]:
     return order[n_hold:], order[:n_hold]
 
 
+# what a goal-conditioned policy is calibrated with: the posterior's detectors, and the patch Gaussians tapped on
+# the view alone (`encoder_taps`)
+GOAL_DETECTORS = ("vib_kl", "mahalanobis", "patch")
+
+
 def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | None = None,
               proximity: ProximityNet | None = None,
               on_progress: Callable[[str, int, int], None] | None = None,
@@ -152,16 +157,15 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
     own nominal rollouts (`collect --driver policy`), whose frames change the way the deployed robot's do."""
     cfg = config or CalibrationConfig()
     goal = getattr(model, "goal_conditioned", False)
-    if goal:  # the posterior's detectors only: the patch Gaussians (and the proximity term on them) read the
-        # encoder's blocks over a view alone, and this encoder reads the view with its goal
+    if goal:  # `GOAL_DETECTORS`: the proximity net's cells are the default encoder's grid, not this one's
         if cfg.detectors is None:
-            cfg = dataclasses.replace(cfg, detectors=("vib_kl", "mahalanobis"))
+            cfg = dataclasses.replace(cfg, detectors=GOAL_DETECTORS)
         if cfg.detector == "auto":
             cfg = dataclasses.replace(cfg, detector="vib_kl")
         asked = set(cfg.detectors or ()) | {cfg.detector}
-        if asked - {"vib_kl", "mahalanobis"}:
-            raise ValueError(f"a goal-conditioned policy is calibrated with vib_kl and mahalanobis only, not "
-                             f"{', '.join(sorted(asked - {'vib_kl', 'mahalanobis'}))}")
+        if asked - set(GOAL_DETECTORS):
+            raise ValueError(f"a goal-conditioned policy is calibrated with {', '.join(GOAL_DETECTORS)} only, not "
+                             f"{', '.join(sorted(asked - set(GOAL_DETECTORS)))}")
         proximity = None
     default = cfg.detector if cfg.detector != "auto" else ("proximity" if proximity is not None else "patch")
     if default == "proximity" and proximity is None:
@@ -183,13 +187,9 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         for j in range(0, len(ep.images), 256):
             x = to_input(ep.images[j : j + 256])
             with torch.no_grad():
-                if goal:  # its encoder reads the view and the goal (`GoalEncoder`): no per-block taps, no patch
-                    fm = model.encoder(x)
-                else:
-                    fm, taps = tapped_features(model.encoder.net, x.flatten(0, 1), grid)
-                    fm = fm.view(x.shape[0], 3, *fm.shape[1:])
+                fm, taps = encoder_taps(model, x, grid)
                 mu, logvar = model.bottleneck(fm)
-            if i in fit_set and not goal:
+            if i in fit_set:
                 acc.add(taps)
             k.append(kl_divergence(mu, logvar).numpy())
             m.append(mu.numpy())
@@ -200,8 +200,8 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         cams.append(np.concatenate(c) if c else None)
         progress("features", i + 1, len(eps))
     maha = MahalanobisDetector.fit(np.concatenate([mus[i] for i in fit_idx]))
-    patch = None if goal else PatchDetector(PatchGaussian.fit(acc, model.fm_shape[1:], top_k=cfg.patch_top_k,
-                                                              dims=cfg.patch_dims, seed=cfg.seed))
+    patch = PatchDetector(PatchGaussian.fit(acc, model.fm_shape[1:], top_k=cfg.patch_top_k, dims=cfg.patch_dims,
+                                            seed=cfg.seed))
     vib_kl = VIBKLDetector(cfg.vib_kl_bins)
     if cfg.vib_kl_per_camera:
         if model.cfg.bottleneck != "per_camera":
@@ -251,7 +251,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
     if goal:
         distances = []
         for i, ep in enumerate(eps):
-            distances.append(goal_distances(model, ep.images))
+            distances.append(chain_distances(model, ep, model.cfg.advance_m))
             progress("goal distances", i + 1, len(eps))
         goal_entry = fit_goal_check(distances, fit_idx, hold_idx, cfg.alpha, cfg.debounce)
         report["goal"] = goal_entry

@@ -1,11 +1,12 @@
 """The goal check of a goal-conditioned policy: a conformal bound on its distance head for goals it can reach.
 
-On nominal episodes, each frame paired with the goal a chain would show it (`oracle_goal_index`), the policy reads
-its distance to that goal. A goal the robot can reach reads within a few metres; one it cannot (a view from beyond
-a wall, from another route) reads far, since training labels goals from other routes far. The bound is the
-split-conformal (1 − α) quantile, over the fit episodes, of each episode's largest distance sustained for
-``run`` consecutive ticks (the tree's debounce), so a nominal episode passes it with probability at most α; the
-held-out episodes give the measured rate.
+On nominal episodes, each frame paired with the goal a chain would show it (`oracle_goal_index`) and with the one
+after it, the policy reads its distance to the nearer of the two, as the step does (`OODAwarePolicy.step`: one
+goal view the head misreads does not make the route unreachable). A goal the robot can reach reads within a few
+metres; one it cannot (a view from beyond a wall, from another route) reads far, since training labels goals from
+other routes far. The bound is the split-conformal (1 − α) quantile, over the fit episodes, of each episode's
+largest distance sustained for ``run`` consecutive ticks (the tree's debounce), so a nominal episode passes it
+with probability at most α; the held-out episodes give the measured rate.
 """
 
 from __future__ import annotations
@@ -20,12 +21,21 @@ from ..policy.gnm import GNMPolicy, oracle_goal_index, with_goal
 from ..policy.model import to_input
 
 
-def with_chain_goals(ep, advance_m: float):
-    """The episode with each frame's view stacked with the goal a chain would show it (``images [T, 3, H, W, 6]``)."""
+def with_chain_goals(ep, advance_m: float, ahead: int = 0):
+    """The episode with each frame's view stacked with the goal a chain would show it (``images [T, 3, H, W, 6]``);
+    ``ahead = 1``: the goal after that one (the last goal stays the last). The views are ``images[..., :3]``, so an
+    episode paired already can be paired again."""
     if ep.goal_images is None or ep.goal_s is None:
         raise ValueError("a goal-conditioned policy is calibrated on episodes with goal chains (collect --goals)")
-    goals = ep.goal_images[oracle_goal_index(ep.goal_s, ep.s, advance_m)]
-    return replace(ep, images=with_goal(ep.images, goals))
+    idx = np.minimum(oracle_goal_index(ep.goal_s, ep.s, advance_m) + ahead, len(ep.goal_s) - 1)
+    return replace(ep, images=with_goal(ep.images[..., :3], ep.goal_images[idx]))
+
+
+def chain_distances(model: GNMPolicy, ep, advance_m: float) -> np.ndarray:
+    """What the goal check reads on each frame of a nominal episode ``[T]`` (m): the nearer of the distance head's
+    readings of the chain's current goal and the next one."""
+    return np.minimum(goal_distances(model, with_chain_goals(ep, advance_m).images),
+                      goal_distances(model, with_chain_goals(ep, advance_m, ahead=1).images))
 
 
 @torch.no_grad()
