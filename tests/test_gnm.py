@@ -244,3 +244,16 @@ def test_corridor_turns_gives_every_corridor_episode_its_corners():
         if kind == "corridor":
             heading = build_world(spec, seed).route.heading
             assert abs(abs(heading[-1] - heading[0]) - np.pi / 2) < 0.05  # one 90° corner
+
+
+def test_rollouts_of_a_gnm_follow_the_routes_goal_views(tiny_gnm_folder, tmp_path):
+    from infer_bt.data.episodes import iter_episodes
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    policy = OODAwarePolicy.load(tiny_gnm_folder)
+    m = collect(tmp_path / "ro", episodes=1, seed=0, steps=12, rig=policy.model.cfg.rig(), split="calibration",
+                policy=policy, driver=f"policy:{tiny_gnm_folder}", goals_every_m=2.0)
+    assert m["config"]["driver"].startswith("policy:") and m["counts"]["episodes"] == 1
+    ep = next(iter(iter_episodes(tmp_path / "ro")))
+    chain = policy.goal_chain  # the chain it steered by is the one saved beside the frames
+    assert chain is not None and np.array_equal(chain.images, ep.goal_images)

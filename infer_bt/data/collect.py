@@ -41,6 +41,7 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
     With ``policy`` (an OODAwarePolicy) the policy drives instead (no noise; the expert's action is still the label),
     and a collision ends the episode: these are *rollouts*, the nominal trajectories of the deployed policy, which is
     what a conformal band should be calibrated on (the policy visits states the expert never does, e.g. at corners).
+    A goal-conditioned policy follows the route's goal views (every ``goals_every_m``, default its own spacing).
     ``depth`` also stores the proximity labels (``inv_depth``, for ``PolicyConfig.depth_weight``).
     ``goals_every_m`` also stores the route's goal chain (`SimRobot.route_goal_views`), for goal-conditioned policies.
     """
@@ -48,6 +49,10 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
     expert = Expert(robot.world.route)
     if policy is not None:
         policy.reset()
+    chain = None
+    if policy is not None and getattr(policy, "goal_conditioned", False):  # it steers by the route's goal views
+        chain = robot.route_goal_views(goals_every_m or policy.model.cfg.goals_every_m)
+        policy.follow_goal_views(*chain)
     noise = DartNoise(np.random.default_rng([world_seed, 4]))
     rows: dict[str, list] = {k: [] for k in ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m", "inv_depth")}
     end = robot.world.route.length - 1.0
@@ -73,7 +78,7 @@ def record_episode(spec: WorldSpec, world_seed: int, steps: int, rig: CameraRig,
             raise RuntimeError(f"expert collided with {robot.collision.kind} (seed {world_seed}); demonstrations must be collision-free")
         if robot.s >= end:
             break
-    goals = robot.route_goal_views(goals_every_m) if goals_every_m else (None, None)
+    goals = (chain if chain is not None else robot.route_goal_views(goals_every_m)) if goals_every_m else (None, None)
     meta = {"seed": world_seed, "style": spec.style, "segments": [s.model_dump() for s in spec.segments], "frames": len(rows["expert"])}
     return Episode(
         images=np.stack(rows["images"]),
