@@ -257,3 +257,34 @@ def test_rollouts_of_a_gnm_follow_the_routes_goal_views(tiny_gnm_folder, tmp_pat
     ep = next(iter(iter_episodes(tmp_path / "ro")))
     chain = policy.goal_chain  # the chain it steered by is the one saved beside the frames
     assert chain is not None and np.array_equal(chain.images, ep.goal_images)
+
+
+def test_goal_switches_are_the_frames_whose_chain_goal_changes(goal_data):
+    from infer_bt.data.episodes import iter_episodes
+    from infer_bt.training.goal_check import goal_switch_ticks
+
+    ep = next(iter(iter_episodes(goal_data)))
+    idx = oracle_goal_index(ep.goal_s, ep.s, 1.0)
+    marks = goal_switch_ticks(ep, 1.0)
+    assert not marks[0] and marks.sum() == len(set(idx.tolist())) - 1
+    assert all(idx[i] != idx[i - 1] for i in np.flatnonzero(marks))
+
+
+def test_a_goal_switch_restarts_the_onset_channels_level(tiny_gnm_folder):
+    from infer_bt.ood.policy import OODAwarePolicy
+    from infer_bt.robot import Observation
+
+    rng = np.random.default_rng(1)
+    view = rng.integers(0, 255, (3, 24, 32, 3), dtype=np.uint8)
+    goals = rng.integers(0, 255, (3, 3, 24, 32, 3), dtype=np.uint8)
+    policy = OODAwarePolicy.load(tiny_gnm_folder)
+    assert policy.alarm.onset is not None
+    chain = policy.follow_goal_views(goals, np.array([2.0, 4.0, 6.0]))
+    chain.advance_m = -1.0  # hold the chain where the test puts it (the untrained head reads every goal at 0 m)
+    readings = [policy.step(Observation(images=view, pose=np.zeros(3), t=0.1 * k)) for k in range(3)]
+    assert readings[0].onset_level is None and readings[2].onset_level is not None
+    assert [r.goal_index for r in readings] == [0, 0, 0]
+    chain.index = 1  # the chain moves on: the score's level moves with the goal
+    switched = policy.step(Observation(images=view, pose=np.zeros(3), t=0.3))
+    assert switched.onset_level is None and switched.onset == 1.0
+    assert policy.step(Observation(images=view, pose=np.zeros(3), t=0.4)).onset_level is not None

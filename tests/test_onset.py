@@ -113,3 +113,17 @@ def test_calibrate_fits_the_onset_band_on_windows_that_restart(tmp_path, tiny_tr
     np.testing.assert_allclose(stepped, policy.onset.series(series[0][:8]), rtol=1e-4)
     off = calibrate(model, calib, CalibrationConfig(detector="vib_kl", alpha=0.2, T=20, onset_alpha=0.0, debounce=1))
     assert off.band_json()["onset"] is None and "onset_false_alarm_rate" not in off.report
+
+
+def test_the_level_restarts_where_a_goal_switch_is_marked():
+    from infer_bt.ood.onset import OnsetScore
+
+    onset = OnsetScore(history=5, floor=1.0)
+    scores = np.r_[np.full(10, 50.0), np.full(10, 110.0)]  # the score's level moves with a new goal at tick 10
+    plain = onset.series(scores)
+    restarts = np.zeros(20, bool)
+    restarts[10] = True
+    restarted = onset.series(scores, restarts)
+    assert plain[10] == pytest.approx(2.2)  # read as a sudden onset
+    assert restarted[10] == 1.0 and np.allclose(restarted[11:], 1.0)  # the new goal's level is the new reference
+    assert np.array_equal(plain[:10], restarted[:10])

@@ -63,10 +63,16 @@ class OnsetScore:
         self._past.append(float(score))
         return float(ratio)
 
-    def series(self, scores: np.ndarray) -> np.ndarray:
-        """Ratios of one score series starting at a reset (calibration: one call per window)."""
+    def series(self, scores: np.ndarray, restarts: np.ndarray | None = None) -> np.ndarray:
+        """Ratios of one score series starting at a reset (calibration: one call per window); the level also
+        restarts at each tick ``restarts`` marks (a goal-conditioned policy's goal switches, as at deployment)."""
         tracker = OnsetScore(self.history, self.floor, source=self.source)
-        return np.array([tracker.update(float(s)) for s in np.asarray(scores, float)])
+        out = []
+        for i, s in enumerate(np.asarray(scores, float)):
+            if restarts is not None and restarts[i]:
+                tracker.reset()
+            out.append(tracker.update(float(s)))
+        return np.array(out)
 
     def bound(self, t: int) -> float:
         return self.band.bound(t) if self.band is not None else float("inf")

@@ -72,6 +72,7 @@ class OODAwarePolicy:
         self.goal_chain: GoalChain | None = None  # a goal-conditioned policy's route (`set_goal_chain`)
         self._next_goal: tuple | None = None  # ((chain views, index), the next goal's features)
         self.goal_bound_m: float | None = None  # the goal check's bound (band.json's ``goal`` entry)
+        self._goal_key: tuple | None = None  # (chain views, index) of the goal the last step read
         for p in self.model.parameters():
             p.requires_grad_(False)  # only the feature map needs a gradient
 
@@ -150,6 +151,7 @@ class OODAwarePolicy:
         self.state = None
         self.t = 0
         self.alarm.reset()
+        self._goal_key = None
 
     def step(self, obs: Observation) -> Perception:
         """The policy's forward with the taps the detector asks for, the action, the detector's reading, the alarm;
@@ -157,10 +159,13 @@ class OODAwarePolicy:
         distance head (`GoalChain.update`)."""
         images = obs.images
         chain = self.goal_chain
+        switched = False
         if self.goal_conditioned:
             if chain is None:
                 raise RuntimeError("a goal-conditioned policy needs goal views: set_goal_chain() first")
             images = with_goal(obs.images, chain.current)
+            key = (id(chain.images), chain.index)
+            switched, self._goal_key = self._goal_key is not None and key != self._goal_key, key
         fwd = self.detector.encode(self.model, to_input(images)[None])  # [1, 3, 3 (6 with a goal), H, W]
         previous = self.state
         with torch.no_grad():
@@ -183,6 +188,10 @@ class OODAwarePolicy:
         w = float(a[1]) * self.model.cfg.omega_scale
         t = self.t
         self.t += 1
+        if switched and self.alarm.onset is not None:
+            # the score's level moves with the goal: a new goal restarts the onset channel's recent level (as
+            # calibration restarts it at each goal switch), so a goal switch is not read as a sudden onset
+            self.alarm.onset.reset()
         r = self.alarm.update(t, ev.score, ev.onset_input, obs.images, float(obs.pose[2]))
         scores, bin_ood, side = self.bins.classify_masses(ev.bin_masses)
         c = r.change

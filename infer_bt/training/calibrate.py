@@ -41,7 +41,7 @@ from ..ood.proximity import ProximityDetector, ProximityNet, ProximityScore
 from ..policy.model import VIBPolicy, kl_divergence, to_input
 from ..specfile import write_atomic
 from .calibration_config import CalibrationConfig
-from .goal_check import chain_distances, fit_goal_check, with_chain_goals
+from .goal_check import chain_distances, fit_goal_check, goal_switch_ticks, with_chain_goals
 
 # detectors calibrated without the change channel: the paper's method and its baselines, as published
 PAPER_CHAIN = ("vib_kl", *BASELINES)
@@ -172,8 +172,10 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         raise ValueError("the proximity detector needs a proximity net")
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))
+    goal_switches = None
     if goal:  # each frame with the goal a chain shows it: what the detectors read at deployment
         eps = [with_chain_goals(ep, model.cfg.advance_m) for ep in eps]
+        goal_switches = [goal_switch_ticks(ep, model.cfg.advance_m) for ep in eps]
     fit_idx, hold_idx = _split(len(eps), cfg)
     fit_set = set(fit_idx.tolist())
 
@@ -245,7 +247,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
     result: dict[str, CalibratedDetector] = {}
     for name in sorted(detectors, key=lambda n: n != default):  # the default first: its report keys are the plain ones
         result[name] = _calibrate_one(cfg, model, name, detectors[name], series, eps, fit_idx, hold_idx,
-                                      report, name == default, change, change_held, progress)
+                                      report, name == default, change, change_held, progress, goal_switches)
     report["debounce"] = cfg.debounce
     goal_entry = None
     if goal:
@@ -310,9 +312,10 @@ def add_to_folder(folder: str | Path, calibrated: dict[str, CalibratedDetector],
 
 def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Detector, series: dict, eps: list,
                    fit_idx, hold_idx, report: dict, is_default: bool, change: ChangeChannel | None,
-                   change_held: np.ndarray | None, progress: Callable[[str, int, int], None]) -> CalibratedDetector:
+                   change_held: np.ndarray | None, progress: Callable[[str, int, int], None],
+                   restarts: list[np.ndarray] | None = None) -> CalibratedDetector:
     """One detector's bands (plain and modulated; the chosen one), onset channel, change channel and bins, from its
-    per-episode scores ``series[name]``; its held-out rates go into ``report``."""
+    per-episode scores ``series[name]``; its held-out rates go into ``report``. ``restarts``: `_fit_onset`'s."""
     smoother = None
     raw = series[name]
     if name == "vib_kl" and cfg.vib_kl_smoothing is not None:
@@ -338,7 +341,7 @@ def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Det
     all_s = np.concatenate(raw)
     report[f"{key}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
     onset = _fit_onset(cfg, name, series, fit_idx, hold_idx, report if is_default else None,
-                       fitted[pick], smoother, change_held)
+                       fitted[pick], smoother, change_held, restarts=restarts)
     # each detector its own channel (it keeps the previous frame); the paper's chain stays as published
     own = ChangeChannel.from_dict(change.to_dict()) if change is not None and name not in PAPER_CHAIN else None
     alarm = Alarm(fitted[pick], onset, smoother, own)
@@ -387,10 +390,10 @@ def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, ho
 
 def _fit_onset(cfg: CalibrationConfig, name: str, series: dict, fit_idx, hold_idx, report: dict | None,
                band: FunctionalBand, smoother: KalmanSmoother | None,
-               change_held: np.ndarray | None = None) -> OnsetScore | None:
+               change_held: np.ndarray | None = None, restarts: list[np.ndarray] | None = None) -> OnsetScore | None:
     """The onset channel of detector ``name`` (None when ``onset_alpha`` is 0); ``report`` gets its held-out rates
     (the default detector's only; the detector's false-alarm rate counts the change channel's ``change_held``
-    flags too)."""
+    flags too). ``restarts``: per episode, the ticks where a goal-conditioned policy's goal switched."""
     if cfg.onset_alpha <= 0:
         return None
     source = cfg.onset_source if name == "proximity" else "score"
@@ -402,8 +405,14 @@ def _fit_onset(cfg: CalibrationConfig, name: str, series: dict, fit_idx, hold_id
     else:
         floor = float(np.quantile(np.concatenate([raw[i] for i in fit_idx]), 0.25))
     onset = OnsetScore(cfg.onset_history, max(floor, 1e-6), source=source)
-    ratios = {k: np.array([onset.series(w) for w in wins]).reshape(len(wins), cfg.T)
-              for k, wins in (("fit", fit_w), ("hold", hold_w))}
+    if restarts is not None:  # the level restarts at each goal switch, as the step restarts it
+        marks = {k: chunk([restarts[i].astype(float) for i in idx], cfg.T) > 0.5
+                 for k, idx in (("fit", fit_idx), ("hold", hold_idx))}
+        ratios = {k: np.array([onset.series(w, m) for w, m in zip(wins, marks[k])]).reshape(len(wins), cfg.T)
+                  for k, wins in (("fit", fit_w), ("hold", hold_w))}
+    else:
+        ratios = {k: np.array([onset.series(w) for w in wins]).reshape(len(wins), cfg.T)
+                  for k, wins in (("fit", fit_w), ("hold", hold_w))}
     onset.band = FunctionalBand.fit(ratios["fit"], cfg.onset_alpha, rng=np.random.default_rng(cfg.seed), run=cfg.debounce)
     if report is not None:
         report["onset_alpha"] = cfg.onset_alpha

@@ -31,6 +31,13 @@ def with_chain_goals(ep, advance_m: float, ahead: int = 0):
     return replace(ep, images=with_goal(ep.images[..., :3], ep.goal_images[idx]))
 
 
+def goal_switch_ticks(ep, advance_m: float) -> np.ndarray:
+    """``[T]`` bool: the frames whose chain goal differs from the frame before's (the onset channel's level restarts
+    there: the score's level moves with the goal)."""
+    idx = oracle_goal_index(ep.goal_s, ep.s, advance_m)
+    return np.r_[False, np.diff(idx) != 0]
+
+
 def chain_distances(model: GNMPolicy, ep, advance_m: float) -> np.ndarray:
     """What the goal check reads on each frame of a nominal episode ``[T]`` (m): the nearer of the distance head's
     readings of the chain's current goal and the next one."""
