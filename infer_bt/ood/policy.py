@@ -121,7 +121,7 @@ class OODAwarePolicy:
         nxt = chain.next
         if nxt is None:
             return None
-        key = (id(chain.images), chain.index)
+        key = chain.key
         enc = self.model.encoder
         with torch.no_grad():
             if self._next_goal is None or self._next_goal[0] != key:
@@ -164,7 +164,7 @@ class OODAwarePolicy:
             if chain is None:
                 raise RuntimeError("a goal-conditioned policy needs goal views: set_goal_chain() first")
             images = with_goal(obs.images, chain.current)
-            key = (id(chain.images), chain.index)
+            key = chain.key
             switched, self._goal_key = self._goal_key is not None and key != self._goal_key, key
         fwd = self.detector.encode(self.model, to_input(images)[None])  # [1, 3, 3 (6 with a goal), H, W]
         previous = self.state

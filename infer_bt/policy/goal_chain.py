@@ -49,6 +49,11 @@ class GoalChain:
         return self.images[self.index + 1] if self.index + 1 < len(self.images) else None
 
     @property
+    def key(self) -> tuple[int, int]:
+        """Which goal view is current: it changes when the chain moves on, and when `replace_rest` swaps the views."""
+        return id(self.images), self.index
+
+    @property
     def at_end(self) -> bool:
         return self.index == len(self.images) - 1
 

@@ -46,6 +46,15 @@ class Frames:
         return np.concatenate(out) if out else np.zeros(0, int)
 
 
+def optimiser_step(loss: torch.Tensor, model: torch.nn.Module, opt: torch.optim.Optimizer, sched) -> None:
+    """One gradient step on ``loss``: gradients clipped to norm 5, then the optimiser and its schedule step."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+    opt.step()
+    sched.step()
+
+
 def normalise(actions: np.ndarray, cfg: PolicyConfig) -> np.ndarray:
     return actions / np.array([cfg.v_scale, cfg.omega_scale], np.float32)
 
@@ -111,11 +120,7 @@ def train(
             idx = order[i * batch : (i + 1) * batch][:, None] + offsets  # [B, T]
             x = to_input(frames.images[idx])
             loss, bc, kl, aux = vib_loss(model, x, targets[idx], inv_depth=None if depth_targets is None else depth_targets[idx])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-            opt.step()
-            sched.step()
+            optimiser_step(loss, model, opt, sched)
             sums += [loss.item(), bc.item(), kl.item(), aux.item()]
             if on_step:
                 on_step({"epoch": epoch, "step": i, "steps": steps_per_epoch, "loss": loss.item(), "bc": bc.item(), "kl": kl.item(),

@@ -18,7 +18,7 @@ from ..data.episodes import iter_episodes, read_manifest
 from .config import PolicyConfig, TrainConfig
 from .gnm import DISTANCE, GNMPolicy, oracle_goal_index, with_goal
 from .model import kl_divergence, to_input
-from .train import normalise
+from .train import normalise, optimiser_step
 
 WINDOW = 8  # frames per training window: the first few with a partial context, as after a reset
 
@@ -128,11 +128,7 @@ def train_gnm(data, cfg: PolicyConfig, tcfg: TrainConfig, seed: int = 0,
             pick = order[i * tcfg.batch : (i + 1) * tcfg.batch]
             x, target, dist, mask = sample_batch(frames, starts[pick], eps[pick], cfg, rng, train_eps)
             loss, bc, d, kl = gnm_loss(model, x, target, dist, mask)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-            opt.step()
-            sched.step()
+            optimiser_step(loss, model, opt, sched)
             sums += [loss.item(), bc.item(), d.item(), kl.item()]
             if on_step:
                 on_step({"epoch": epoch, "step": i, "steps": steps_per_epoch, "loss": loss.item(), "bc": bc.item(),

@@ -180,7 +180,13 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
     fit_set = set(fit_idx.tolist())
 
     progress = on_progress or _silent
-    # one pass for the posterior and the patch Gaussians' running sums
+
+    def wanted(name: str) -> bool:
+        return cfg.detectors is None or name in cfg.detectors or name == default
+
+    fit_proximity = proximity is not None and wanted("proximity")
+    fit_patch = wanted("patch") or fit_proximity  # the proximity score is built on the patch Gaussians
+    # one pass for the posterior and (when asked for) the patch Gaussians' running sums
     acc = PatchGaussian.Accumulator()
     kls, mus, cams = [], [], []
     grid = model.fm_shape[1:]
@@ -189,9 +195,9 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         for j in range(0, len(ep.images), 256):
             x = to_input(ep.images[j : j + 256])
             with torch.no_grad():
-                fm, taps = encoder_taps(model, x, grid)
+                fm, taps = encoder_taps(model, x, grid) if fit_patch else (model.encoder(x), None)
                 mu, logvar = model.bottleneck(fm)
-            if i in fit_set:
+            if i in fit_set and taps is not None:
                 acc.add(taps)
             k.append(kl_divergence(mu, logvar).numpy())
             m.append(mu.numpy())
@@ -203,7 +209,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         progress("features", i + 1, len(eps))
     maha = MahalanobisDetector.fit(np.concatenate([mus[i] for i in fit_idx]))
     patch = PatchDetector(PatchGaussian.fit(acc, model.fm_shape[1:], top_k=cfg.patch_top_k, dims=cfg.patch_dims,
-                                            seed=cfg.seed))
+                                            seed=cfg.seed)) if fit_patch else None
     vib_kl = VIBKLDetector(cfg.vib_kl_bins)
     if cfg.vib_kl_per_camera:
         if model.cfg.bottleneck != "per_camera":
@@ -217,11 +223,7 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
     series: dict[str, list[np.ndarray]] = {
         "vib_kl": kl_series, "mahalanobis": [maha.score(torch.from_numpy(m), None).numpy() for m in mus], "patch": []}
 
-    def wanted(name: str) -> bool:
-        return cfg.detectors is None or name in cfg.detectors or name == default
-
-    fit_proximity = proximity is not None and wanted("proximity")
-    for i, ep in enumerate(eps if patch is not None and (wanted("patch") or fit_proximity) else []):
+    for i, ep in enumerate(eps if patch is not None else []):
         series["patch"].append(patch.scores(model, ep.images))
         progress("patch scores", i + 1, len(eps))
     if fit_proximity:
