@@ -19,8 +19,10 @@
 Script items (comma separated, each optionally ``*N``): ``ok`` (in distribution); ``ood`` (detected, nothing localised:
 a flat map, as for a blackout); ``ood:L``, ``ood:M``, ``ood:R`` or combinations such as ``ood:LR`` (detected, those bins
 OOD: the score above the band); ``jump``, ``jump:R`` … (detected by the onset channel alone: a sudden jump, the score
-still under the band); ``goal`` (a goal-conditioned policy's goal check alone: its distance head puts the goal beyond
-the bound, the score under the band, no bin OOD). After the script ends the policy keeps answering ``ok``.
+still under the band); ``goal`` (a goal-conditioned policy's goal check failing: its distance head puts the goal beyond
+the bound, the score under the band, no bin OOD; as a deployed policy reports it by default, that tick is not OOD,
+so it starts no recovery but holds one: ``ood*4, goal*100``); ``infeasible`` (both: the score above the band and the
+goal check failing, no bin OOD, as an infeasible goal looks). After the script ends the policy keeps answering ``ok``.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from .sim.kinematics import Limits, integrate
 if TYPE_CHECKING:
     import py_trees
 
-_ITEM = re.compile(r"^(ok|ood|jump|goal)(?::([LMR]{1,3}))?(?:\*(\d+))?$")
+_ITEM = re.compile(r"^(ok|ood|jump|goal|infeasible)(?::([LMR]{1,3}))?(?:\*(\d+))?$")
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,7 @@ class ScriptedTick:
     ood: bool
     bins: tuple[bool, bool, bool] = (False, False, False)
     onset: bool = False  # detected by the onset channel (the score under the band)
-    goal_far: bool = False  # detected by the goal check alone (the goal beyond the distance head's bound)
+    goal_far: bool = False  # the goal check fails (the goal beyond the distance head's bound)
 
 
 def parse_script(script: str) -> list[ScriptedTick]:
@@ -58,15 +60,16 @@ def parse_script(script: str) -> list[ScriptedTick]:
         item = raw.strip()
         m = _ITEM.match(item)
         if not m:
-            raise ValueError(f"script item {i} {item!r}: expected ok, ood, ood:[LMR], jump, jump:[LMR] or goal, "
-                             "optionally *N")
+            raise ValueError(f"script item {i} {item!r}: expected ok, ood, ood:[LMR], jump, jump:[LMR], goal or "
+                             "infeasible, optionally *N")
         kind, sides, count = m.group(1), m.group(2) or "", int(m.group(3) or 1)
-        if kind in ("ok", "goal") and sides:
+        if kind in ("ok", "goal", "infeasible") and sides:
             raise ValueError(f"script item {i} {item!r}: only ood and jump take bins")
         if len(set(sides)) != len(sides):
             raise ValueError(f"script item {i} {item!r}: a bin is repeated")
         bins = ("L" in sides, "M" in sides, "R" in sides)
-        ticks += [ScriptedTick(kind != "ok", bins, kind == "jump", kind == "goal")] * count
+        ticks += [ScriptedTick(kind in ("ood", "jump", "infeasible"), bins, kind == "jump",
+                               kind in ("goal", "infeasible"))] * count
     return ticks
 
 
@@ -109,7 +112,7 @@ class ScriptedPolicy:
                 heat[:, b * w : (b + 1) * w] = 1.0
         bin_ood = np.array(tick.bins)
         side = side_of(tick.bins)
-        score = self.bound * (2.0 if tick.ood and not (tick.onset or tick.goal_far) else 0.5)
+        score = self.bound * (2.0 if tick.ood and not tick.onset else 0.5)
         if self.live_view:  # a working camera: the view changes as the robot moves or turns
             score *= 1.0 + 0.01 * (float(np.sum(np.abs(np.asarray(obs.pose, float)))) % 1.0)
         t = self.t

@@ -98,11 +98,20 @@ def test_frames_are_paired_with_the_goal_a_chain_shows_them():
 
 
 def test_an_infeasible_goal_ends_in_get_help_saying_the_goal_is_unreachable(tree_harness):
-    h = tree_harness("infer", "ok*10, goal*400").run(400)
+    # the score detects the goal from beyond the wall, and falls under its band as the robot looks about; the goal
+    # check, failing throughout, holds the recovery until the help request
+    h = tree_harness("infer", "ok*10, infeasible*8, goal*400").run(400)
     assert h.help_reason is not None, h.macro_actions
     assert "the goal is not reachable from here" in h.help_reason
     # it looks left, then right across, in place; the third attempt (nothing localised) backs up
     assert h.macro_actions == ["rotate_left", "rotate_right", "backtrack"]
+
+
+def test_the_goal_check_alone_starts_no_recovery_and_one_that_clears_ends(tree_harness):
+    h = tree_harness("infer", "ok*10, goal*100").run(100)  # a reachable goal the head misreads on a long route
+    assert h.macro_actions == [] and h.help_reason is None
+    h = tree_harness("infer", "ok*10, ood:R*4, ok*100").run(100)  # the same recovery, its goal within reach
+    assert h.macro_actions == ["rotate_left"] and h.help_reason is None
 
 
 def test_a_path_follower_never_takes_the_goal_branch(tree_harness):
@@ -288,3 +297,47 @@ def test_a_goal_switch_restarts_the_onset_channels_level(tiny_gnm_folder):
     switched = policy.step(Observation(images=view, pose=np.zeros(3), t=0.3))
     assert switched.onset_level is None and switched.onset == 1.0
     assert policy.step(Observation(images=view, pose=np.zeros(3), t=0.4)).onset_level is not None
+
+
+def test_the_goal_check_alone_detects_only_where_the_mission_says_so(tiny_gnm_folder):
+    from infer_bt.ood.policy import OODAwarePolicy
+    from infer_bt.robot import Observation
+
+    rng = np.random.default_rng(2)
+    views = rng.integers(0, 255, (6, 3, 24, 32, 3), dtype=np.uint8)
+    goals = rng.integers(0, 255, (3, 3, 24, 32, 3), dtype=np.uint8)
+    policy = OODAwarePolicy.load(tiny_gnm_folder)
+
+    def readings(bound_m: float, detects: bool):
+        policy.reset()
+        policy.follow_goal_views(goals, np.array([2.0, 4.0, 6.0])).advance_m = -1.0
+        policy.goal_bound_m, policy.goal_check_detects = bound_m, detects
+        return [policy.step(Observation(images=v, pose=np.zeros(3), t=0.1 * k)) for k, v in enumerate(views)]
+
+    unchecked = readings(float("inf"), False)
+    by_default, detecting = readings(-1.0, False), readings(-1.0, True)  # every goal read beyond the bound
+    assert all(p.goal_unreachable for p in by_default + detecting)
+    assert not any(p.goal_unreachable for p in unchecked) and not all(p.ood for p in unchecked)
+    # by default the goal check leaves the OOD flag to the detector: the same ticks as with no goal check at all
+    assert [p.ood for p in by_default] == [p.ood for p in unchecked]
+    assert all(p.ood for p in detecting)
+
+
+def test_a_missions_goal_check_setting_reaches_the_policy_and_a_path_follower_refuses_it(tiny_gnm_folder, tmp_path,
+                                                                                          run_cli):
+    from infer_bt.mission.runner import MissionRunner
+    from infer_bt.mission.schema import MissionSpec
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    policy = OODAwarePolicy.load(tiny_gnm_folder)
+    spec = {"name": "g", "policy": str(tiny_gnm_folder), "world": {"segments": [{"kind": "corridor", "length_m": 12}]},
+            "legs": [{"name": "a", "end_m": 10, "time_budget_s": 6, "goal_every_m": 2.0}]}
+    MissionRunner(MissionSpec.model_validate({**spec, "detection": {"goal_check": "detect"}}), "infer", policy=policy)
+    assert policy.goal_check_detects
+    MissionRunner(MissionSpec.model_validate(spec), "infer", policy=policy)  # the next run on a worker's policy
+    assert not policy.goal_check_detects
+    p = tmp_path / "m.yaml"
+    p.write_text("name: m\nworld:\n  segments: [{kind: corridor, length_m: 30}]\nlegs:\n"
+                 "  - {name: a, end_m: 25, time_budget_s: 90}\ndetection:\n  goal_check: detect\n")
+    code, _, err = run_cli("validate", p)
+    assert code == 2 and err.startswith(f"{p}:7: detection.goal_check: a goal check needs a goal-conditioned"), err

@@ -38,6 +38,9 @@ class Perceive(ServiceBehaviour):
     a blacked-out camera gives the same frame wherever the robot is, and so does a still scene to a standing robot.
     ``detection_onset`` says whether a sudden onset (`Perception.onset_flag`: the onset channel's jump of the score,
     or the change channel's appearance between two frames) flagged most of those ticks.
+    During a recovery a tick whose goal check fails (`Perception.goal_unreachable`: a goal-conditioned policy's
+    distance head puts the goal out of reach) counts as OOD too, so the recovery does not end there; outside one it
+    counts only as the perception says (`Perception.ood`).
     They forget the OOD ticks after ``window`` in-distribution ones — except during a recovery, whose later options
     (a sidestep after a wait) still need to know where the detection was.
 
@@ -58,7 +61,7 @@ class Perceive(ServiceBehaviour):
     """
 
     INPUT_PORTS = {"recovering": PortInformation(bool, description="from InDistribution: keep the detection's bins "
-                                                 "through the recovery", default_value=False)}
+                                                 "through the recovery, and count the goal check", default_value=False)}
     OUTPUT_PORTS = {
         "perception": PortInformation(Perception, description="the policy's Perception this tick"),
         "pose": PortInformation(np.ndarray, description="odometry pose (x, y, yaw)"),
@@ -116,7 +119,9 @@ class Perceive(ServiceBehaviour):
             return Status.FAILURE
         ood_streak = self.last("ood_streak", 0)
         ok_streak = self.last("ok_streak", 0)
-        if p.ood:
+        # a recovery does not end while the goal check puts the goal out of reach (a goal-conditioned policy), though
+        # that check alone does not start one: only the detector detects (unless the mission's goal_check is detect)
+        if p.ood or (p.goal_unreachable and self.read("recovering", False)):
             ood_streak, ok_streak = ood_streak + 1, 0
             self._bins.append(np.asarray(p.bin_ood, bool))
             self._lean.append(heat_centroid(p.heatmap))

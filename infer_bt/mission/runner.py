@@ -136,14 +136,17 @@ def check_policy(mission: MissionSpec, src: TreeSource) -> None:
 
 
 def check_goal_fields(mission: MissionSpec, goal_conditioned: bool) -> None:
-    """A path follower never sees a goal: an ``infeasible_goal`` failure or a leg's ``goal_every_m`` is refused at
-    its line rather than silently ignored."""
+    """A path follower never sees a goal: an ``infeasible_goal`` failure, a leg's ``goal_every_m`` or
+    ``detection.goal_check`` is refused at its line rather than silently ignored."""
     if goal_conditioned:
         return
     for i, f in enumerate(mission.failures):
         if f.type == "infeasible_goal":
             raise mission.error(("failures", i, "type"), f"infeasible_goal needs a goal-conditioned policy (gnm); "
                                 f"policy {mission.policy!r} follows a path and would never see the goal")
+    if mission.detection.goal_check is not None:
+        raise mission.error(("detection", "goal_check"), f"a goal check needs a goal-conditioned policy (gnm); "
+                            f"policy {mission.policy!r} follows a path and has none")
     for i, leg in enumerate(mission.legs):
         if leg.goal_every_m is not None:
             raise mission.error(("legs", i, "goal_every_m"), f"goal views need a goal-conditioned policy (gnm); "
@@ -195,6 +198,8 @@ class MissionRunner:
             change = getattr(getattr(policy, "alarm", None), "change", None)
             check_detection(mission, self.source, getattr(policy, "band", None), change.hold if change else None)
         self.policy = policy
+        if hasattr(self.policy, "goal_check_detects"):  # set on every run: a worker's shared policy serves many missions
+            self.policy.goal_check_detects = mission.detection.goal_check == "detect"
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
         self.robot = SimRobot(mission.world, seed=self.seed, failures=mission.failures, rig=rig, render=render,
                               renderer=renderer)

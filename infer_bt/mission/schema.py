@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import (
     BaseModel,
@@ -53,6 +54,11 @@ class DetectionSpec(BaseModel):
                               description="the band's T; must match the calibration (default: as calibrated)")
     n_consecutive: int | None = Field(default=None, ge=1, le=50,
                                       description="ticks above the band before detection (default: the tree's)")
+    goal_check: Literal["reason", "detect"] | None = Field(
+        default=None,
+        description="a goal-conditioned policy's goal check (its distance head against the calibrated bound): "
+                    "reason (default) names why a recovery failed and turns it into a look-about, but only the "
+                    "detector's score detects; detect: a goal read beyond the bound makes the tick OOD by itself")
 
 
 class RecoverySpec(BaseModel):

@@ -22,7 +22,7 @@ class Perception:
             calibrated; after the alarm's smoother when it has one).
         bound: the band's upper bound on ``score`` at this time index.
         ood: score outside the band, or the onset ratio above its own bound (when the calibration has an onset
-            channel).
+            channel); with a mission's ``detection.goal_check: detect``, also the goal check failing.
         heatmap: ``[H, 3W]`` where the score comes from, over the three cameras side by side (the patch score's
             distance map, or Grad-CAM of a posterior score).
         bin_scores, bin_ood: per bin (left, middle, right); side: the one side that stands out, or None.
@@ -38,9 +38,11 @@ class Perception:
             the bound within its last ``hold`` ticks); its bins are then OOD in ``bin_ood`` too.
         goal_distance_m, goal_bound_m: a goal-conditioned policy's distance head on the nearer of its chain's
             current and next goals (m), and the calibrated bound on it for a goal that can be reached; None for
-            path followers. Beyond the bound, the tick is OOD (`goal_unreachable`): the way on is lost, not one
-            goal view the head misreads (a box close beside a goal's pose). goal_index: which goal of the chain
-            is current.
+            path followers. Beyond the bound the goal is out of reach (`goal_unreachable`): the reason a recovery
+            gives, and what turns it into a look-about. By default that alone does not make the tick OOD: on a
+            long route the head reads some reachable goal views beyond the bound for seconds at a time, while a
+            goal from beyond a wall lifts the detector's score far over its band. goal_index: which goal of the
+            chain is current.
     """
 
     action: tuple[float, float]

@@ -72,6 +72,9 @@ class OODAwarePolicy:
         self.goal_chain: GoalChain | None = None  # a goal-conditioned policy's route (`set_goal_chain`)
         self._next_goal: tuple | None = None  # ((chain views, index), the next goal's features)
         self.goal_bound_m: float | None = None  # the goal check's bound (band.json's ``goal`` entry)
+        # whether the goal check alone makes a tick OOD (a mission's ``detection.goal_check: detect``); by default it
+        # gives the reason and picks the look-about inside a recovery, and only the detector's score detects
+        self.goal_check_detects = False
         self._goal_key: tuple | None = None  # (chain views, index) of the goal the last step read
         for p in self.model.parameters():
             p.requires_grad_(False)  # only the feature map needs a gradient
@@ -199,7 +202,8 @@ class OODAwarePolicy:
             bin_ood = np.asarray(bin_ood, bool) | np.asarray(c.bins, bool)
             side = side_of(bin_ood)
         far = goal_d is not None and self.goal_bound_m is not None and goal_d > self.goal_bound_m
-        return Perception((v, w), kl, r.score, r.bound, bool(r.ood or far), ev.heatmap, scores, bin_ood, side, t,
+        ood = bool(r.ood or (far and self.goal_check_detects))  # else the goal check holds a recovery (`Perceive`)
+        return Perception((v, w), kl, r.score, r.bound, ood, ev.heatmap, scores, bin_ood, side, t,
                           r.onset, r.onset_bound, r.onset_level, r.onset_input,
                           r.lower if math.isfinite(r.lower) else None,
                           c.score if c is not None else None, c.bound if c is not None else None,
