@@ -89,6 +89,29 @@ def test_an_infeasible_goal_replaces_the_rest_of_the_chain():
     assert not chain.update(0.1)
 
 
+def test_a_chain_that_does_not_move_on_while_the_robot_drives_on_stalls():
+    views = np.zeros((6, 3, 2, 2, 3), np.uint8)
+    chain = GoalChain(views, np.arange(2.0, 14.0, 2.0))  # 2 m apart: stalled beyond 4 spacings, 8 m
+    assert chain.stall_m == 8.0 and chain.since_moved_m is None and not chain.stalled
+    assert chain.update(0.5, xy=(0.0, 0.0)) and chain.since_moved_m == 0.0
+    assert not chain.update(3.0, xy=(7.9, 0.0)) and not chain.stalled
+    assert not chain.update(3.0, xy=(8.1, 0.0)) and chain.stalled
+    assert chain.update(0.5, xy=(8.2, 0.0)) and not chain.stalled  # it moved on: counted from here again
+    # an infeasible goal ends the chain; the robot driving on toward it stalls the chain all the same
+    chain.replace_rest(np.ones((3, 2, 2, 3), np.uint8))
+    assert chain.at_end and not chain.update(3.0, xy=(17.0, 0.0)) and chain.stalled
+    assert GoalChain(views, np.arange(2.0, 14.0, 2.0), stall_m=0.0).stall_m is None  # 0: never stalls
+
+
+def test_a_stalled_chain_reads_out_of_reach_and_says_why():
+    from infer_bt.ood.perception import Perception
+
+    p = Perception((0.5, 0.0), 1.0, 1.0, 2.0, False, np.zeros((4, 12)), np.zeros(3), np.zeros(3, bool), None, 0,
+                   goal_distance_m=2.0, goal_bound_m=5.0, goal_index=3, goal_since_m=9.0, goal_stall_m=8.0)
+    assert p.goal_unreachable and p.goal_stalled and not p.goal_far
+    assert "the goal is not reachable from here (no goal reached in the last 9.0 m > 8.0 m)" in p.describe()
+
+
 def test_frames_are_paired_with_the_goal_a_chain_shows_them():
     goal_s = np.array([2.0, 4.0, 6.0])
     assert oracle_goal_index(goal_s, np.array([0.0, 0.9, 1.1, 3.5, 5.5, 9.0]), 1.0).tolist() == [0, 0, 1, 2, 2, 2]
@@ -341,3 +364,22 @@ def test_a_missions_goal_check_setting_reaches_the_policy_and_a_path_follower_re
                  "  - {name: a, end_m: 25, time_budget_s: 90}\ndetection:\n  goal_check: detect\n")
     code, _, err = run_cli("validate", p)
     assert code == 2 and err.startswith(f"{p}:7: detection.goal_check: a goal check needs a goal-conditioned"), err
+
+
+def test_a_stalled_chain_makes_the_step_ood(tiny_gnm_folder):
+    from infer_bt.ood.policy import OODAwarePolicy
+    from infer_bt.robot import Observation
+
+    rng = np.random.default_rng(3)
+    view = rng.integers(0, 255, (3, 24, 32, 3), dtype=np.uint8)
+    goals = rng.integers(0, 255, (3, 3, 24, 32, 3), dtype=np.uint8)
+    policy = OODAwarePolicy.load(tiny_gnm_folder)
+    policy.goal_bound_m = float("inf")  # the distance head never reads far: only the stall can say so
+    policy.follow_goal_views(goals, np.array([2.0, 4.0, 6.0])).advance_m = -1.0  # and the chain never moves on
+
+    def at(x: float):
+        return policy.step(Observation(images=view, pose=np.array([x, 0.0, 0.0]), t=0.1))
+
+    near, far = at(0.0), at(8.5)
+    assert near.goal_since_m == 0.0 and not near.goal_unreachable
+    assert far.goal_stalled and far.ood and "no goal reached in the last 8.5 m" in far.describe()

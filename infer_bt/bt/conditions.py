@@ -146,7 +146,7 @@ class HeatmapLeans(ServiceBehaviour):
 
 class GoalUnreachable(ServiceBehaviour):
     """Does a goal-conditioned policy's goal check put its goal out of reach (`Perception.goal_unreachable`: the
-    distance head beyond its calibrated bound)?
+    distance head beyond its calibrated bound, or the goal chain stalled)?
 
     Then the robot first looks about in place for a view from which the goal reads reachable (the tree's
     ``LookForTheGoal``). Always FAILURE for a path follower, whose perception has no goal check.
@@ -160,8 +160,7 @@ class GoalUnreachable(ServiceBehaviour):
     def update(self) -> Status:
         p: Perception | None = self.read("perception")
         far = p is not None and p.goal_unreachable
-        self.feedback_message = (f"goal {p.goal_distance_m:.1f} m > bound {p.goal_bound_m:.1f} m" if far and p is not None
-                                 else "goal within reach (or no goal check)")
+        self.feedback_message = p.goal_reason() if far and p is not None else "goal within reach (or no goal check)"
         return Status.SUCCESS if far else Status.FAILURE
 
 

@@ -327,6 +327,8 @@ class MissionRunner:
                            onset_bound=round(p.onset_bound, 4) if np.isfinite(p.onset_bound) else None)
             if p.goal_distance_m is not None:  # goal-conditioned policies (additive keys)
                 row.update(goal_distance_m=round(p.goal_distance_m, 3), goal_index=p.goal_index)
+                if p.goal_since_m is not None:
+                    row.update(goal_since_m=round(p.goal_since_m, 3))
             if p.change is not None:  # calibrations with a change channel (additive keys)
                 row.update(change=round(p.change, 4), change_held=bool(p.change_held),
                            change_bound=round(p.change_bound, 4) if np.isfinite(p.change_bound) else None)

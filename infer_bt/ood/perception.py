@@ -42,7 +42,9 @@ class Perception:
             gives, and what turns it into a look-about. By default that alone does not make the tick OOD: on a
             long route the head reads some reachable goal views beyond the bound for seconds at a time, while a
             goal from beyond a wall lifts the detector's score far over its band. goal_index: which goal of the
-            chain is current.
+            chain is current. goal_since_m, goal_stall_m: how far the robot is from where its chain last moved on,
+            and how far that may be (`GoalChain.stall_m`); beyond it the chain is stalled, the goal out of reach
+            too, and the tick OOD: metres of driving toward a goal never reached are no misreading of one view.
     """
 
     action: tuple[float, float]
@@ -66,13 +68,26 @@ class Perception:
     goal_distance_m: float | None = None
     goal_bound_m: float | None = None
     goal_index: int | None = None
+    goal_since_m: float | None = None
+    goal_stall_m: float | None = None
+
+    @property
+    def goal_far(self) -> bool:
+        """The distance head puts the chain's current and next goals beyond its calibrated bound."""
+        return (self.goal_distance_m is not None and self.goal_bound_m is not None
+                and self.goal_distance_m > self.goal_bound_m)
+
+    @property
+    def goal_stalled(self) -> bool:
+        """The robot has gone further than ``goal_stall_m`` since its chain last moved on."""
+        return (self.goal_since_m is not None and self.goal_stall_m is not None
+                and self.goal_since_m > self.goal_stall_m)
 
     @property
     def goal_unreachable(self) -> bool:
-        """The distance head puts the chain's current and next goals beyond its calibrated bound: not reachable
-        from here."""
-        return (self.goal_distance_m is not None and self.goal_bound_m is not None
-                and self.goal_distance_m > self.goal_bound_m)
+        """The goal is not reachable from here: the distance head reads it beyond its bound, or the chain has
+        stalled."""
+        return self.goal_far or self.goal_stalled
 
     @property
     def onset_flag(self) -> bool:
@@ -100,6 +115,14 @@ class Perception:
             if self.change_held:
                 text += " (held)"
         if self.goal_unreachable:
-            text += (f"; the goal is not reachable from here (goal distance {self.goal_distance_m:.1f} m > bound "
-                     f"{self.goal_bound_m:.1f} m)")
+            text += f"; the goal is not reachable from here ({self.goal_reason()})"
         return text
+
+    def goal_reason(self) -> str:
+        """Why the goal reads out of reach, in words (empty when it does not)."""
+        why = []
+        if self.goal_far:
+            why.append(f"goal distance {self.goal_distance_m:.1f} m > bound {self.goal_bound_m:.1f} m")
+        if self.goal_stalled:
+            why.append(f"no goal reached in the last {self.goal_since_m:.1f} m > {self.goal_stall_m:.1f} m")
+        return "; ".join(why)

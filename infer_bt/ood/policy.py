@@ -173,7 +173,8 @@ class OODAwarePolicy:
         previous = self.state
         with torch.no_grad():
             act, self.state = self.model.decode(fwd.mu.detach()[:, None], self.state)
-        goal_d = goal_index = None
+        goal_d = goal_index = since = None
+        stalled = False
         if chain is not None and self.goal_conditioned:
             here, goal_index = self.model.distance_m(act), chain.index
             # the next goal's distance too, for a chain the robot has got ahead of
@@ -182,6 +183,7 @@ class OODAwarePolicy:
             # the goal check reads the nearer of the two: one goal view the head misreads (a box close beside its
             # pose) does not make the route unreachable; an infeasible goal ends the chain, so it is read alone
             goal_d = here if next_d is None else min(here, next_d)
+            since, stalled = chain.since_moved_m, chain.stalled
         if ACTION in self.detector.needs:
             fwd.extra["action"] = act[:, 0]
         ev = self.detector.evaluate(fwd, self.model)
@@ -202,13 +204,14 @@ class OODAwarePolicy:
             bin_ood = np.asarray(bin_ood, bool) | np.asarray(c.bins, bool)
             side = side_of(bin_ood)
         far = goal_d is not None and self.goal_bound_m is not None and goal_d > self.goal_bound_m
-        ood = bool(r.ood or (far and self.goal_check_detects))  # else the goal check holds a recovery (`Perceive`)
+        # a far reading alone holds a recovery (`Perceive`) but starts none, unless the mission says so; a stall does
+        ood = bool(r.ood or (far and self.goal_check_detects) or stalled)
         return Perception((v, w), kl, r.score, r.bound, ood, ev.heatmap, scores, bin_ood, side, t,
                           r.onset, r.onset_bound, r.onset_level, r.onset_input,
                           r.lower if math.isfinite(r.lower) else None,
                           c.score if c is not None else None, c.bound if c is not None else None,
                           bool(c is not None and c.held), goal_d, self.goal_bound_m if goal_d is not None else None,
-                          goal_index)
+                          goal_index, since, chain.stall_m if since is not None and chain is not None else None)
 
 
 _SHARED: dict[tuple[str, str | None], OODAwarePolicy] = {}
