@@ -22,7 +22,8 @@ OOD: the score above the band); ``jump``, ``jump:R`` … (detected by the onset 
 still under the band); ``goal`` (a goal-conditioned policy's goal check failing: its distance head puts the goal beyond
 the bound, the score under the band, no bin OOD; as a deployed policy reports it by default, that tick is not OOD,
 so it starts no recovery but holds one: ``ood*4, goal*100``); ``infeasible`` (both: the score above the band and the
-goal check failing, no bin OOD, as an infeasible goal looks). After the script ends the policy keeps answering ``ok``.
+goal check failing, no bin OOD, as an infeasible goal looks; ``infeasible:M`` … with those bins OOD, as clutter
+that hides the goal looks). After the script ends the policy keeps answering ``ok``.
 """
 
 from __future__ import annotations
@@ -60,11 +61,11 @@ def parse_script(script: str) -> list[ScriptedTick]:
         item = raw.strip()
         m = _ITEM.match(item)
         if not m:
-            raise ValueError(f"script item {i} {item!r}: expected ok, ood, ood:[LMR], jump, jump:[LMR], goal or "
-                             "infeasible, optionally *N")
+            raise ValueError(f"script item {i} {item!r}: expected ok, ood, ood:[LMR], jump, jump:[LMR], goal, "
+                             "infeasible or infeasible:[LMR], optionally *N")
         kind, sides, count = m.group(1), m.group(2) or "", int(m.group(3) or 1)
-        if kind in ("ok", "goal", "infeasible") and sides:
-            raise ValueError(f"script item {i} {item!r}: only ood and jump take bins")
+        if kind in ("ok", "goal") and sides:
+            raise ValueError(f"script item {i} {item!r}: only ood, jump and infeasible take bins")
         if len(set(sides)) != len(sides):
             raise ValueError(f"script item {i} {item!r}: a bin is repeated")
         bins = ("L" in sides, "M" in sides, "R" in sides)

@@ -130,6 +130,11 @@ def test_an_infeasible_goal_ends_in_get_help_saying_the_goal_is_unreachable(tree
     assert h.macro_actions == ["rotate_left", "rotate_right", "backtrack"]
 
 
+def test_clutter_that_hides_the_goal_is_side_stepped_not_looked_about_for(tree_harness):
+    h = tree_harness("infer", "ok*10, infeasible:L*4, ok*100").run(100)  # the goal out of reach, the left bin OOD
+    assert h.macro_actions == ["rotate_right"] and h.help_reason is None  # the sidestep away from it, no look left
+
+
 def test_the_goal_check_alone_starts_no_recovery_and_one_that_clears_ends(tree_harness):
     h = tree_harness("infer", "ok*10, goal*100").run(100)  # a reachable goal the head misreads on a long route
     assert h.macro_actions == [] and h.help_reason is None

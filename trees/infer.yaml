@@ -18,9 +18,10 @@
 # - the heatmap filter: bins and leans from the heatmap filtered per cell over the detection and the recovery;
 # - the route: a sidestep toward where the leg's path bends within route_ahead_m turns back along the path and
 #   passes along it (RouteTurns, pass_along: route), not along the old heading, which faces the bend's outer wall.
-# A goal-conditioned policy whose goal check puts the goal out of reach (an infeasible image goal) first looks about in
-# place (look_deg left, then look_across_deg right); later attempts take the branches below (clutter that hides the
-# goal fails the goal check too). With a path follower that branch never runs.
+# A goal-conditioned policy whose goal check puts the goal out of reach (an infeasible image goal), with nothing
+# localised in the heatmap, first looks about in place (look_deg left, then look_across_deg right); later attempts take
+# the branches below. Clutter that hides the goal fails the goal check too, but shows in a bin: it takes them at once.
+# With a path follower that branch never runs.
 # Node types: docs/nodes.md (`infer-bt nodes`).
 name: infer
 description: informed recovery (heatmap bins choose the macro-action)
@@ -96,10 +97,13 @@ root:
                                 memory: true
                                 children:
                                   - Sequence:
-                                      name: LookForTheGoal   # the goal check fails: nothing to pass, look about
+                                      name: LookForTheGoal   # the goal check fails, nothing localised: look about
                                       memory: true
                                       children:
                                         - GoalUnreachable
+                                        - Inverter: {name: LeftClear, child: {BinOOD: {name: LeftOOD, bin: left}}}
+                                        - Inverter: {name: MiddleClear, child: {BinOOD: {name: MiddleOOD, bin: middle}}}
+                                        - Inverter: {name: RightClear, child: {BinOOD: {name: RightOOD, bin: right}}}
                                         - Selector:
                                             name: LookAbout
                                             memory: true
