@@ -121,7 +121,8 @@ class Perceive(ServiceBehaviour):
         ok_streak = self.last("ok_streak", 0)
         # a recovery does not end while the goal check puts the goal out of reach (a goal-conditioned policy), though
         # that check alone does not start one: only the detector detects (unless the mission's goal_check is detect)
-        if p.ood or (p.goal_unreachable and self.read("recovering", False)):
+        recovering = bool(self.read("recovering", False))
+        if p.ood or (p.goal_unreachable and recovering):
             ood_streak, ok_streak = ood_streak + 1, 0
             self._bins.append(np.asarray(p.bin_ood, bool))
             self._lean.append(heat_centroid(p.heatmap))
@@ -131,7 +132,7 @@ class Perceive(ServiceBehaviour):
                 self._filter(p)
         else:
             ood_streak, ok_streak = 0, ok_streak + 1
-            if ok_streak >= self.window and not self.read("recovering", False):
+            if ok_streak >= self.window and not recovering:
                 self._bins.clear()
                 self._lean.clear()
                 self._lean_mid.clear()

@@ -173,7 +173,7 @@ class OODAwarePolicy:
         previous = self.state
         with torch.no_grad():
             act, self.state = self.model.decode(fwd.mu.detach()[:, None], self.state)
-        goal_d = goal_index = since = None
+        goal_d = goal_index = since = stall_m = None
         stalled = False
         if chain is not None and self.goal_conditioned:
             here, goal_index = self.model.distance_m(act), chain.index
@@ -183,7 +183,7 @@ class OODAwarePolicy:
             # the goal check reads the nearer of the two: one goal view the head misreads (a box close beside its
             # pose) does not make the route unreachable; an infeasible goal ends the chain, so it is read alone
             goal_d = here if next_d is None else min(here, next_d)
-            since, stalled = chain.since_moved_m, chain.stalled
+            since, stall_m, stalled = chain.since_moved_m, chain.stall_m, chain.stalled
         if ACTION in self.detector.needs:
             fwd.extra["action"] = act[:, 0]
         ev = self.detector.evaluate(fwd, self.model)
@@ -211,7 +211,7 @@ class OODAwarePolicy:
                           r.lower if math.isfinite(r.lower) else None,
                           c.score if c is not None else None, c.bound if c is not None else None,
                           bool(c is not None and c.held), goal_d, self.goal_bound_m if goal_d is not None else None,
-                          goal_index, since, chain.stall_m if since is not None and chain is not None else None)
+                          goal_index, since, stall_m)
 
 
 _SHARED: dict[tuple[str, str | None], OODAwarePolicy] = {}
