@@ -14,9 +14,9 @@ from .ood.baselines.checkpoint import file_name
 from .ood.model_folder import ASSETS
 from .ood.policy import OODAwarePolicy
 from .ood.proximity import ProximityConfig
+from .output_files import write_atomic
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
-from .specfile import write_atomic
 from .training.baselines import BaselineTraining, demonstration_frames, save_baseline, train_baseline
 from .training.calibrate import calibrate
 from .training.calibration_config import CalibrationConfig

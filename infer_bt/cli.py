@@ -19,7 +19,9 @@ from rich.table import Table
 from rich.text import Text
 from typer.exceptions import TyperException
 
-from .specfile import SpecError, check_output, write_atomic
+from .entry import take_signal
+from .output_files import check_output, check_output_folder, discard_temporaries, write_atomic
+from .specfile import SpecError, printable
 from .training.calibration_config import CalibrationConfig
 
 app = typer.Typer(
@@ -36,8 +38,14 @@ out = Console() if sys.stdout.isatty() else Console(width=160)  # piped to a fil
 
 
 def say(line: str, style: str | None = None, prefix: str = "") -> None:
-    """One line on stderr, printed literally: file names and messages may hold ``[``, ``:name:`` or markup."""
-    console.print(Text.assemble((prefix, style or ""), line), highlight=False, soft_wrap=True, emoji=False)
+    """One line on stderr, printed literally: file names and messages may hold ``[``, ``:name:`` or markup, and
+    their control characters (NUL, terminal escapes) are shown escaped, never sent raw."""
+    console.print(Text.assemble((prefix, style or ""), printable(line)), highlight=False, soft_wrap=True, emoji=False)
+
+
+def show(line: str) -> None:
+    """One line on stdout, printed literally with control characters escaped (names from files and the user)."""
+    out.print(Text(printable(line)), highlight=False, soft_wrap=True, emoji=False)
 
 
 def _bad_input(msg: str) -> typer.Exit:
@@ -46,18 +54,47 @@ def _bad_input(msg: str) -> typer.Exit:
     raise typer.Exit(2)
 
 
-def _outputs(inputs: tuple, **paths: Path | None) -> None:
-    """Check every output path before the work starts (writable, a regular file, none of the inputs, no two alike)."""
+def _outputs(inputs, force: bool = False, **paths: Path | None) -> dict[str, Path | None]:
+    """Check every output path before the work starts (`check_output`: writable, a regular file, none of the inputs
+    nor the package's files, no link without ``force``; no two alike). Returns each option's path to write (a link's
+    target with ``force``)."""
     seen: dict[str, str] = {}
+    checked: dict[str, Path | None] = {}
+    inputs = tuple(inputs)
     for option, path in paths.items():
+        checked[option] = None
         if path is None:
             continue
         flag = "--" + option.replace("_", "-")
-        check_output(path, flag, inputs)
-        key = str(Path(path).resolve())
+        checked[option] = check_output(path, flag, inputs, force)
+        key = str(checked[option].resolve())
         if key in seen:
             _bad_input(f"{path}: given to both {seen[key]} and {flag}")
         seen[key] = flag
+    return checked
+
+
+def _mission_inputs(mission, tree: str | None = None) -> list[Path]:
+    """Every file a run of ``mission`` reads: the mission file, its tree (or ``tree``), every file of its model
+    folder; outputs may be none of them."""
+    from .bt.loader import find_tree
+    from .ood.model_folder import policy_folder
+    from .specfile import stat_or_none
+
+    files = [Path(mission._source[0])] if mission._source[0] else []
+    try:
+        files.append(find_tree(tree or mission.tree))
+    except SpecError:
+        pass  # reported by the tree check, at its line
+    folder = policy_folder(mission.policy)
+    st = stat_or_none(folder)
+    if st is not None and folder.is_dir():
+        files += [f for f in sorted(folder.iterdir())[:1000] if f.is_file()]
+    return files
+
+
+FORCE_HELP = ("write an output through a symbolic link to a regular file you own (outputs are never the command's inputs "
+              "or the package's files)")
 
 
 @contextlib.contextmanager
@@ -126,18 +163,23 @@ def _with_settings(mission, settings: list[str]):
     import yaml
 
     from .mission.schema import RecoverySpec
+    from .yaml_core_schema import load_value
 
     given = mission.recovery.model_dump(exclude_unset=True)
     for item in settings:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             _bad_input(f"--set {item}: give KEY=VALUE (e.g. --set memory_radius_m=0)")
-        given[key.strip()] = yaml.safe_load(value)
+        try:
+            given[key.strip()] = load_value(value)
+        except (yaml.YAMLError, RecursionError) as e:
+            problem = getattr(e, "problem", None) or (str(e).splitlines() or [type(e).__name__])[0]
+            _bad_input(f"--set {key.strip()}: {value!r} is not a value ({problem})")
     try:
         recovery = RecoverySpec.model_validate(given)
     except pydantic.ValidationError as e:
         err = e.errors()[0]
-        _bad_input(f"--set {'.'.join(map(str, err['loc']))}: {err['msg']}")
+        _bad_input(f"--set {'.'.join(map(str, err['loc']))}: {err['msg'].replace('Value error, ', '')}")
     return mission.model_copy(update={"recovery": recovery})
 
 
@@ -246,9 +288,10 @@ def collect(
                                   corridor_turns=corridor_turns)
         except ValueError as e:
             _bad_input(str(e))
-        except KeyboardInterrupt:
-            console.print(f"interrupted: {out_dir} keeps the finished episodes; run the same command to resume")
-            raise typer.Exit(130) from None
+        except KeyboardInterrupt as e:
+            take_signal()  # reported here
+            say(f"{e or 'interrupted'}: {out_dir} keeps the finished episodes; run the same command to resume")
+            raise typer.Exit(getattr(e, "exit_code", 130)) from None
     out.print(f"{out_dir}: {manifest['counts']['episodes']} episodes, {manifest['counts']['frames']} frames")
 
 
@@ -276,6 +319,7 @@ def run(
                                            "(proximity: this project's, shipped default; vib_kl: the paper's KL + "
                                            "Grad-CAM; patch; mahalanobis; the paper's baselines flow, rnd, ae, vae_r, "
                                            "vae_kl); default: the mission's, else the model's"),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
     """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
     machine allows, and summarise the run.
@@ -292,13 +336,15 @@ def run(
         mission = mission.model_copy(update={"failures": []})
     if detector is not None:
         mission = _with_detector(mission, detector)
-    inputs = tuple(p for p in (Path(mission._source[0]) if mission._source[0] else None,
-                               Path(tree) if tree and Path(tree).exists() else None) if p is not None)
-    _outputs(inputs, json=json_out, trace=trace, preview=preview_png, rerun=rerun_file)
+    paths = _outputs(_mission_inputs(mission, tree), force, json=json_out, trace=trace, preview=preview_png,
+                     rerun=rerun_file)
+    json_out, trace, preview_png, rerun_file = (paths[k] for k in ("json", "trace", "preview", "rerun"))
     from .threads import hold_threads
 
     hold_threads(threads)
     trajectory: list = []
+    observers: list = []
+    runner = None
     if driver == "expert":
         from .mission.expert_run import run_expert
 
@@ -313,7 +359,6 @@ def run(
         if dropped:
             say(f"{src.path}: tree {src.name!r} does not declare {', '.join(dropped)}; the mission's values for them "
                 "are not used", "yellow", "note: ")
-        observers: list = []
         if rerun_file or rerun_serve or rerun_connect:
             from .viz.rerun_log import RerunLogger
 
@@ -329,22 +374,34 @@ def run(
             rec, robot = runner.run(), runner.robot
         trajectory = [p[:2] for p in rec.track["pose"]]
     summary = rec.as_dict()
-    if json_out:
-        rec.write(json_out)
-    if preview_png:
+    # what could not be written (a disk that filled during the run) is reported after every other output is written
+    failed = [(p, w.error) for p, w in ((trace, getattr(runner, "writer", None)),
+                                         (rerun_file, observers[0] if rerun_file else None)) if w is not None and w.error]
+
+    def draw_preview(path: Path) -> None:
         import cv2
         import numpy as np
 
         from .sim.preview import run_map
 
         img = run_map(robot, np.array(trajectory) if trajectory else None)
-        write_atomic(preview_png, cv2.imencode(".png", img)[1].tobytes())
+        write_atomic(path, cv2.imencode(".png", img)[1].tobytes())
+
+    for path, write in ((json_out, rec.write), (preview_png, draw_preview)):
+        if path is not None:
+            try:
+                write(path)
+            except OSError as e:
+                failed.append((path, f"cannot write: {e.strerror or e}"))
     if not quiet:
         _print_summary(summary)
-        if rerun_file:
-            out.print(f"recording: {rerun_file} — open it with [bold]rerun {rerun_file}[/bold]")
-        if json_out:
-            out.print(f"summary: {json_out} — draw it with [bold]infer-bt plot {json_out} --out run.png[/bold]")
+        if rerun_file and rerun_file not in dict(failed):
+            show(f"recording: {rerun_file} — open it with `rerun {rerun_file}`")
+        if json_out and json_out not in dict(failed):
+            show(f"summary: {json_out} — draw it with `infer-bt plot {json_out} --out run.png`")
+    if failed:
+        also = f" (also not written: {', '.join(str(p) for p, _ in failed[1:])})" if len(failed) > 1 else ""
+        _bad_input(f"{failed[0][0]}: {failed[0][1]}{also}")
     if rerun_serve and summary["outcome"] != "error" and not quiet:
         out.print("serving the recording until Ctrl-C")
         try:
@@ -756,21 +813,34 @@ def calibrate(
         _bad_input(f"{data}: not a dataset (no manifest.json)")
     if change_data is not None and not (change_data / "manifest.json").exists():
         _bad_input(f"--change-data: {change_data}: not a dataset (no manifest.json)")
-    cfg = CalibrationConfig(detector=detector, alpha=alpha, T=chunk, onset_alpha=onset_alpha, onset_history=onset_history,
-                            onset_source=onset_source, change_alpha=change_alpha, change_hold=change_hold,
-                            debounce=debounce, seed=seed, patch_dims=patch_dims or None,
-                            vib_kl_sides=vib_kl_sides, vib_kl_smoothing=vib_kl_smoothing or None, vib_kl_bins=vib_kl_bins)
+    try:
+        cfg = CalibrationConfig(detector=detector, alpha=alpha, T=chunk, onset_alpha=onset_alpha,
+                                onset_history=onset_history, onset_source=onset_source, change_alpha=change_alpha,
+                                change_hold=change_hold, debounce=debounce, seed=seed, patch_dims=patch_dims or None,
+                                vib_kl_sides=vib_kl_sides, vib_kl_smoothing=vib_kl_smoothing or None,
+                                vib_kl_bins=vib_kl_bins)
+    except ValueError as e:
+        _bad_input(f"calibrate: {e}")
+    check_output_folder(model, "--model", (data, *((change_data,) if change_data else ())))  # not the package's own
     net, _ = load_checkpoint(model / "policy.pt")
     proximity = load_proximity(model / "proximity.pt") if has_proximity else None
     baselines = load_baselines(model)  # every baseline trained into the folder (`infer-bt train-baseline`)
     with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
                   disable=not console.is_terminal) as bar:
         task = bar.add_task("calibrate", total=None, stage="")
-        result = do_calibrate(net, data, cfg, proximity=proximity,
-                              on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st),
-                              baselines=baselines, change_data=change_data)
+        try:
+            result = do_calibrate(net, data, cfg, proximity=proximity,
+                                  on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st),
+                                  baselines=baselines, change_data=change_data)
+        except ValueError as e:  # too little data for the asked alpha, a detector the model cannot have
+            _bad_input(f"{data}: {e}")
     written = result.write(model)
     r = result.report
+    for name, why in r.get("skipped", {}).items():
+        say(f"{data}: {why}; {name} was left out", "yellow", "note: ")
+    for channel in ("onset", "change"):
+        if f"{channel}_skipped" in r:
+            say(f"{data}: {r[channel + '_skipped']}, so the {channel} channel was not calibrated", "yellow", "note: ")
     out.print(f"wrote {written} (default detector {result.default}; calibrated: {', '.join(result.detectors)})")
     for name in result.detectors:
         key = legacy_name(name)
@@ -1048,7 +1118,7 @@ def validate(paths: list[str] = typer.Argument(..., help="mission or tree files 
     from .mission.schema import load_mission
     from .shipped import MISSION_SUFFIXES, TREE_SUFFIXES, resolve
 
-    bad = 0
+    bad = broken = 0
     for name in paths:
         p = resolve(name, "mission", MISSION_SUFFIXES) or resolve(name, "tree", TREE_SUFFIXES) or Path(name)
         try:
@@ -1064,10 +1134,16 @@ def validate(paths: list[str] = typer.Argument(..., help="mission or tree files 
                 what = f"tree {src.name}, policy {m.policy}"
             for line in src.warnings:
                 say(line, "yellow")
-            out.print(Text(f"{p}: ok ({what})"), highlight=False, emoji=False, soft_wrap=True)
+            show(f"{p}: ok ({what})")
         except SpecError as e:
             say(str(e))
             bad += 1
+        except Exception as e:  # noqa: BLE001 - one file's internal error must not change the others' verdicts
+            first = (str(e).splitlines() or [""])[0]
+            say(f"{p}: {type(e).__name__}: {first}", "red", "internal error: ")
+            broken += 1
+    if broken:
+        raise typer.Exit(1)
     if bad:
         raise typer.Exit(2)
 
@@ -1248,15 +1324,30 @@ def _print_figures(title: str, figures: dict, json_flag: bool) -> None:
     out.print(t)
 
 
+def _stopped(e: KeyboardInterrupt) -> None:
+    """A signal before the work was done (a run in progress ends itself, aborted, with its summary): one line, the
+    temporaries removed, exit 130 (SIGINT) or 143 (SIGTERM)."""
+    discard_temporaries()
+    say(f"{e or 'interrupted (SIGINT)'}: stopped; unfinished outputs were removed", "red")
+    sys.exit(getattr(e, "exit_code", 130))
+
+
 def main() -> None:
-    """The entry point: exit 0 done, 2 bad input (one line), 1 internal error (one line), 130 interrupted."""
+    """The command line: exit 0 done, 2 bad input (one line), 1 internal error (one line), 130 / 143 interrupted
+    by SIGINT / SIGTERM before the work was done (`infer_bt.entry` installs those handlers first)."""
     try:
         rc = app(standalone_mode=False)  # returns an Exit's code instead of raising it in this mode
+        if rc == 130:  # typer's answer to a KeyboardInterrupt it caught: a signal during start-up
+            signal_seen = take_signal()
+            if signal_seen is not None:
+                _stopped(signal_seen)
         sys.exit(rc if isinstance(rc, int) else 0)
     except SpecError as e:
         say(str(e))
         sys.exit(2)
     except typer.Exit as e:
+        if isinstance(e.__cause__, KeyboardInterrupt):  # typer turns Ctrl-C (and our SIGTERM) into Exit(130)
+            _stopped(e.__cause__)
         sys.exit(e.exit_code)
     except typer.Abort:
         sys.exit(130)
@@ -1267,8 +1358,8 @@ def main() -> None:
         sys.exit(getattr(e, "exit_code", 2) or 2)
     except SystemExit:
         raise
-    except KeyboardInterrupt:
-        sys.exit(130)
+    except KeyboardInterrupt as e:
+        _stopped(e)
     except Exception as e:  # noqa: BLE001 - the contract: internal errors are exit 1 with one line
         first = (str(e).splitlines() or [""])[0]
         say(f"{type(e).__name__}: {first}", "red", "internal error: ")

@@ -8,6 +8,7 @@ They live at the top of the repository (``missions/``, ``trees/``) and install a
 from __future__ import annotations
 
 import importlib.resources
+import os
 from pathlib import Path
 
 TREE_SUFFIXES = (".yaml", ".yml", ".xml")
@@ -15,13 +16,13 @@ MISSION_SUFFIXES = (".yaml", ".yml")
 SCENARIO_PREFIX = "nf"  # scenario missions (one failure type each, the paper's protocol): nf1_…, nf2_…
 
 
-def _folder(package: str) -> Path:
+def folder(package: str) -> Path:
+    """The folder a resource package (``infer_bt.trees``, ``infer_bt.missions``) is installed in."""
     return Path(str(importlib.resources.files(package)))
 
 
 def _files(package: str, suffixes: tuple[str, ...]) -> dict[str, Path]:
-    folder = _folder(package)
-    return {f.stem: f for f in sorted(folder.iterdir()) if f.suffix in suffixes and f.is_file()}
+    return {f.stem: f for f in sorted(folder(package).iterdir()) if f.suffix in suffixes and f.is_file()}
 
 
 def trees() -> dict[str, Path]:
@@ -43,7 +44,7 @@ def resolve(name_or_path: str | Path, kind: str, suffixes: tuple[str, ...]) -> P
     """A user's path if it names a file or has a file suffix; else the built-in ``kind`` ('tree' or 'mission') of
     that name; None when there is neither."""
     p = Path(name_or_path)
-    if p.suffix in suffixes or p.exists() or len(p.parts) > 1:
+    if p.suffix in suffixes or os.path.lexists(p) or len(p.parts) > 1:  # lexists: False for a name too long to exist
         return p
     table = trees() if kind == "tree" else missions()
     return table.get(str(name_or_path))

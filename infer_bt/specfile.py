@@ -7,24 +7,20 @@ line like ``missions/x.yaml:12: legs.1.end_m: Input should be greater than 0`` a
 from __future__ import annotations
 
 import os
-import tempfile
+import re
+import stat
+import types
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
+
+from .yaml_core_schema import CoreLoader
 
 M = TypeVar("M", bound=BaseModel)
-
-
-class SpecError(Exception):
-    """A bad input file: ``file:line: field: message``."""
-
-    def __init__(self, path: str | Path, line: int | None, field: str | None, message: str):
-        self.path, self.line, self.field, self.message = str(path), line, field, message
-        where = f"{self.path}:{line}" if line is not None else self.path
-        super().__init__(f"{where}: {field + ': ' if field else ''}{message}")
 
 
 @dataclass(frozen=True)
@@ -42,11 +38,72 @@ class Setting:
 
 
 # Limits a hand-written file never reaches; past them the file is refused before anything is built from it, so a
-# malicious or generated file cannot exhaust the stack (deep nesting, recursive aliases) or memory (alias bombs).
+# malicious or generated file cannot exhaust the stack (deep nesting, recursive aliases), memory (alias bombs) or time
+# (millions of tiny values: the parser's events are counted before any node is composed).
 MAX_DEPTH = 64
 MAX_ALIASES = 256
 MAX_NODES = 200_000
+MAX_EVENTS = 100_000
 MAX_BYTES = 4_000_000
+
+# What YAML allows in a stream (its printable set); anything else is refused at its line before the parser sees it.
+_UNPRINTABLE = re.compile("[^\t\n\r\x20-\x7e\x85\xa0-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+# What must not reach a terminal raw: C0 and C1 controls (NUL, ESC and its sequences), DEL, line and bidi overrides.
+_CONTROL = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+
+
+def printable(text: object) -> str:
+    """``text`` with control characters escaped (``\\x1b``, ``\\x00``, ``\\u202e``): a file name or a value read from
+    a file is shown as what it is, never obeyed by the terminal."""
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), str(text))
+
+
+class SpecError(Exception):
+    """A bad input file: ``file:line: field: message``, printed with control characters escaped."""
+
+    def __init__(self, path: str | Path, line: int | None, field: str | None, message: str):
+        self.path, self.line, self.field, self.message = str(path), line, field, message
+        where = f"{self.path}:{line}" if line is not None else self.path
+        super().__init__(printable(f"{where}: {field + ': ' if field else ''}{message}"))
+
+
+def stat_or_none(path: str | Path) -> os.stat_result | None:
+    """``os.stat`` (following links), or None where there is nothing to stat: missing, a name too long to exist, a
+    dangling link, a folder we may not enter."""
+    try:
+        return os.stat(path)
+    except (OSError, ValueError):  # ValueError: an embedded NUL
+        return None
+
+
+def read_capped(path: str | Path, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``. A FIFO, a device or a socket is refused without being
+    opened for a blocking read (``/dev/zero`` is never read from, a FIFO never waited on).
+
+    Raises:
+        ValueError: naming what is wrong (missing, a folder, not a regular file, too large, unreadable).
+    """
+    st = stat_or_none(path)
+    if st is None:
+        raise ValueError("no such file")
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError("is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError("is not a regular file (a pipe, a device or a socket); refusing to read it")
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as e:
+        raise ValueError(f"cannot read: {e.strerror or e}") from None
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):  # replaced between the stat and the open
+            raise ValueError("is not a regular file; refusing to read it")
+        try:
+            data = f.read(max_bytes + 1)
+        except OSError as e:
+            raise ValueError(f"cannot read: {e.strerror or e}") from None
+    if len(data) > max_bytes:
+        raise ValueError(f"larger than {max_bytes:,} bytes; refusing to read it")
+    return data
 
 
 def decode_text(path: Path, data: bytes) -> str:
@@ -64,24 +121,33 @@ def decode_text(path: Path, data: bytes) -> str:
 
 
 def read_text(path: str | Path) -> str:
-    """Read a user's text file: `SpecError` when it cannot be read, is too large, or is not UTF-8 text."""
+    """Read a user's text file: `SpecError` when it cannot be read, is not a regular file, is too large, or is not
+    UTF-8 text."""
     path = Path(path)
     try:
-        if path.is_dir():
-            raise SpecError(path, None, None, "is a folder, not a file")
-        with open(path, "rb") as f:
-            data = f.read(MAX_BYTES + 1)
-    except OSError as e:
-        raise SpecError(path, None, None, f"cannot read: {e.strerror or e}") from None
-    if len(data) > MAX_BYTES:
-        raise SpecError(path, None, None, f"larger than {MAX_BYTES // 1_000_000} MB: not a mission or tree file")
+        data = read_capped(path, MAX_BYTES)
+    except ValueError as e:
+        raise SpecError(path, None, None, str(e)) from None
     return decode_text(path, data)
 
 
+def _check_characters(path: Path, text: str) -> None:
+    """Refuse a character YAML does not allow in a stream (a raw control character, U+FFFE/U+FFFF) at its line."""
+    bad = _UNPRINTABLE.search(text)
+    if bad:
+        char = bad.group()
+        raise SpecError(path, text[: bad.start()].count("\n") + 1, None,
+                        f"the character {char.encode('unicode_escape').decode('ascii')} (U+{ord(char):04X}) is not "
+                        "allowed in a YAML file; write it as an escape inside double quotes")
+
+
 def _check_events(path: Path, text: str) -> None:
-    """Depth and alias counts from the parser's event stream (flat, no recursion), before composing."""
+    """Depth, alias and value counts from the parser's event stream (flat, no recursion), before composing."""
     depth = aliases = 0
-    for ev in yaml.parse(text, Loader=yaml.SafeLoader):
+    for n, ev in enumerate(yaml.parse(text, Loader=CoreLoader)):
+        if n > MAX_EVENTS:
+            raise SpecError(path, ev.start_mark.line + 1, None, f"more than {MAX_EVENTS:,} values: not a mission or "
+                            "tree file")
         if isinstance(ev, yaml.CollectionStartEvent):
             depth += 1
             if depth > MAX_DEPTH:
@@ -151,28 +217,76 @@ def _line_map(path: Path, root: yaml.Node) -> dict[tuple, int]:
 
 
 def read_yaml(path: str | Path) -> tuple[Any, dict[tuple, int]]:
-    """Parse a YAML file; returns the data and its key-path → line map. Every problem is a `SpecError`."""
+    """Parse a YAML file by the core schema (`yaml_core_schema`); returns the data and its key-path → line map.
+    Every problem, the parser's and the scalars' own included, is a `SpecError` at its line."""
     path = Path(path)
     text = read_text(path)
-    loader = yaml.SafeLoader(text)
+    _check_characters(path, text)
     try:
         _check_events(path, text)
-        node = loader.get_single_node()
-        if node is None:
-            raise SpecError(path, 1, None, "the file is empty")
-        _check_graph(path, node)
-        lines = _line_map(path, node)
-        data = loader.construct_document(node)
+        loader = CoreLoader(text)
+        try:
+            node = loader.get_single_node()
+            if node is None:
+                raise SpecError(path, 1, None, "the file is empty")
+            _check_graph(path, node)
+            lines = _line_map(path, node)
+            data = loader.construct_document(node)
+        finally:
+            loader.dispose()
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
-        raise SpecError(path, mark.line + 1 if mark else None, None, f"YAML syntax: {e.problem or e}") from None
+        what = "YAML" if isinstance(e, yaml.constructor.ConstructorError) else "YAML syntax"
+        raise SpecError(path, mark.line + 1 if mark else None, None, f"{what}: {e.problem or e}") from None
+    except yaml.reader.ReaderError as e:
+        raise SpecError(path, text[: max(e.position, 0)].count("\n") + 1, None, f"YAML: {e.reason}") from None
     except yaml.YAMLError as e:
-        raise SpecError(path, None, None, f"YAML: {e}") from None
+        raise SpecError(path, None, None, f"YAML: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     except RecursionError:
         raise SpecError(path, None, None, f"nested deeper than {MAX_DEPTH} levels") from None
-    finally:
-        loader.dispose()
     return data, lines
+
+
+def _scalar_types(tp: Any) -> list:
+    """The alternatives of an annotation (``float | None`` → [float, NoneType]), Annotated and Optional unwrapped."""
+    origin = typing.get_origin(tp)
+    if origin is typing.Annotated:
+        return _scalar_types(typing.get_args(tp)[0])
+    if origin in (typing.Union, types.UnionType):
+        return [t for a in typing.get_args(tp) for t in _scalar_types(a)]
+    return [tp]
+
+
+def _check_strict(value: Any, tp: Any) -> None:
+    """ValueError when a YAML scalar is of the wrong kind for ``tp``: pydantic would read ``true`` as 1 for a number,
+    and 1, ``"yes"`` or ``"on"`` as true for a flag; a file means what it says or is refused."""
+    kinds = _scalar_types(tp)
+    numeric = any(k in (int, float) for k in kinds)
+    if isinstance(value, bool):
+        if numeric and bool not in kinds:
+            raise ValueError("expected a number, not true/false")
+    elif bool in kinds and str not in kinds and not numeric and value is not None:
+        raise ValueError("expected true or false")
+    if isinstance(value, (list, tuple)):
+        for k in kinds:
+            if typing.get_origin(k) in (list, tuple):
+                for item, item_tp in zip(value, typing.get_args(k) * (len(value) if typing.get_origin(k) is list else 1)):
+                    if item_tp is not Ellipsis:
+                        _check_strict(item, item_tp)
+
+
+class SpecModel(BaseModel):
+    """The base of every file schema: unknown keys are errors, numbers are finite, and scalars are of their field's
+    kind (never a boolean for a number, nor a number or a word for a boolean)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _strict_scalars(cls, value: Any, info: ValidationInfo) -> Any:
+        if info.field_name is not None:
+            _check_strict(value, cls.model_fields[info.field_name].annotation)
+        return value
 
 
 def validate(model: type[M], data: Any, path: str | Path, lines: dict[tuple, int]) -> M:
@@ -202,52 +316,3 @@ def load_spec(model: type[M], path: str | Path) -> M:
     return validate(model, data, path, lines)
 
 
-def check_output(path: str | Path, option: str, inputs: tuple[str | Path, ...] = ()) -> Path:
-    """Check, before any work starts, that ``path`` can be written as a regular file and is none of ``inputs``.
-
-    Raises:
-        SpecError: naming ``option`` (``--json``, ``--out`` …): the path is a folder, a device or other non-regular
-            file, one of the inputs, or its folder cannot be created or written.
-    """
-    path = Path(path)
-    if path.exists() or path.is_symlink():
-        if path.is_dir():
-            raise SpecError(path, None, option, "is a folder; give a file path")
-        if not path.is_file():
-            raise SpecError(path, None, option, "is not a regular file (a device, a pipe or a socket); refusing to replace it")
-        for i in inputs:
-            if Path(i).exists() and os.path.samefile(path, i):
-                raise SpecError(path, None, option, f"is an input of this command ({i}); refusing to overwrite it")
-    parent = path.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        raise SpecError(path, None, option, f"cannot write there: {e.strerror or e}") from None
-    return path
-
-
-def write_atomic(path: str | Path, data: bytes | str) -> None:
-    """Write a file so readers see either the old or the whole new content, never a partial one. Only regular files
-    are replaced: a device, pipe or folder at ``path`` is an `OSError`, left as it was."""
-    path = Path(path)
-    if path.exists() and not path.is_file():
-        raise IsADirectoryError(f"{path} is not a regular file; refusing to replace it") if path.is_dir() else \
-            OSError(f"{path} is not a regular file; refusing to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the result should read like any other file
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

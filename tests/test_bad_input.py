@@ -192,7 +192,7 @@ def test_a_damaged_model_folder_is_refused_by_validate_and_run(tmp_path, run_cli
 def test_nan_band_widths_cannot_be_loaded():
     from infer_bt.ood.band import FunctionalBand
 
-    good = {"kind": "plain", "alpha": 0.05, "width": 1.0, "mu": [1.0, 2.0], "mod": [1.0, 1.0], "n_mu": 3, "n_w": 3}
+    good = {"kind": "plain", "alpha": 0.5, "width": 1.0, "mu": [1.0, 2.0], "mod": [1.0, 1.0], "n_mu": 3, "n_w": 3}
     FunctionalBand.from_dict(good)
     for bad in ({"width": float("nan")}, {"mu": [1.0, float("nan")]}, {"mod": [0.0, 1.0]}, {"alpha": 1.5}):
         with pytest.raises(ValueError):

@@ -32,7 +32,7 @@ def folder(tmp_path, tiny_trained):
         trained, m = train_baseline(frames, BaselineConfig(net, **TINY), BaselineTraining(epochs=4, batch=8, lr=3e-3))
         save_baseline(out / file_name(net), trained, m, root, BaselineTraining())
         metrics[net] = m
-    cfg = CalibrationConfig(detector="patch", alpha=0.2, T=20, debounce=1)
+    cfg = CalibrationConfig(detector="patch", alpha=0.4, T=20, debounce=1)
     calibrate(tiny_trained.model, tiny_trained.calib, cfg).write(out)
     return out, frames, metrics, tiny_trained
 
@@ -96,7 +96,7 @@ def test_vae_r_and_vae_kl_share_one_net_and_rnd_reads_the_policys_action(folder)
 
 def test_calibrate_fits_the_baselines_it_is_given(folder):
     out, _, _, tiny = folder
-    cfg = CalibrationConfig(detector="patch", alpha=0.2, T=20, debounce=1)
+    cfg = CalibrationConfig(detector="patch", alpha=0.4, T=20, debounce=1)
     result = calibrate(tiny.model, tiny.calib, cfg, baselines=load_baselines(out, ["ae", "flow"]))
     assert {"ae", "flow"} <= set(result.detectors)
     assert result.band_json()["detectors"]["ae"]["detector"] == {"kind": "ae", "file": "baseline_ae.pt"}

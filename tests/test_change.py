@@ -17,7 +17,7 @@ from .conftest import world_spec
 
 
 def _flat_band(bound: float, T: int = 20) -> FunctionalBand:
-    return FunctionalBand(np.zeros(T), bound, np.ones(T), 0.05, 10, 10)
+    return FunctionalBand(np.zeros(T), bound, np.ones(T), 0.2, 10, 10)  # 10 windows: a band at 0.2 can fire
 
 
 def _textured(rng: np.random.Generator, h: int = 48, w: int = 64) -> np.ndarray:
@@ -146,7 +146,7 @@ def test_calibrate_fits_the_channel_and_a_run_steps_it_as_calibrated(tiny_traine
     from infer_bt.training.calibration_config import CalibrationConfig
 
     model, calib = tiny_trained.model, tiny_trained.calib
-    cfg = CalibrationConfig(detector="patch", alpha=0.2, T=20, change_alpha=0.2, change_hold=4, debounce=1)
+    cfg = CalibrationConfig(detector="patch", alpha=0.4, T=20, change_alpha=0.2, change_hold=4, debounce=1, onset_alpha=0.4)
     result = calibrate(model, calib, cfg)
     cal = result.band_json()
     assert cal["change"]["hold"] == 4 and cal["change"]["band"]["width"] is not None
@@ -161,7 +161,7 @@ def test_calibrate_fits_the_channel_and_a_run_steps_it_as_calibrated(tiny_traine
     stepped = [policy.step(Observation(images=ep.images[i], pose=ep.pose[i].astype(float), t=0.0)).change
                for i in range(10)]
     np.testing.assert_allclose(stepped, policy.alarm.change.series(ep.images[:10], ep.pose[:10, 2]), rtol=1e-6)
-    off = calibrate(model, calib, CalibrationConfig(detector="patch", alpha=0.2, T=20, change_alpha=0.0, debounce=1))
+    off = calibrate(model, calib, CalibrationConfig(detector="patch", alpha=0.4, T=20, change_alpha=0.0, debounce=1))
     assert off.band_json()["change"] is None and "change_false_alarm_rate" not in off.report
 
 
@@ -175,7 +175,7 @@ def test_the_change_band_is_fitted_on_the_rollouts_when_given(tiny_trained, tmp_
 
     other = tmp_path / "other"  # a differently seeded set stands in for rollouts: what matters is where the band comes from
     collect(other, episodes=6, seed=7, steps=40, rig=CameraRig(width=32, height=24), length_m=20.0, split="calibration")
-    cfg = CalibrationConfig(detector="patch", alpha=0.2, T=20, change_alpha=0.2, change_hold=4, debounce=1,
+    cfg = CalibrationConfig(detector="patch", alpha=0.4, T=20, change_alpha=0.2, change_hold=4, debounce=1,
                             detectors=("patch",))
     plain = calibrate(tiny_trained.model, tiny_trained.calib, cfg)
     on_other = calibrate(tiny_trained.model, tiny_trained.calib, cfg, change_data=other)

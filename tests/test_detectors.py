@@ -29,7 +29,7 @@ def calibrated(tmp_path, tiny_trained):
                              threads=1, val_frames=2)
     folder = tiny_trained.save(tmp_path / "m")
     save_proximity(folder / "proximity.pt", net, m, {})
-    cfg = CalibrationConfig(detector="proximity", alpha=0.2, T=20, debounce=1, vib_kl_sides=2, vib_kl_smoothing=0.5)
+    cfg = CalibrationConfig(detector="proximity", alpha=0.4, T=20, debounce=1, vib_kl_sides=2, vib_kl_smoothing=0.5)
     result = calibrate(tiny_trained.model, tiny_trained.calib, cfg, proximity=net)
     result.write(folder)
     return folder, result
@@ -175,7 +175,7 @@ def test_calibrate_and_ood_report_from_the_command_line(tmp_path, tiny_trained, 
 
     folder = tiny_trained.save(tmp_path / "m")
     code, out, err = run_cli("calibrate", "--model", folder, "--data", tiny_trained.calib, "--detector", "vib_kl",
-                             "--vib-kl-sides", "2", "--chunk", "20", "--alpha", "0.2", "--debounce", "1")
+                             "--vib-kl-sides", "2", "--chunk", "20", "--alpha", "0.4", "--debounce", "1")
     assert code == 0, err
     cal = json.loads((folder / "band.json").read_text())
     assert cal["detector"] == "vib_kl" and cal["band"]["sides"] == 2 and set(cal["detectors"]) == {"mahalanobis", "patch"}

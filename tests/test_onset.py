@@ -47,7 +47,7 @@ def test_series_restarts_at_a_reset_and_matches_the_tracker():
 
 
 def test_round_trip_and_no_band_never_flags():
-    band = FunctionalBand(np.ones(5), 0.5, np.ones(5), 0.02, 10, 10)
+    band = FunctionalBand(np.ones(5), 0.5, np.ones(5), 0.2, 10, 10)  # 10 windows: a band at alpha 0.2 can fire
     o = OnsetScore.from_dict(OnsetScore(7, 12.5, band).to_dict())
     assert (o.history, o.floor, o.bound(2)) == (7, 12.5, 1.5)
     assert OnsetScore.from_dict(None) is None
@@ -111,7 +111,7 @@ def test_calibrate_fits_the_onset_band_on_windows_that_restart(tmp_path, tiny_tr
     policy.reset()
     stepped = [policy.step(Observation(images=img, pose=np.zeros(3), t=0.0)).onset for img in eps[0].images[:8]]
     np.testing.assert_allclose(stepped, policy.onset.series(series[0][:8]), rtol=1e-4)
-    off = calibrate(model, calib, CalibrationConfig(detector="vib_kl", alpha=0.2, T=20, onset_alpha=0.0, debounce=1))
+    off = calibrate(model, calib, CalibrationConfig(detector="vib_kl", alpha=0.4, T=20, onset_alpha=0.0, debounce=1))  # two-sided: 0.4 fires
     assert off.band_json()["onset"] is None and "onset_false_alarm_rate" not in off.report
 
 

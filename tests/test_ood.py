@@ -282,7 +282,8 @@ def test_calibrate_writes_a_band_that_loads(tmp_path, tiny_trained):
     from infer_bt.training.calibration_config import CalibrationConfig
 
     model = tiny_trained.model
-    result = calibrate(model, tiny_trained.calib, CalibrationConfig(detector="mahalanobis", alpha=0.2, T=20, debounce=1))
+    # alpha 0.4: the two-sided KL band needs ceil(5 * 0.8) = 4 of its 4 windows per side (at 0.2 it could never fire)
+    result = calibrate(model, tiny_trained.calib, CalibrationConfig(detector="mahalanobis", alpha=0.4, T=20, debounce=1))
     r = result.report
     assert r["n_fit_windows"] == 8 and r["n_heldout_windows"] == 4  # 6 episodes x 2 windows, 30 % held out
     cal = result.band_json()
@@ -304,6 +305,7 @@ def test_calibrate_writes_a_band_that_loads(tmp_path, tiny_trained):
     # nominal series is what the loaded policy scores
     result = calibrate(model, tiny_trained.calib, CalibrationConfig(detector="patch", alpha=0.2, T=20, debounce=1))
     assert result.default == "patch" and result.band_json()["bins"]["measure"] == "level"
+    assert "vib_kl" not in result.detectors and "never fire" in result.report["skipped"]["vib_kl"]
     result.write(tmp_path / "m")
     policy = OODAwarePolicy.load(tmp_path / "m")
     from infer_bt.data.episodes import iter_episodes

@@ -126,7 +126,7 @@ def test_benchmark_scores_every_detector_on_the_same_frames(tiny_trained, tmp_pa
     from infer_bt.training.calibrate import calibrate
     from infer_bt.training.calibration_config import CalibrationConfig
 
-    cfg = CalibrationConfig(detector="patch", alpha=0.2, T=20, debounce=1)
+    cfg = CalibrationConfig(detector="patch", alpha=0.4, T=20, debounce=1)
     calibrate(tiny_trained.model, tiny_trained.calib, cfg).write(tiny_trained.save(tmp_path / "m"))
     policies = {n: OODAwarePolicy.load(tmp_path / "m", n) for n in ("patch", "vib_kl")}
     rig = policies["patch"].model.cfg.rig()

@@ -72,7 +72,7 @@ def test_calibrated_proximity_score_loads_and_the_step_matches_the_batch(tmp_pat
     net, m = train_proximity(*frames, CFG, epochs=2, seed=0, batch=16, threads=1, val_frames=4)
     folder = tiny_trained.save(tmp_path / "m")
     save_proximity(folder / "proximity.pt", net, m, {"episodes": 2, "seed": 3})
-    cfg = CalibrationConfig(detector="proximity", alpha=0.2, T=20, seed=0, onset_source="patch", debounce=1)
+    cfg = CalibrationConfig(detector="proximity", alpha=0.4, T=20, seed=0, onset_source="patch", debounce=1, onset_alpha=0.4)
     with pytest.raises(ValueError, match="proximity net"):
         calibrate(tiny_trained.model, tiny_trained.calib, cfg)
     result = calibrate(tiny_trained.model, tiny_trained.calib, cfg, proximity=net)

@@ -24,14 +24,14 @@ def tiny_policy(tmp_path_factory):
     model, metrics = train(d / "tr", cfg, TrainConfig(epochs=1, batch=4, threads=1), seed=0)
     assert model.cfg.image == (24, 32)  # taken from the dataset's rig, not the config default
     save_checkpoint(d / "m" / "policy.pt", model, d / "tr", TrainConfig(), 0, metrics)
-    calibrate(model, d / "cal", CalibrationConfig(detector="mahalanobis", alpha=0.3, T=10, debounce=1)).write(d / "m")
+    calibrate(model, d / "cal", CalibrationConfig(detector="mahalanobis", alpha=0.5, T=10, debounce=1)).write(d / "m")  # 3 windows: 0.5 fires
     return OODAwarePolicy.load(d / "m"), d
 
 
 def test_ood_report_has_the_contract_keys_and_plots(tiny_policy):
     policy, d = tiny_policy
     report, raw = build_report(policy, seeds=1)
-    assert report["alpha"] == 0.3 and report["score"] == "mahalanobis"
+    assert report["alpha"] == 0.5 and report["score"] == "mahalanobis"
     assert set(report["auroc"]) == {*TYPES, "novel_style"}
     assert set(report["auroc_kl"]) == set(report["auroc"])  # the paper's KL beside the shipped score
     assert set(report["auroc_by_score"]) == {"vib_kl", "mahalanobis", "patch"}  # every calibrated score, same frames

@@ -250,15 +250,16 @@ class _Checker:
         for bt_id in order:
             self.tree(bt_id, done, ())
 
-    def tree(self, bt_id: str, done: set[str], stack: tuple) -> set[str]:
+    def tree(self, bt_id: str, done: set[str], stack: tuple, ref: ET.Element | None = None) -> set[str]:
+        """Check the BehaviorTree ``bt_id``, reached through the SubTree element ``ref`` (whose line an error names:
+        a YAML subtree has no line of its own)."""
+        at = self.src.lines.get(id(ref if ref is not None else self.src.bt_index[bt_id]))
         if bt_id in stack:
-            raise SpecError(self.src.path, self.src.lines.get(id(self.src.bt_index[bt_id])), bt_id,
-                            f"subtree cycle: {' -> '.join(stack + (bt_id,))}")
+            raise SpecError(self.src.path, at, bt_id, f"subtree cycle: {' -> '.join(stack + (bt_id,))}")
         if bt_id in done:
             return self.default_keys[bt_id]
         if len(stack) >= MAX_DEPTH:
-            raise SpecError(self.src.path, self.src.lines.get(id(self.src.bt_index[bt_id])), bt_id,
-                            f"subtrees nested deeper than {MAX_DEPTH} levels")
+            raise SpecError(self.src.path, at, bt_id, f"subtrees nested deeper than {MAX_DEPTH} levels")
         bt = self.src.bt_index[bt_id]
         keys: set[str] = set()
         root = list(bt)[0]
@@ -289,7 +290,7 @@ class _Checker:
                 self.fail(el, where, "a SubTree takes no children")
             if "name" not in el.attrib:
                 el.set("name", sid)
-            sub_keys = self.tree(sid, done, stack)
+            sub_keys = self.tree(sid, done, stack, el)
             self.count(el, where, 1 + self.sizes[sid])
             for k in sub_keys:
                 el.attrib.setdefault(k, "{" + k + "}")

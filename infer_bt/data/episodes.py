@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..specfile import write_atomic
+from ..output_files import write_atomic
 
 FORMAT_VERSION = 1
 KEYS = ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m")

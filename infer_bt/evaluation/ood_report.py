@@ -210,8 +210,8 @@ def write_plots(out: Path, raw: dict, report: dict) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..output_files import write_atomic
     from ..sim.preview import camera_strip
-    from ..specfile import write_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     arr = raw["scores"]

@@ -200,7 +200,7 @@ def write_figure(report: dict, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..specfile import write_atomic
+    from ..output_files import write_atomic
 
     fig, axes = plt.subplots(1, 4, figsize=(16, 4.2))
     for name, d in report["detectors"].items():

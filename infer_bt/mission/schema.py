@@ -6,8 +6,6 @@ from pathlib import Path
 from typing import Literal
 
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     PrivateAttr,
     ValidationInfo,
@@ -16,18 +14,16 @@ from pydantic import (
 )
 
 from ..shipped import MISSION_SUFFIXES, resolve
-from ..sim.spec import FailureSpec, WorldSpec
-from ..specfile import Setting, SpecError, read_yaml, validate
+from ..sim.spec import MIN_PLACED_M, FailureSpec, WorldSpec
+from ..specfile import Setting, SpecError, SpecModel, read_yaml, validate
 
 MAX_LEG_S = 36_000.0  # ten hours of simulated time per leg: a run always ends
 PLACED = ("dead_end", "local_minimum")  # failures that put geometry on the route
-MIN_PLACED_M = 2.0
 
 
-class LegSpec(BaseModel):
+class LegSpec(SpecModel):
     """One leg of the route, ending at a route distance (``end_m``) or at a waypoint on the route (``waypoint``)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field(min_length=1, max_length=100)
     end_m: float | None = Field(default=None, gt=0.0, description="route distance (from the start) where the leg ends")
     waypoint: tuple[float, float] | None = Field(default=None, description="[x, y] where the leg ends (projected on the route)")
@@ -44,10 +40,9 @@ class LegSpec(BaseModel):
         return self
 
 
-class DetectionSpec(BaseModel):
+class DetectionSpec(SpecModel):
     """How the executive reads the detector (the band itself is calibrated with the policy)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     alpha: float | None = Field(default=None, gt=0.0, lt=1.0,
                                 description="the band's miscoverage; must match the policy's calibration (default: as calibrated)")
     chunk: int | None = Field(default=None, ge=1, le=100_000,
@@ -61,10 +56,9 @@ class DetectionSpec(BaseModel):
                     "detector's score detects; detect: a goal read beyond the bound makes the tick OOD by itself")
 
 
-class RecoverySpec(BaseModel):
+class RecoverySpec(SpecModel):
     """Overrides of the tree's ``parameters:``; a key left out keeps the tree's default (`infer-bt params`)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     t_max_tries: int | None = Field(default=None, ge=1, le=20, description="recovery attempts before get_help")
     k_clear: int | None = Field(default=None, ge=1, le=50, description="consecutive in-distribution ticks that end a recovery")
     recheck_s: float | None = Field(default=None, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
@@ -126,10 +120,9 @@ class RecoverySpec(BaseModel):
                                           description="... then turn right this far (across), and re-check; later attempts as usual")
 
 
-class MissionSpec(BaseModel):
+class MissionSpec(SpecModel):
     """A mission: a world, a route split into legs, and failures to inject."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field(min_length=1, max_length=100)
     seed: int = Field(default=0, ge=0, le=2**32 - 1, description="fixes the world, the pedestrians and every seeded draw")
     world: WorldSpec

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from ..specfile import write_atomic
+from ..output_files import commit, discard, temporary, write_atomic
 
 OUTCOMES = ("completed", "help_requested", "collision", "timeout", "aborted", "error")
 TRACK_KEYS = ("t_s", "pose", "score", "bound", "kl", "ood")
@@ -70,17 +72,39 @@ class RunRecord:
 
 
 class TraceWriter:
-    """Writes the per-tick trace (one JSON object per line) to a temporary file, renamed into place on close."""
+    """Writes the per-tick trace (one JSON object per line) to a unique temporary file, renamed into place on close.
+
+    A write that fails (a full disk) does not stop the run: the trace is dropped, its temporary removed, and
+    ``error`` says why, for the command to report once the run's other outputs are written."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(f".{self.path.name}.tmp")
-        self.f: TextIO = open(self.tmp, "w")
+        fd, self.tmp = temporary(self.path)
+        self.f: TextIO | None = os.fdopen(fd, "w")
+        self.error: str | None = None
 
     def write(self, row: dict) -> None:
-        self.f.write(json.dumps(row, separators=(",", ":")) + "\n")
+        if self.f is None:
+            return
+        try:
+            self.f.write(json.dumps(row, separators=(",", ":")) + "\n")
+        except OSError as e:
+            self._drop(e)
+
+    def _drop(self, e: OSError) -> None:
+        self.error = f"cannot write: {e.strerror or e}"
+        if self.f is not None:
+            with contextlib.suppress(OSError):
+                self.f.close()
+        self.f = None
+        discard(self.tmp)
 
     def close(self) -> None:
-        self.f.close()
-        self.tmp.replace(self.path)
+        if self.f is None:
+            return
+        try:
+            self.f.close()
+            self.f = None
+            commit(self.tmp, self.path)
+        except OSError as e:
+            self._drop(e)

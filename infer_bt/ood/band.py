@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..specfile import write_atomic
+from ..output_files import write_atomic
 
 
 def conformal_rank(n: int, alpha: float) -> int:
@@ -183,29 +183,100 @@ class FunctionalBand:
 
     @staticmethod
     def from_dict(d: dict) -> "FunctionalBand":
-        """Inverse of `to_dict`. A band that is not finite (a NaN would never fire) is a ValueError, not a band."""
-        w = d["width"]
-        mu, mod = np.asarray(d["mu"], float), np.asarray(d["mod"], float)
-        width = math.inf if w is None else float(w)
-        alpha, run = float(d["alpha"]), int(d.get("run", 1))
-        if mu.ndim != 1 or mu.shape != mod.shape or len(mu) == 0:
-            raise ValueError("band: mu and mod must be lists of the same, non-zero length")
-        if not (np.isfinite(mu).all() and np.isfinite(mod).all() and (mod > 0).all()):
-            raise ValueError("band: mu and mod must be finite (and mod positive)")
-        if math.isnan(width) or width < 0 or not 0 < alpha < 1 or not 1 <= run <= len(mu):
-            raise ValueError("band: width must be a number >= 0 or null, alpha in (0, 1), run between 1 and T")
-        lower = None
-        if int(d.get("sides", 1)) == 2:
-            lw = d.get("lower_width")
-            lower = math.inf if lw is None else float(lw)
-            if math.isnan(lower) or lower < 0:
-                raise ValueError("band: lower_width must be a number >= 0 or null")
-        devs = [None if d.get(k) is None else np.array([math.inf if x is None else float(x) for x in d[k]])
-                for k in ("deviations", "lower_deviations")]
-        return FunctionalBand(mu, width, mod, alpha, int(d["n_mu"]), int(d["n_w"]), str(d["kind"]), run, lower, *devs)
+        """Inverse of `to_dict`, checked for sense: a band that cannot fire (an infinite, NaN or absurd width) or
+        that its own calibration could not have produced (a width that is not the conformal quantile of its stored
+        deviations, unsorted deviations, a scale that is not normalised) is a ValueError, not a band."""
+        if not isinstance(d, dict):
+            raise ValueError("band: not a mapping")
+        mu, mod = _series(d, "mu"), _series(d, "mod")
+        if len(mu) != len(mod):
+            raise ValueError("band: mu and mod must be lists of the same length")
+        if not (mod > 0).all():
+            raise ValueError("band: mod must be positive")
+        kind = d.get("kind")
+        if kind not in ("plain", "modulated"):
+            raise ValueError(f"band: kind must be plain or modulated, not {kind!r}")
+        if kind == "plain" and not (mod == 1.0).all() or kind == "modulated" and abs(float(mod.mean()) - 1.0) > 1e-6:
+            raise ValueError(f"band: a {kind} band's mod is {'all 1' if kind == 'plain' else 'normalised to a mean of 1'}")
+        alpha = _real(d, "alpha")
+        if not 0 < alpha < 1:
+            raise ValueError("band: alpha must be in (0, 1)")
+        run, sides = _count(d, "run", 1, len(mu), 1), _count(d, "sides", 1, 2, 1)
+        n_mu, n_w = _count(d, "n_mu", 1, MAX_WINDOWS), _count(d, "n_w", 1, MAX_WINDOWS)
+        side_alpha = alpha if sides == 1 else alpha / 2
+        if conformal_rank(n_w, side_alpha) > n_w:
+            raise ValueError(f"band: {n_w} calibration windows cannot give a finite band at alpha {alpha:g}: it could "
+                             "never fire (calibrate on more data, or at a larger alpha)")
+        scale = max(float(np.abs(mu).max()), 1.0) * WIDTH_LIMIT / float(mod.max())
+        stored = d.get("deviations") is not None  # then the width must be their quantile, whatever its sign
+        width = _width(d, "width", scale, stored)
+        lower = _width(d, "lower_width", scale, d.get("lower_deviations") is not None) if sides == 2 else None
+        devs: list[np.ndarray | None] = []
+        for key, w in (("deviations", width), ("lower_deviations", lower)):
+            v = d.get(key)
+            if v is None or w is None:
+                devs.append(None)
+                continue
+            if not isinstance(v, list) or len(v) != n_w or not all(x is None or _is_real(x) for x in v):
+                raise ValueError(f"band: {key} must be n_w ({n_w}) numbers")
+            x = np.array([math.inf if e is None else float(e) for e in v])
+            if np.isnan(x).any() or (np.diff(x) < 0).any():
+                raise ValueError(f"band: {key} must be sorted numbers")
+            expect = conformal_width(x, side_alpha)
+            if not math.isclose(w, expect, rel_tol=WIDTH_TOLERANCE, abs_tol=1e-12):
+                raise ValueError(f"band: its width {w!r} is not the conformal quantile of its {key} ({expect!r}); "
+                                 "the file was edited or damaged; recalibrate")
+            devs.append(x)
+        return FunctionalBand(mu, width, mod, alpha, n_mu, n_w, str(kind), run, lower, *devs)
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         write_atomic(path, json.dumps({**self.to_dict(), **(extra or {})}, indent=1))
+
+
+MAX_T = 100_000  # steps in a band's mean function
+MAX_WINDOWS = 10_000_000  # calibration windows on either side of the split
+WIDTH_LIMIT = 1e6  # a width beyond this many times the mean function's scale is not what calibration produces
+# a width read back differs from the conformal quantile of its stored deviations by float32 rounding of the scores
+# (shipped bands: up to 2.2e-6); an edited width (a digit changed in its first four) is far outside this
+WIDTH_TOLERANCE = 1e-4
+
+
+def _is_real(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _real(d: dict, key: str) -> float:
+    if not _is_real(d.get(key)):
+        raise ValueError(f"band: {key} must be a finite number, not {d.get(key)!r}")
+    return float(d[key])
+
+
+def _count(d: dict, key: str, lo: int, hi: int, default: int | None = None) -> int:
+    v = d.get(key, default)
+    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+        raise ValueError(f"band: {key} must be a whole number between {lo} and {hi}, not {v!r}")
+    return v
+
+
+def _series(d: dict, key: str) -> np.ndarray:
+    v = d.get(key)
+    if not isinstance(v, list) or not 1 <= len(v) <= MAX_T or not all(_is_real(x) for x in v):
+        raise ValueError(f"band: {key} must be a list of 1 to {MAX_T} finite numbers")
+    return np.asarray(v, float)
+
+
+def _width(d: dict, key: str, limit: float, checked: bool) -> float:
+    """A band's width: finite and within ``limit``; positive unless ``checked`` against stored deviations (a tiny
+    calibration's quantile can be negative: every held window below the mean)."""
+    v = d.get(key)
+    if v is None:
+        raise ValueError(f"band: {key} is null: the band is infinite and could never fire (too few calibration "
+                         "windows for its alpha)")
+    w = _real(d, key)
+    if not (-limit if checked else 0) < w <= limit:
+        raise ValueError(f"band: {key} {w!r} is not a width calibration produces ({'positive, ' if not checked else ''}"
+                         f"at most {limit:.3g} for this band's scale)")
+    return w
 
 
 def chunk(series: list[np.ndarray], T: int) -> np.ndarray:

@@ -7,13 +7,13 @@ fields against the calibration in well under a second.
 
 from __future__ import annotations
 
-import json
-import math
+import os
+import stat
 import zipfile
 from pathlib import Path
-from typing import Any
 
-from .band import FunctionalBand
+from ..specfile import stat_or_none
+from .calibration_file import check_band, check_calibration, check_detector_config, read_calibration_file
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 REQUIRED = ("policy.pt", "band.json")
@@ -29,7 +29,7 @@ def is_goal_conditioned(name_or_dir: str | Path) -> bool:
     """Whether a model folder holds a goal-conditioned policy (its band.json has the goal check); False for a folder
     that cannot be read (the checks that need it report that)."""
     try:
-        return bool(json.loads((policy_folder(name_or_dir) / "band.json").read_text()).get("goal"))
+        return bool(read_calibration_file(policy_folder(name_or_dir) / "band.json").get("goal"))
     except (OSError, ValueError):
         return False
 
@@ -43,42 +43,22 @@ class ModelFolderError(ValueError):
     """A model folder that cannot be used: a file missing, damaged, or a calibration that is not finite."""
 
 
-def _no_constant(name: str) -> Any:
-    raise ModelFolderError(f"band.json holds {name}: a calibration must be finite numbers")
-
-
 def read_calibration(folder: Path) -> dict:
-    """``band.json`` parsed and checked: a mapping with a finite band and bins (no NaN or Infinity anywhere)."""
+    """``band.json`` parsed with bounds and checked for sense (`calibration_file`): every band finite, able to fire
+    and what calibration produces; every count and size in range."""
+    path = folder / "band.json"
     try:
-        cal = json.loads((folder / "band.json").read_text(), parse_constant=_no_constant)
-    except (OSError, UnicodeDecodeError) as e:
-        raise ModelFolderError(f"{folder / 'band.json'}: cannot read ({e})") from None
-    except json.JSONDecodeError as e:
-        raise ModelFolderError(f"{folder / 'band.json'}: not valid JSON (line {e.lineno}: {e.msg}); recalibrate with "
-                               "`infer-bt calibrate`") from None
-    except ModelFolderError as e:
-        raise ModelFolderError(f"{folder / 'band.json'}: {e}") from None
-    if not isinstance(cal, dict):
-        raise ModelFolderError(f"{folder / 'band.json'}: not a calibration (a JSON object is expected)")
-    for key in ("band", "bins"):
-        if not isinstance(cal.get(key), dict):
-            raise ModelFolderError(f"{folder / 'band.json'}: no {key!r} section; recalibrate with `infer-bt calibrate`")
-    try:
-        _check_entry(cal)
-    except (KeyError, TypeError, ValueError) as e:
-        raise ModelFolderError(f"{folder / 'band.json'}: bad calibration ({type(e).__name__}: {e}); recalibrate with "
-                               "`infer-bt calibrate`") from None
+        cal = read_calibration_file(path)
+        check_calibration(cal)
+    except ValueError as e:
+        raise ModelFolderError(f"{path}: {e}; recalibrate with `infer-bt calibrate`") from None
     return cal
 
 
 def _check_entry(entry: dict) -> None:
-    """One detector's band, onset band and bins are well formed and finite (ValueError / KeyError otherwise)."""
-    FunctionalBand.from_dict(entry["band"])
-    if entry.get("onset") and entry["onset"].get("band"):
-        FunctionalBand.from_dict(entry["onset"]["band"])
-    thresholds = entry["bins"]["thresholds"]
-    if len(thresholds) != 3 or not all(isinstance(t, (int, float)) and math.isfinite(t) and t > 0 for t in thresholds):
-        raise ValueError("bins.thresholds must be three finite positive numbers")
+    """One detector's band, onset band and bins are well formed (ValueError otherwise)."""
+    check_band(entry.get("band"), "band")
+    check_detector_config(entry.get("detector") or {"kind": "vib_kl"}, "detector")
 
 
 # The shipped detector kinds, in the order tables list them: this project's own detector first, then the paper's.
@@ -124,8 +104,17 @@ def detector_entry(cal: dict, name: str | None, folder: Path | str | None = None
                      f"fit it with `infer-bt calibrate --detector {name}`")
 
 
+MAX_MODEL_FILE_BYTES = 2_000_000_000  # the shipped checkpoints are under 3 MB
+
+
 def _check_archive(path: Path) -> None:
-    """A torch checkpoint or an .npz is a zip archive: complete, with every member's checksum right."""
+    """A torch checkpoint or an .npz is a zip archive: a regular file of sane size, complete, with every member's
+    checksum right (a link to a device is refused before it is opened)."""
+    st = stat_or_none(path)
+    if st is None or not stat.S_ISREG(st.st_mode):
+        raise ModelFolderError(f"{path}: not a regular file (a device, a pipe, a folder or a dangling link)")
+    if st.st_size > MAX_MODEL_FILE_BYTES:
+        raise ModelFolderError(f"{path}: {st.st_size:,} bytes, larger than any model file")
     try:
         with zipfile.ZipFile(path) as z:
             bad = z.testzip()
@@ -178,7 +167,7 @@ def check_folder(folder: Path, detector: str | None = None) -> dict:
         raise ModelFolderError(f"{folder} lacks {' and '.join(missing)}")
     cal = read_calibration(folder)
     _check_file(folder, "policy.pt")
-    if (folder / "ranges.pt").exists():  # optional: the guard's free-space net
+    if os.path.lexists(folder / "ranges.pt"):  # optional: the guard's free-space net
         _check_archive(folder / "ranges.pt")
     default = check_detector(folder, cal, None)
     if detector is not None:

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..output_files import write_atomic
 from ..policy.model import VIBPolicy
-from ..specfile import write_atomic
 from .bins import bin_weights, upsample_cells
 from .detector import POSTERIOR, TAPS, Detector, Evaluation, Forward, register
 from .fast_path import packed_mahalanobis, top_k_means

@@ -9,7 +9,6 @@ detectors' heatmaps are per-cell maps of the same pass, so no backward is run.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 from pathlib import Path
 from typing import Iterator
@@ -27,7 +26,7 @@ from .band import FunctionalBand
 from .bins import HeatmapBins, side_of
 from .detector import ACTION, Detector, load_detector, posterior_kl
 from .detectors import canonical_name, detector_entry
-from .model_folder import policy_folder
+from .model_folder import policy_folder, read_calibration
 from .onset import OnsetScore
 from .perception import Perception
 from .proximity_ranges import ProximityRanges
@@ -93,7 +92,7 @@ class OODAwarePolicy:
         folder's default detector or the calibrated ``detector`` named (`calibrated_names` lists them)."""
         folder = policy_folder(name_or_dir)
         model, _ = load_checkpoint(folder / "policy.pt")
-        cal = json.loads((folder / "band.json").read_text())
+        cal = read_calibration(folder)  # checked for sense: a band that cannot fire is never run
         entry = detector_entry(cal, detector, folder)
         policy = OODAwarePolicy(model, load_detector(entry["detector"], folder), Alarm.from_dict(entry),
                                 HeatmapBins.from_dict(entry["bins"]), str(name_or_dir), entry["name"])
@@ -135,7 +134,7 @@ class OODAwarePolicy:
 
     def calibrated_detectors(self) -> dict[str, Detector]:
         """Every detector fitted with this model (from its band.json; bands or not), the one in use included."""
-        cal = json.loads((self.folder / "band.json").read_text()) if self.folder else {}
+        cal = read_calibration(self.folder) if self.folder else {}
         found = {canonical_name(name): self.detector if canonical_name(name) == self.detector_name
                  else load_detector(d, self.folder) for name, d in cal.get("scores", {}).items()}
         return found or {self.detector_name: self.detector}

@@ -13,7 +13,7 @@ import torch
 
 from .. import __version__
 from ..data.episodes import iter_episodes, manifest_digest, read_manifest
-from ..specfile import write_atomic
+from ..output_files import write_atomic
 from .config import PolicyConfig, TrainConfig
 from .model import VIBPolicy, build_policy, kl_divergence, to_input
 

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
+from ..specfile import SpecModel
 from .style import STYLES
 
 SegmentKind = Literal["corridor", "plaza", "park"]
@@ -18,13 +19,10 @@ Side = Literal["left", "right"]
 
 
 MAX_WORLD_M = 20_000.0  # a whole route; longer ones take minutes to build and draw
+MIN_PLACED_M = 2.0  # geometry a failure places is at least this far ahead of the robot: room to see it and stop
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-
-
-class SegmentSpec(_Strict):
+class SegmentSpec(SpecModel):
     """One stretch of the route."""
 
     kind: SegmentKind = Field(description="corridor (indoor), plaza (wide, cluttered), park (grass, winding path)")
@@ -38,7 +36,7 @@ class SegmentSpec(_Strict):
     clutter_per_10m: float = Field(default=2.0, ge=0.0, le=10.0, description="static clutter off the path")
 
 
-class WorldSpec(_Strict):
+class WorldSpec(SpecModel):
     """A procedurally built world: an ordered list of segments in one visual style."""
 
     style: str = Field(default="campus", description=f"one of: {', '.join(STYLES)}")
@@ -64,7 +62,7 @@ class WorldSpec(_Strict):
         return sum(s.length_m for s in self.segments)
 
 
-class FailureSpec(_Strict):
+class FailureSpec(SpecModel):
     """One injected failure, triggered by route distance (``at_m``) or by time (``t_s``).
 
     For ``dead_end`` and ``local_minimum`` the trigger places geometry: with ``at_m`` it stands at that route
@@ -89,7 +87,9 @@ class FailureSpec(_Strict):
         default=0.0, ge=0.0, le=5.0,
         description="dynamic_obstacle: a drawn placement that the robot, driving straight on at its speed, would touch "
                     "sooner than this is drawn again (the pedestrian steps in near the robot, not onto it; 0: any)")
-    ahead_m: float = Field(default=2.5, ge=0.5, le=20.0, description="dead_end/local_minimum with t_s: placement ahead")
+    ahead_m: float = Field(default=2.5, ge=MIN_PLACED_M, le=20.0,
+                           description="dead_end/local_minimum with t_s: placement ahead (at least as far as a placed "
+                                       "failure's at_m must be from the start: room to see it and stop)")
     cameras: list[int] = Field(default=[0, 1, 2], min_length=1, max_length=3,
                                description="sensor_failure: which cameras go black (0=left)")
 

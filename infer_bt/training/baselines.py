@@ -25,8 +25,8 @@ from ..ood.baselines.config import BaselineConfig
 from ..ood.baselines.detectors import pool_cameras
 from ..ood.baselines.flow import FlowModel
 from ..ood.baselines.rnd import RND
+from ..output_files import write_atomic
 from ..policy.model import kl_divergence, to_input
-from ..specfile import write_atomic
 
 
 @dataclass

@@ -38,8 +38,8 @@ from ..ood.patch import PatchDetector, PatchGaussian
 from ..ood.policy import OODAwarePolicy
 from ..ood.posterior import MahalanobisDetector, VIBKLDetector, camera_kl
 from ..ood.proximity import ProximityDetector, ProximityNet, ProximityScore
+from ..output_files import write_atomic
 from ..policy.model import VIBPolicy, kl_divergence, to_input
-from ..specfile import write_atomic
 from .calibration_config import CalibrationConfig
 from .goal_check import chain_distances, fit_goal_check, goal_switch_ticks, with_chain_goals
 
@@ -248,8 +248,13 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
                                       list(iter_episodes(change_data)) if change_data is not None else None)
     result: dict[str, CalibratedDetector] = {}
     for name in sorted(detectors, key=lambda n: n != default):  # the default first: its report keys are the plain ones
-        result[name] = _calibrate_one(cfg, model, name, detectors[name], series, eps, fit_idx, hold_idx,
-                                      report, name == default, change, change_held, progress, goal_switches)
+        try:
+            result[name] = _calibrate_one(cfg, model, name, detectors[name], series, eps, fit_idx, hold_idx,
+                                          report, name == default, change, change_held, progress, goal_switches)
+        except ValueError as e:  # a band that could never fire: the default is refused, another one left out
+            if name == default:
+                raise
+            report.setdefault("skipped", {})[name] = str(e)
     report["debounce"] = cfg.debounce
     goal_entry = None
     if goal:
@@ -291,8 +296,13 @@ def calibrate_baselines(model: VIBPolicy, data: str | Path, baselines: dict[str,
     fit_idx, hold_idx = _split(len(eps), cfg)
     series = {name: _baseline_series(model, det, eps, name, progress) for name, det in baselines.items()}
     report: dict = {}
-    done = {name: _calibrate_one(cfg, model, name, det, series, eps, fit_idx, hold_idx, report, False, None, None,
-                                 progress) for name, det in baselines.items()}
+    done = {}
+    for name, det in baselines.items():
+        try:
+            done[name] = _calibrate_one(cfg, model, name, det, series, eps, fit_idx, hold_idx, report, False, None,
+                                        None, progress)
+        except ValueError as e:  # a band that could never fire is not written
+            report.setdefault("skipped", {})[name] = str(e)
     return done, report
 
 
@@ -334,6 +344,10 @@ def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Det
     for kind in ("plain", "modulated"):
         band = FunctionalBand.fit(fit_w, cfg.alpha, modulated=(kind == "modulated"),
                                   rng=np.random.default_rng(cfg.seed), run=cfg.debounce, sides=sides)
+        if not band.finite or (band.lower_width is not None and not math.isfinite(band.lower_width)):
+            raise ValueError(f"{name}: {band.n_w} calibration windows of {cfg.T} ticks cannot give a finite band at "
+                             f"alpha {cfg.alpha:g} (it could never fire); calibrate on more data, with a shorter "
+                             "--chunk or a larger --alpha")
         fitted[kind] = band
         report[f"{key}_{kind}_false_alarm_rate"] = false_alarm_rate(band, hold_w)
         report[f"{key}_{kind}_mean_bound"] = float(band.bounds().mean())
@@ -377,6 +391,9 @@ def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, ho
     else:
         fit = windows_of(eps, fit_idx, "change (fit)")
     channel.band = FunctionalBand.fit(fit, cfg.change_alpha, rng=np.random.default_rng(cfg.seed), run=1)
+    if not channel.band.finite:  # too few windows for its alpha: a band that could never fire is not written
+        report["change_skipped"] = f"{len(fit)} windows cannot give a finite band at alpha {cfg.change_alpha:g}"
+        return None, None
     if rollouts is not None:
         r_above = windows_of(rollouts, r_hold, "change (rollouts, held out)") > channel.band.bounds()[None]
         report["change_rollout_false_alarm_rate"] = float(r_above.any(1).mean()) if len(r_above) else float("nan")
@@ -416,6 +433,10 @@ def _fit_onset(cfg: CalibrationConfig, name: str, series: dict, fit_idx, hold_id
         ratios = {k: np.array([onset.series(w) for w in wins]).reshape(len(wins), cfg.T)
                   for k, wins in (("fit", fit_w), ("hold", hold_w))}
     onset.band = FunctionalBand.fit(ratios["fit"], cfg.onset_alpha, rng=np.random.default_rng(cfg.seed), run=cfg.debounce)
+    if not onset.band.finite:  # too few windows for its alpha: a band that could never fire is not written
+        if report is not None:
+            report["onset_skipped"] = f"{len(ratios['fit'])} windows cannot give a finite band at alpha {cfg.onset_alpha:g}"
+        return None
     if report is not None:
         report["onset_alpha"] = cfg.onset_alpha
         report["onset_false_alarm_rate"] = false_alarm_rate(onset.band, ratios["hold"])

@@ -14,11 +14,11 @@ import torch.nn.functional as F
 from .. import __version__
 from ..data.collect import episode_world
 from ..ood.proximity import CELL, ProximityConfig, ProximityNet
+from ..output_files import write_atomic
 from ..sim.expert import Expert
 from ..sim.render import CameraRig
 from ..sim.robot import SimRobot, pooled_inverse_depth
 from ..sim.world import INF_SPLIT, Kind
-from ..specfile import write_atomic
 
 # -- training data ---------------------------------------------------------------------------------------------
 

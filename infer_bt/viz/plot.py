@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..output_files import write_atomic
 from ..robot import CONTROL_DT
-from ..specfile import write_atomic
 
 MARKERS = {"ood_detected": ("v", "#f0a000", "detected"), "recovered": ("o", "#2ca02c", "recovered"),
            "get_help": ("X", "#d62728", "get_help"), "collision": ("*", "#000000", "collision"),

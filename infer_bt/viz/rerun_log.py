@@ -21,6 +21,7 @@ The logger only reads the runner after each tick; it never changes what the run 
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -31,6 +32,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..bt.services import Event
+from ..output_files import commit, discard, free_bytes, temporary
 from ..sim.world import Kind
 from .tree_layout import TreeLayout
 
@@ -76,6 +78,8 @@ def heatmap_overlay(images: np.ndarray, heatmap: np.ndarray | None, alpha: float
     return (strip * (1 - alpha) + jet * alpha).astype(np.uint8)
 
 
+FREE_CHECK_TICKS = 10  # how often a file recording checks the room left on its disk
+RECORDING_MIN_FREE_BYTES = 4_000_000  # rerun writes in chunks of about 1 MB; below this the recording is dropped
 _FILE_STREAM: list = []  # [stream, busy]: one recording stream reused for every file recording of this process
 
 
@@ -111,10 +115,11 @@ class RerunLogger:
         self.shared = shared and bool(_FILE_STREAM) and self.rec is _FILE_STREAM[0]
         self.save_path = Path(save) if save else None
         self.tmp = None
+        self.error: str | None = None  # why the file recording was dropped (a full disk), for the command to report
         self.urls: dict[str, str] = {}
         if self.save_path:
-            self.save_path.parent.mkdir(parents=True, exist_ok=True)
-            self.tmp = self.save_path.with_name(f".{self.save_path.name}.{os.getpid()}.tmp")
+            fd, self.tmp = temporary(self.save_path)  # unique, never through a link; rerun writes into it
+            os.close(fd)
             self.rec.save(self.tmp, default_blueprint=blueprint())
         if serve:
             url = self.rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint())
@@ -177,6 +182,12 @@ class RerunLogger:
     def on_tick(self, runner) -> None:
         rec = self.rec
         robot, p = runner.robot, runner.perception()
+        if self.tmp is not None and robot.ticks % FREE_CHECK_TICKS == 0 and \
+                free_bytes(self.tmp.parent) < RECORDING_MIN_FREE_BYTES:
+            self._abandon(f"cannot write: the filesystem is full ({free_bytes(self.tmp.parent):,} bytes free); the "
+                          "recording was dropped")
+        if self.error is not None:
+            return
         rec.set_time("tick", sequence=robot.ticks)
         rec.set_time("sim_time", duration=robot.t)
         if len(robot.world.sites) != self.n_sites:  # a failure placed during the run (triggered by time)
@@ -234,18 +245,35 @@ class RerunLogger:
         self.pending.clear()
 
     def on_end(self, runner) -> None:
+        if self.error is not None:
+            self.close()
+            return
         self._flush_events()
         self.rec.log("map/trajectory", rr.LineStrips2D([self.trajectory], colors=[(20, 20, 220)], radii=0.04))
         self.rec.log("events", rr.TextLog(f"outcome: {runner.rec.outcome}" + (f" — {runner.rec.reason}" if runner.rec.reason else ""),
                                           level="ERROR" if runner.rec.outcome != "completed" else "INFO"))
         self.close()
 
-    def close(self) -> None:
-        self.rec.flush()
-        if self.tmp is not None:
+    def _abandon(self, why: str) -> None:
+        """Stop recording to the file (a full disk): the temporary is removed, ``error`` says why, and the run goes
+        on without its recording."""
+        self.error = why
+        with contextlib.suppress(RuntimeError, OSError):
             self.rec.disconnect()
-            self.tmp.replace(self.save_path)
+        if self.tmp is not None:
+            discard(self.tmp)
             self.tmp = None
+
+    def close(self) -> None:
+        try:
+            if self.error is None:
+                self.rec.flush()
+            if self.tmp is not None:
+                self.rec.disconnect()
+                commit(self.tmp, self.save_path)
+                self.tmp = None
+        except (RuntimeError, OSError) as e:  # rerun's writer thread stops on a write error (ENOSPC)
+            self._abandon(f"cannot write: {getattr(e, 'strerror', None) or e}")
         if self.shared:
             _FILE_STREAM[1] = False  # free for the next file recording
             self.shared = False
