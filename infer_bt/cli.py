@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -72,6 +73,14 @@ def _outputs(inputs, force: bool = False, **paths: Path | None) -> dict[str, Pat
             _bad_input(f"{path}: given to both {seen[key]} and {flag}")
         seen[key] = flag
     return checked
+
+
+def _write_or_report(path: Path, data: bytes | str) -> None:
+    """`write_atomic`, with a write that fails (a full disk) reported as bad output: one line naming the path."""
+    try:
+        write_atomic(path, data)
+    except OSError as e:
+        _bad_input(f"{path}: cannot write: {e.strerror or e}")
 
 
 def _mission_inputs(mission, tree: str | None = None) -> list[Path]:
@@ -197,7 +206,7 @@ def _mission(target: str, style: str | None = None):
             return builtin_mission(target, style or "campus")
         _bad_input(f"{target}: no such file, built-in mission ({', '.join(missions())}) or built-in world "
                    f"({', '.join(BUILTIN_WORLDS)})")
-    if not path.exists():
+    if not os.path.lexists(path):
         _bad_input(f"{path}: no such file")
     mission = load_mission(path)
     if style:
@@ -209,27 +218,31 @@ def _mission(target: str, style: str | None = None):
 def preview(
     target: str = typer.Argument(..., help="a mission or world YAML file, or a built-in world: corridor, plaza, park, campus"),
     out_png: Path = typer.Option(..., "--out", help="PNG to write"),
-    seed: Optional[int] = typer.Option(None, help="world seed (default: the mission's)"),
+    seed: Optional[int] = typer.Option(None, min=0, max=2**32 - 1, help="world seed (default: the mission's)"),
     at_m: float = typer.Option(0.0, "--at-m", help="route distance to put the robot at"),
     style: Optional[str] = typer.Option(None, help="override the world's style"),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
     """Render the three cameras side by side above a local and a whole-route top-down map."""
     from .sim.preview import preview_image
 
     mission = _mission(target, style)
+    if not 0 <= at_m <= mission.world.length_m:
+        _bad_input(f"--at-m: {at_m:g} is not on the route (0 to {mission.world.length_m:g} m)")
+    out_png = _outputs(_mission_inputs(mission), force, out=out_png)["out"]
     img = preview_image(mission, mission.seed if seed is None else seed, at_m)
     import cv2
 
     ok, buf = cv2.imencode(".png", img)
-    write_atomic(out_png, buf.tobytes())
-    out.print(f"wrote {out_png} ({img.shape[1]}x{img.shape[0]})")
+    _write_or_report(out_png, buf.tobytes())
+    show(f"wrote {out_png} ({img.shape[1]}x{img.shape[0]})")
 
 
 @app.command()
 def collect(
     out_dir: Path = typer.Option(..., "--out", help="dataset folder (created; an interrupted one is resumed)"),
     episodes: int = typer.Option(..., min=1, help="number of episodes"),
-    seed: int = typer.Option(..., help="base seed: fixes every world, pedestrian and noise draw"),
+    seed: int = typer.Option(..., min=0, max=2**32 - 1, help="base seed: fixes every world, pedestrian and noise draw"),
     style: Optional[str] = typer.Option(None, help="one style for all episodes (default: familiar styles, seeded)"),
     split: str = typer.Option("train", help="train | calibration | test (separate seed streams)"),
     steps: int = typer.Option(300, min=10, help="control periods per episode (10 Hz)"),
@@ -266,6 +279,7 @@ def collect(
 
     _one_of("--split", split, tuple(SPLIT_STREAM))
     _one_of("--driver", driver, ("expert", "policy"))
+    check_output_folder(out_dir, "--out")
     policy = None
     if driver == "policy":
         policy = _load_policy(model)
@@ -303,7 +317,7 @@ def run(
                                        "YAML/XML path; default: the mission's"),
     driver: str = typer.Option("tree", help="who drives: tree (the executive with the mission's policy) or expert "
                                "(the privileged reference driver, no failure handling)"),
-    seed: Optional[int] = typer.Option(None, help="override the mission's seed"),
+    seed: Optional[int] = typer.Option(None, min=0, max=2**32 - 1, help="override the mission's seed"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write the run summary (JSON, atomic)"),
     trace: Optional[Path] = typer.Option(None, help="write one JSON line per tick"),
     preview_png: Optional[Path] = typer.Option(None, "--preview", help="write a map of the run's trajectory"),
@@ -442,6 +456,7 @@ def eval_cmd(
     settings: Optional[list[str]] = typer.Option(None, "--set", help="a tree parameter for every run, KEY=VALUE "
                                                  "(repeatable; a mission's recovery: key, as `infer-bt params` lists "
                                                  "them): e.g. --set memory_radius_m=0 switches the memory off"),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
     """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
     paper's Table II protocol), over seeds of the scenario missions with the mission's policy; and how many runs had a
@@ -462,7 +477,7 @@ def eval_cmd(
         specs = [m for m in specs if _runs_by_default(m, policy or "default")]
     if not specs:
         _bad_input("no missions given, and no built-in scenario missions are installed")
-    _outputs(tuple(Path(m._source[0]) for m in specs if m._source[0]), json=json_out)
+    json_out = _outputs([f for m in specs for f in _mission_inputs(m)], force, json=json_out)["json"]
     if without_failures:
         specs = [m.model_copy(update={"failures": []}) for m in specs]
     if settings:
@@ -506,7 +521,7 @@ def eval_cmd(
         if r["outcome"] == "error":
             say(f"{r['mission']} · {r['tree']} · seed {r['seed']}: {r['reason']}", "red", "run failed: ")
     if json_out:
-        write_atomic(json_out, json.dumps(result, indent=1))
+        _write_or_report(json_out, json.dumps(result, indent=1))
 
 
 def _sites(s: dict) -> str:
@@ -515,7 +530,7 @@ def _sites(s: dict) -> str:
 
 
 def _print_summary(s: dict) -> None:
-    t = Table(title=f"{s['mission']} · {s['tree']} · seed {s['seed']}")
+    t = Table(title=Text(printable(f"{s['mission']} · {s['tree']} · seed {s['seed']}")))
     for c in ("leg", "outcome", "time (s)", "detections", "recovery actions", "recovered"):
         t.add_column(c)
     t0 = 0.0
@@ -523,12 +538,12 @@ def _print_summary(s: dict) -> None:
         t1 = t0 + leg["time_s"] + 1e-6
         ev = [e for e in s["events"] if t0 - 1e-6 <= e["t_s"] <= t1]
         count = {k: sum(e["kind"] == k for e in ev) for k in ("ood_detected", "recovery_action", "recovered")}
-        t.add_row(leg["name"], leg["outcome"], f"{leg['time_s']:.1f}", str(count["ood_detected"]),
+        t.add_row(Text(printable(leg["name"])), leg["outcome"], f"{leg['time_s']:.1f}", str(count["ood_detected"]),
                   ", ".join(e["detail"] for e in ev if e["kind"] == "recovery_action") or "-", str(count["recovered"]))
         t0 = t1
     out.print(t)
     rtf = s["sim_time_s"] / max(s["wall_time_s"], 1e-9)
-    out.print(f"outcome [bold]{s['outcome']}[/bold]" + (f" — {s['reason']}" if s["reason"] else ""))
+    out.print(Text.assemble("outcome ", (s["outcome"], "bold"), printable(f" — {s['reason']}" if s["reason"] else "")))
     out.print(f"{s['distance_m']:.1f} m in {s['sim_time_s']:.1f} s simulated, {s['wall_time_s']:.2f} s wall "
               f"({rtf:.0f}x real time); failures reached: {len(s['failures'])}" + _sites(s))
 
@@ -538,7 +553,7 @@ def train(
     data: Path = typer.Option(..., help="training dataset folder (from `infer-bt collect`)"),
     config: Optional[Path] = typer.Option(None, help="YAML with model: and train: sections (defaults otherwise)"),
     out_dir: Path = typer.Option(..., "--out", help="folder for policy.pt and train.json"),
-    seed: int = typer.Option(0, help="fixes initialisation and batch order"),
+    seed: int = typer.Option(0, min=0, max=2**32 - 1, help="fixes initialisation and batch order"),
     beta: Optional[float] = typer.Option(None, help="override the config's VIB beta"),
     arch: Optional[str] = typer.Option(None, help="override the architecture: dec | inet | gnm (goal-conditioned: "
                                        "needs a dataset collected with --goals)"),
@@ -553,8 +568,9 @@ def train(
     from .policy.train import save_checkpoint
     from .policy.train import train as do_train
 
-    if not (data / "manifest.json").exists():
+    if not os.path.isfile(data / "manifest.json"):
         _bad_input(f"{data}: not a dataset (no manifest.json); make one with `infer-bt collect`")
+    check_output_folder(out_dir, "--out", (data,))
     cf = ConfigFile.load(config)
     if beta is not None:
         cf.model.beta = beta
@@ -567,13 +583,12 @@ def train(
     if threads is not None:
         cf.train.threads = threads
     if cf.model.arch == "gnm":
-        import yaml
-
         from .data.episodes import read_manifest
         from .policy.gnm import GNM_CHANNELS
         from .policy.train_gnm import train_gnm
+        from .specfile import read_yaml
 
-        if config is None or "channels" not in ((yaml.safe_load(Path(config).read_text()) or {}).get("model") or {}):
+        if config is None or "channels" not in (read_yaml(config)[0].get("model") or {}):
             cf.model.channels = GNM_CHANNELS  # its coarser feature map, unless the config file says otherwise
         if "goals_every_m" not in read_manifest(data)["config"]:
             _bad_input(f"{data}: --arch gnm needs goal chains; collect the dataset with --goals")
@@ -602,7 +617,7 @@ def train_proximity_cmd(
     out_dir: Path = typer.Option(..., "--out", help="model folder to write proximity.pt into (beside policy.pt)"),
     episodes: int = typer.Option(200, min=1, help="training-split worlds to render frames in (74 frames each)"),
     epochs: int = typer.Option(16, min=1),
-    seed: int = typer.Option(0, help="fixes the worlds, the placed objects, the split and the training"),
+    seed: int = typer.Option(0, min=0, max=2**32 - 1, help="fixes the worlds, the placed objects, the split and the training"),
     threads: int = typer.Option(2, min=1, help="torch threads (results are deterministic for a fixed count)"),
     head: str = typer.Option("conv3", help="the net's head: conv3 (a 3x3 conv; shipped) or pointwise (1x1 convs: "
                                            "faster, better per frame, worse in closed loop)"),
@@ -629,6 +644,9 @@ def _train_cell_depth_net(path: Path, frames, cfg, episodes: int, epochs: int, s
 
     from .training.proximity import save_proximity, train_proximity
 
+    check_output_folder(path.parent, "--out")
+    check_output(path, "--out")
+
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                   console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task("render", total=episodes, info="")
@@ -648,7 +666,7 @@ def train_ranges_cmd(
     out_dir: Path = typer.Option(..., "--out", help="model folder to write ranges.pt into (beside policy.pt)"),
     episodes: int = typer.Option(200, min=1, help="training-split worlds to render frames in (about 73 frames each)"),
     epochs: int = typer.Option(16, min=1),
-    seed: int = typer.Option(0, help="fixes the worlds, the poses, the placed objects, the split and the training"),
+    seed: int = typer.Option(0, min=0, max=2**32 - 1, help="fixes the worlds, the poses, the placed objects, the split and the training"),
     threads: int = typer.Option(2, min=1, help="torch threads (results are deterministic for a fixed count)"),
 ) -> None:
     """Train the free-space net the tree's guard reads on a robot without a range sensor: per-cell inverse depth
@@ -672,7 +690,7 @@ def train_baseline_cmd(
                                                "their entries to its band.json and leaving the others as they are"),
     epochs: int = typer.Option(8, min=1),
     every: int = typer.Option(3, min=1, help="train on every n-th demonstration frame"),
-    seed: int = typer.Option(0, help="fixes the initial weights (RND's target too), the batches and the split"),
+    seed: int = typer.Option(0, min=0, max=2**32 - 1, help="fixes the initial weights (RND's target too), the batches and the split"),
     threads: int = typer.Option(1, min=1, help="torch threads (results are deterministic for a fixed count)"),
 ) -> None:
     """Train the paper's external OOD baselines (its Table I) on the policy's demonstrations: a normalising flow
@@ -693,9 +711,10 @@ def train_baseline_cmd(
         _one_of("KINDS", name, BASELINES)
     if not names:
         _bad_input("KINDS: give at least one baseline")
-    if not (data / "manifest.json").exists():
+    if not os.path.isfile(data / "manifest.json"):
         _bad_input(f"{data}: not a dataset (no manifest.json)")
-    if calibration is not None and not (calibration / "manifest.json").exists():
+    check_output_folder(out_dir, "--out", (data,))
+    if calibration is not None and not os.path.isfile(calibration / "manifest.json"):
         _bad_input(f"{calibration}: not a dataset (no manifest.json)")
     if calibration is not None:
         try:
@@ -704,7 +723,7 @@ def train_baseline_cmd(
             _bad_input(f"--out: {e}; calibrate the folder first (`infer-bt calibrate --model {out_dir} --data ...`)")
     hold_threads(threads)
     policy_model = None  # the folder's policy: its image size and action scales (RND's actions are normalised by them)
-    if (out_dir / "policy.pt").is_file():
+    if os.path.isfile(out_dir / "policy.pt"):
         from .policy.train import load_checkpoint
 
         policy_model = load_checkpoint(out_dir / "policy.pt")[0]
@@ -786,7 +805,7 @@ def calibrate(
                                            "measurement variance (smaller: smoother); 0: none"),
     vib_kl_bins: str = typer.Option(_CAL.vib_kl_bins, help="the paper's KL heatmap bins: share (each bin's share of the "
                                     "Grad-CAM mass) or otsu (Otsu-binarised Grad-CAM, as the authors' code)"),
-    seed: int = typer.Option(_CAL.seed, help="fixes the C_mu / C_w and held-out splits (and the patch channels)"),
+    seed: int = typer.Option(_CAL.seed, min=0, max=2**32 - 1, help="fixes the C_mu / C_w and held-out splits (and the patch channels)"),
 ) -> None:
     """Fit every detector the model supports (the paper's baselines too, when `train-baseline` put them in the
     folder), each with its functional conformal band (plain and modulated; the plain one unless the modulated is
@@ -800,18 +819,18 @@ def calibrate(
     from .policy.train import load_checkpoint
     from .training.calibrate import calibrate as do_calibrate
 
-    has_proximity = (model / "proximity.pt").exists()
+    has_proximity = os.path.isfile(model / "proximity.pt")
     detector = "vib_kl" if detector == "kl" else detector
     _one_of("--detector", detector, ("auto", *SHIPPED))
     _one_of("--onset-source", onset_source, ("score", "patch"))
     _one_of("--vib-kl-bins", vib_kl_bins, ("share", "otsu"))
-    if not (model / "policy.pt").exists():
+    if not os.path.isfile(model / "policy.pt"):
         _bad_input(f"{model}: no policy.pt; train one with `infer-bt train`")
     if detector == "proximity" and not has_proximity:
         _bad_input(f"{model}: --detector proximity needs proximity.pt there (`infer-bt train-proximity --out {model}`)")
-    if not (data / "manifest.json").exists():
+    if not os.path.isfile(data / "manifest.json"):
         _bad_input(f"{data}: not a dataset (no manifest.json)")
-    if change_data is not None and not (change_data / "manifest.json").exists():
+    if change_data is not None and not os.path.isfile(change_data / "manifest.json"):
         _bad_input(f"--change-data: {change_data}: not a dataset (no manifest.json)")
     try:
         cfg = CalibrationConfig(detector=detector, alpha=alpha, T=chunk, onset_alpha=onset_alpha,
@@ -864,7 +883,7 @@ def calibrate(
 def guard_report_cmd(
     model: str = typer.Option("default", help="`default` (shipped) or a model folder (with ranges.pt or proximity.pt)"),
     episodes: int = typer.Option(30, min=1, help="held-out worlds to render frames in (about 73 frames each)"),
-    seed: int = typer.Option(7, help="the frames' seed (the shipped free-space net was trained on seed 0)"),
+    seed: int = typer.Option(7, min=0, max=2**32 - 1, help="the frames' seed (the shipped free-space net was trained on seed 0)"),
     clearance: float = typer.Option(0.6, min=0.1, max=5.0, help="the guard's clearance (m) to score it at"),
     json_flag: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
 ) -> None:
@@ -911,6 +930,9 @@ def ood_report(
     from .evaluation.scenarios import SPLIT_FIRST_SEED
 
     _one_of("--split", split, tuple(SPLIT_FIRST_SEED))
+    check_output_folder(out_dir, "--out")
+    for name in ("report.json", "roc.png", "heatmaps.png"):
+        check_output(out_dir / name, "--out")
     policy = _load_policy(model, detector)
     with Progress(TextColumn("ood-report: {task.completed} frames"), TimeElapsedColumn(), console=console) as bar:
         task = bar.add_task("frames", total=None)
@@ -1048,6 +1070,9 @@ def closed_loop_cmd(
     """The policy alone (no tree) follows the path through each segment kind: reached / collided per seed."""
     from .evaluation.closed_loop import closed_loop
 
+    if not 1.0 <= length_m <= 5000.0:
+        _bad_input(f"--length-m: {length_m:g} is not between 1 and 5000 m")
+    json_out = _outputs((), json=json_out)["json"]
     policy = _load_policy(model)
 
     def show(r: dict) -> None:
@@ -1057,7 +1082,7 @@ def closed_loop_cmd(
 
     result = closed_loop(policy, seeds, length_m, on_run=show)
     if json_out:
-        write_atomic(json_out, json.dumps(result, indent=2))
+        _write_or_report(json_out, json.dumps(result, indent=2))
     out.print(f"reached {length_m:g} m without collision: " + ", ".join(f"{k} {v}/{seeds}" for k, v in result["reached"].items()))
 
 
@@ -1114,7 +1139,7 @@ def validate(paths: list[str] = typer.Argument(..., help="mission or tree files 
     every tick under a composite with memory gets a warning.
     """
     from .bt.loader import check_tree, read_tree
-    from .mission.runner import check_policy, mission_tree
+    from .mission.runner import check_policy, check_route, mission_tree
     from .mission.schema import load_mission
     from .shipped import MISSION_SUFFIXES, TREE_SUFFIXES, resolve
 
@@ -1131,6 +1156,7 @@ def validate(paths: list[str] = typer.Argument(..., help="mission or tree files 
                 src, _ = mission_tree(m)
                 _check_builds(src)
                 check_policy(m, src)
+                check_route(m)
                 what = f"tree {src.name}, policy {m.policy}"
             for line in src.warnings:
                 say(line, "yellow")
@@ -1180,19 +1206,21 @@ def params(
 def plot(
     summary: Path = typer.Argument(..., metavar="RUN", help="a run summary (infer-bt run --json) or a recording (.rrd)"),
     out_png: Path = typer.Option(..., "--out", help="PNG to write"),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
     """Draw a run: the route map with the trajectory, detections and recoveries, the score against the band, and the
     events — from the run summary or from its Rerun recording."""
-    from .viz.plot import RunPicture, plot_run
+    from .specfile import read_json
+    from .viz.plot import MAX_SUMMARY_BYTES, RunPicture, plot_run
 
-    _outputs((summary,), out=out_png)
-    if not summary.is_file():
+    out_png = _outputs((summary,), force, out=out_png)["out"]
+    if not os.path.isfile(summary):
         _bad_input(f"{summary}: no such file")
     try:
         if summary.suffix == ".rrd":
             pic = RunPicture.from_recording(summary)
         else:
-            data = json.loads(summary.read_text())
+            data = read_json(summary, MAX_SUMMARY_BYTES)
             if not isinstance(data, dict):
                 raise ValueError("a run summary is a JSON object")
             pic = RunPicture.from_summary(data)
@@ -1281,7 +1309,7 @@ def bench_run(
 @bench_app.command("soak")
 def bench_soak(
     runs: int = typer.Option(10, min=1, help="runs of the mission in one process"),
-    seed: int = typer.Option(0, min=0, help="draws every run's world seed and failure placements"),
+    seed: int = typer.Option(0, min=0, max=2**32 - 1, help="draws every run's world seed and failure placements"),
     mission: str = typer.Option("campus_300m", help="the mission (a built-in name or a path)"),
     json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:

@@ -6,6 +6,8 @@ line like ``missions/x.yaml:12: legs.1.end_m: Input should be greater than 0`` a
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import re
 import stat
@@ -15,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
@@ -104,6 +107,52 @@ def read_capped(path: str | Path, max_bytes: int) -> bytes:
     if len(data) > max_bytes:
         raise ValueError(f"larger than {max_bytes:,} bytes; refusing to read it")
     return data
+
+
+MAX_JSON_DEPTH = 32  # the deepest JSON the project writes (band.json) nests 6 deep
+MAX_NUMBER_CHARS = 64
+_JSON_STRINGS = re.compile(rb'"(?:[^"\\]|\\.)*"')
+
+
+def _json_number(text: str) -> float:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise ValueError(f"a number written with {len(text)} characters")
+    x = float(text)
+    if not math.isfinite(x):
+        raise ValueError(f"{text} is not a finite number")
+    return x
+
+
+def _json_integer(text: str) -> int:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise ValueError(f"an integer of {len(text)} digits")
+    return int(text)
+
+
+def _json_constant(name: str) -> Any:
+    raise ValueError(f"holds {name}: only finite numbers are allowed")
+
+
+def read_json(path: str | Path, max_bytes: int) -> Any:
+    """A JSON file the project wrote (a calibration, a run summary), parsed with bounds: a regular file of at most
+    ``max_bytes``, nested at most `MAX_JSON_DEPTH` deep, every number finite and short (no NaN or Infinity, not
+    even as ``1e400``). ValueError naming what is wrong, never RecursionError, OverflowError or a hang."""
+    data = read_capped(path, max_bytes)
+    bare = _JSON_STRINGS.sub(b'""', data)  # brackets inside strings do not nest
+    if bare:
+        c = np.frombuffer(bare, np.uint8)
+        step = np.isin(c, (ord("["), ord("{"))).astype(np.int64) - np.isin(c, (ord("]"), ord("}")))
+        if int(np.cumsum(step).max()) > MAX_JSON_DEPTH:
+            raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels")
+    try:
+        return json.loads(data.decode("utf-8"), parse_float=_json_number, parse_int=_json_integer,
+                          parse_constant=_json_constant)
+    except UnicodeDecodeError as e:
+        raise ValueError(f"not UTF-8 text (byte {e.start})") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"not valid JSON (line {e.lineno}: {e.msg})") from None
+    except RecursionError:
+        raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels") from None
 
 
 def decode_text(path: Path, data: bytes) -> str:

@@ -162,7 +162,8 @@ def tiny_gnm_folder(tmp_path, goal_data):
     folder = tmp_path / "gnm"
     folder.mkdir()
     save_checkpoint(folder / "policy.pt", model, goal_data, TrainConfig(), 0, metrics)
-    result = calibrate(model, tmp_path / "cal", CalibrationConfig(T=20, alpha=0.5, onset_alpha=0.5, change_alpha=0.0))  # 3 windows: 0.5 fires
+    # 3 calibration windows: a band at alpha 0.5 can fire
+    result = calibrate(model, tmp_path / "cal", CalibrationConfig(T=20, alpha=0.5, onset_alpha=0.5, change_alpha=0.0))
     result.write(folder)
     return folder
 

@@ -111,7 +111,8 @@ def test_calibrate_fits_the_onset_band_on_windows_that_restart(tmp_path, tiny_tr
     policy.reset()
     stepped = [policy.step(Observation(images=img, pose=np.zeros(3), t=0.0)).onset for img in eps[0].images[:8]]
     np.testing.assert_allclose(stepped, policy.onset.series(series[0][:8]), rtol=1e-4)
-    off = calibrate(model, calib, CalibrationConfig(detector="vib_kl", alpha=0.4, T=20, onset_alpha=0.0, debounce=1))  # two-sided: 0.4 fires
+    # two-sided on 4 windows: a band at alpha 0.4 can fire
+    off = calibrate(model, calib, CalibrationConfig(detector="vib_kl", alpha=0.4, T=20, onset_alpha=0.0, debounce=1))
     assert off.band_json()["onset"] is None and "onset_false_alarm_rate" not in off.report
 
 

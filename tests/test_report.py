@@ -24,7 +24,8 @@ def tiny_policy(tmp_path_factory):
     model, metrics = train(d / "tr", cfg, TrainConfig(epochs=1, batch=4, threads=1), seed=0)
     assert model.cfg.image == (24, 32)  # taken from the dataset's rig, not the config default
     save_checkpoint(d / "m" / "policy.pt", model, d / "tr", TrainConfig(), 0, metrics)
-    calibrate(model, d / "cal", CalibrationConfig(detector="mahalanobis", alpha=0.5, T=10, debounce=1)).write(d / "m")  # 3 windows: 0.5 fires
+    # 3 calibration windows: a band at alpha 0.5 can fire
+    calibrate(model, d / "cal", CalibrationConfig(detector="mahalanobis", alpha=0.5, T=10, debounce=1)).write(d / "m")
     return OODAwarePolicy.load(d / "m"), d
 
 

@@ -30,12 +30,24 @@ from ..specfile import SpecError
 from .schema import MissionSpec
 from .summary import RunRecord, TraceWriter
 
+WAYPOINT_OFF_ROUTE_M = 1.0  # how far beyond the route's half-width a leg's waypoint may lie
+
 
 def leg_ends_m(mission: MissionSpec, route: Route) -> list[float]:
-    """Route distance at which each leg ends (waypoints projected on the route); checked to increase."""
+    """Route distance at which each leg ends (waypoints projected on the route); checked to increase, and each
+    waypoint to lie on the route (within its half-width and `WAYPOINT_OFF_ROUTE_M`, between its ends)."""
     ends: list[float] = []
     for i, leg in enumerate(mission.legs):
-        s = leg.end_m if leg.end_m is not None else float(route.project(np.asarray(leg.waypoint, float))[1])
+        if leg.end_m is not None:
+            s = leg.end_m
+        else:
+            wp = np.asarray(leg.waypoint, float)
+            k, s, lateral = route.project(wp)
+            off = abs(lateral) - float(route.half_width[k])
+            if not (0.0 <= s <= route.length + WAYPOINT_OFF_ROUTE_M) or off > WAYPOINT_OFF_ROUTE_M:
+                raise mission.error(("legs", i, "waypoint"), f"[{wp[0]:g}, {wp[1]:g}] is not on the route: the nearest "
+                                    f"route point, at {route.s[k]:.1f} m, is {np.hypot(*(route.pts[k] - wp)):.1f} m "
+                                    f"away, and the route is {2 * float(route.half_width[k]):.1f} m wide there")
         if ends and s <= ends[-1]:
             raise mission.error(("legs", i, "waypoint"), f"leg {leg.name!r} ends at {s:.1f} m along the route, not after the previous leg")
         ends.append(float(s))
@@ -44,6 +56,16 @@ def leg_ends_m(mission: MissionSpec, route: Route) -> list[float]:
 
 LEG_PATH_STEP_M = 0.5
 LEG_PATH_MARGIN_M = 5.0  # before the leg's start and past its end: a robot backed up or overshooting still finds it
+
+
+def check_route(mission: MissionSpec, seed: int | None = None) -> None:
+    """The legs fit the route the mission's world builds with ``seed`` (default: its own): each waypoint on it, the
+    legs in order (`leg_ends_m`; only the route is built, not the world). Raises `SpecError` at the leg's line."""
+    from ..sim.route import build_route
+
+    seed = mission.seed if seed is None else seed
+    if any(leg.waypoint is not None for leg in mission.legs):
+        leg_ends_m(mission, build_route(mission.world.segments, np.random.default_rng([seed, 0])))
 
 
 def leg_path(route: Route, start_m: float, end_m: float) -> LegPath:
@@ -193,6 +215,7 @@ class MissionRunner:
         self.n_consecutive = n_consecutive(self.source)
         if policy is None:
             check_policy(mission, self.source)  # bad input (exit 2) before anything is loaded: the model and its band
+            check_route(mission, self.seed)
             policy = load_policy(mission.policy, mission)
         else:
             change = getattr(getattr(policy, "alarm", None), "change", None)

@@ -14,7 +14,7 @@ from pydantic import (
 )
 
 from ..shipped import MISSION_SUFFIXES, resolve
-from ..sim.spec import MIN_PLACED_M, FailureSpec, WorldSpec
+from ..sim.spec import MAX_WORLD_M, MIN_PLACED_M, FailureSpec, WorldSpec
 from ..specfile import Setting, SpecError, SpecModel, read_yaml, validate
 
 MAX_LEG_S = 36_000.0  # ten hours of simulated time per leg: a run always ends
@@ -37,6 +37,9 @@ class LegSpec(SpecModel):
     def _one_end(self) -> "LegSpec":
         if (self.end_m is None) == (self.waypoint is None):
             raise ValueError("give exactly one of end_m or waypoint")
+        if self.waypoint is not None and max(map(abs, self.waypoint)) > MAX_WORLD_M:
+            raise ValueError(f"waypoint {list(self.waypoint)} is farther than {MAX_WORLD_M:g} m from the start: outside "
+                             "any world")
         return self
 
 

@@ -10,63 +10,23 @@ detector's configuration. Everything it refuses is a ValueError naming the key.
 
 from __future__ import annotations
 
-import json
 import math
-import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..specfile import read_capped
+from ..specfile import read_json
 from .band import FunctionalBand
 
 MAX_FILE_BYTES = 64_000_000  # the shipped band.json is 0.3 MB
-MAX_JSON_DEPTH = 32  # the shipped one nests 6 deep
-MAX_NUMBER_CHARS = 64
 MAX_GRID = 64  # cells of the patch grid on either axis
-_STRINGS = re.compile(rb'"(?:[^"\\]|\\.)*"')
-
-
-def _number(text: str) -> float:
-    if len(text) > MAX_NUMBER_CHARS:
-        raise ValueError(f"a number written with {len(text)} characters")
-    x = float(text)
-    if not math.isfinite(x):
-        raise ValueError(f"{text} is not a finite number")
-    return x
-
-
-def _integer(text: str) -> int:
-    if len(text) > MAX_NUMBER_CHARS:
-        raise ValueError(f"an integer of {len(text)} digits")
-    return int(text)
-
-
-def _constant(name: str) -> Any:
-    raise ValueError(f"holds {name}: a calibration must be finite numbers")
 
 
 def read_calibration_file(path: str | Path) -> dict:
-    """``band.json`` parsed with bounds; ValueError (not RecursionError, OverflowError or a hang) on anything else.
-    It is not yet checked for sense (`check_calibration`)."""
-    data = read_capped(path, MAX_FILE_BYTES)
-    bare = _STRINGS.sub(b'""', data)  # brackets inside strings do not nest
-    if bare:
-        opens = np.frombuffer(bare, np.uint8)
-        step = np.isin(opens, (ord("["), ord("{"))).astype(np.int64) - np.isin(opens, (ord("]"), ord("}")))
-        if step.size and int(np.cumsum(step).max()) > MAX_JSON_DEPTH:
-            raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels: not a calibration")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ValueError(f"not UTF-8 text (byte {e.start})") from None
-    try:
-        cal = json.loads(text, parse_float=_number, parse_int=_integer, parse_constant=_constant)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"not valid JSON (line {e.lineno}: {e.msg})") from None
-    except RecursionError:
-        raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels: not a calibration") from None
+    """``band.json`` parsed with bounds (`specfile.read_json`); ValueError (not RecursionError, OverflowError or a
+    hang) on anything else. It is not yet checked for sense (`check_calibration`)."""
+    cal = read_json(path, MAX_FILE_BYTES)
     if not isinstance(cal, dict):
         raise ValueError("not a calibration (a JSON object is expected)")
     return cal

@@ -22,7 +22,7 @@ REQUIRED = ("policy.pt", "band.json")
 def policy_folder(name_or_dir: str | Path) -> Path:
     """The folder of a shipped model (by name) or the given folder."""
     shipped = ASSETS / str(name_or_dir)
-    return shipped if shipped.is_dir() else Path(name_or_dir)
+    return shipped if os.path.isdir(shipped) else Path(name_or_dir)  # os.path: False for a name too long
 
 
 def is_goal_conditioned(name_or_dir: str | Path) -> bool:
@@ -36,7 +36,7 @@ def is_goal_conditioned(name_or_dir: str | Path) -> bool:
 
 def missing_files(folder: Path) -> list[str]:
     """What a model folder lacks of ``policy.pt`` and ``band.json`` (empty when it is complete)."""
-    return [f for f in REQUIRED if not (folder / f).is_file()]
+    return [f for f in REQUIRED if not os.path.isfile(folder / f)]
 
 
 class ModelFolderError(ValueError):
@@ -131,7 +131,7 @@ def detector_files(detector: dict | None) -> list[str]:
 
 
 def _check_file(folder: Path, f: str) -> None:
-    if not (folder / f).is_file():
+    if not os.path.isfile(folder / f):
         raise ModelFolderError(f"{folder} lacks {f} (band.json's score reads it)")
     _check_archive(folder / f)
 

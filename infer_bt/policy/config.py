@@ -6,8 +6,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import yaml
-
 
 @dataclass
 class PolicyConfig:
@@ -106,14 +104,23 @@ class ConfigFile:
     @staticmethod
     def load(path: str | Path | None) -> "ConfigFile":
         """``model:`` and ``train:`` sections of a YAML file; missing keys keep their defaults."""
+        from ..specfile import SpecError, read_yaml
+
         if path is None:
             return ConfigFile()
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        data, lines = read_yaml(path)  # the core schema, bounded, every error at its line
+        if not isinstance(data, dict):
+            raise SpecError(path, 1, None, "a config file is a mapping with model: and train: sections")
         unknown = set(data) - {"model", "train"}
         if unknown:
-            from ..specfile import SpecError
-
-            raise SpecError(path, None, sorted(unknown)[0], "unknown section (expected model, train)")
+            key = sorted(map(str, unknown))[0]
+            raise SpecError(path, lines.get((key,)), key, "unknown section (expected model, train)")
+        for section in ("model", "train"):
+            if not isinstance(data.get(section) or {}, dict):
+                raise SpecError(path, lines.get((section,)), section, "must be a mapping of settings")
         base = PolicyConfig().to_dict()
         base.update(data.get("model") or {})
-        return ConfigFile(PolicyConfig.from_dict(base), TrainConfig(**(data.get("train") or {})))
+        try:
+            return ConfigFile(PolicyConfig.from_dict(base), TrainConfig(**(data.get("train") or {})))
+        except (TypeError, ValueError) as e:
+            raise SpecError(path, None, None, f"{type(e).__name__}: {e}") from None
