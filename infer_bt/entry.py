@@ -52,5 +52,7 @@ def main() -> None:
     cli_main()
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":  # python -m infer_bt.entry: run the package's module, whose signal record cli reads
+    from infer_bt import entry
+
+    entry.main()

@@ -88,22 +88,9 @@ def check_output(path: str | Path, option: str, inputs: Iterable[str | Path] = (
         if not stat.S_ISREG(st.st_mode):
             raise SpecError(path, None, option, "is not a regular file (a device, a pipe or a socket); refusing to "
                             "replace it")
-    resolved = target.resolve()
-    for root in package_roots():
-        if _inside(resolved, root):
-            raise SpecError(path, None, option, f"is inside the installed infer-bt package ({root}); write outputs "
-                            "elsewhere")
-    for i in inputs:
-        if _same(resolved, i):
-            raise SpecError(path, None, option, f"is an input of this command ({i}); refusing to overwrite it")
+    _check_place(path, target.resolve(), option, inputs, "refusing to overwrite it")
     parent = target.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        fd, probe = _make_temporary(target)
-        os.close(fd)
-        discard(probe)
-    except OSError as e:
-        raise SpecError(path, None, option, f"cannot write there: {e.strerror or e}") from None
+    _probe(path, target, option)
     clear_stale(parent)
     if free_bytes(parent) < MIN_FREE_BYTES:
         raise SpecError(path, None, option, f"cannot write there: the filesystem is full ({free_bytes(parent):,} bytes "
@@ -112,30 +99,38 @@ def check_output(path: str | Path, option: str, inputs: Iterable[str | Path] = (
 
 
 def check_output_folder(path: str | Path, option: str, inputs: Iterable[str | Path] = ()) -> Path:
-    """An output folder: created if missing; refused when it is a file, inside the installed package, an input's
-    folder, or cannot be written."""
+    """An output folder (a link to one is followed): created if missing; refused when it is a file, inside the
+    installed package, one of the inputs, or cannot be written."""
     path = Path(path)
     st = stat_or_none(path)
-    if path.is_symlink() or (st is not None and not stat.S_ISDIR(st.st_mode)):
-        what = "a symbolic link" if path.is_symlink() else "a file"
-        raise SpecError(path, None, option, f"is {what}, not a folder; give a folder path")
-    resolved = path.resolve()
+    if st is not None and not stat.S_ISDIR(st.st_mode):
+        raise SpecError(path, None, option, "is a file, not a folder; give a folder path")
+    _check_place(path, path.resolve(), option, inputs, "give another folder")
+    _probe(path, path / "probe", option)
+    clear_stale(path)
+    return path
+
+
+def _check_place(path: Path, resolved: Path, option: str, inputs: Iterable[str | Path], instead: str) -> None:
+    """``resolved`` is neither inside the installed package nor one of ``inputs``."""
     for root in package_roots():
         if _inside(resolved, root):
             raise SpecError(path, None, option, f"is inside the installed infer-bt package ({root}); write outputs "
                             "elsewhere")
     for i in inputs:
         if _same(resolved, i):
-            raise SpecError(path, None, option, f"is an input of this command ({i}); give another folder")
+            raise SpecError(path, None, option, f"is an input of this command ({i}); {instead}")
+
+
+def _probe(path: Path, target: Path, option: str) -> None:
+    """Create ``target``'s folder and a temporary beside ``target`` (then remove it): the place can be written."""
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        fd, probe = _make_temporary(path / "probe")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = _make_temporary(target)
         os.close(fd)
         discard(probe)
     except OSError as e:
         raise SpecError(path, None, option, f"cannot write there: {e.strerror or e}") from None
-    clear_stale(path)
-    return path
 
 
 def _make_temporary(path: Path) -> tuple[int, str]:

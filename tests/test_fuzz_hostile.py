@@ -12,6 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from infer_bt.output_files import package_roots
+
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = (ROOT / "missions/nf2_dead_end.yaml").read_text()
 FUZZ = settings(deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
@@ -115,8 +117,8 @@ def run_inputs(tmp_path_factory):
     return d
 
 
-PACKAGE_FILES = sorted(str(p) for p in [*(ROOT / "infer_bt").rglob("*.py"), *(ROOT / "infer_bt/assets").rglob("*"),
-                                        *(ROOT / "trees").glob("*"), *(ROOT / "missions").glob("*")] if p.is_file())
+PACKAGE_FILES = sorted(str(p) for root in package_roots() for p in root.rglob("*") if p.is_file()
+                       and "__pycache__" not in p.parts)  # the installed package's, wherever it is installed
 
 
 @settings(FUZZ, max_examples=40)
