@@ -12,7 +12,7 @@ import os
 import signal
 import sys
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Iterator, NoReturn, Optional
 
 import typer
 from rich.console import Console
@@ -20,6 +20,7 @@ from rich.table import Table
 from rich.text import Text
 from typer.exceptions import TyperException
 
+from .data.episodes import DatasetError
 from .entry import take_signal
 from .output_files import check_output, check_output_folder, discard_temporaries, write_atomic
 from .specfile import SpecError, printable
@@ -49,7 +50,7 @@ def show(line: str) -> None:
     out.print(Text(printable(line)), highlight=False, soft_wrap=True, emoji=False)
 
 
-def _bad_input(msg: str) -> typer.Exit:
+def _bad_input(msg: str) -> NoReturn:
     """Bad input: one line (the file or option first, as every `SpecError` prints) and exit 2."""
     say(msg)
     raise typer.Exit(2)
@@ -73,6 +74,18 @@ def _outputs(inputs, force: bool = False, **paths: Path | None) -> dict[str, Pat
             _bad_input(f"{path}: given to both {seen[key]} and {flag}")
         seen[key] = flag
     return checked
+
+
+def _dataset(path: Path, option: str = "--data") -> dict:
+    """A dataset folder's manifest (`read_manifest`: bounded, its shape checked); bad input naming the option."""
+    from .data.episodes import read_manifest
+
+    if not os.path.isfile(path / "manifest.json"):
+        _bad_input(f"{option}: {path}: not a dataset (no manifest.json); make one with `infer-bt collect`")
+    try:
+        return read_manifest(path)
+    except ValueError as e:
+        _bad_input(f"{option}: {e}")
 
 
 def _write_or_report(path: Path, data: bytes | str) -> None:
@@ -568,8 +581,7 @@ def train(
     from .policy.train import save_checkpoint
     from .policy.train import train as do_train
 
-    if not os.path.isfile(data / "manifest.json"):
-        _bad_input(f"{data}: not a dataset (no manifest.json); make one with `infer-bt collect`")
+    _dataset(data)
     check_output_folder(out_dir, "--out", (data,))
     cf = ConfigFile.load(config)
     if beta is not None:
@@ -711,11 +723,10 @@ def train_baseline_cmd(
         _one_of("KINDS", name, BASELINES)
     if not names:
         _bad_input("KINDS: give at least one baseline")
-    if not os.path.isfile(data / "manifest.json"):
-        _bad_input(f"{data}: not a dataset (no manifest.json)")
+    _dataset(data)
     check_output_folder(out_dir, "--out", (data,))
-    if calibration is not None and not os.path.isfile(calibration / "manifest.json"):
-        _bad_input(f"{calibration}: not a dataset (no manifest.json)")
+    if calibration is not None:
+        _dataset(calibration, "--calibration")
     if calibration is not None:
         try:
             check_folder(out_dir)
@@ -828,10 +839,9 @@ def calibrate(
         _bad_input(f"{model}: no policy.pt; train one with `infer-bt train`")
     if detector == "proximity" and not has_proximity:
         _bad_input(f"{model}: --detector proximity needs proximity.pt there (`infer-bt train-proximity --out {model}`)")
-    if not os.path.isfile(data / "manifest.json"):
-        _bad_input(f"{data}: not a dataset (no manifest.json)")
-    if change_data is not None and not os.path.isfile(change_data / "manifest.json"):
-        _bad_input(f"--change-data: {change_data}: not a dataset (no manifest.json)")
+    _dataset(data)
+    if change_data is not None:
+        _dataset(change_data, "--change-data")
     try:
         cfg = CalibrationConfig(detector=detector, alpha=alpha, T=chunk, onset_alpha=onset_alpha,
                                 onset_history=onset_history, onset_source=onset_source, change_alpha=change_alpha,
@@ -1370,7 +1380,7 @@ def main() -> None:
             if signal_seen is not None:
                 _stopped(signal_seen)
         sys.exit(rc if isinstance(rc, int) else 0)
-    except SpecError as e:
+    except (SpecError, DatasetError) as e:
         say(str(e))
         sys.exit(2)
     except typer.Exit as e:

@@ -225,3 +225,20 @@ def summary() -> dict:
     m = load_mission("nf2_dead_end").model_copy(update={"failures": []})
     m.legs[0].end_m, m.legs[0].time_budget_s = 5.0, 20.0
     return run_mission(m)[0].as_dict()
+
+
+def test_a_damaged_dataset_is_bad_input_naming_the_file(tmp_path, run_cli, tiny_trained):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_trained.calib, data)
+    manifest = json.loads((data / "manifest.json").read_text())
+    first = data / manifest["episodes"][0]["file"]
+    first.write_bytes(first.read_bytes()[:100])  # a truncated episode
+    code, _, err = run_cli("train", "--data", data, "--out", tmp_path / "m", "--epochs", "1")
+    assert code == 2 and err.strip().startswith(str(first)) and len(err.strip().splitlines()) == 1, err
+    manifest["episodes"][0]["file"] = "../../elsewhere.npz"
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    code, _, err = run_cli("train", "--data", data, "--out", tmp_path / "m", "--epochs", "1")
+    assert code == 2 and err.startswith("--data:") and "inside the dataset folder" in err, err
+    (data / "manifest.json").write_text("[" * 100_000)
+    code, _, err = run_cli("calibrate", "--model", tmp_path / "m", "--data", data)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "internal error" not in err, err

@@ -31,12 +31,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..output_files import write_atomic
+from ..specfile import read_json
 
 FORMAT_VERSION = 1
 KEYS = ("images", "expert", "executed", "pose", "s", "lateral", "pedestrian_m")
@@ -73,17 +76,45 @@ def save_episode(path: Path, ep: Episode) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+class DatasetError(ValueError):
+    """A dataset that cannot be read: a damaged or missing episode file (bad input naming the file, exit 2)."""
+
+
 def load_episode(path: str | Path) -> Episode:
-    with np.load(path, allow_pickle=False) as z:
-        return Episode(**{k: z[k] for k in KEYS}, meta=json.loads(str(z["meta"])),
-                       **{k: z[k] for k in OPTIONAL_KEYS if k in z.files})
+    """One episode file; `DatasetError` naming it when it is missing, damaged or not an episode."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return Episode(**{k: z[k] for k in KEYS}, meta=json.loads(str(z["meta"])),
+                           **{k: z[k] for k in OPTIONAL_KEYS if k in z.files})
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as e:
+        raise DatasetError(f"{path}: not a readable episode ({type(e).__name__}: {str(e).splitlines()[0][:120]}); "
+                           "collect it again (`infer-bt collect` resumes a dataset)") from None
+
+
+MAX_MANIFEST_BYTES = 256_000_000
 
 
 def read_manifest(root: str | Path) -> dict:
+    """A dataset's manifest, parsed with bounds and its shape checked: ValueError naming the file otherwise (the
+    episodes are plain file names inside the dataset folder, each with a frame count)."""
     path = Path(root) / "manifest.json"
-    manifest = json.loads(path.read_text())
+    try:
+        manifest = read_json(path, MAX_MANIFEST_BYTES)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{path}: not a manifest (a JSON object is expected)")
     if manifest.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {manifest.get('format_version')} is not {FORMAT_VERSION}")
+    config = manifest.get("config")
+    if not isinstance(config, dict) or not isinstance(config.get("rig"), dict):
+        raise ValueError(f"{path}: no config with the camera rig (a manifest `infer-bt collect` did not write)")
+    episodes = manifest.get("episodes")
+    if not isinstance(episodes, list) or not all(
+            isinstance(e, dict) and isinstance(e.get("file"), str) and e["file"] and not os.path.isabs(e["file"])
+            and ".." not in Path(e["file"]).parts and isinstance(e.get("frames"), int)
+            and not isinstance(e["frames"], bool) and e["frames"] >= 0 for e in episodes):
+        raise ValueError(f"{path}: episodes must be a list of {{file, frames}}, each file inside the dataset folder")
     return manifest
 
 

@@ -10,6 +10,7 @@ novel-style nominal frames with familiar ones.
 
 from __future__ import annotations
 
+import io
 from collections import defaultdict
 from pathlib import Path
 from typing import Callable
@@ -230,8 +231,10 @@ def write_plots(out: Path, raw: dict, report: dict) -> list[Path]:
     axes[0].set_ylabel("true positive rate")
     fig.tight_layout()
     paths = [out / "roc.png"]
-    fig.savefig(paths[0], dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
+    write_atomic(paths[0], buf.getvalue())
     rows = []
     cmap = plt.get_cmap("jet")
     for t in ("nominal", *TYPES):
