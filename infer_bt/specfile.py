@@ -1,7 +1,10 @@
-"""Loading YAML files into pydantic models with errors that name the file, the line and the field.
+"""Reading the files a user hands the project: missions, trees and configs (YAML, into pydantic models) and the
+JSON files the project wrote (calibrations, summaries, manifests), each bounded and with errors that name the file,
+the line and the field.
 
-Every user-facing file (missions, worlds, later trees) goes through `load_spec`, so a bad file always yields one
-line like ``missions/x.yaml:12: legs.1.end_m: Input should be greater than 0`` and never a traceback.
+Every user-facing YAML file goes through `read_yaml` (the core schema of `yaml_core_schema`), so a bad file always
+yields one line like ``missions/x.yaml:12: legs.1.end_m: Input should be greater than 0`` and never a traceback;
+every file is read by `read_capped` (regular files only, with a size cap).
 """
 
 from __future__ import annotations
@@ -133,17 +136,24 @@ def _json_constant(name: str) -> Any:
     raise ValueError(f"holds {name}: only finite numbers are allowed")
 
 
+def _json_depth(bare: bytes, block: int = 1 << 22) -> int:
+    """The deepest bracket nesting of JSON text whose strings were blanked, block by block (bounded memory)."""
+    deepest = depth = 0
+    for i in range(0, len(bare), block):
+        c = np.frombuffer(bare[i : i + block], np.uint8)
+        step = ((c == 91) | (c == 123)).astype(np.int8) - ((c == 93) | (c == 125)).astype(np.int8)  # [{ and ]}
+        levels = np.cumsum(step, dtype=np.int64) + depth
+        deepest, depth = max(deepest, int(levels.max())), int(levels[-1])
+    return deepest
+
+
 def read_json(path: str | Path, max_bytes: int) -> Any:
     """A JSON file the project wrote (a calibration, a run summary), parsed with bounds: a regular file of at most
     ``max_bytes``, nested at most `MAX_JSON_DEPTH` deep, every number finite and short (no NaN or Infinity, not
     even as ``1e400``). ValueError naming what is wrong, never RecursionError, OverflowError or a hang."""
     data = read_capped(path, max_bytes)
-    bare = _JSON_STRINGS.sub(b'""', data)  # brackets inside strings do not nest
-    if bare:
-        c = np.frombuffer(bare, np.uint8)
-        step = np.isin(c, (ord("["), ord("{"))).astype(np.int64) - np.isin(c, (ord("]"), ord("}")))
-        if int(np.cumsum(step).max()) > MAX_JSON_DEPTH:
-            raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels")
+    if _json_depth(_JSON_STRINGS.sub(b'""', data)) > MAX_JSON_DEPTH:  # brackets inside strings do not nest
+        raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels")
     try:
         return json.loads(data.decode("utf-8"), parse_float=_json_number, parse_int=_json_integer,
                           parse_constant=_json_constant)
