@@ -94,7 +94,10 @@ for _tag, _make in (("null", CoreConstructor.construct_core_null), ("bool", Core
 CoreConstructor.add_constructor(None, CoreConstructor.construct_refused)
 
 
-_Parser = getattr(yaml, "CParser", None)  # libyaml when PyYAML was built with it: the same events, 10x faster
+try:  # libyaml when PyYAML was built with it: the same events and marks, 15x faster
+    from yaml.cyaml import CParser as _Parser
+except ImportError:  # pragma: no cover
+    _Parser = None
 
 
 if _Parser is not None:
