@@ -402,8 +402,9 @@ def run(
         trajectory = [p[:2] for p in rec.track["pose"]]
     summary = rec.as_dict()
     # what could not be written (a disk that filled during the run) is reported after every other output is written
-    failed = [(p, w.error) for p, w in ((trace, getattr(runner, "writer", None)),
-                                         (rerun_file, observers[0] if rerun_file else None)) if w is not None and w.error]
+    recorder = next((o for o in observers if hasattr(o, "save_path")), None)
+    failed = [(p, w.error) for p, w in ((trace, getattr(runner, "writer", None)), (rerun_file, recorder))
+              if w is not None and w.error]
 
     def draw_preview(path: Path) -> None:
         import cv2

@@ -242,3 +242,9 @@ def test_a_damaged_dataset_is_bad_input_naming_the_file(tmp_path, run_cli, tiny_
     (data / "manifest.json").write_text("[" * 100_000)
     code, _, err = run_cli("calibrate", "--model", tmp_path / "m", "--data", data)
     assert code == 2 and len(err.strip().splitlines()) == 1 and "internal error" not in err, err
+
+
+def test_the_expert_driver_writes_its_outputs_with_a_recording_asked_for(tmp_path, run_cli):
+    code, _, err = run_cli("run", "nf2_dead_end", "--driver", "expert", "--rerun", tmp_path / "e.rrd", "--json",
+                           tmp_path / "e.json", "--quiet")
+    assert code == 0 and json.loads((tmp_path / "e.json").read_text())["tree"] == "expert", err
