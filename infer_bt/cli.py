@@ -6,13 +6,11 @@ Exit codes (contract): 0 done (a mission that ended in collision or help_request
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import signal
 import sys
 from pathlib import Path
-from typing import Iterator, NoReturn, Optional
+from typing import NoReturn, Optional
 
 import typer
 from rich.console import Console
@@ -21,7 +19,7 @@ from rich.text import Text
 from typer.exceptions import TyperException
 
 from .data.episodes import DatasetError
-from .entry import take_signal
+from .entry import graceful
 from .output_files import check_output, check_output_folder, discard_temporaries, write_atomic
 from .specfile import SpecError, printable
 from .training.calibration_config import CalibrationConfig
@@ -117,28 +115,6 @@ def _mission_inputs(mission, tree: str | None = None) -> list[Path]:
 
 FORCE_HELP = ("write an output through a symbolic link to a regular file you own (outputs are never the command's inputs "
               "or the package's files)")
-
-
-@contextlib.contextmanager
-def _on_terminate(stop) -> Iterator[None]:
-    """SIGTERM (a supervisor stopping the run) calls ``stop(reason)``: the run ends the way Ctrl-C ends it, robot
-    stopped and summary written."""
-    def handler(signum, frame):
-        stop("terminated (SIGTERM)")
-
-    try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread: leave signals alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _interrupt(reason: str) -> None:
-    raise KeyboardInterrupt(reason)
 
 
 def _one_of(option: str, value: str, allowed) -> str:
@@ -307,18 +283,18 @@ def collect(
             frames[0] += entry["frames"]
             bar.update(task, advance=1, frames=frames[0])
 
+        rig = policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height)
         try:
-            manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps,
-                                  rig=policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height),
-                                  on_episode=tick, policy=policy, driver=f"policy:{model}", depth=depth,
-                                  workers=workers, threads=threads, goals_every_m=goals,
-                                  corridor_turns=corridor_turns)
+            with graceful():  # Ctrl-C and SIGTERM stop between episodes: the finished ones are kept
+                manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps, rig=rig,
+                                      on_episode=tick, policy=policy, driver=f"policy:{model}", depth=depth,
+                                      workers=workers, threads=threads, goals_every_m=goals,
+                                      corridor_turns=corridor_turns)
         except ValueError as e:
             _bad_input(str(e))
         except KeyboardInterrupt as e:
-            take_signal()  # reported here
             say(f"{e or 'interrupted'}: {out_dir} keeps the finished episodes; run the same command to resume")
-            raise typer.Exit(getattr(e, "exit_code", 130)) from None
+            raise typer.Exit(143 if "SIGTERM" in str(e) else 130) from None
     out.print(f"{out_dir}: {manifest['counts']['episodes']} episodes, {manifest['counts']['frames']} frames")
 
 
@@ -375,7 +351,7 @@ def run(
     if driver == "expert":
         from .mission.expert_run import run_expert
 
-        with _on_terminate(_interrupt):
+        with graceful():
             rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
     else:
         from .mission.runner import MissionRunner, mission_tree
@@ -397,7 +373,7 @@ def run(
 
             observers.append(LiveView(console=out))
         runner = MissionRunner(mission, tree, seed, trace=trace, observers=observers, source=(src, dropped))
-        with _on_terminate(runner.request_stop):
+        with graceful(runner.request_stop):
             rec, robot = runner.run(), runner.robot
         trajectory = [p[:2] for p in rec.track["pose"]]
     summary = rec.as_dict()
@@ -1364,29 +1340,24 @@ def _print_figures(title: str, figures: dict, json_flag: bool) -> None:
 
 
 def _stopped(e: KeyboardInterrupt) -> None:
-    """A signal before the work was done (a run in progress ends itself, aborted, with its summary): one line, the
-    temporaries removed, exit 130 (SIGINT) or 143 (SIGTERM)."""
+    """Ctrl-C outside work that stops cleanly, with no handler of `infer_bt.entry` (the CLI called from Python): one
+    line, the temporaries removed, exit 130."""
     discard_temporaries()
     say(f"{e or 'interrupted (SIGINT)'}: stopped; unfinished outputs were removed", "red")
-    sys.exit(getattr(e, "exit_code", 130))
+    sys.exit(130)
 
 
 def main() -> None:
-    """The command line: exit 0 done, 2 bad input (one line), 1 internal error (one line), 130 / 143 interrupted
-    by SIGINT / SIGTERM before the work was done (`infer_bt.entry` installs those handlers first)."""
+    """The command line: exit 0 done, 2 bad input (one line), 1 internal error (one line), 130 interrupted (the
+    console script's own handlers, `infer_bt.entry`, end a command that a signal stops before its work can stop
+    cleanly: exit 130 or 143)."""
     try:
         rc = app(standalone_mode=False)  # returns an Exit's code instead of raising it in this mode
-        if rc == 130:  # typer's answer to a KeyboardInterrupt it caught: a signal during start-up
-            signal_seen = take_signal()
-            if signal_seen is not None:
-                _stopped(signal_seen)
         sys.exit(rc if isinstance(rc, int) else 0)
     except (SpecError, DatasetError) as e:
         say(str(e))
         sys.exit(2)
     except typer.Exit as e:
-        if isinstance(e.__cause__, KeyboardInterrupt):  # typer turns Ctrl-C (and our SIGTERM) into Exit(130)
-            _stopped(e.__cause__)
         sys.exit(e.exit_code)
     except typer.Abort:
         sys.exit(130)
