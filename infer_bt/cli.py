@@ -19,8 +19,8 @@ from rich.text import Text
 from typer.exceptions import TyperException
 
 from .data.episodes import DatasetError
-from .entry import graceful
 from .output_files import check_output, check_output_folder, discard_temporaries, write_atomic
+from .signals import graceful
 from .specfile import SpecError, printable
 from .training.calibration_config import CalibrationConfig
 
@@ -1340,7 +1340,7 @@ def _print_figures(title: str, figures: dict, json_flag: bool) -> None:
 
 
 def _stopped(e: KeyboardInterrupt) -> None:
-    """Ctrl-C outside work that stops cleanly, with no handler of `infer_bt.entry` (the CLI called from Python): one
+    """Ctrl-C outside work that stops cleanly, with no handler of `infer_bt.signals` (the CLI called from Python): one
     line, the temporaries removed, exit 130."""
     discard_temporaries()
     say(f"{e or 'interrupted (SIGINT)'}: stopped; unfinished outputs were removed", "red")
@@ -1349,7 +1349,7 @@ def _stopped(e: KeyboardInterrupt) -> None:
 
 def main() -> None:
     """The command line: exit 0 done, 2 bad input (one line), 1 internal error (one line), 130 interrupted (the
-    console script's own handlers, `infer_bt.entry`, end a command that a signal stops before its work can stop
+    console script's own handlers, `infer_bt.signals`, end a command that a signal stops before its work can stop
     cleanly: exit 130 or 143)."""
     try:
         rc = app(standalone_mode=False)  # returns an Exit's code instead of raising it in this mode
