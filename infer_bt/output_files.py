@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterable
 
+from .shipped import folder
 from .specfile import SpecError, stat_or_none
 
 NAME_MAX = 255  # bytes in one path component (Linux, macOS)
@@ -30,8 +31,6 @@ _LIVE: set[str] = set()  # this process's open temporaries (`discard_temporaries
 def package_roots() -> list[Path]:
     """The folders of the installed package: its code and models, and the built-in trees and missions (which an
     editable install keeps at the top of the repository)."""
-    from .shipped import folder
-
     roots = [Path(__file__).resolve().parent]
     for package in ("infer_bt.trees", "infer_bt.missions"):
         try:

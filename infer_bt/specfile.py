@@ -73,6 +73,11 @@ class SpecError(Exception):
         super().__init__(printable(f"{where}: {field + ': ' if field else ''}{message}"))
 
 
+def finite_number(x: object) -> bool:
+    """A real number a file may hold: an int or float, not a boolean, finite."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def stat_or_none(path: str | Path) -> os.stat_result | None:
     """``os.stat`` (following links), or None where there is nothing to stat: missing, a name too long to exist, a
     dangling link, a folder we may not enter."""

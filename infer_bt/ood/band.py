@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..output_files import write_atomic
+from ..specfile import finite_number
 
 
 def conformal_rank(n: int, alpha: float) -> int:
@@ -208,8 +209,8 @@ class FunctionalBand:
             raise ValueError(f"band: {n_w} calibration windows cannot give a finite band at alpha {alpha:g}: it could "
                              "never fire (calibrate on more data, or at a larger alpha)")
         scale = max(float(np.abs(mu).max()), 1.0) * WIDTH_LIMIT / float(mod.max())
-        stored = d.get("deviations") is not None  # then the width must be their quantile, whatever its sign
-        width = _width(d, "width", scale, stored)
+        # with stored deviations the width must be their quantile (checked below), whatever its sign
+        width = _width(d, "width", scale, d.get("deviations") is not None)
         lower = _width(d, "lower_width", scale, d.get("lower_deviations") is not None) if sides == 2 else None
         devs: list[np.ndarray | None] = []
         for key, w in (("deviations", width), ("lower_deviations", lower)):
@@ -217,10 +218,10 @@ class FunctionalBand:
             if v is None or w is None:
                 devs.append(None)
                 continue
-            if not isinstance(v, list) or len(v) != n_w or not all(x is None or _is_real(x) for x in v):
+            if not isinstance(v, list) or len(v) != n_w or not all(x is None or finite_number(x) for x in v):
                 raise ValueError(f"band: {key} must be n_w ({n_w}) numbers")
             x = np.array([math.inf if e is None else float(e) for e in v])
-            if np.isnan(x).any() or (np.diff(x) < 0).any():
+            if (np.diff(x) < 0).any():
                 raise ValueError(f"band: {key} must be sorted numbers")
             expect = conformal_width(x, side_alpha)
             if not math.isclose(w, expect, rel_tol=WIDTH_TOLERANCE, abs_tol=1e-12):
@@ -241,12 +242,8 @@ WIDTH_LIMIT = 1e6  # a width beyond this many times the mean function's scale is
 WIDTH_TOLERANCE = 1e-4
 
 
-def _is_real(x: object) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
 def _real(d: dict, key: str) -> float:
-    if not _is_real(d.get(key)):
+    if not finite_number(d.get(key)):
         raise ValueError(f"band: {key} must be a finite number, not {d.get(key)!r}")
     return float(d[key])
 
@@ -260,7 +257,7 @@ def _count(d: dict, key: str, lo: int, hi: int, default: int | None = None) -> i
 
 def _series(d: dict, key: str) -> np.ndarray:
     v = d.get(key)
-    if not isinstance(v, list) or not 1 <= len(v) <= MAX_T or not all(_is_real(x) for x in v):
+    if not isinstance(v, list) or not 1 <= len(v) <= MAX_T or not all(finite_number(x) for x in v):
         raise ValueError(f"band: {key} must be a list of 1 to {MAX_T} finite numbers")
     return np.asarray(v, float)
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..specfile import read_json
+from ..specfile import finite_number, read_json
 from .band import FunctionalBand
 
 MAX_FILE_BYTES = 64_000_000  # the shipped band.json is 0.3 MB
@@ -33,13 +33,9 @@ def read_calibration_file(path: str | Path) -> dict:
 
 
 # --- checks ---------------------------------------------------------------------------------------------------
-def _is_real(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
 def _real(d: dict, key: str, where: str, lo: float = -math.inf, hi: float = math.inf, low_open: bool = False) -> None:
     v = d.get(key)
-    if not _is_real(v) or not (lo < v if low_open else lo <= v) or not v <= hi:
+    if not finite_number(v) or not (lo < v if low_open else lo <= v) or not v <= hi:
         interval = f"{'(' if low_open else '['}{lo:g}, {hi:g}]"
         raise ValueError(f"{where}.{key}: {v!r} is not a number in {interval}")
 
@@ -141,7 +137,7 @@ def _check_entry(e: dict, where: str) -> None:
     if bins is None:
         raise ValueError(f"{where}bins: missing; recalibrate with `infer-bt calibrate`")
     t = bins.get("thresholds")
-    if not isinstance(t, list) or len(t) != 3 or not all(_is_real(x) and x > 0 for x in t):
+    if not isinstance(t, list) or len(t) != 3 or not all(finite_number(x) and x > 0 for x in t):
         raise ValueError(f"{where}bins.thresholds: must be three finite positive numbers")
     _real(bins, "quantile", f"{where}bins", 0.0, 1.0, low_open=True)
     _real(bins, "flat_tol", f"{where}bins", 0.0, 1.0)

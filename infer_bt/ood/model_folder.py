@@ -13,7 +13,7 @@ import zipfile
 from pathlib import Path
 
 from ..specfile import stat_or_none
-from .calibration_file import check_band, check_calibration, check_detector_config, read_calibration_file
+from .calibration_file import check_calibration, read_calibration_file
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 REQUIRED = ("policy.pt", "band.json")
@@ -53,12 +53,6 @@ def read_calibration(folder: Path) -> dict:
     except ValueError as e:
         raise ModelFolderError(f"{path}: {e}; recalibrate with `infer-bt calibrate`") from None
     return cal
-
-
-def _check_entry(entry: dict) -> None:
-    """One detector's band, onset band and bins are well formed (ValueError otherwise)."""
-    check_band(entry.get("band"), "band")
-    check_detector_config(entry.get("detector") or {"kind": "vib_kl"}, "detector")
 
 
 # The shipped detector kinds, in the order tables list them: this project's own detector first, then the paper's.
@@ -137,16 +131,15 @@ def _check_file(folder: Path, f: str) -> None:
 
 
 def check_detector(folder: Path, cal: dict, name: str | None, skip: list[str] | tuple = ()) -> dict:
-    """The entry of the calibrated detector ``name`` (None: the folder's default) in ``cal``, checked without
-    torch: its band, onset and bins are finite and the files it reads (but those in ``skip``, already checked) are
-    whole. Returns the entry (`detector_entry`).
+    """The entry of the calibrated detector ``name`` (None: the folder's default) in ``cal`` (as `read_calibration`
+    returns it: every entry already checked for sense), with the files it reads (but those in ``skip``, already
+    checked) whole. Returns the entry (`detector_entry`).
 
     Raises:
         ModelFolderError: an unknown name (listing the calibrated ones), a bad entry, or a missing or damaged file.
     """
     try:
         entry = detector_entry(cal, name, folder)
-        _check_entry(entry)
     except (KeyError, TypeError, ValueError) as e:
         raise ModelFolderError(str(e)) from None
     for f in detector_files(entry["detector"]):

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..output_files import write_atomic
 from ..robot import CONTROL_DT
-from ..specfile import printable
+from ..specfile import finite_number, printable
 
 MARKERS = {"ood_detected": ("v", "#f0a000", "detected"), "recovered": ("o", "#2ca02c", "recovered"),
            "get_help": ("X", "#d62728", "get_help"), "collision": ("*", "#000000", "collision"),
@@ -24,10 +24,6 @@ MAX_PLOT_EVENTS = 20_000  # a 300 m run logs about 100
 MAX_PLOT_TICKS = 2_000_000  # ten simulated hours at 10 Hz, the longest a leg may run, with room
 MAX_PLOT_WORLD_M = 5_000.0  # longer worlds take minutes to rebuild; the plot refuses them
 MAX_PLOT_WALLS = 500_000
-
-
-def _finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and bool(np.isfinite(x))
 
 
 def check_summary(summary: dict) -> None:
@@ -63,12 +59,12 @@ def check_summary(summary: dict) -> None:
         v = track.get(key)
         if not isinstance(v, list) or len(v) != n:
             raise ValueError(f"track.{key}: must be a list of {n} values, one per tick")
-    if not all(_finite(x) for x in track["t_s"]):
+    if not all(finite_number(x) for x in track["t_s"]):
         raise ValueError("track.t_s: must be finite numbers")
-    if not all(isinstance(p, list) and len(p) == 3 and all(_finite(x) for x in p) for p in track["pose"]):
+    if not all(isinstance(p, list) and len(p) == 3 and all(finite_number(x) for x in p) for p in track["pose"]):
         raise ValueError("track.pose: must be [x, y, yaw] per tick, finite numbers")
     for key in ("score", "bound"):
-        if not all(x is None or _finite(x) for x in track[key]):
+        if not all(x is None or finite_number(x) for x in track[key]):
             raise ValueError(f"track.{key}: must be numbers or null")
     if not all(isinstance(x, bool) for x in track["ood"]):
         raise ValueError("track.ood: must be true or false per tick")
@@ -78,7 +74,7 @@ def check_summary(summary: dict) -> None:
     if len(events) > MAX_PLOT_EVENTS:
         raise ValueError(f"events: {len(events):,} events, more than the {MAX_PLOT_EVENTS:,} a plot draws")
     for i, e in enumerate(events):
-        if not isinstance(e, dict) or not isinstance(e.get("kind"), str) or not _finite(e.get("t_s")) or \
+        if not isinstance(e, dict) or not isinstance(e.get("kind"), str) or not finite_number(e.get("t_s")) or \
                 not (e.get("detail") is None or isinstance(e.get("detail"), str)):
             raise ValueError(f"events.{i}: must be an object with a kind, a time t_s and an optional detail")
     sites = summary.get("sites", [])
@@ -89,12 +85,12 @@ def check_summary(summary: dict) -> None:
             raise ValueError(f"sites.{i}: must be an object with a type")
         if site["type"] in ("dead_end", "local_minimum"):
             at = site.get("at_m")
-            if not _finite(at) or not 0 <= at <= spec.length_m:
+            if not finite_number(at) or not 0 <= at <= spec.length_m:
                 raise ValueError(f"sites.{i}.at_m: must be a route distance from 0 to {spec.length_m:g} m")
             if site["type"] == "local_minimum" and site.get("side") not in ("left", "right"):
                 raise ValueError(f"sites.{i}.side: must be left or right")
         xy = site.get("xy")
-        if not (isinstance(xy, list) and len(xy) == 2 and all(_finite(x) for x in xy)):
+        if not (isinstance(xy, list) and len(xy) == 2 and all(finite_number(x) for x in xy)):
             raise ValueError(f"sites.{i}.xy: must be [x, y]")
 
 

@@ -182,10 +182,10 @@ class RerunLogger:
     def on_tick(self, runner) -> None:
         rec = self.rec
         robot, p = runner.robot, runner.perception()
-        if self.tmp is not None and robot.ticks % FREE_CHECK_TICKS == 0 and \
-                free_bytes(self.tmp.parent) < RECORDING_MIN_FREE_BYTES:
-            self._abandon(f"cannot write: the filesystem is full ({free_bytes(self.tmp.parent):,} bytes free); the "
-                          "recording was dropped")
+        if self.tmp is not None and robot.ticks % FREE_CHECK_TICKS == 0:
+            free = free_bytes(self.tmp.parent)
+            if free < RECORDING_MIN_FREE_BYTES:
+                self._abandon(f"cannot write: the filesystem is full ({free:,} bytes free); the recording was dropped")
         if self.error is not None:
             return
         rec.set_time("tick", sequence=robot.ticks)
