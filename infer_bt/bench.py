@@ -16,7 +16,8 @@ def bench_sim(frames: int = 400) -> dict[str, float]:
     """Render rate (three cameras per frame) at two resolutions, and end-to-end collection throughput."""
     from .data.collect import collect
     from .mission.schema import builtin_mission
-    from .sim.render import CameraRig, make_renderer
+    from .sim.render import CameraRig
+    from .sim.renderers import make_renderer
     from .sim.world import build_world
 
     hold_threads(1)

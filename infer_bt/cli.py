@@ -263,6 +263,7 @@ def collect(
 
     from .data.collect import SPLIT_STREAM
     from .data.collect import collect as do_collect
+    from .ood.policy import shared_policy
     from .sim.render import CameraRig
     from .sim.style import STYLES
 
@@ -287,7 +288,7 @@ def collect(
         try:
             with graceful():  # Ctrl-C and SIGTERM stop between episodes: the finished ones are kept
                 manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps, rig=rig,
-                                      on_episode=tick, policy=policy, driver=f"policy:{model}", depth=depth,
+                                      on_episode=tick, policy=policy, driver=f"policy:{model}", load_policy=shared_policy, depth=depth,
                                       workers=workers, threads=threads, goals_every_m=goals,
                                       corridor_turns=corridor_turns)
         except ValueError as e:

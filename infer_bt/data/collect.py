@@ -110,15 +110,18 @@ class _EpisodeJob:
     out: str
     driver: str | None  # "policy:NAME" for rollouts, None for the expert
     corridor_turns: int | None = None
+    load_policy: Callable[[str], object] | None = None  # a module-level function (pickled by name for workers)
+
+
+_LOCAL: dict[str, object] = {}  # the caller's own policy, by name, while `collect` runs its jobs in this process
 
 
 def record_job(job: _EpisodeJob) -> dict:
     """Record and save one episode (a `workers.run_jobs` job); returns its manifest entry."""
     policy = None
     if job.driver is not None:
-        from ..ood.policy import shared_policy
-
-        policy = shared_policy(job.driver.split(":", 1)[-1])
+        name = job.driver.split(":", 1)[-1]
+        policy = _LOCAL[name] if name in _LOCAL else job.load_policy(name)
     spec, world_seed = episode_world(job.seed, job.split, job.index, job.style, job.length_m, job.pedestrians_per_100m,
                                       job.corridor_turns)
     ep = record_episode(spec, world_seed, job.steps, job.rig, policy=policy, depth=job.depth,
@@ -142,6 +145,7 @@ def collect(
     on_episode: Callable[[int, dict], None] | None = None,
     policy=None,
     driver: str = "expert",
+    load_policy: Callable[[str], object] | None = None,
     depth: bool = False,
     workers: int = 1,
     threads: int = 1,
@@ -150,7 +154,8 @@ def collect(
 ) -> dict:
     """Collect ``episodes`` demonstrations into ``out``; resumes a matching interrupted collection.
 
-    ``policy`` (with ``driver`` naming it, e.g. ``policy:default``) collects rollouts of that policy instead.
+    ``policy`` (with ``driver`` naming it, e.g. ``policy:default``) collects rollouts of that policy instead; worker
+    processes load it by name with ``load_policy`` (a module-level function, e.g. `ood.policy.shared_policy`).
     ``workers`` local processes record episodes in parallel (`workers.run_jobs`); the dataset is the same byte for
     byte. ``goals_every_m`` also stores each route's goal chain (for goal-conditioned policies). ``corridor_turns``
     gives every corridor episode that many corners (`episode_world`).
@@ -182,7 +187,8 @@ def collect(
         manifest = {"format_version": FORMAT_VERSION, "seed": seed, "split": split, "style": style, "config": config, "episodes": []}
     done = {e["index"] for e in manifest["episodes"]}
     jobs = [_EpisodeJob(i, seed, split, style, steps, rig, length_m, pedestrians_per_100m, depth,
-                        goals_every_m or None, str(out), driver if policy is not None else None, corridor_turns)
+                        goals_every_m or None, str(out), driver if policy is not None else None, corridor_turns,
+                        load_policy)
             for i in range(episodes) if i not in done]
 
     def finished(k: int, entry) -> None:
@@ -194,9 +200,14 @@ def collect(
         if on_episode:
             on_episode(entry["index"], entry)
 
-    from ..ood.policy import sharing  # this process's episodes use the caller's policy; workers load it by name
-
-    with sharing({driver.split(":", 1)[-1]: policy} if policy is not None else {}):
+    if policy is not None and workers > 1 and load_policy is None:
+        raise ValueError("collecting rollouts on worker processes needs load_policy (to load the policy by name)")
+    local = {driver.split(":", 1)[-1]: policy} if policy is not None else {}
+    _LOCAL.update(local)  # this process's episodes use the caller's policy; workers load it by name
+    try:
         run_jobs(record_job, jobs, workers=workers, threads=threads, on_done=finished)
+    finally:
+        for k in local:
+            _LOCAL.pop(k, None)
     write_manifest(out, manifest)
     return manifest

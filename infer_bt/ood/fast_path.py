@@ -22,7 +22,6 @@ switched off by not calling them:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -34,8 +33,6 @@ from torch import nn
 from ..compile_cache import cache_for
 from .features import pool_to
 
-if TYPE_CHECKING:
-    from .proximity import ProximityNet
 
 CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
 
@@ -246,7 +243,7 @@ class NumpyHead:
     weights are read once, so build it after training.
     """
 
-    def __init__(self, net: "ProximityNet"):
+    def __init__(self, net: nn.Module):  # a `proximity.ProximityNet`
         col, conv, out = net.column, net.head[0], net.head[2]
         o, c, h, _ = col.weight.shape
         k = conv.kernel_size[0]
@@ -311,7 +308,7 @@ class SharedPass(nn.Module):
     (docs/results.md).
     """
 
-    def __init__(self, policy_net: nn.Sequential, prox: ProximityNet):
+    def __init__(self, policy_net: nn.Sequential, prox: nn.Module):  # prox: a `proximity.ProximityNet`
         super().__init__()
         a = [m for m in policy_net if isinstance(m, nn.Conv2d)]
         b = [m for m in prox.encoder if isinstance(m, nn.Conv2d)]
@@ -332,7 +329,7 @@ class SharedPass(nn.Module):
             p.requires_grad_(False)
 
     @staticmethod
-    def compatible(policy_net: nn.Sequential, prox: ProximityNet) -> bool:
+    def compatible(policy_net: nn.Sequential, prox: nn.Module) -> bool:
         def shape(net):
             return [(m.in_channels, m.out_channels, m.kernel_size, m.stride, m.padding) if isinstance(m, nn.Conv2d)
                     else type(m) for m in net]

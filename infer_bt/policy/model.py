@@ -112,12 +112,3 @@ def to_input(images, device=None) -> torch.Tensor:
     """uint8 ``[..., 3, H, W, 3]`` (numpy or tensor) → float ``[..., 3, 3, H, W]`` in [0, 1]."""
     x = torch.as_tensor(images, device=device)
     return x.movedim(-1, -3).float().div_(255.0)
-
-
-def build_policy(cfg: PolicyConfig) -> VIBPolicy:
-    """The model an architecture names: `VIBPolicy` for ``dec`` / ``inet``, `GNMPolicy` for ``gnm``."""
-    if cfg.arch == "gnm":
-        from .gnm import GNMPolicy
-
-        return GNMPolicy(cfg)
-    return VIBPolicy(cfg)

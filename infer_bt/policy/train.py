@@ -15,7 +15,8 @@ from .. import __version__
 from ..data.episodes import iter_episodes, manifest_digest, read_manifest
 from ..output_files import write_atomic
 from .config import PolicyConfig, TrainConfig
-from .model import VIBPolicy, build_policy, kl_divergence, to_input
+from .architectures import build_policy
+from .model import VIBPolicy, kl_divergence, to_input
 
 
 class Frames:

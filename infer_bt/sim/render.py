@@ -290,21 +290,3 @@ class Renderer:
         floor = self.floor_table.take(mat, axis=0) + (noise * self.noise_amp.take(mat))[..., None]
         floor = floor * self.floor_keep + self.floor_fogc
         return np.concatenate([self.sky, floor], axis=0)
-
-
-RENDERERS = ("compiled", "numpy")
-
-
-def make_renderer(world: World, rig: CameraRig | None = None, kind: str = "compiled") -> Renderer:
-    """The renderer a robot draws with: ``compiled`` (`render_compiled.CompiledRenderer`, the default) or ``numpy``
-    (this module's reference). Both give the same bytes; the compiled one falls back to numpy where numba cannot
-    be imported."""
-    if kind not in RENDERERS:
-        raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, not {kind!r}")
-    if kind == "compiled":
-        try:
-            from .render_compiled import CompiledRenderer
-        except ImportError:  # no numba on this platform: the reference draws the same images
-            return Renderer(world, rig)
-        return CompiledRenderer(world, rig)
-    return Renderer(world, rig)

@@ -11,7 +11,8 @@ from ..robot import CONTROL_DT, Observation
 from .failures import FailureEvent, FailureSchedule
 from .kinematics import Limits, UnicycleState, integrate, step_velocity
 from .pedestrians import Crowd, nominal_crowd
-from .render import CameraRig, make_renderer
+from .render import CameraRig
+from .renderers import make_renderer
 from .spec import FailureSpec, WorldSpec
 from .world import PEDESTRIAN_RADIUS, ROBOT_RADIUS, World, build_world
 
