@@ -803,14 +803,14 @@ def calibrate(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from .ood.baselines import load_baselines
-    from .ood.detectors import SHIPPED, legacy_name
+    from .ood.detectors import calibratable, canonical, legacy
     from .ood.proximity import load_proximity
     from .policy.train import load_checkpoint
     from .training.calibrate import calibrate as do_calibrate
 
     has_proximity = os.path.isfile(model / "proximity.pt")
-    detector = "vib_kl" if detector == "kl" else detector
-    _one_of("--detector", detector, ("auto", *SHIPPED))
+    detector = canonical(detector)
+    _one_of("--detector", detector, ("auto", *calibratable()))
     _one_of("--onset-source", onset_source, ("score", "patch"))
     _one_of("--vib-kl-bins", vib_kl_bins, ("share", "otsu"))
     if not os.path.isfile(model / "policy.pt"):
@@ -850,7 +850,7 @@ def calibrate(
             say(f"{data}: {r[channel + '_skipped']}, so the {channel} channel was not calibrated", "yellow", "note: ")
     out.print(f"wrote {written} (default detector {result.default}; calibrated: {', '.join(result.detectors)})")
     for name in result.detectors:
-        key = legacy_name(name)
+        key = legacy(name)
         out.print(f"  {name:12s} {r[key + '_chosen']} band; held-out false-alarm rate: plain "
                   f"{r[key + '_plain_false_alarm_rate']:.3f}, modulated {r[key + '_modulated_false_alarm_rate']:.3f} "
                   f"over {r['n_heldout_windows']} windows (alpha {alpha})")
@@ -1235,6 +1235,30 @@ def nodes(markdown: bool = typer.Option(False, "--markdown", help="print the Mar
     for n in PALETTE.values():
         t.add_row(n.tag, n.kind, ", ".join(k + (" (required)" if p.required else f"={p.default!r}") for k, p in n.params.items()),
                   ", ".join(f"{k}({p.direction})" for k, p in n.ports.items()))
+    out.print(t)
+
+
+@app.command("detectors")
+def detectors_cmd(json_flag: bool = typer.Option(False, "--json", help="print one JSON object: name -> what it declares")
+                  ) -> None:
+    """List the registered detector kinds (this package's, and those added by an ``infer_bt.detectors`` entry point):
+    what each is, how its band is fitted, and whether it serves goal-conditioned policies."""
+    from .ood.detectors import registry
+
+    kinds = {k: {"help": c.help, "aliases": list(c.aliases), "sides": 2 if c.two_sided else 1,
+                 "goal_policies": c.goal_policies, "change_channel": c.change_channel,
+                 "fitted_by": "train-baseline, then calibrate" if c.trained else "calibrate", "module": c.__module__}
+             for k, c in registry().items()}
+    if json_flag:
+        print(json.dumps(kinds, indent=2))
+        return
+    t = Table(title="detector kinds (`--detector NAME` in calibrate, run, eval, ood-report, benchmark-ood)")
+    for c in ("name", "what it is", "band", "goal policies", "fitted by"):
+        t.add_column(c)
+    for k, d in kinds.items():
+        t.add_row(k + (f" ({', '.join(d['aliases'])})" if d["aliases"] else ""), d["help"],
+                  f"{d['sides']}-sided" + ("" if d["change_channel"] else ", no change channel"),
+                  "yes" if d["goal_policies"] else "no", d["fitted_by"])
     out.print(t)
 
 

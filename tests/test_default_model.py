@@ -23,10 +23,11 @@ def test_shipped_default_loads_and_is_small():
     assert policy.model.fm_shape[-1] >= 4  # at least 4 feature columns per camera for the bins
     assert policy.detector_name == "proximity" and policy.bins.measure == "level"
     assert policy.detector.proximity.net.grid == policy.model.fm_shape[1:]  # one cell grid for both terms
-    from infer_bt.ood.detectors import BASELINES, SHIPPED, calibrated_names
+    from infer_bt.ood.detectors import baselines, shipped
+    from infer_bt.ood.model_folder import calibrated_names
 
     cal = json.loads((ASSETS / "default" / "band.json").read_text())
-    assert set(calibrated_names(cal)) == {*SHIPPED, *BASELINES}  # every detector, the baselines included
+    assert set(calibrated_names(cal)) == {*shipped(), *baselines()}  # every detector, the baselines included
     from threadpoolctl import threadpool_info
 
     blas = [(p["filepath"], p["num_threads"]) for p in threadpool_info() if p["user_api"] == "blas"]
@@ -47,7 +48,7 @@ def test_shipped_default_flags_a_blackout_but_not_a_nominal_corridor():
 
 
 def test_shipped_gnm_is_goal_conditioned_with_the_papers_detector_and_its_goal_check():
-    from infer_bt.ood.detectors import calibrated_names
+    from infer_bt.ood.model_folder import calibrated_names
 
     files = {p.name for p in (ASSETS / "gnm").iterdir()}
     assert {"policy.pt", "band.json", "ranges.pt", "RECIPE.json"} <= files

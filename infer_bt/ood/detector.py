@@ -8,11 +8,13 @@ which returns an `Evaluation`: the
 score, the heatmap ``[H, 3W]`` and its left / middle / right bin masses. `Alarm` then turns the score into a flag,
 the same way for every detector.
 
-A detector is fitted on nominal calibration frames (by `training.calibrate`, each kind from its own statistics:
-`MahalanobisDetector.fit`, `PatchGaussian.fit`, `ProximityScore.fit`, …), writes its arrays into a model folder
-(`to_dict`), and is read back by `load_detector` from its band.json entry. Kinds
-register themselves with `register`, so a new detector is a subclass in its own module (or a test file): nothing
-in `OODAwarePolicy.step` names a kind.
+A detector fits itself from the shared calibration pass (`from_calibration` and `calibration_scores`, reading a
+`calibration_pass.CalibrationPass`), writes its arrays into a model folder (`to_dict`), and is read back by
+`load_detector` from its band.json entry. Each kind declares what calibration needs to know of it (``help``, its
+band's sidedness, whether it serves goal-conditioned policies, whether it gets the change channel, whether its
+net is trained first) as class attributes, and registers itself with `register`. So a new detector is a subclass
+in its own module (or a test file, or a package's ``infer_bt.detectors`` entry point, `detectors.registry`):
+neither `training.calibrate` nor `OODAwarePolicy.step` names a kind.
 """
 
 from __future__ import annotations
@@ -20,13 +22,16 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import torch
 
 from ..policy.model import VIBPolicy, kl_divergence, to_input
 from .features import encoder_taps
+
+if TYPE_CHECKING:  # the annotation only: calibration_pass imports this module
+    from .calibration_pass import CalibrationPass
 
 POSTERIOR = "posterior"  # μ, logvar of the bottleneck
 GRADIENT = "gradient"  # the last feature map retained with requires_grad, the bottleneck run under autograd
@@ -90,14 +95,36 @@ def register(cls: type["Detector"]) -> type["Detector"]:
 
 
 class Detector(ABC):
-    """One OOD detector. Subclasses set ``kind``, ``needs`` and ``bins_measure``, and implement `evaluate`,
-    `batch_scores`, `to_dict` and `from_dict`."""
+    """One OOD detector. Subclasses set ``kind``, ``help``, ``needs`` and ``bins_measure``, implement `evaluate`,
+    `batch_scores`, `to_dict` and `from_dict`, and, to be calibrated, `from_calibration`."""
 
     kind: ClassVar[str]
-    aliases: ClassVar[tuple[str, ...]] = ()  # older band.json names of the same kind
+    help: ClassVar[str] = ""  # one line for `infer-bt detectors` and --help
+    aliases: ClassVar[tuple[str, ...]] = ()  # older band.json names of the same kind (the first: its report keys)
     needs: ClassVar[frozenset[str]] = frozenset({POSTERIOR})
     bins_measure: str = "share"  # how `HeatmapBins` scores this detector's heatmaps (share / level / otsu)
     grid: tuple[int, int] | None = None  # the cell grid the taps are pooled to (None: the feature map's)
+    rank: ClassVar[int] = 100  # where tables and band.json list it (this project's and the paper's first)
+    two_sided: ClassVar[bool] = False  # its band is two-sided at the calibration's ``vib_kl_sides`` (a KL score)
+    goal_policies: ClassVar[bool] = False  # fitted for a goal-conditioned policy too
+    change_channel: ClassVar[bool] = True  # gets the change channel (the paper's chain is kept as published)
+    trained: ClassVar[bool] = False  # its net is trained before calibration (`infer-bt train-baseline`)
+    fit_reads_taps: ClassVar[bool] = False  # fitting reads the shared pass's tapped-feature sums
+    onset_sources: ClassVar[tuple[str, ...]] = ("score",)  # what its onset channel may read (``patch``: a part)
+
+    @classmethod
+    def from_calibration(cls, calib: "CalibrationPass") -> "Detector | None":
+        """This kind fitted from the shared calibration pass; None when the calibration lacks what it needs (a
+        proximity net, a trained baseline), or for a kind that is only ever loaded from a band.json entry."""
+        return None
+
+    def calibration_scores(self, calib: "CalibrationPass") -> list[np.ndarray]:
+        """The score of every frame of every calibration episode (default: from the images, batched)."""
+        return calib.episode_scores(self, f"scores {self.kind}")
+
+    def calibration_smoothing(self, config) -> float | None:
+        """The ratio q/r of a Kalman smoother on this detector's score, from the calibration's settings (None)."""
+        return None
 
     def _features(self, model: VIBPolicy, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The encoder's last feature map ``[N, 3, C, h, w]`` and, when asked for, the pooled taps."""

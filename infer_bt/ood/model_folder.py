@@ -55,26 +55,21 @@ def read_calibration(folder: Path) -> dict:
     return cal
 
 
-# The shipped detector kinds, in the order tables list them: this project's own detector first, then the paper's.
-SHIPPED = ("proximity", "vib_kl", "patch", "mahalanobis")
-# the paper's external baselines (its Table I; `ood.baselines`), fitted by `infer-bt train-baseline`
-BASELINES = ("flow", "rnd", "ae", "vae_r", "vae_kl")
-ALIASES = {"kl": "vib_kl"}  # older band.json names of detector kinds
+def canonical_name(kind: str, known=()) -> str:
+    """A detector kind's name for any of its names (older band.json files call the paper's KL ``kl``). A name in
+    ``known`` (a band.json's own) is taken as it is; any other is looked up among the registered kinds' aliases
+    (`detectors.canonical`, which loads the detectors and torch: so only names a band.json does not hold do)."""
+    if kind in known:
+        return kind
+    from .detectors import canonical
 
-
-def canonical_name(kind: str) -> str:
-    """A detector kind's name (older band.json files call the paper's KL ``kl``)."""
-    return ALIASES.get(kind, kind)
-
-
-def legacy_name(name: str) -> str:
-    """The name band.json's ``scores``, ``bands`` and report keys have always used for a detector (``kl``)."""
-    return next((old for old, new in ALIASES.items() if new == name), name)
+    return canonical(kind)
 
 
 def default_name(cal: dict) -> str:
-    """The name of a band.json's default detector."""
-    return canonical_name(cal.get("detector") or (cal.get("score") or {}).get("kind", "vib_kl"))
+    """The name of a band.json's default detector (``detector``, a kind's own name as calibrate writes it; older
+    files name the default only by its score's kind)."""
+    return cal.get("detector") or canonical_name((cal.get("score") or {}).get("kind", "vib_kl"))
 
 
 def calibrated_names(cal: dict) -> list[str]:
@@ -87,7 +82,7 @@ def detector_entry(cal: dict, name: str | None, folder: Path | str | None = None
     default). The change channel reads images, not a score, so one top-level ``change`` entry serves every detector
     that has none of its own. A ValueError names the calibrated ones when ``name`` is not among them."""
     default = default_name(cal)
-    name = canonical_name(name) if name else default
+    name = canonical_name(name, calibrated_names(cal)) if name else default
     if name == default:
         return {"name": default, "detector": cal.get("score"), "band": cal["band"], "bins": cal["bins"],
                 "onset": cal.get("onset"), "smoother": cal.get("smoother"), "change": cal.get("change")}

@@ -196,8 +196,18 @@ class PatchDetector(Detector):
     the cells' excess over a nominal cell's expected distance (no gradient), its bins scored by level."""
 
     kind = "patch"
+    help = "per-cell Gaussians of the encoder's tapped features (PaDiM-like), the heatmap their excess distance"
     needs = frozenset({POSTERIOR, TAPS})
     bins_measure = "level"
+    rank = 2
+    goal_policies = True
+    fit_reads_taps = True
+
+    @classmethod
+    def from_calibration(cls, calib) -> "PatchDetector":
+        cfg = calib.config
+        return cls(PatchGaussian.fit(calib.taps, calib.model.fm_shape[1:], top_k=cfg.patch_top_k, dims=cfg.patch_dims,
+                                     seed=cfg.seed))
 
     def __init__(self, gaussian: PatchGaussian):
         self.gaussian = gaussian

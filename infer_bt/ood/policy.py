@@ -25,8 +25,8 @@ from .alarm import Alarm
 from .band import FunctionalBand
 from .bins import HeatmapBins, side_of
 from .detector import ACTION, Detector, load_detector, posterior_kl
-from .detectors import canonical_name, detector_entry
-from .model_folder import policy_folder, read_calibration
+from .detectors import canonical
+from .model_folder import detector_entry, policy_folder, read_calibration
 from .onset import OnsetScore
 from .perception import Perception
 from .proximity_ranges import ProximityRanges
@@ -63,7 +63,7 @@ class OODAwarePolicy:
         self.alarm = alarm
         self.bins = bins
         self.name = name
-        self.detector_name = detector_name or canonical_name(detector.kind)
+        self.detector_name = detector_name or detector.kind
         self.folder: Path | None = None  # where it was loaded from (None when built in memory)
         self.state: torch.Tensor | None = None
         self.t = 0
@@ -135,7 +135,7 @@ class OODAwarePolicy:
     def calibrated_detectors(self) -> dict[str, Detector]:
         """Every detector fitted with this model (from its band.json; bands or not), the one in use included."""
         cal = read_calibration(self.folder) if self.folder else {}
-        found = {canonical_name(name): self.detector if canonical_name(name) == self.detector_name
+        found = {canonical(name): self.detector if canonical(name) == self.detector_name
                  else load_detector(d, self.folder) for name, d in cal.get("scores", {}).items()}
         return found or {self.detector_name: self.detector}
 

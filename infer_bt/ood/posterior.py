@@ -68,7 +68,30 @@ class VIBKLDetector(_GradCAMDetector):
     """
 
     kind = "vib_kl"
+    help = "the paper's: the VIB's KL, Grad-CAM of the KL for the bins"
     aliases = ("kl",)
+    rank = 1
+    two_sided = True
+    goal_policies = True
+    change_channel = False
+
+    @classmethod
+    def from_calibration(cls, calib) -> "VIBKLDetector":
+        cfg = calib.config
+        if not cfg.vib_kl_per_camera:
+            return cls(cfg.vib_kl_bins)
+        if calib.model.cfg.bottleneck != "per_camera":
+            raise ValueError("vib_kl_per_camera needs a model with a per_camera bottleneck")
+        return cls.fit_cameras(calib.fit_part(calib.camera_kls), cfg.vib_kl_bins)
+
+    def calibration_scores(self, calib) -> list[np.ndarray]:
+        if self.camera_stats is None:
+            return calib.kls
+        mean, std = self.camera_stats
+        return [np.abs((c - mean) / np.maximum(std, 1e-6)).max(1) for c in calib.camera_kls]
+
+    def calibration_smoothing(self, config) -> float | None:
+        return config.vib_kl_smoothing
 
     def __init__(self, bins: str = "share", camera_stats: tuple | None = None):
         super().__init__(bins)
@@ -109,6 +132,16 @@ class MahalanobisDetector(_GradCAMDetector):
     """The Mahalanobis distance of μ from the nominal frames' μ."""
 
     kind = "mahalanobis"
+    help = "the Mahalanobis distance of the posterior mean from the nominal frames'"
+    rank = 3
+    goal_policies = True
+
+    @classmethod
+    def from_calibration(cls, calib) -> "MahalanobisDetector":
+        return cls.fit(calib.fit_part(calib.mus))
+
+    def calibration_scores(self, calib) -> list[np.ndarray]:
+        return [self.score(torch.from_numpy(m), None).numpy() for m in calib.mus]
 
     def __init__(self, mean: np.ndarray, precision: np.ndarray, bins: str = "share"):
         super().__init__(bins)

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..policy.model import VIBPolicy, conv_blocks
+from ..policy.model import VIBPolicy, conv_blocks, to_input
 from .bins import upsample_cells
 from .detector import IMAGES, POSTERIOR, TAPS, Evaluation, Forward, register
 from .fast_path import SharedPass, proximity_tail
@@ -204,7 +204,32 @@ class ProximityDetector(PatchDetector):
     """
 
     kind = "proximity"
+    help = "this project's (shipped default): the patch score fused with the proximity net's nearness per cell"
     needs = frozenset({POSTERIOR, TAPS, IMAGES})
+    rank = 0
+    goal_policies = False  # its net's cells are the default encoder's grid
+    onset_sources = ("score", "patch")
+
+    @classmethod
+    def from_calibration(cls, calib) -> "ProximityDetector | None":
+        """On the patch detector (fitted first) and the proximity net's estimates; None without a net."""
+        if calib.proximity is None:
+            return None
+        patch = calib.fitted("patch")
+        estimates = []
+        for i, ep in enumerate(calib.episodes):
+            with torch.no_grad():
+                estimates.append(np.concatenate([calib.proximity.cells(to_input(ep.images[j : j + 256])).numpy()
+                                                 for j in range(0, len(ep.images), 256)]))
+            calib.progress("proximity", i + 1, len(calib.episodes))
+        prox = ProximityScore.fit(calib.proximity, calib.fit_part(estimates), calib.fit_part(calib.scores["patch"]))
+        det = cls(patch.gaussian, prox)
+        det._estimates = estimates  # for `calibration_scores`, then dropped
+        return det
+
+    def calibration_scores(self, calib) -> list[np.ndarray]:
+        prox, estimates = self.proximity, self.__dict__.pop("_estimates")
+        return [prox.fuse(ps, prox.excess(prox.standardise(est))) for ps, est in zip(calib.scores["patch"], estimates)]
 
     def __init__(self, gaussian: PatchGaussian, proximity: ProximityScore):
         super().__init__(gaussian)

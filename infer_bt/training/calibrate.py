@@ -30,22 +30,17 @@ from ..ood.alarm import Alarm, KalmanSmoother
 from ..ood.band import FunctionalBand, chunk, sustained
 from ..ood.bins import HeatmapBins, bin_masses
 from ..ood.change import ChangeChannel
+from ..ood.calibration_pass import CalibrationPass
 from ..ood.detector import Detector, Evaluation
-from ..ood.features import encoder_taps
-from ..ood.model_folder import BASELINES, legacy_name
+from ..ood.detectors import legacy, registry
 from ..ood.onset import OnsetScore
-from ..ood.patch import PatchDetector, PatchGaussian
+from ..ood.patch import PatchGaussian
 from ..ood.policy import OODAwarePolicy
-from ..ood.posterior import MahalanobisDetector, VIBKLDetector, camera_kl
-from ..ood.proximity import ProximityDetector, ProximityNet, ProximityScore
+from ..ood.proximity import ProximityNet
 from ..output_files import write_atomic
-from ..policy.model import VIBPolicy, kl_divergence, to_input
+from ..policy.model import VIBPolicy, to_input
 from .calibration_config import CalibrationConfig
 from .goal_check import chain_distances, fit_goal_check, goal_switch_ticks, with_chain_goals
-
-# detectors calibrated without the change channel: the paper's method and its baselines, as published
-PAPER_CHAIN = ("vib_kl", *BASELINES)
-TWO_SIDED = ("vib_kl", "vae_kl")  # KL scores: both fall for a black frame, so their band is ``vib_kl_sides``-sided
 
 
 @dataclass
@@ -82,9 +77,9 @@ class CalibrationResult:
         return {
             "detector": self.default,
             "score": d.detector.to_dict(None),
-            "scores": {legacy_name(n): c.detector.to_dict(None) for n, c in self.detectors.items()},
+            "scores": {legacy(n): c.detector.to_dict(None) for n, c in self.detectors.items()},
             "band": d.alarm.band.to_dict(),
-            "bands": {legacy_name(n): {k: b.to_dict() for k, b in c.bands.items()}
+            "bands": {legacy(n): {k: b.to_dict() for k, b in c.bands.items()}
                       for n, c in self.detectors.items()},
             "bins": d.bins.to_dict(),
             "onset": d.alarm.onset.to_dict() if d.alarm.onset else None,
@@ -141,9 +136,20 @@ def _split(n: int, cfg: CalibrationConfig) -> tuple[np.ndarray, np.ndarray]:
     return order[n_hold:], order[:n_hold]
 
 
-# what a goal-conditioned policy is calibrated with: the posterior's detectors, and the patch Gaussians tapped on
-# the view alone (`encoder_taps`)
-GOAL_DETECTORS = ("vib_kl", "mahalanobis", "patch")
+def _kinds(cfg: CalibrationConfig, default: str, goal: bool) -> list[str]:
+    """The registered kinds this calibration fits, in the registry's order: those asked for (None: all; a
+    goal-conditioned policy: those that serve one), the default always."""
+    known = registry()
+    asked = set(cfg.detectors or ()) | {default}
+    unknown = sorted(asked - set(known))
+    if unknown:
+        raise ValueError(f"unknown detector {', '.join(unknown)} (known: {', '.join(known)})")
+    if goal:
+        allowed = [k for k, c in known.items() if c.goal_policies]
+        if asked - set(allowed):
+            raise ValueError(f"a goal-conditioned policy is calibrated with {', '.join(allowed)} only, not "
+                             f"{', '.join(sorted(asked - set(allowed)))}")
+    return [k for k in known if k == default or cfg.detectors is None or k in cfg.detectors]
 
 
 def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | None = None,
@@ -151,25 +157,23 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
               on_progress: Callable[[str, int, int], None] | None = None,
               baselines: dict[str, Detector] | None = None,
               change_data: str | Path | None = None) -> CalibrationResult:
-    """Fit every detector this model supports (the proximity detector only with a ``proximity`` net; the
-    ``baselines``, trained already, by name), their bands, onset channels and bins, and report each band on the
-    held-out episodes. ``change_data`` (None: ``data``) is where the change channel's band is fitted: the policy's
-    own nominal rollouts (`collect --driver policy`), whose frames change the way the deployed robot's do."""
+    """Fit every registered detector this model supports from one shared pass (`CalibrationPass`: each kind fits
+    itself, `Detector.from_calibration`; the proximity detector only with a ``proximity`` net; the ``baselines``,
+    trained already, by name), their bands, onset channels and bins, and report each band on the held-out
+    episodes. ``change_data`` (None: ``data``) is where the change channel's band is fitted: the policy's own
+    nominal rollouts (`collect --driver policy`), whose frames change the way the deployed robot's do."""
     cfg = config or CalibrationConfig()
     goal = getattr(model, "goal_conditioned", False)
-    if goal:  # `GOAL_DETECTORS`: the proximity net's cells are the default encoder's grid, not this one's
+    if goal:  # the kinds that serve a goal-conditioned policy (`Detector.goal_policies`)
         if cfg.detectors is None:
-            cfg = dataclasses.replace(cfg, detectors=GOAL_DETECTORS)
+            cfg = dataclasses.replace(cfg, detectors=tuple(k for k, c in registry().items() if c.goal_policies))
         if cfg.detector == "auto":
             cfg = dataclasses.replace(cfg, detector="vib_kl")
-        asked = set(cfg.detectors or ()) | {cfg.detector}
-        if asked - set(GOAL_DETECTORS):
-            raise ValueError(f"a goal-conditioned policy is calibrated with {', '.join(GOAL_DETECTORS)} only, not "
-                             f"{', '.join(sorted(asked - set(GOAL_DETECTORS)))}")
         proximity = None
     default = cfg.detector if cfg.detector != "auto" else ("proximity" if proximity is not None else "patch")
     if default == "proximity" and proximity is None:
         raise ValueError("the proximity detector needs a proximity net")
+    kinds = _kinds(cfg, default, goal)
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))
     goal_switches = None
@@ -177,72 +181,16 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
         eps = [with_chain_goals(ep, model.cfg.advance_m) for ep in eps]
         goal_switches = [goal_switch_ticks(ep, model.cfg.advance_m) for ep in eps]
     fit_idx, hold_idx = _split(len(eps), cfg)
-    fit_set = set(fit_idx.tolist())
-
     progress = on_progress or _silent
-
-    def wanted(name: str) -> bool:
-        return cfg.detectors is None or name in cfg.detectors or name == default
-
-    fit_proximity = proximity is not None and wanted("proximity")
-    fit_patch = wanted("patch") or fit_proximity  # the proximity score is built on the patch Gaussians
-    # one pass for the posterior and (when asked for) the patch Gaussians' running sums
-    acc = PatchGaussian.Accumulator()
-    kls, mus, cams = [], [], []
-    grid = model.fm_shape[1:]
-    for i, ep in enumerate(eps):
-        k, m, c = [], [], []
-        for j in range(0, len(ep.images), 256):
-            x = to_input(ep.images[j : j + 256])
-            with torch.no_grad():
-                fm, taps = encoder_taps(model, x, grid) if fit_patch else (model.encoder(x), None)
-                mu, logvar = model.bottleneck(fm)
-            if i in fit_set and taps is not None:
-                acc.add(taps)
-            k.append(kl_divergence(mu, logvar).numpy())
-            m.append(mu.numpy())
-            if cfg.vib_kl_per_camera:
-                c.append(camera_kl(mu, logvar).numpy())
-        kls.append(np.concatenate(k))
-        mus.append(np.concatenate(m))
-        cams.append(np.concatenate(c) if c else None)
-        progress("features", i + 1, len(eps))
-    maha = MahalanobisDetector.fit(np.concatenate([mus[i] for i in fit_idx]))
-    patch = PatchDetector(PatchGaussian.fit(acc, model.fm_shape[1:], top_k=cfg.patch_top_k, dims=cfg.patch_dims,
-                                            seed=cfg.seed)) if fit_patch else None
-    vib_kl = VIBKLDetector(cfg.vib_kl_bins)
-    if cfg.vib_kl_per_camera:
-        if model.cfg.bottleneck != "per_camera":
-            raise ValueError("vib_kl_per_camera needs a model with a per_camera bottleneck")
-        vib_kl = VIBKLDetector.fit_cameras(np.concatenate([cams[i] for i in fit_idx]), cfg.vib_kl_bins)
-        mean, std = vib_kl.camera_stats
-        kl_series = [np.abs((c - mean) / np.maximum(std, 1e-6)).max(1) for c in cams]
-    else:
-        kl_series = kls
-    detectors: dict[str, Detector] = {"vib_kl": vib_kl, "mahalanobis": maha, **({"patch": patch} if patch else {})}
-    series: dict[str, list[np.ndarray]] = {
-        "vib_kl": kl_series, "mahalanobis": [maha.score(torch.from_numpy(m), None).numpy() for m in mus], "patch": []}
-
-    for i, ep in enumerate(eps if patch is not None else []):
-        series["patch"].append(patch.scores(model, ep.images))
-        progress("patch scores", i + 1, len(eps))
-    if fit_proximity:
-        estimates = []
-        for i, ep in enumerate(eps):
-            with torch.no_grad():
-                estimates.append(np.concatenate([proximity.cells(to_input(ep.images[j : j + 256])).numpy()
-                                                 for j in range(0, len(ep.images), 256)]))
-            progress("proximity", i + 1, len(eps))
-        prox = ProximityScore.fit(proximity, np.concatenate([estimates[i] for i in fit_idx]),
-                                  np.concatenate([series["patch"][i] for i in fit_idx]))
-        detectors["proximity"] = ProximityDetector(patch.gaussian, prox)
-        series["proximity"] = [prox.fuse(ps, prox.excess(prox.standardise(est)))
-                               for ps, est in zip(series["patch"], estimates)]
-    for name, det in (baselines or {}).items():
-        if wanted(name):
-            detectors[name] = det
-            series[name] = _baseline_series(model, det, eps, name, progress)
-    detectors = {n: d for n, d in detectors.items() if wanted(n)}
+    calib = CalibrationPass(model, eps, fit_idx, cfg, proximity, dict(baselines or {}), progress)
+    calib.run(taps=any(registry()[k].fit_reads_taps for k in kinds))  # the same posterior either way
+    for k in kinds:
+        calib.fitted(k)
+    if default not in calib.detectors:
+        raise ValueError(f"the default detector {default} cannot be fitted here (a baseline not trained into the "
+                         "folder: `infer-bt train-baseline`)")
+    detectors = {k: calib.detectors[k] for k in kinds if k in calib.detectors}
+    series = calib.scores
     report: dict = {"alpha": cfg.alpha, "T": cfg.T, "score": default, "detector": default}
     change, change_held = _fit_change(cfg, model, eps, fit_idx, hold_idx, report, progress,
                                       list(iter_episodes(change_data)) if change_data is not None else None)
@@ -264,20 +212,10 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
             progress("goal distances", i + 1, len(eps))
         goal_entry = fit_goal_check(distances, fit_idx, hold_idx, cfg.alpha, cfg.debounce)
         report["goal"] = goal_entry
-    return CalibrationResult(cfg, result, default, report, goal=goal_entry, data=
-                             {"path": str(data), "digest": manifest_digest(read_manifest(data)),
-                              **({"change_path": str(change_data), "change_digest": manifest_digest(read_manifest(change_data))}
-                                 if change_data is not None else {})})
-
-
-
-def _baseline_series(model: VIBPolicy, det: Detector, eps: list, name: str,
-                     progress: Callable[[str, int, int], None]) -> list[np.ndarray]:
-    out = []
-    for i, ep in enumerate(eps):
-        out.append(det.scores(model, ep.images))
-        progress(f"scores {name}", i + 1, len(eps))
-    return out
+    data_entry = {"path": str(data), "digest": manifest_digest(read_manifest(data))}
+    if change_data is not None:
+        data_entry |= {"change_path": str(change_data), "change_digest": manifest_digest(read_manifest(change_data))}
+    return CalibrationResult(cfg, result, default, report, goal=goal_entry, data=data_entry)
 
 
 def calibrate_baselines(model: VIBPolicy, data: str | Path, baselines: dict[str, Detector],
@@ -294,7 +232,8 @@ def calibrate_baselines(model: VIBPolicy, data: str | Path, baselines: dict[str,
     progress = on_progress or _silent
     eps = list(iter_episodes(data))
     fit_idx, hold_idx = _split(len(eps), cfg)
-    series = {name: _baseline_series(model, det, eps, name, progress) for name, det in baselines.items()}
+    calib = CalibrationPass(model, eps, fit_idx, cfg, trained=dict(baselines), progress=progress)
+    series = {name: det.calibration_scores(calib) for name, det in baselines.items()}
     report: dict = {}
     done = {}
     for name, det in baselines.items():
@@ -312,7 +251,7 @@ def add_to_folder(folder: str | Path, calibrated: dict[str, CalibratedDetector],
     path = Path(folder) / "band.json"
     cal = json.loads(path.read_text())
     for name, c in calibrated.items():
-        key = legacy_name(name)
+        key = legacy(name)
         cal.setdefault("scores", {})[key] = c.detector.to_dict(None)
         cal.setdefault("bands", {})[key] = {k: b.to_dict() for k, b in c.bands.items()}
         if name != cal.get("detector"):
@@ -330,16 +269,17 @@ def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Det
     per-episode scores ``series[name]``; its held-out rates go into ``report``. ``restarts``: `_fit_onset`'s."""
     smoother = None
     raw = series[name]
-    if name == "vib_kl" and cfg.vib_kl_smoothing is not None:
-        smoother = KalmanSmoother.fit([raw[i] for i in fit_idx], cfg.vib_kl_smoothing)
-    sides = cfg.vib_kl_sides if name in TWO_SIDED else 1
+    ratio = det.calibration_smoothing(cfg)
+    if ratio is not None:
+        smoother = KalmanSmoother.fit([raw[i] for i in fit_idx], ratio)
+    sides = cfg.vib_kl_sides if det.two_sided else 1
     fit_w = chunk([raw[i] for i in fit_idx], cfg.T)
     hold_w = chunk([raw[i] for i in hold_idx], cfg.T)
     if smoother is not None:  # smoothed window by window from a reset, as deployed
         fit_w = np.array([smoother.series(w) for w in fit_w]).reshape(fit_w.shape)
         hold_w = np.array([smoother.series(w) for w in hold_w]).reshape(hold_w.shape)
     report["n_fit_windows"], report["n_heldout_windows"] = len(fit_w), len(hold_w)
-    key = legacy_name(name)
+    key = legacy(name)
     fitted = {}
     for kind in ("plain", "modulated"):
         band = FunctionalBand.fit(fit_w, cfg.alpha, modulated=(kind == "modulated"),
@@ -356,10 +296,11 @@ def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Det
     report[f"{key}_chosen"] = pick
     all_s = np.concatenate(raw)
     report[f"{key}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
-    onset = _fit_onset(cfg, name, series, fit_idx, hold_idx, report if is_default else None,
+    source = cfg.onset_source if cfg.onset_source in det.onset_sources else "score"
+    onset = _fit_onset(cfg, name, source, series, fit_idx, hold_idx, report if is_default else None,
                        fitted[pick], smoother, change_held, restarts=restarts)
     # each detector its own channel (it keeps the previous frame); the paper's chain stays as published
-    own = ChangeChannel.from_dict(change.to_dict()) if change is not None and name not in PAPER_CHAIN else None
+    own = ChangeChannel.from_dict(change.to_dict()) if change is not None and det.change_channel else None
     alarm = Alarm(fitted[pick], onset, smoother, own)
     bins = _fit_bins(model, det, [eps[i].images for i in fit_idx], cfg.heatmap_every,
                      lambda j, n: progress(f"heatmaps {name}", j, n))
@@ -407,15 +348,15 @@ def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, ho
     return channel, held
 
 
-def _fit_onset(cfg: CalibrationConfig, name: str, series: dict, fit_idx, hold_idx, report: dict | None,
+def _fit_onset(cfg: CalibrationConfig, name: str, source: str, series: dict, fit_idx, hold_idx, report: dict | None,
                band: FunctionalBand, smoother: KalmanSmoother | None,
                change_held: np.ndarray | None = None, restarts: list[np.ndarray] | None = None) -> OnsetScore | None:
     """The onset channel of detector ``name`` (None when ``onset_alpha`` is 0); ``report`` gets its held-out rates
     (the default detector's only; the detector's false-alarm rate counts the change channel's ``change_held``
-    flags too). ``restarts``: per episode, the ticks where a goal-conditioned policy's goal switched."""
+    flags too). ``source``: what the channel reads (``score``, or ``patch``: the appearance part of a fused score).
+    ``restarts``: per episode, the ticks where a goal-conditioned policy's goal switched."""
     if cfg.onset_alpha <= 0:
         return None
-    source = cfg.onset_source if name == "proximity" else "score"
     raw = series["patch" if source == "patch" else name]
     fit_w, hold_w = (chunk([raw[i] for i in idx], cfg.T) for idx in (fit_idx, hold_idx))
     if smoother is not None and source == "score":  # the channel reads the smoothed score, from each reset

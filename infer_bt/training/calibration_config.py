@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-from ..ood.model_folder import BASELINES, SHIPPED
-
 
 @dataclass
 class CalibrationConfig:
@@ -66,14 +64,8 @@ class CalibrationConfig:
             raise ValueError("CalibrationConfig.vib_kl_sides must be 1 or 2")
         if self.vib_kl_bins not in ("share", "otsu"):
             raise ValueError("CalibrationConfig.vib_kl_bins must be share or otsu")
-        if self.detector != "auto" and self.detector not in SHIPPED:
-            raise ValueError(f"CalibrationConfig.detector must be auto or one of {', '.join(SHIPPED)}")
-        if self.detectors is not None:
+        if self.detectors is not None:  # the names are checked against the registered kinds by `calibrate`
             self.detectors = tuple(self.detectors)
-            known = (*SHIPPED, *BASELINES)
-            bad = [d for d in self.detectors if d not in known]
-            if bad:
-                raise ValueError(f"CalibrationConfig.detectors: unknown {', '.join(bad)} (known: {', '.join(known)})")
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -1,7 +1,8 @@
 """The paper's external OOD baselines (flow, RND, autoencoder, VAE by reconstruction, VAE by KL) as detectors."""
 
-from .config import BASELINES, NET_OF, NETS, BaselineConfig  # noqa: F401
+from .config import NET_OF, NETS, BaselineConfig  # noqa: F401
 from .detectors import (  # noqa: F401  (registers the kinds)
+    BASELINES,
     AEDetector,
     BaselineDetector,
     FlowDetector,

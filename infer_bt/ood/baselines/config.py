@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from ..model_folder import BASELINES  # noqa: F401  (the detectors they give, in the order tables list them)
-
 # what `infer-bt train-baseline` trains, each net once: ``vae`` serves the detectors vae_r and vae_kl
 NETS = ("flow", "rnd", "ae", "vae")
 NET_OF = {"flow": "flow", "rnd": "rnd", "ae": "ae", "vae_r": "vae", "vae_kl": "vae"}

@@ -46,6 +46,13 @@ class BaselineDetector(Detector):
     needs: ClassVar[frozenset[str]] = frozenset({POSTERIOR, IMAGES})
     bins_measure = "level"  # error maps are levels; an all-zero map (no recognition) names no bin
     net_name: ClassVar[str]
+    trained = True  # `infer-bt train-baseline` trains its net first
+    change_channel = False  # the paper's baselines, as published
+
+    @classmethod
+    def from_calibration(cls, calib) -> "BaselineDetector | None":
+        """The baseline trained into the model folder (`load_baselines`), if there is one."""
+        return calib.trained.get(cls.kind)
 
     def __init__(self, net: torch.nn.Module, file: str | None = None):
         self.net = net
@@ -91,7 +98,9 @@ class BaselineDetector(Detector):
 @register
 class FlowDetector(BaselineDetector):
     kind = "flow"
+    help = "the paper's baseline: a normalising flow's NLL of a PCA embedding (no recognition)"
     net_name = "flow"
+    rank = 10
 
     def frame_scores(self, xs, action):
         return self.net(xs)
@@ -103,7 +112,9 @@ class RNDDetector(BaselineDetector):
     policy is run along it from a reset (`scores`), as a run would."""
 
     kind = "rnd"
+    help = "the paper's baseline: random network distillation on images and action (no recognition)"
     net_name = "rnd"
+    rank = 11
     needs = frozenset({POSTERIOR, IMAGES, ACTION})
 
     def frame_scores(self, xs, action):
@@ -157,13 +168,17 @@ class _ReconstructionDetector(BaselineDetector):
 @register
 class AEDetector(_ReconstructionDetector):
     kind = "ae"
+    help = "the paper's baseline: an autoencoder's reconstruction error"
     net_name = "ae"
+    rank = 12
 
 
 @register
 class VAEReconstructionDetector(_ReconstructionDetector):
     kind = "vae_r"
+    help = "the paper's baseline: a VAE's reconstruction error"
     net_name = "vae"
+    rank = 13
 
 
 @register
@@ -172,7 +187,10 @@ class VAEKLDetector(BaselineDetector):
     as the paper's detector)."""
 
     kind = "vae_kl"
+    help = "the paper's baseline: the same VAE's KL, Grad-CAM of it for the bins"
     net_name = "vae"
+    rank = 14
+    two_sided = True
     bins_measure = "share"
 
     def frame_scores(self, xs, action):
@@ -193,6 +211,7 @@ class VAEKLDetector(BaselineDetector):
 
 BASELINE_CLASSES: dict[str, type[BaselineDetector]] = {
     c.kind: c for c in (FlowDetector, RNDDetector, AEDetector, VAEReconstructionDetector, VAEKLDetector)}
+BASELINES = tuple(BASELINE_CLASSES)  # the detectors they give, in the order tables list them
 
 
 def load_baselines(folder: str | Path, names=None) -> dict[str, BaselineDetector]:
