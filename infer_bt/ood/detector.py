@@ -22,16 +22,13 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import torch
 
 from ..policy.model import VIBPolicy, kl_divergence, to_input
 from .features import encoder_taps
-
-if TYPE_CHECKING:  # the annotation only: calibration_pass imports this module
-    from .calibration_pass import CalibrationPass
 
 POSTERIOR = "posterior"  # μ, logvar of the bottleneck
 GRADIENT = "gradient"  # the last feature map retained with requires_grad, the bottleneck run under autograd
@@ -113,12 +110,12 @@ class Detector(ABC):
     onset_sources: ClassVar[tuple[str, ...]] = ("score",)  # what its onset channel may read (``patch``: a part)
 
     @classmethod
-    def from_calibration(cls, calib: "CalibrationPass") -> "Detector | None":
+    def from_calibration(cls, calib) -> "Detector | None":
         """This kind fitted from the shared calibration pass; None when the calibration lacks what it needs (a
         proximity net, a trained baseline), or for a kind that is only ever loaded from a band.json entry."""
         return None
 
-    def calibration_scores(self, calib: "CalibrationPass") -> list[np.ndarray]:
+    def calibration_scores(self, calib) -> list[np.ndarray]:
         """The score of every frame of every calibration episode (default: from the images, batched)."""
         return calib.episode_scores(self, f"scores {self.kind}")
 
