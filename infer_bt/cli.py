@@ -23,6 +23,8 @@ from .output_files import check_output, check_output_folder, discard_temporaries
 from .signals import graceful
 from .specfile import SpecError, printable
 from .training.calibration_config import CalibrationConfig
+from .sim.render import CameraRig
+from .tree_parameters import PARAMETERS
 
 app = typer.Typer(
     help="InFeR failure-resilient visual navigation: simulator, policy, behaviour-tree executive.",
@@ -235,9 +237,9 @@ def collect(
     style: Optional[str] = typer.Option(None, help="one style for all episodes (default: familiar styles, seeded)"),
     split: str = typer.Option("train", help="train | calibration | test (separate seed streams)"),
     steps: int = typer.Option(300, min=10, help="control periods per episode (10 Hz)"),
-    width: int = typer.Option(64, help="camera width (px)"),
-    height: int = typer.Option(48, help="camera height (px)"),
-    camera_height: float = typer.Option(0.5, "--camera-height", help="camera height above the floor (m)"),
+    width: int = typer.Option(CameraRig.width, help="camera width (px)"),
+    height: int = typer.Option(CameraRig.height, help="camera height (px)"),
+    camera_height: float = typer.Option(CameraRig.height_m, "--camera-height", help="camera height above the floor (m)"),
     driver: str = typer.Option("expert", help="expert (demonstrations) or policy (rollouts of --model, for calibration)"),
     model: str = typer.Option("default", help="with --driver policy: `default` or a model folder"),
     depth: bool = typer.Option(False, "--depth", help="also store per-cell inverse depth labels (for training with "
@@ -872,7 +874,9 @@ def guard_report_cmd(
     model: str = typer.Option("default", help="`default` (shipped) or a model folder (with ranges.pt or proximity.pt)"),
     episodes: int = typer.Option(30, min=1, help="held-out worlds to render frames in (about 73 frames each)"),
     seed: int = typer.Option(7, min=0, max=2**32 - 1, help="the frames' seed (the shipped free-space net was trained on seed 0)"),
-    clearance: float = typer.Option(0.6, min=0.1, max=5.0, help="the guard's clearance (m) to score it at"),
+    clearance: float = typer.Option(PARAMETERS["guard_clearance_m"].default, min=0.1,
+                                    max=PARAMETERS["guard_clearance_m"].le,
+                                    help="the guard's clearance (m) to score it at (guard_clearance_m)"),
     json_flag: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
 ) -> None:
     """How well the folder's camera-based free-space estimate serves the tree's guard, frame by frame, against the
@@ -1222,12 +1226,19 @@ def plot(
 
 
 @app.command()
-def nodes(markdown: bool = typer.Option(False, "--markdown", help="print the Markdown reference (docs/nodes.md)")) -> None:
+def nodes(markdown: bool = typer.Option(False, "--markdown", help="print the Markdown reference (docs/nodes.md)"),
+          groot: bool = typer.Option(False, "--groot", help="print a Groot2 palette (TreeNodesModel XML) of the "
+                                     "project's nodes: load it in Groot2 to draw trees with them")) -> None:
     """List the node palette: every node type a tree may use, its parameters, ports and statuses."""
     from .bt.palette import PALETTE, palette_markdown
 
     if markdown:
         print(palette_markdown(), end="")
+        return
+    if groot:
+        from .bt.groot_palette import groot_palette
+
+        print(groot_palette(), end="")
         return
     t = Table(title="node palette (infer-bt nodes --markdown for the full reference)")
     for c in ("type", "kind", "parameters", "ports"):

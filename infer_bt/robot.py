@@ -31,6 +31,7 @@ import numpy as np
 
 CONTROL_HZ = 10.0
 CONTROL_DT = 1.0 / CONTROL_HZ
+ROBOT_RADIUS_M = 0.22  # the default robot's body (a disc, the simulator's); another platform passes its own
 
 
 @dataclass(frozen=True)

@@ -97,9 +97,10 @@ def test_a_mission_value_the_tree_cannot_use_names_the_mission_line(tmp_path, ru
 
 
 @pytest.mark.parametrize("old,new,line,field", [
-    ("goal_radius_m: 1.0", "goal_radius_m: abc", 7, "parameters.goal_radius_m"),
-    ("n_consecutive: 3 ", "n_consecutive: 0 ", 6, "parameters.n_consecutive"),
-    ("goal_radius_m: 1.0", "goal_radius_m: .nan", 7, "parameters.goal_radius_m"),
+    ("- goal_radius_m ", "- goal_radius_m: abc ", 7, "parameters.goal_radius_m"),
+    ("- n_consecutive ", "- n_consecutive: 0 ", 6, "parameters.n_consecutive"),
+    ("- goal_radius_m ", "- goal_radius_m: .nan ", 7, "parameters.goal_radius_m"),
+    ("- goal_radius_m ", "- goal_radius: 1.0 ", 7, "parameters[1]"),
     ("{window: $n_consecutive}", "{window: 0}", 13, "Tick/Perceive.window"),
     ("root:", "subtrees: {__main__: Perceive}\nroot:", 8, "subtrees.__main__"),
 ])

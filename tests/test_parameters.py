@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from infer_bt.mission.runner import MissionRunner, mission_tree
 from infer_bt.mission.schema import load_mission
@@ -24,7 +25,7 @@ legs:
 
 def largest_turn(tmp_path, rotate_deg_in_tree: float, extra: str = "") -> float:
     tree = tmp_path / f"infer_{rotate_deg_in_tree:g}.yaml"
-    tree.write_text((ROOT / "trees/infer.yaml").read_text().replace("rotate_deg: 45.0", f"rotate_deg: {rotate_deg_in_tree}"))
+    tree.write_text((ROOT / "trees/infer.yaml").read_text().replace("  - rotate_deg  ", f"  - rotate_deg: {rotate_deg_in_tree}"))
     m = tmp_path / f"m_{rotate_deg_in_tree:g}.yaml"
     m.write_text(MISSION.format(tree=tree, extra=extra))
     runner = MissionRunner(load_mission(m), policy=ScriptedPolicy("ok*20, ood:R*3, ok*400"), render=False)
@@ -62,30 +63,88 @@ def test_another_tree_takes_only_the_overrides_it_declares(tmp_path):
     assert dropped == ["wait_s"] and other.effective["n_consecutive"].value == 5
 
 
-def test_node_constructors_have_no_defaults_that_a_tree_sets():
-    """A parameter a built-in tree passes as $name has no constructor default that could disagree with it (only an
-    'off' default: None or False, the behaviour without the feature)."""
-    from infer_bt.bt.loader import find_tree, read_tree
+def test_each_tunable_has_one_range_everywhere():
+    """The mission schema, `eval --set` (both RecoverySpec) and every node parameter a tunable feeds check the one
+    declaration's range: a value just past it is refused by each."""
+    import pydantic
+    from pydantic import TypeAdapter
+
     from infer_bt.bt.palette import PALETTE
-
-    for name in ("infer", "infer_blind", "il_only"):
-        src = read_tree(find_tree(name))
-        for bt in src.bt_index.values():
-            for el in bt.iter():
-                nt = PALETTE.get(el.tag)
-                for k, v in el.attrib.items():
-                    if nt is not None and v.startswith("$") and k in nt.params:
-                        p = nt.params[k]
-                        assert p.required or p.default in (None, False), f"{el.tag}.{k} has a default of its own"
-
-
-def test_a_mission_can_set_every_parameter_of_the_built_in_trees():
-    """Each parameter a built-in tree declares is a `recovery:` (or `detection:`) key a mission, and `eval --set`, can
-    override — a parameter the schema lacks would be refused as an unknown key."""
-    from infer_bt.bt.loader import find_tree, read_tree
     from infer_bt.mission.schema import DetectionSpec, RecoverySpec
+    from infer_bt.tree_parameters import PARAMETERS
 
-    settable = set(RecoverySpec.model_fields) | set(DetectionSpec.model_fields)
-    for name in ("infer", "infer_blind", "il_only"):
-        missing = set(read_tree(find_tree(name)).parameters) - settable
-        assert not missing, f"{name}: {sorted(missing)}"
+    fed = {}
+    for nt in PALETTE.values():
+        for k, prm in nt.params.items():
+            if prm.tunable is not None:
+                fed.setdefault(prm.tunable.name, []).append((nt.tag, k, prm))
+    assert set(fed) <= set(PARAMETERS) and "t_max_tries" in fed and "guard_clearance_m" in fed
+    for name, decl in PARAMETERS.items():
+        spec = DetectionSpec if decl.section == "detection" else RecoverySpec
+        if decl.type is bool:
+            continue
+        bad = decl.le + 1 if decl.le is not None else decl.lt
+        with pytest.raises(pydantic.ValidationError):
+            spec.model_validate({name: bad})
+        spec.model_validate({name: decl.default})
+        for tag, k, prm in fed.get(name, []):
+            assert prm.tunable is decl
+            with pytest.raises(pydantic.ValidationError):
+                TypeAdapter(decl.annotated).validate_python(bad)
+
+
+def test_a_parameter_is_declared_once():
+    """grep finds one declaration per tunable: no other module of the package gives one of them a range."""
+    import re
+
+    from infer_bt.tree_parameters import PARAMETERS
+
+    package = ROOT / "infer_bt"
+    for f in package.rglob("*.py"):
+        if f.name == "tree_parameters.py":
+            continue
+        text = f.read_text()
+        for name in PARAMETERS:
+            assert not re.search(rf"\b{name}\b\s*:[^\n]*(Field\(|Annotated\[)", text), f"{f}: {name}"
+
+
+def test_a_node_left_without_a_parameter_follows_the_tree_then_the_declaration(tmp_path):
+    """`RotateLeft` alone in a tree that exposes rotate_deg turns by the mission's value; in an XML tree (every
+    tunable exposed) by the declared default, 45 degrees."""
+    from infer_bt.tree_parameters import PARAMETERS
+
+    tree = tmp_path / "bare.yaml"
+    tree.write_text((ROOT / "trees/infer_blind.yaml").read_text().replace(
+        "                                  - RotateLeft: {clearance_m: 0.0}    # no guard: the paper's macro-actions\n"
+        "                                  - RotateRight: {clearance_m: 0.0}\n"
+        "                                  - Backtrack: {clearance_m: 0.0}\n",
+        "                                  - RotateLeft\n").replace("RandomChoice", "Sequence"))
+    m = tmp_path / "m.yaml"
+    for extra, want in (("recovery: {rotate_deg: 30}\n", 30.0), ("", PARAMETERS["rotate_deg"].default)):
+        m.write_text(MISSION.format(tree=tree, extra=extra))
+        runner = MissionRunner(load_mission(m), policy=ScriptedPolicy("ok*20, ood:R*3, ok*400"), render=False)
+        rec = runner.run()
+        assert abs(math.degrees(max(abs(p[2]) for p in rec.track["pose"])) - want) < 3.0
+
+
+def test_a_tree_value_outside_the_declared_range_is_refused_at_its_line(tmp_path):
+    from infer_bt.bt.loader import read_tree
+    from infer_bt.specfile import SpecError
+
+    tree = tmp_path / "t.yaml"
+    tree.write_text("name: t\nparameters:\n  t_max_tries: 50\nroot: GetHelp\n")
+    with pytest.raises(SpecError) as e:
+        read_tree(tree)
+    assert e.value.line == 3 and "t_max_tries" in str(e.value) and "1 <= x <= 20" in str(e.value)
+    tree.write_text("name: t\nparameters:\n  - t_max_trys\nroot: GetHelp\n")
+    with pytest.raises(SpecError, match="did you mean 't_max_tries'"):
+        read_tree(tree)
+
+
+def test_nodes_md_gives_each_fed_parameter_its_declared_range():
+    from infer_bt.bt.palette import palette_markdown
+    from infer_bt.tree_parameters import PARAMETERS
+
+    md = palette_markdown()
+    for name in ("t_max_tries", "guard_clearance_m", "rotate_deg"):
+        assert f"{PARAMETERS[name].range_text()}; `${name}`" in md

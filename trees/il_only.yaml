@@ -3,8 +3,8 @@
 name: il_only
 description: the plain IL policy, no detection
 parameters:
-  n_consecutive: 3     # ticks of the perception's bins and lean window (traced; nothing acts on it)
-  goal_radius_m: 1.0
+  - n_consecutive      # ticks of the perception's bins and lean window (traced; nothing acts on it)
+  - goal_radius_m      # a leg's goal counts as reached this near
 root:
   Sequence:
     name: Tick

@@ -1,24 +1,25 @@
 # InFeR, blind (the paper's ablation): the same tree, but each recovery attempt is a seeded random choice among the
-# three corrective actions, ignoring the heatmap. Node types: docs/nodes.md (`infer-bt nodes`).
+# three corrective actions, ignoring the heatmap. Node types: docs/nodes.md (`infer-bt nodes`); a parameter left
+# out follows the tree parameter it is declared with.
 name: infer_blind
 description: blind recovery (random macro-action)
-parameters:            # defaults; a mission's detection/recovery sections override them
-  n_consecutive: 3     # ticks above the band before detection
-  caution_v: 0.25     # m/s cap while a sudden onset is seen but detection is not yet confirmed
-  k_clear: 3           # consecutive in-distribution ticks that end a recovery
-  recheck_s: 0.3       # how long a re-check waits for them
-  t_max_tries: 3       # recovery attempts before get_help
-  reset_after_m: 3.0
-  rotate_deg: 45.0
-  rotate_rate: 1.5
-  advance_m: 1.2
-  advance_speed: 0.8
-  turn_back: true
-  pass_m: 2.0
-  grace_m: 1.5
-  backtrack_m: 1.0
-  backtrack_speed: 0.5
-  goal_radius_m: 1.0
+parameters:             # exposed to missions (recovery: / detection:); defaults and ranges: `infer-bt nodes`
+  - n_consecutive       # ticks above the band before detection
+  - caution_v           # m/s cap while a sudden onset is seen but detection is not yet confirmed
+  - k_clear             # consecutive in-distribution ticks that end a recovery
+  - recheck_s           # how long a re-check waits for them
+  - t_max_tries         # recovery attempts before get_help
+  - reset_after_m       # progress past the first detection after which the attempt count resets
+  - rotate_deg          # a sidestep's turn
+  - rotate_rate         # rad/s of the turn
+  - advance_m           # sidestep: straight advance after the turn ...
+  - advance_speed       # m/s, the advance and the pass
+  - turn_back           # ... the turn back to the original heading ...
+  - pass_m              # ... and a straight pass along it
+  - grace_m             # after a recovery, OOD only beside the robot does not re-trigger for this long
+  - backtrack_m         # path length a backtrack retraces
+  - backtrack_speed     # m/s reversing cap
+  - goal_radius_m       # a leg's goal counts as reached this near
 root:
   Sequence:
     name: Tick
@@ -51,9 +52,9 @@ root:
                             - RandomChoice:
                                 name: Choose
                                 children:
-                                  - RotateLeft: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m}
-                                  - RotateRight: {angle_deg: $rotate_deg, rate: $rotate_rate, advance_m: $advance_m, advance_speed: $advance_speed, turn_back: $turn_back, pass_m: $pass_m}
-                                  - Backtrack: {distance_m: $backtrack_m, max_speed: $backtrack_speed}
+                                  - RotateLeft: {clearance_m: 0.0}    # no guard: the paper's macro-actions
+                                  - RotateRight: {clearance_m: 0.0}
+                                  - Backtrack: {clearance_m: 0.0}
                             - Recheck: {k_clear: $k_clear, timeout_s: $recheck_s, accept_beside: true}
                             - ResumeNavigation: {grace_m: $grace_m}
                   - GetHelp

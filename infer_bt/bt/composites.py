@@ -7,7 +7,7 @@ import py_trees
 from py_trees.common import Status
 from py_trees.ports import PortInformation, PortsMixin
 
-from .params import Count, Metres
+from ..tree_parameters import tuned
 from .services import Services
 
 
@@ -38,11 +38,9 @@ class RecoveryRetry(PortsMixin, py_trees.decorators.Decorator):
     DEFAULT_KEYS = {"odometer_m": "/odometer_m", "attempts": "/attempts", "episode_start_s": "/episode_start_s"}
     STATUSES = "RUNNING while attempting (and after a failed attempt); SUCCESS when an attempt succeeds; FAILURE on the last failure"
 
-    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, services: Services, num_failures: Count,
-                 reset_after_m: Metres, **kwargs: typing.Any):
+    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, services: Services,
+                 num_failures: tuned("t_max_tries"), reset_after_m: tuned("reset_after_m"), **kwargs: typing.Any):
         super().__init__(name=name, child=child, **kwargs)
-        if num_failures < 1:
-            raise ValueError("num_failures must be at least 1")
         self.services = services
         self.num_failures, self.reset_after_m = num_failures, reset_after_m
         self.failures = 0

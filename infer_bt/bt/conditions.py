@@ -13,9 +13,10 @@ from ..recovery.guard import nearest_in_path
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory
 from ..robot import RangeScan
+from ..tree_parameters import tuned
 from .base import ServiceBehaviour
 from .macro_actions import beside_only
-from .params import Bearing, Count, Fraction, Metres, PositiveMetres
+from .params import Bearing, Count, Fraction, PositiveMetres
 from .services import Services
 
 
@@ -52,7 +53,7 @@ class InDistribution(ServiceBehaviour):
                     "perception": "/perception", "suspect": "/suspect"}
     STATUSES = "SUCCESS while in distribution; FAILURE from detection until ResumeNavigation clears the latch"
 
-    def __init__(self, name: str, services: Services, n_consecutive: Count, **kwargs):
+    def __init__(self, name: str, services: Services, n_consecutive: tuned("n_consecutive"), **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if n_consecutive < 1:
             raise ValueError("n_consecutive must be at least 1")
@@ -128,7 +129,7 @@ class HeatmapLeans(ServiceBehaviour):
     DEFAULT_KEYS = {"heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle"}
     STATUSES = "SUCCESS if the heatmap leans that way, else FAILURE"
 
-    def __init__(self, name: str, services: Services, side: Literal["left", "right"], margin: Fraction,
+    def __init__(self, name: str, services: Services, side: Literal["left", "right"], margin: tuned("lean_margin"),
                  region: Literal["all", "middle"] = "all", **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if side not in ("left", "right"):
@@ -285,7 +286,7 @@ class TriedHere(ServiceBehaviour):
     STATUSES = "SUCCESS if tried here in this episode (that often), else FAILURE"
 
     def __init__(self, name: str, services: Services,
-                 action: Literal["rotate_left", "rotate_right", "backtrack", "wait", "creep"], radius_m: Metres,
+                 action: Literal["rotate_left", "rotate_right", "backtrack", "wait", "creep"], radius_m: tuned("memory_radius_m"),
                  at_least: Count = 1, revisit: bool = False, blocked_on: Literal["", "left", "right", "ahead"] = "",
                  **kwargs):
         super().__init__(name=name, services=services, **kwargs)
@@ -326,7 +327,7 @@ class PathClear(ServiceBehaviour):
     STATUSES = "SUCCESS if nothing is perceived in the way for distance_m, else FAILURE (or no scan)"
 
     def __init__(self, name: str, services: Services, side: Literal["left", "right"], angle_deg: Bearing,
-                 distance_m: PositiveMetres, **kwargs):
+                 distance_m: tuned("turn_clear_m"), **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if side not in ("left", "right"):
             raise ValueError("side must be left or right")
@@ -365,8 +366,8 @@ class RouteTurns(ServiceBehaviour):
     DEFAULT_KEYS = {"pose": "/pose", "leg_path": "/leg_path"}
     STATUSES = "SUCCESS if the path ahead lies that way, else FAILURE (or no path)"
 
-    def __init__(self, name: str, services: Services, side: Literal["left", "right"], ahead_m: Metres,
-                 min_deg: Bearing, **kwargs):
+    def __init__(self, name: str, services: Services, side: Literal["left", "right"], ahead_m: tuned("route_ahead_m"),
+                 min_deg: tuned("route_min_deg"), **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if side not in ("left", "right"):
             raise ValueError("side must be left or right")
@@ -402,7 +403,8 @@ class LegReached(ServiceBehaviour):
     DEFAULT_KEYS = {"pose": "/pose", "goal": "/goal", "leg_reached": "/leg_reached"}
     STATUSES = "SUCCESS once reached (and leg_reached set), else FAILURE"
 
-    def __init__(self, name: str, services: Services, radius_m: PositiveMetres, width_m: PositiveMetres = 4.0, **kwargs):
+    def __init__(self, name: str, services: Services, radius_m: tuned("goal_radius_m"), width_m: PositiveMetres = 4.0,
+                 **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.radius_m, self.width_m = radius_m, width_m
 

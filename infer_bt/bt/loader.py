@@ -9,7 +9,9 @@ subtrees, constructor parameters. What the loader adds before handing over:
 * ``$name`` parameters, filled from the tree's ``parameters:`` and a mission's overrides;
 * unmapped ports wired to the palette's default keys (also through subtrees), so plain trees need no wiring;
 * deterministic node names (py_trees would append random UUIDs), so traces and live views are stable;
-* BT.CPP's ``ReactiveSequence``/``ReactiveFallback`` as memoryless py_trees composites.
+* BT.CPP's ``ReactiveSequence``/``ReactiveFallback`` as memoryless py_trees composites, ``SequenceWithMemory`` as
+  one with memory; its other standard nodes are in the palette (`btcpp_nodes`);
+* a node parameter a tree leaves out follows the tunable it is declared with (`tree_parameters`).
 
 YAML tree file::
 
@@ -42,6 +44,7 @@ from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from ..shipped import TREE_SUFFIXES, resolve, trees
 from ..specfile import MAX_DEPTH, Setting, SpecError, read_text, read_yaml
+from ..tree_parameters import PARAMETERS
 from .palette import PALETTE, NodeType, node_registry
 from .services import Services
 
@@ -123,17 +126,7 @@ def read_yaml_tree(path: Path) -> TreeSource:
             raise SpecError(path, lines.get((k,)), str(k), f"unknown field (fields: {', '.join(TREE_KEYS)})")
     if "root" not in data:
         raise SpecError(path, 1, "root", "required field is missing")
-    params = data.get("parameters") or {}
-    if not isinstance(params, dict):
-        raise SpecError(path, lines.get(("parameters",)), "parameters", "must map names to single values")
-    settings = {}
-    for k, v in params.items():
-        where = f"parameters.{k}"
-        if not isinstance(k, str) or not k.isidentifier():
-            raise SpecError(path, lines.get(("parameters", k)), where, f"{k!r} is not a valid parameter name")
-        if isinstance(v, (dict, list)) or v is None:
-            raise SpecError(path, lines.get(("parameters", k)), where, "must be a single value (a number, true/false or a word)")
-        settings[k] = Setting(v, str(path), lines.get(("parameters", k)), where, "tree")
+    settings = _tree_parameters(path, data.get("parameters"), lines)
     for k in ("name", "description"):
         if k in data and not isinstance(data[k], (str, int, float)):
             raise SpecError(path, lines.get((k,)), k, "must be a single line of text")
@@ -151,6 +144,45 @@ def read_yaml_tree(path: Path) -> TreeSource:
         bt.append(_yaml_node(src, node, key, lines, bt_id if bt_id != MAIN_ID else "root"))
         src.bt_index[bt_id] = bt
     return src
+
+
+def _tree_parameters(path: Path, params: Any, lines: dict) -> dict[str, Setting]:
+    """A YAML tree's ``parameters:``: a list of the tunables it exposes (`tree_parameters.PARAMETERS`), each a name
+    (its declared default) or ``name: value`` (the tree's own value); or a mapping of names to values. A tunable's
+    value is checked against its range here; a name that is no tunable is the tree's own, used as ``$name`` (in
+    the mapping form only)."""
+    if params is None:
+        return {}
+    if isinstance(params, list):
+        out = {}
+        for i, item in enumerate(params):
+            line = lines.get(("parameters", i))
+            k, v = (next(iter(item.items())) if isinstance(item, dict) and len(item) == 1 else (item, None))
+            if not isinstance(k, str) or k not in PARAMETERS:
+                close = difflib.get_close_matches(str(k), list(PARAMETERS), 1)
+                raise SpecError(path, line, f"parameters[{i}]", f"{k!r} is not a tunable" + (
+                    f" (did you mean {close[0]!r}?)" if close else "") + "; `infer-bt nodes` lists them, or give the "
+                    "tree's own parameters as a mapping NAME: VALUE")
+            out[k] = _tree_value(path, k, PARAMETERS[k].default if v is None else v, line)
+        return out
+    if not isinstance(params, dict):
+        raise SpecError(path, lines.get(("parameters",)), "parameters",
+                        "must list tunables (NAME or NAME: VALUE), or map names to single values")
+    return {k: _tree_value(path, k, v, lines.get(("parameters", k))) for k, v in params.items()}
+
+
+def _tree_value(path: Path, k: Any, v: Any, line: int | None) -> Setting:
+    where = f"parameters.{k}"
+    if not isinstance(k, str) or not k.isidentifier():
+        raise SpecError(path, line, where, f"{k!r} is not a valid parameter name")
+    if isinstance(v, (dict, list)) or v is None:
+        raise SpecError(path, line, where, "must be a single value (a number, true/false or a word)")
+    if k in PARAMETERS:
+        try:
+            _convert(_scalar(v), PARAMETERS[k].annotated)
+        except ValueError as e:
+            raise SpecError(path, line, where, f"{v!r}: {e} ({PARAMETERS[k].range_text()})") from None
+    return Setting(v, str(path), line, where, "tree")
 
 
 def read_xml_tree(path: Path) -> TreeSource:
@@ -197,7 +229,10 @@ def read_xml_tree(path: Path) -> TreeSource:
     main = root.get("main_tree_to_execute") or bts[0].get("ID")
     if main not in index:
         raise SpecError(path, lines[id(root)], "main_tree_to_execute", f"no BehaviorTree with ID {main!r}")
-    return TreeSource(path, main, index, lines, name=path.stem)
+    # XML has no parameters block: every tunable is exposed at its declared default, so `$name` works in attributes,
+    # a node that leaves a tunable's parameter out follows it, and a mission's recovery section overrides it
+    exposed = {k: Setting(p.default, str(path), None, f"parameters.{k}", "default") for k, p in PARAMETERS.items()}
+    return TreeSource(path, main, index, lines, parameters=exposed, name=path.stem)
 
 
 def read_tree(path: str | Path) -> TreeSource:
@@ -317,6 +352,10 @@ class _Checker:
         if tag in ("ReactiveSequence", "ReactiveFallback"):
             el.tag = "Sequence" if tag == "ReactiveSequence" else "Selector"
             el.set("memory", "false")
+        elif tag == "SequenceWithMemory":
+            el.tag = "Sequence"
+            el.set("memory", "true")
+            memory = memory + (f"{where} ({tag})",)
         elif "memory" in nt.params and values.get("memory", nt.params["memory"].default) is True:
             memory = memory + (f"{where} ({tag} with memory)",)
         names: dict[str, int] = {}
@@ -374,6 +413,12 @@ class _Checker:
     def attributes(self, el: ET.Element, nt: NodeType, where: str, keys: set[str]) -> dict[str, Any]:
         values: dict[str, Any] = {}
         sources: dict[str, Setting] = {}
+        for k, p in nt.params.items():  # left out, a tunable's parameter follows the tree's value of it, else its default
+            if k not in el.attrib and p.tunable is not None:
+                if p.tunable.name in self.params:
+                    el.set(k, "$" + p.tunable.name)
+                elif p.default is not None:
+                    el.set(k, _scalar(p.default))
         for k, v in list(el.attrib.items()):
             if k == "name":
                 continue
@@ -418,7 +463,7 @@ class _Checker:
         try:
             nt.cls(name="check", **kwargs)
         except (ValueError, TypeError) as e:
-            given = [s for s in sources.values() if s.source != "tree"]
+            given = [s for s in sources.values() if s.source not in ("tree", "default")]  # a mission's
             if given:
                 raise given[0].error(f"{where} cannot use this value: {e}") from None
             self.fail(el, where, f"{nt.tag}: {e}")

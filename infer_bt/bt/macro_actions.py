@@ -25,8 +25,8 @@ from ..recovery.guard import Blocked, blocking
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory, Tried
 from ..robot import CONTROL_DT
+from ..tree_parameters import tuned
 from .base import ServiceBehaviour
-from .params import Count, Degrees, Metres, PositiveMetres, Seconds, Speed, TurnRate
 from .services import Services
 
 MEMORY_PORT = PortInformation(RecoveryMemory, description="what was tried where (for TriedHere); this action is recorded",
@@ -122,8 +122,9 @@ class _Rotate(_Guarded):
     AIMED_DEG = 2.0  # a turn back along the route ends this near the pursuit point's bearing
     LANE_MAX_M = 0.6  # ... and its lane at most this far off the path: nearer a wall, boxes along it are in the way
 
-    def __init__(self, name: str, services: Services, angle_deg: Degrees, rate: TurnRate, advance_m: Metres,
-                 advance_speed: Speed, turn_back: bool, pass_m: Metres, clearance_m: Metres = 0.0,
+    def __init__(self, name: str, services: Services, angle_deg: tuned("rotate_deg"), rate: tuned("rotate_rate"),
+                 advance_m: tuned("advance_m"), advance_speed: tuned("advance_speed"), turn_back: tuned("turn_back"),
+                 pass_m: tuned("pass_m"), clearance_m: tuned("guard_clearance_m") = 0.0,
                  pass_along: Literal["heading", "route"] = "heading", **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.clearance_m = clearance_m
@@ -391,8 +392,8 @@ class Backtrack(_Guarded):
                     "recovery_memory": "/recovery_memory"}
     STATUSES = "RUNNING while reversing; SUCCESS when retraced; FAILURE when there is nothing to retrace or the guard stopped it"
 
-    def __init__(self, name: str, services: Services, distance_m: PositiveMetres, max_speed: Speed,
-                 clearance_m: Metres = 0.0, **kwargs):
+    def __init__(self, name: str, services: Services, distance_m: tuned("backtrack_m"),
+                 max_speed: tuned("backtrack_speed"), clearance_m: tuned("guard_clearance_m") = 0.0, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if distance_m <= 0 or max_speed <= 0:
             raise ValueError("distance_m and max_speed must be positive")
@@ -472,8 +473,9 @@ class Creep(_Guarded):
     STATUSES = ("RUNNING while creeping; SUCCESS at distance_m or once in distribution; FAILURE if the guard stops it, "
                 "or with the guard off, without a range scan, or with the whole view OOD and still")
 
-    def __init__(self, name: str, services: Services, distance_m: PositiveMetres, max_speed: Speed,
-                 clearance_m: Metres, k_clear: Count, **kwargs):
+    def __init__(self, name: str, services: Services, distance_m: tuned("creep_m"),
+                 max_speed: tuned("creep_speed"), clearance_m: tuned("guard_clearance_m"), k_clear: tuned("k_clear"),
+                 **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.distance_m, self.max_speed, self.clearance_m, self.k_clear = distance_m, max_speed, clearance_m, k_clear
 
@@ -537,7 +539,7 @@ class Wait(_Guarded):
     DEFAULT_KEYS = {"perception": "/perception", "pose": "/pose", "recovery_memory": "/recovery_memory"}
     STATUSES = "RUNNING while waiting; SUCCESS once clear; FAILURE if still OOD after max_s"
 
-    def __init__(self, name: str, services: Services, max_s: Seconds, k_clear: Count, **kwargs):
+    def __init__(self, name: str, services: Services, max_s: tuned("wait_s"), k_clear: tuned("k_clear"), **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if max_s <= 0 or k_clear < 1:
             raise ValueError("max_s must be positive and k_clear at least 1")
@@ -595,7 +597,7 @@ class Recheck(ServiceBehaviour):
     DEFAULT_KEYS = {"ok_streak": "/ok_streak", "detection_bins": "/detection_bins", "perception": "/perception"}
     STATUSES = "RUNNING while waiting; SUCCESS once clear (or beside only); FAILURE at the timeout (still OOD)"
 
-    def __init__(self, name: str, services: Services, k_clear: Count, timeout_s: Seconds, accept_beside: bool = False,
+    def __init__(self, name: str, services: Services, k_clear: tuned("k_clear"), timeout_s: tuned("recheck_s"), accept_beside: bool = False,
                  **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if k_clear < 1:

@@ -8,8 +8,8 @@ from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.memory import RecoveryMemory
 from ..robot import CONTROL_DT
+from ..tree_parameters import tuned
 from .base import ServiceBehaviour
-from .params import CautionSpeed, Metres
 
 
 class FollowPolicy(ServiceBehaviour):
@@ -36,7 +36,7 @@ class FollowPolicy(ServiceBehaviour):
                     "suspect": "/suspect"}
     STATUSES = "RUNNING (navigating) every tick; FAILURE if no perception is available"
 
-    def __init__(self, name: str, services, caution_v: CautionSpeed | None = None, **kwargs):
+    def __init__(self, name: str, services, caution_v: tuned("caution_v") | None = None, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if caution_v is not None and caution_v < 0:
             raise ValueError("caution_v must be >= 0")
@@ -87,7 +87,7 @@ class ResumeNavigation(ServiceBehaviour):
                     "recovery_memory": "/recovery_memory"}
     STATUSES = "SUCCESS"
 
-    def __init__(self, name: str, services, grace_m: Metres, **kwargs):
+    def __init__(self, name: str, services, grace_m: tuned("grace_m"), **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.grace_m = grace_m
 

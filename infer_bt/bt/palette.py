@@ -16,7 +16,9 @@ from typing import Any, Literal
 
 import py_trees
 
+from ..tree_parameters import TreeParameter, declaration
 from .base import port_keys
+from .btcpp_nodes import BTCPP_NODES
 from .composites import RandomChoice, RecoveryRetry
 from .conditions import (
     AttemptsBelow,
@@ -41,17 +43,29 @@ PROJECT_NODES: tuple[type, ...] = (
     TriedHere, PathClear, RouteTurns, GoalUnreachable,
     RotateLeft, RotateRight, Backtrack, Creep, Wait, Recheck, ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
 )
-# py_trees decorators that make sense in a simulated-time executive (Timeout and OneShot read wall-clock or enums).
-BUILTIN_DECORATORS = ("Inverter", "Retry", "Repeat", "SuccessIsFailure", "FailureIsSuccess", "FailureIsRunning",
+# py_trees decorators that make sense in a simulated-time executive (its Timeout and OneShot read wall-clock or enums;
+# its Repeat is replaced by BT.CPP's, `btcpp_nodes.Repeat`, which takes py_trees' num_success too).
+BUILTIN_DECORATORS = ("Inverter", "Retry", "SuccessIsFailure", "FailureIsSuccess", "FailureIsRunning",
                       "RunningIsFailure", "RunningIsSuccess", "SuccessIsRunning", "PassThrough")
 REQUIRED = object()
+BTCPP_CONTROLS = ("Fallback", "ReactiveSequence", "ReactiveFallback", "SequenceWithMemory")
 _SKIP = {"self", "name", "child", "children", "services", "behaviour_class_name", "kwargs", "args"}
 
 
 @dataclass(frozen=True)
 class Param:
+    """One constructor parameter of a node type.
+
+    Attributes:
+        type: its checked type (`tree_parameters.tuned` for one fed by a tunable).
+        default: what it takes when a tree leaves it out (REQUIRED: it must be given).
+        tunable: the tunable it is fed by (None: a plain parameter). Left out of a tree, it takes the tree's value of
+            that tunable when the tree exposes it, else its constructor's "off" default, else the declared default.
+    """
+
     type: Any
     default: Any = REQUIRED
+    tunable: TreeParameter | None = None
 
     @property
     def required(self) -> bool:
@@ -59,6 +73,8 @@ class Param:
 
     def type_name(self) -> str:
         tp = self.type
+        if self.tunable is not None:
+            return f"{self.tunable.type.__name__} ({self.tunable.range_text()}; `${self.tunable.name}`)"
         if typing.get_origin(tp) is typing.Annotated:
             base, *meta = typing.get_args(tp)
             bounds = [f"{op} {getattr(m, attr)}" for m in meta for attr, op in
@@ -93,7 +109,12 @@ class NodeType:
 
     @property
     def project(self) -> bool:
-        return self.cls in PROJECT_NODES
+        """A node built with the run's services (this project's behaviours and BT.CPP's standard nodes)."""
+        return self.cls in PROJECT_NODES or self.cls in BTCPP_NODES
+
+    @property
+    def btcpp(self) -> bool:
+        return self.cls in BTCPP_NODES or self.tag in BTCPP_CONTROLS
 
 
 def _plain(tp: Any) -> Any:
@@ -103,6 +124,13 @@ def _plain(tp: Any) -> Any:
     if typing.get_origin(tp) in (typing.Union, types.UnionType):
         args = tuple(_plain(a) for a in typing.get_args(tp))
         return typing.Union[args] if args else tp
+    return tp
+
+
+def _tuned_part(tp: Any) -> Any:
+    """``tuned(x) | None`` as ``tuned(x)``."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return next((a for a in typing.get_args(tp) if declaration(a) is not None), tp)
     return tp
 
 
@@ -116,8 +144,11 @@ def _params(cls: Any) -> dict[str, Param]:
     for p in sig.parameters.values():
         if p.name in _SKIP or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
             continue
-        out[p.name] = Param(hints.get(p.name, str), REQUIRED if p.default is p.empty else p.default)
-    if cls in PROJECT_NODES:
+        tp = hints.get(p.name, str)
+        tunable = declaration(_tuned_part(tp))
+        default = p.default if p.default is not p.empty else tunable.default if tunable is not None else REQUIRED
+        out[p.name] = Param(tp, default, tunable)
+    if cls in PROJECT_NODES or cls in BTCPP_NODES:
         plain = [q.replace(annotation=_plain(hints[q.name])) if q.name in hints else q for q in sig.parameters.values()]
         cls.__init__.__signature__ = sig.replace(parameters=plain)
     return out
@@ -153,13 +184,15 @@ def _build() -> dict[str, NodeType]:
                                          "BT.CPP name of a Sequence with memory false.", nodes["Sequence"].statuses)
     nodes["ReactiveFallback"] = NodeType("ReactiveFallback", "composite", py_trees.composites.Selector,
                                          "BT.CPP name of a Selector with memory false.", nodes["Selector"].statuses)
+    nodes["SequenceWithMemory"] = NodeType("SequenceWithMemory", "composite", py_trees.composites.Sequence,
+                                           "BT.CPP name of a Sequence with memory true.", nodes["Sequence"].statuses)
     nodes["Parallel"] = NodeType("Parallel", "composite", py_trees.composites.Parallel,
                                  "Tick all children every tick.", "per policy: success_on_all or success_on_one",
                                  {"policy": Param(Literal["success_on_all", "success_on_one"], "success_on_one")})
     for tag in BUILTIN_DECORATORS:
         cls = getattr(py_trees.decorators, tag)
         nodes[tag] = NodeType(tag, "decorator", cls, _doc(cls), "see py_trees.decorators." + tag, _params(cls))
-    for cls in PROJECT_NODES:
+    for cls in (*PROJECT_NODES, *BTCPP_NODES):
         kind = "decorator" if issubclass(cls, py_trees.decorators.Decorator) else \
             "composite" if issubclass(cls, py_trees.composites.Composite) else "leaf"
         nodes[cls.__name__] = NodeType(cls.__name__, kind, cls, _doc(cls), getattr(cls, "STATUSES", ""), _params(cls), _ports(cls))
@@ -181,9 +214,14 @@ def palette_markdown() -> str:
              "--markdown`; do not edit by hand.", "",
              "Ports are py_trees 2.6 typed ports. A port a tree leaves unmapped is wired to its default key; map it "
              "explicitly (`port: \"{other_key}\"`) to wire it elsewhere. Parameters may be given literally or as "
-             "`$name`, a tree parameter a mission can override.", ""]
-    for group, members in (("Project behaviours", [n for n in PALETTE.values() if n.project]),
-                           ("py_trees composites and decorators", [n for n in PALETTE.values() if not n.project])):
+             "`$name`, a tree parameter a mission can override. A parameter shown with `$name` is fed by that "
+             "tunable (`infer_bt/tree_parameters.py`, its one declaration): left out of a tree, it takes the tree's "
+             "value of it when the tree exposes it (`parameters:`; an XML tree exposes every tunable), else the "
+             "default shown.", ""]
+    for group, members in (("Project behaviours", [n for n in PALETTE.values() if n.project and not n.btcpp]),
+                           ("BehaviorTree.CPP standard nodes", [n for n in PALETTE.values() if n.btcpp]),
+                           ("py_trees composites and decorators",
+                            [n for n in PALETTE.values() if not n.project and not n.btcpp])):
         lines += [f"## {group}", ""]
         for n in members:
             lines += [f"### `{n.tag}` ({n.kind})", "", n.doc, ""]

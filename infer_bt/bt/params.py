@@ -29,3 +29,7 @@ FilterWeight = Annotated[float, Field(ge=0.0, lt=1.0)]
 """An exponential filter's weight of the past per update; 0 switches the filter off."""
 Bearing = Annotated[float, Field(ge=0.0, le=180.0)]
 """Degrees off the robot's heading, to a side the node names."""
+Attempts = Annotated[int, Field(ge=-1, le=1_000_000)]
+"""A count of BT.CPP's retries or cycles; -1: without end (0 is refused by the node)."""
+Milliseconds = Annotated[int, Field(ge=0, le=3_600_000)]
+"""BT.CPP's durations, in ms of the robot's time."""

@@ -17,10 +17,11 @@ from ..ood.proximity_ranges import ProximityRanges
 from ..recovery.guard import nearest_in_path
 from ..robot import RangeScan
 from ..training.ranges import RANGE_CAP, free_space_frames
+from ..tree_parameters import PARAMETERS
 
 
 def guard_report(folder: Path, column_bearings: np.ndarray, episodes: int = 30, seed: int = 7,
-                 clearance_m: float = 0.6, slack_m: float = 0.3, on_progress=None) -> dict:
+                 clearance_m: float = PARAMETERS["guard_clearance_m"].default, slack_m: float = 0.3, on_progress=None) -> dict:
     """Per net in the folder (``ranges.pt``, ``proximity.pt``): the false-block and miss rates at ``clearance_m``
     (a false block: the estimate blocks with the true way clear beyond ``clearance_m + slack_m``)."""
     images, labels = free_space_frames(episodes, seed, on_progress=on_progress)

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Optional
 
 from pydantic import (
     Field,
     PrivateAttr,
     ValidationInfo,
+    create_model,
     field_validator,
     model_validator,
 )
@@ -16,6 +17,8 @@ from pydantic import (
 from ..shipped import MISSION_SUFFIXES, resolve
 from ..sim.spec import MAX_WORLD_M, MIN_PLACED_M, FailureSpec, WorldSpec
 from ..specfile import Setting, SpecError, SpecModel, read_yaml, validate
+from ..tree_parameters import PARAMETERS
+from ..tree_parameters import section as tunables_of
 
 MAX_LEG_S = 36_000.0  # ten hours of simulated time per leg: a run always ends
 PLACED = ("dead_end", "local_minimum")  # failures that put geometry on the route
@@ -50,8 +53,7 @@ class DetectionSpec(SpecModel):
                                 description="the band's miscoverage; must match the policy's calibration (default: as calibrated)")
     chunk: int | None = Field(default=None, ge=1, le=100_000,
                               description="the band's T; must match the calibration (default: as calibrated)")
-    n_consecutive: int | None = Field(default=None, ge=1, le=50,
-                                      description="ticks above the band before detection (default: the tree's)")
+    n_consecutive: Optional[PARAMETERS["n_consecutive"].annotated] = PARAMETERS["n_consecutive"].field()
     goal_check: Literal["reason", "detect"] | None = Field(
         default=None,
         description="a goal-conditioned policy's goal check (its distance head against the calibrated bound): "
@@ -59,68 +61,12 @@ class DetectionSpec(SpecModel):
                     "detector's score detects; detect: a goal read beyond the bound makes the tick OOD by itself")
 
 
-class RecoverySpec(SpecModel):
-    """Overrides of the tree's ``parameters:``; a key left out keeps the tree's default (`infer-bt params`)."""
-
-    t_max_tries: int | None = Field(default=None, ge=1, le=20, description="recovery attempts before get_help")
-    k_clear: int | None = Field(default=None, ge=1, le=50, description="consecutive in-distribution ticks that end a recovery")
-    recheck_s: float | None = Field(default=None, gt=0.0, le=30.0, description="how long a re-check waits after a macro-action")
-    rotate_deg: float | None = Field(default=None, gt=0.0, le=180.0, description="rotate_left/right angle")
-    rotate_rate: float | None = Field(default=None, ge=0.05, le=1.5, description="rotate_left/right rate (rad/s)")
-    advance_m: float | None = Field(default=None, ge=0.0, le=5.0, description="rotate_left/right: straight advance after the turn")
-    advance_speed: float | None = Field(default=None, ge=0.05, le=1.0,
-                                        description="rotate_left/right: speed of the advance and the pass (m/s)")
-    turn_back: bool | None = Field(default=None, description="rotate_left/right: turn back after the advance (a sidestep)")
-    pass_m: float | None = Field(default=None, ge=0.0, le=10.0,
-                                 description="rotate_left/right: straight pass along the original heading after turning back")
-    max_sidesteps: int | None = Field(default=None, ge=1, le=20, description="sidesteps per recovery episode; later attempts backtrack")
-    grace_m: float | None = Field(default=None, ge=0.0, le=20.0,
-                                  description="after a recovery, OOD only beside the robot is ignored for this long")
-    backtrack_m: float | None = Field(default=None, gt=0.0, le=20.0, description="path length a backtrack retraces")
-    backtrack_speed: float | None = Field(default=None, ge=0.05, le=2.0,
-                                          description="backtrack: reversing speed cap (m/s); the platform's reversing limit caps it too")
-    wait_s: float | None = Field(default=None, gt=0.0, le=60.0,
-                                 description="after a sudden onset beside the robot (a pedestrian stepping in): "
-                                             "longest wait for it to clear")
-    caution_v: float | None = Field(default=None, ge=0.0, le=1.0,
-                                    description="speed cap (m/s) while a sudden onset is seen but detection is not yet confirmed")
-    reset_after_m: float | None = Field(default=None, ge=0.0, le=100.0,
-                                        description="policy-driven progress after a recovery that resets the attempt count")
-    lean_margin: float | None = Field(default=None, ge=0.0, le=1.0,
-                                      description="heatmap centroid offset (-1..1) that counts as leaning to a side")
-    middle_lean_margin: float | None = Field(default=None, ge=0.0, le=1.0,
-                                             description="the same inside the middle camera, for trouble ahead")
-    goal_radius_m: float | None = Field(default=None, gt=0.0, le=20.0, description="distance at which a leg's goal counts as reached")
-    guard_clearance_m: float | None = Field(default=None, ge=0.0, le=5.0,
-                                            description="guard: a macro-action's motion stops when something in its way "
-                                                        "is perceived nearer than this (m); 0 switches the guard off")
-    memory_radius_m: float | None = Field(default=None, ge=0.0, le=20.0,
-                                          description="memory: tries this near in the episode count as tried here; "
-                                                      "0 switches the memory off")
-    heat_filter: float | None = Field(default=None, ge=0.0, lt=1.0,
-                                      description="the heatmap filter's weight of the past per OOD tick; 0 switches it off")
-    creep_m: float | None = Field(default=None, gt=0.0, le=10.0,
-                                  description="after a turn to the other side: how far the policy creeps on under the guard")
-    creep_speed: float | None = Field(default=None, ge=0.05, le=1.0, description="speed cap of that creep (m/s)")
-    turn_clear_m: float | None = Field(default=None, gt=0.0, le=5.0,
-                                       description="that turn only where the heading it would face is perceived clear "
-                                                   "this far; else the creep goes on from the heading the robot has")
-    backtrack_far_m: float | None = Field(default=None, gt=0.0, le=20.0,
-                                          description="path length of a second backtrack at the same place")
-    further_deg: float | None = Field(default=None, gt=0.0, le=90.0,
-                                      description="a second sidestep the same way, after the first one's pass ran into "
-                                                  "what it stepped away from: its turn")
-    further_m: float | None = Field(default=None, ge=0.0, le=5.0, description="... and its straight advance")
-    route_ahead_m: float | None = Field(default=None, ge=0.0, le=30.0,
-                                        description="route: a sidestep toward where the leg's path bends within this "
-                                                    "far passes along the path; 0 switches it off")
-    route_min_deg: float | None = Field(default=None, ge=0.0, le=90.0,
-                                        description="... when the path there lies at least this far off the heading")
-    look_deg: float | None = Field(default=None, gt=0.0, le=180.0,
-                                   description="a goal out of reach (goal-conditioned policies): first turn left in "
-                                               "place this far, and re-check")
-    look_across_deg: float | None = Field(default=None, gt=0.0, le=360.0,
-                                          description="... then turn right this far (across), and re-check; later attempts as usual")
+RecoverySpec = create_model(
+    "RecoverySpec", __base__=SpecModel, __module__=__name__,
+    __doc__="Overrides of the tree's parameters; a key left out keeps the tree's value (`infer-bt params`). "
+            "Generated from `tree_parameters.PARAMETERS`: one declaration per parameter.",
+    **{p.name: (Optional[p.annotated], p.field()) for p in tunables_of("recovery")},
+)
 
 
 class MissionSpec(SpecModel):

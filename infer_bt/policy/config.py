@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from ..sim.render import CameraRig
+
 
 @dataclass
 class PolicyConfig:
@@ -42,7 +44,7 @@ class PolicyConfig:
     """
 
     arch: Literal["dec", "inet", "gnm"] = "dec"
-    image: tuple[int, int] = (48, 64)
+    image: tuple[int, int] = (CameraRig.height, CameraRig.width)
     channels: tuple[int, ...] = (16, 32, 32)
     latent: int = 64
     bottleneck: Literal["fused", "per_camera"] = "fused"
@@ -53,8 +55,8 @@ class PolicyConfig:
     omega_scale: float = 1.5
     logvar_min: float = -10.0
     logvar_max: float = 4.0
-    camera_height_m: float = 0.5
-    fov_deg: float = 140.0
+    camera_height_m: float = CameraRig.height_m
+    fov_deg: float = CameraRig.fov_deg
     depth_weight: float = 0.0
     context: int = 3
     goal_horizon_m: float = 6.0
@@ -68,8 +70,6 @@ class PolicyConfig:
         return self.arch == "gnm"
 
     def rig(self):
-        from ..sim.render import CameraRig
-
         return CameraRig(width=self.image[1], height=self.image[0], height_m=self.camera_height_m, fov_deg=self.fov_deg)
 
     def to_dict(self) -> dict:

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..robot import CONTROL_DT, RangeScan
+from ..robot import CONTROL_DT, ROBOT_RADIUS_M, RangeScan
 
-ROBOT_RADIUS_M = 0.22  # the default robot's body (a disc); a platform with another footprint passes its own
 SIDE_MARGIN_M = 0.0  # how far beside the body the swept corridor reaches
 TIE_M = 0.1  # readings this much farther than the nearest in the corridor are part of the same obstacle
 

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from .route import PATH_HALF_WIDTH
-from .world import Kind, World
+from .world import PEDESTRIAN_RADIUS, ROBOT_RADIUS, Kind, World
 
 _BG = (236, 236, 232)
 _KIND_BGR = {
@@ -65,10 +65,10 @@ def draw_map(
     for xy, bgr in markers or []:
         cv2.circle(img, tuple(view.px(xy)[0]), 5 * 16, bgr, 2, cv2.LINE_AA, shift=4)
     for p in pedestrians or []:
-        cv2.circle(img, tuple(view.px(p)[0]), max(2, int(0.22 * view.scale)) * 16, (180, 60, 200), -1, cv2.LINE_AA, shift=4)
+        cv2.circle(img, tuple(view.px(p)[0]), max(2, int(PEDESTRIAN_RADIUS * view.scale)) * 16, (180, 60, 200), -1, cv2.LINE_AA, shift=4)
     if robot_pose is not None:
         c = view.px(robot_pose[:2])[0]
-        r = max(3, int(0.22 * view.scale))
+        r = max(3, int(ROBOT_RADIUS * view.scale))
         cv2.circle(img, tuple(c), r * 16, (200, 60, 30), -1, cv2.LINE_AA, shift=4)
         tip = view.px(robot_pose[:2] + 0.8 * np.array([np.cos(robot_pose[2]), np.sin(robot_pose[2])]))[0]
         cv2.line(img, tuple(c), tuple(tip), (200, 60, 30), 2, cv2.LINE_AA, shift=4)

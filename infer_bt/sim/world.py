@@ -17,6 +17,7 @@ from enum import IntEnum
 import cv2
 import numpy as np
 
+from ..robot import ROBOT_RADIUS_M
 from .geometry import box_segments, point_segment_distance, points_segments_distance
 from .route import DS, KIND_ID, PATH_HALF_WIDTH, Route, build_route
 from .spec import WorldSpec
@@ -42,7 +43,7 @@ class Kind(IntEnum):
 
 WALL_HEIGHT = {"corridor": 2.6, "plaza": 6.0, "park": 1.2}
 WALL_KIND = {"corridor": Kind.WALL, "plaza": Kind.FACADE, "park": Kind.HEDGE}
-ROBOT_RADIUS = 0.22
+ROBOT_RADIUS = ROBOT_RADIUS_M
 PEDESTRIAN_RADIUS = 0.22
 COLLISION_HEIGHT = 0.5  # primitives starting above this are overhead, never hit
 INF_SPLIT = 1e6
