@@ -21,9 +21,9 @@ from typer.exceptions import TyperException
 from .data.episodes import DatasetError
 from .output_files import check_output, check_output_folder, discard_temporaries, write_atomic
 from .signals import graceful
+from .sim.render import CameraRig
 from .specfile import SpecError, printable
 from .training.calibration_config import CalibrationConfig
-from .sim.render import CameraRig
 from .tree_parameters import PARAMETERS
 
 app = typer.Typer(
@@ -99,7 +99,7 @@ def _write_or_report(path: Path, data: bytes | str) -> None:
 def _mission_inputs(mission, tree: str | None = None) -> list[Path]:
     """Every file a run of ``mission`` reads: the mission file, its tree (or ``tree``), every file of its model
     folder; outputs may be none of them."""
-    from .bt.loader import find_tree
+    from .bt.tree_source import find_tree
     from .ood.model_folder import policy_folder
     from .specfile import stat_or_none
 
@@ -1130,7 +1130,8 @@ def validate(paths: list[str] = typer.Argument(..., help="mission or tree files 
     band.json is finite and fits the mission's alpha, chunk and debounce). Trees are built, and a node that must run
     every tick under a composite with memory gets a warning.
     """
-    from .bt.loader import check_tree, read_tree
+    from .bt.loader import check_tree
+    from .bt.tree_source import read_tree
     from .mission.runner import check_policy, check_route, mission_tree
     from .mission.schema import load_mission
     from .shipped import MISSION_SUFFIXES, TREE_SUFFIXES, resolve

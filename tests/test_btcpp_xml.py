@@ -8,8 +8,7 @@ import py_trees
 import pytest
 from py_trees.common import Status
 
-from infer_bt.bt.btcpp_nodes import Delay, ForceFailure, ForceSuccess, KeepRunningUntilFailure, Repeat, \
-    RetryUntilSuccessful, Sleep, Timeout
+from infer_bt.bt.btcpp_nodes import Delay, ForceFailure, ForceSuccess, KeepRunningUntilFailure, Repeat, RetryUntilSuccessful, Sleep, Timeout
 from infer_bt.mission.runner import MissionRunner
 from infer_bt.mission.schema import load_mission
 from infer_bt.testing import ScriptedPolicy

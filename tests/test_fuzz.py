@@ -8,7 +8,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from infer_bt.bt.loader import check_tree, read_tree, to_xml
+from infer_bt.bt.loader import check_tree, to_xml
+from infer_bt.bt.tree_source import read_tree
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = {p.name: p.read_text() for p in sorted((ROOT / "missions").glob("*.yaml")) + sorted((ROOT / "trees").glob("*.yaml"))}

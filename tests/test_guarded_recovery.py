@@ -366,8 +366,9 @@ def test_a_backtrack_undoes_a_sidestep_back_to_the_heading_it_started_from(tree_
 
 
 def test_an_undone_turn_aims_at_the_recorded_heading_not_the_commanded_angle():
-    from infer_bt.bt.macro_actions import _Turn, undo_plan
     from infer_bt.recovery.action_buffer import ActionBuffer
+    from infer_bt.recovery.motion import TurnBack as _Turn
+    from infer_bt.recovery.motion import undo_plan
     buf = ActionBuffer()
     buf.push(0.5, 0.0, yaw=0.0)
     for k in range(6):  # 0.9 rad commanded; the robot, lagging, turned 0.7 rad (the yaws recorded before each tick)

@@ -128,7 +128,7 @@ def test_a_node_left_without_a_parameter_follows_the_tree_then_the_declaration(t
 
 
 def test_a_tree_value_outside_the_declared_range_is_refused_at_its_line(tmp_path):
-    from infer_bt.bt.loader import read_tree
+    from infer_bt.bt.tree_source import read_tree
     from infer_bt.specfile import SpecError
 
     tree = tmp_path / "t.yaml"

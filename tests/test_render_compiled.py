@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from infer_bt.sim.render import CameraRig, Dynamic, Renderer
-from infer_bt.sim.renderers import make_renderer
 from infer_bt.sim.render_compiled import CompiledRenderer
+from infer_bt.sim.renderers import make_renderer
 from infer_bt.sim.spec import SegmentSpec, WorldSpec
 from infer_bt.sim.style import STYLES
 from infer_bt.sim.world import build_world

@@ -68,7 +68,7 @@ def test_sidestep_pass_carries_the_robot_on_along_the_original_heading(tree_harn
     assert b[0] - a[0] == pytest.approx(1.0, abs=0.03)  # ... then 1 m further along
     assert passed.macro_actions == ["rotate_left"] and passed.events[-1][1] == "recovered"
     with pytest.raises(ValueError, match="turn_back"):
-        from infer_bt.bt.macro_actions import RotateLeft
+        from infer_bt.bt.recovery_actions import RotateLeft
         RotateLeft("r", services=None, angle_deg=45, rate=1.0, advance_m=0.0, advance_speed=0.5, pass_m=1.0, turn_back=False)
 
 
@@ -219,7 +219,8 @@ def test_guarded_robot_clamps_refuses_non_finite_and_sends_one_command_per_tick(
 
 
 def test_yaml_and_exported_xml_build_the_same_tree(tmp_path):
-    from infer_bt.bt.loader import check_tree, find_tree, read_tree, to_xml
+    from infer_bt.bt.loader import check_tree, to_xml
+    from infer_bt.bt.tree_source import find_tree, read_tree
 
     xml = tmp_path / "infer.xml"
     xml.write_text(to_xml(check_tree(read_tree(find_tree("infer")))))
@@ -257,7 +258,7 @@ def test_beside_only_trouble_is_passed_during_the_grace_but_ahead_is_not(tree_ha
 
 
 def test_retime_keeps_the_path_within_the_reversing_limit():
-    from infer_bt.bt.macro_actions import retime
+    from infer_bt.recovery.motion import retime
     from infer_bt.sim.kinematics import integrate
 
     rng = np.random.default_rng(0)

@@ -7,7 +7,7 @@ import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
-from ..ood.bins import BIN_NAMES
+from ..ood.bins import BIN_NAMES, beside_only
 from ..ood.perception import Perception
 from ..recovery.guard import nearest_in_path
 from ..recovery.leg_path import LegPath
@@ -15,7 +15,6 @@ from ..recovery.memory import RecoveryMemory
 from ..robot import RangeScan
 from ..tree_parameters import tuned
 from .base import ServiceBehaviour
-from .macro_actions import beside_only
 from .params import Bearing, Count, Fraction, PositiveMetres
 from .services import Services
 

@@ -33,9 +33,9 @@ from .conditions import (
     SuddenOnset,
     TriedHere,
 )
-from .macro_actions import Backtrack, Creep, GetHelp, Recheck, RotateLeft, RotateRight, Wait
 from .navigation import FollowPolicy, ResumeNavigation
 from .perceive import Perceive
+from .recovery_actions import Backtrack, Creep, GetHelp, Recheck, RotateLeft, RotateRight, Wait
 from .services import Services
 
 PROJECT_NODES: tuple[type, ...] = (

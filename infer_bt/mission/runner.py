@@ -19,8 +19,9 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
-from ..bt.loader import TreeSource, build_tree, check_tree, find_tree, read_tree
+from ..bt.loader import build_tree, check_tree
 from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
+from ..bt.tree_source import TreeSource, find_tree, read_tree
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory

@@ -108,3 +108,9 @@ class HeatmapBins:
     @staticmethod
     def from_dict(d: dict) -> "HeatmapBins":
         return HeatmapBins(np.array(d["thresholds"]), d["quantile"], d["flat_tol"], d.get("measure", "share"))
+
+
+def beside_only(bins) -> bool:
+    """Exactly one side bin OOD and the middle clear: the trouble is beside the robot, not ahead of it."""
+    left, middle, right = (bool(x) for x in bins)
+    return not middle and left != right

@@ -22,7 +22,6 @@ switched off by not calling them:
 
 from __future__ import annotations
 
-
 import numba
 import numpy as np
 import torch
@@ -32,7 +31,6 @@ from torch import nn
 
 from ..compile_cache import cache_for
 from .features import pool_to
-
 
 CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
 

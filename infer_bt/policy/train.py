@@ -14,8 +14,8 @@ import torch
 from .. import __version__
 from ..data.episodes import iter_episodes, manifest_digest, read_manifest
 from ..output_files import write_atomic
-from .config import PolicyConfig, TrainConfig
 from .architectures import build_policy
+from .config import PolicyConfig, TrainConfig
 from .model import VIBPolicy, kl_divergence, to_input
 
 

@@ -29,8 +29,8 @@ from ..data.episodes import iter_episodes, manifest_digest, read_manifest
 from ..ood.alarm import Alarm, KalmanSmoother
 from ..ood.band import FunctionalBand, chunk, sustained
 from ..ood.bins import HeatmapBins, bin_masses
-from ..ood.change import ChangeChannel
 from ..ood.calibration_pass import CalibrationPass
+from ..ood.change import ChangeChannel
 from ..ood.detector import Detector, Evaluation
 from ..ood.detectors import legacy, registry
 from ..ood.onset import OnsetScore

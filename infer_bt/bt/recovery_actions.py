@@ -1,7 +1,9 @@
-"""Recovery macro-actions: rotate in place, backtrack along the cached path, wait, re-check, and ask for help.
+"""Recovery macro-actions: rotate in place, backtrack along the cached path, creep, wait, re-check, ask for help.
 
 Each macro-action is one multi-tick behaviour: RUNNING while it drives (one command per tick), SUCCESS when done.
-They never decide whether the recovery worked — ``Recheck`` does, after the motion, from the detector.
+They never decide whether the recovery worked — ``Recheck`` does, after the motion, from the detector. The nodes
+hold status, ports, the guard and the memory; the motion maths are `recovery`'s (`recovery.sidestep` for a
+rotation or sidestep, `recovery.motion` for a backtrack's plan), as Nav2's tree nodes call its behaviour servers.
 
 The motions are guarded: with ``clearance_m`` above 0, every tick of a macro-action's own driving is checked
 against what the robot perceives (`Services.ranges`: the robot's range sensor, or the free-space estimate from the
@@ -18,17 +20,20 @@ import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
-from ..ood.bins import BIN_NAMES
+from ..ood.bins import BIN_NAMES, beside_only
 from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.guard import Blocked, blocking
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory, Tried
+from ..recovery.motion import FAILURE, RUNNING, SUCCESS, TurnBack, undo_plan
+from ..recovery.sidestep import SidestepMotion
 from ..robot import CONTROL_DT
 from ..tree_parameters import tuned
 from .base import ServiceBehaviour
 from .services import Services
 
+STATUS = {RUNNING: Status.RUNNING, SUCCESS: Status.SUCCESS, FAILURE: Status.FAILURE}  # a motion's step's outcome
 MEMORY_PORT = PortInformation(RecoveryMemory, description="what was tried where (for TriedHere); this action is recorded",
                               required=False)
 
@@ -100,7 +105,7 @@ class _Rotate(_Guarded):
             of the pass stops the sidestep (FAILURE); in the way of the advance, it ends the advance early — the
             advance is there to move the robot aside, as far as it safely can — and the sidestep goes on.
         pass_along: ``heading`` (the pass runs along the original heading) or ``route``: the turn back aims along
-            the leg's path at the offset the advance reached (at most `LANE_MAX_M`), and the pass follows the path
+            the leg's path at the offset the advance reached (at most `SidestepMotion.LANE_MAX_M`), and the pass follows the path
             there (pure pursuit) — round a bend, where the original heading points at its outer wall. Without a leg
             path, ``heading``.
     """
@@ -118,9 +123,6 @@ class _Rotate(_Guarded):
                     "leg_path": "/leg_path"}
     STATUSES = ("RUNNING while turning; SUCCESS when turned; FAILURE if the robot could not turn (in 3× the time) or "
                 "the guard stopped it")
-    LOOKAHEAD_M = 1.5  # the pursuit point of a pass along the route: this far along the path
-    AIMED_DEG = 2.0  # a turn back along the route ends this near the pursuit point's bearing
-    LANE_MAX_M = 0.6  # ... and its lane at most this far off the path: nearer a wall, boxes along it are in the way
 
     def __init__(self, name: str, services: Services, angle_deg: tuned("rotate_deg"), rate: tuned("rotate_rate"),
                  advance_m: tuned("advance_m"), advance_speed: tuned("advance_speed"), turn_back: tuned("turn_back"),
@@ -131,124 +133,22 @@ class _Rotate(_Guarded):
         if pass_along not in ("heading", "route"):
             raise ValueError("pass_along must be heading or route")
         self.pass_along = pass_along
-        if angle_deg <= 0 or rate <= 0 or advance_m < 0 or advance_speed <= 0 or pass_m < 0:
-            raise ValueError("angle_deg, rate and advance_speed must be positive, advance_m and pass_m at least 0")
-        if pass_m > 0 and not turn_back:
-            raise ValueError("pass_m needs turn_back: the pass runs along the original heading")
-        # whole ticks at up to advance_speed, the speed trimmed so each straight covers exactly its distance
-        self.advance_ticks, self.advance_v = self._straight_plan(advance_m, advance_speed)
-        self.pass_ticks, self.pass_v = self._straight_plan(pass_m, advance_speed)
-        self.angle = math.radians(angle_deg)
-        self.rate = rate
-        self.turn_back = turn_back
-        self.max_ticks = int(math.ceil(3 * self.angle / rate / CONTROL_DT)) + 10
+        self.motion = SidestepMotion(self.SIGN, self.ACTION, angle_deg, rate, advance_m, advance_speed, turn_back, pass_m)
 
     def initialise(self) -> None:
-        self.turned, self.ticks, self.advanced, self.passed, self.phase = 0.0, 0, 0, 0, "turn"
-        pose = self.read("pose")
-        self.prev_yaw = float(pose[2]) if pose is not None else None
-        self.route: LegPath | None = self.read("leg_path") if self.pass_along == "route" else None
-        self.lane = 0.0  # a pass along the route keeps to this offset from the path (left positive)
+        self.motion.start(self.read("pose"), self.read("leg_path") if self.pass_along == "route" else None)
         self.remember()
 
-    def _aim(self, pose) -> float:
-        """Bearing of the pursuit point: `LOOKAHEAD_M` along the path, at the lane's offset."""
-        assert self.route is not None
-        return self.route.bearing_ahead(pose, self.LOOKAHEAD_M, self.lane)
-
-    def _along_route(self, pose) -> Status:
-        """The turn back and the pass of a sidestep along the route: aim at the pursuit point, then follow it."""
-        aim = self._aim(pose)
-        if self.phase == "back":
-            if abs(aim) > math.radians(self.AIMED_DEG):
-                return self._turn_tick(math.copysign(float(np.clip(3.0 * abs(aim), 0.25, self.rate)), aim),
-                                       f"along the route: {math.degrees(aim):+.0f}° off",
-                                       f"could not turn along the route: {math.degrees(aim):+.0f}° off")
-            self.phase = "pass"
-        if self.passed >= self.pass_ticks:
-            self.feedback_message = "side-stepped along the route"
-            return Status.SUCCESS
-        if self.blocked(self.pass_v):
-            return Status.FAILURE
-        self.passed += 1
-        omega = float(np.clip(2.0 * self.pass_v * math.sin(aim) / self.LOOKAHEAD_M, -self.rate, self.rate))
-        self._drive(self.pass_v, omega)
-        self.feedback_message = f"passing along the route {self.passed}/{self.pass_ticks}"
-        return Status.RUNNING
-
     def update(self) -> Status:
-        pose = self.read("pose")
-        if pose is not None and self.prev_yaw is not None:
-            self.turned += abs(math.remainder(float(pose[2]) - self.prev_yaw, math.tau))
-            self.prev_yaw = float(pose[2])
-        remaining = self.angle - self.turned
-        if remaining <= math.radians(2.0) and self.phase == "turn":
-            self.phase = "advance"
-        if self.phase == "advance":
-            step = self._straight("advanced", self.advance_ticks, "advancing", self.advance_v, cut_short=True)
-            if step is not None:
-                return step
-            if not self.turn_back:
-                self.feedback_message = f"turned {math.degrees(self.turned):.0f}°"
-                return Status.SUCCESS
-            self.phase, self.turned, self.ticks = "back", 0.0, 0
-            remaining = self.angle
-            if self.route is not None and pose is not None:
-                self.lane = float(np.clip(self.route.locate(pose)[1], -self.LANE_MAX_M, self.LANE_MAX_M))
-        if self.route is not None and pose is not None and self.phase in ("back", "pass"):
-            return self._along_route(pose)
-        if self.phase == "back" and remaining <= math.radians(2.0):
-            self.phase = "pass"
-        if self.phase == "pass":
-            step = self._straight("passed", self.pass_ticks, "passing", self.pass_v)
-            if step is not None:
-                return step
-            self.feedback_message = "side-stepped"
-            return Status.SUCCESS
-        sign = self.SIGN if self.phase == "turn" else -self.SIGN
-        return self._turn_tick(sign * float(np.clip(3.0 * remaining, 0.25, self.rate)),
-                               f"{'back' if self.phase == 'back' else self.ACTION[7:]}: {math.degrees(self.turned):.0f}°",
-                               f"could not turn: {math.degrees(self.turned):.0f}° of {math.degrees(self.angle):.0f}°")
+        return STATUS[self.motion.step(self.read("pose"), self)]
 
-    def _turn_tick(self, omega: float, doing: str, could_not: str) -> Status:
-        """One tick of turning in place at ``omega``: RUNNING; FAILURE if the guard stops it or it took too long."""
-        if self.blocked(0.0):
-            return Status.FAILURE
-        if self.ticks >= self.max_ticks:
-            self.feedback_message = could_not
-            return Status.FAILURE
-        self.ticks += 1
-        self._drive(0.0, omega)
-        self.feedback_message = f"turning {doing}"
-        return Status.RUNNING
-
-    @staticmethod
-    def _straight_plan(distance: float, speed: float) -> tuple[int, float]:
-        ticks = int(math.ceil(distance / speed / CONTROL_DT - 1e-9)) if distance > 0 else 0
-        return ticks, (distance / (ticks * CONTROL_DT) if ticks else speed)
-
-    def _straight(self, counter: str, total: int, label: str, v: float, cut_short: bool = False) -> Status | None:
-        """One tick of a straight drive at ``v`` counted in ``self.<counter>``: RUNNING; None once ``total`` ticks are
-        done. Blocked by the guard: FAILURE (the macro-action stops), or with ``cut_short`` None (it just ends early)."""
-        done = getattr(self, counter)
-        if done >= total:
-            return None
-        if cut_short:
-            hit = self.hit(v)
-            if hit is not None:
-                setattr(self, counter, total)
-                self.services.event("guard", f"{self.ACTION} {label} ended after {done}/{total} ticks: {hit.describe()}")
-                return None
-        elif self.blocked(v):
-            return Status.FAILURE
-        setattr(self, counter, done + 1)
-        self._drive(v, 0.0)
-        self.feedback_message = f"{label} {done + 1}/{total}"
-        return Status.RUNNING
-
-    def _drive(self, v: float, w: float) -> None:
+    def drive(self, v: float, w: float) -> None:
+        """Command, and cache: a later backtrack must undo this turn before reversing."""
         self.robot.command(v, w)
-        self.cache()  # a later backtrack must undo this turn before reversing
+        self.cache()
+
+    def event(self, kind: str, detail: str) -> None:
+        self.services.event(kind, detail)
 
 
 class RotateLeft(_Rotate):
@@ -263,107 +163,6 @@ class RotateRight(_Rotate):
 
     SIGN = -1.0
     ACTION = "rotate_right"
-
-
-def retime(plan: list[tuple[float, float]], max_speed: float, dt: float = CONTROL_DT) -> list[tuple[float, float]]:
-    """Re-time a plan of (v, ω) commands so no tick exceeds ``max_speed``, following the same path.
-
-    The plan is a chain of arcs (length |v|·dt, turn ω·dt). Each new tick advances ``max_speed``·dt along the chain
-    and turns by what the arcs it covers turn, so curvature is kept within each arc (a tick spanning two arcs blends
-    them). Turns in place (v = 0) are kept as their own ticks.
-    """
-    out: list[tuple[float, float]] = []
-    step = max_speed * dt
-    sign, left, turn = 1.0, 0.0, 0.0  # distance and turn accumulated toward the current tick
-    for v, w in plan:
-        length, theta = abs(v) * dt, w * dt
-        if length < 1e-9:
-            if left > 0:
-                out.append((sign * left / dt, turn / dt))
-                left, turn = 0.0, 0.0
-            out.append((0.0, w))
-            continue
-        if left > 0 and (v < 0) != (sign < 0):
-            out.append((sign * left / dt, turn / dt))
-            left, turn = 0.0, 0.0
-        sign = -1.0 if v < 0 else 1.0
-        k = theta / length  # curvature of this arc
-        while length > 1e-12:
-            take = min(step - left, length)
-            left += take
-            turn += k * take
-            length -= take
-            if left >= step - 1e-12:
-                out.append((sign * left / dt, turn / dt))
-                left, turn = 0.0, 0.0
-    if left > 1e-12:
-        out.append((sign * left / dt, turn / dt))
-    return out
-
-
-class _Turn:
-    """An in-place stretch of a backtrack's plan, undone closed-loop on the odometry yaw.
-
-    Replaying an in-place turn's commands reversed inverts its profile: the taper that stopped the original turn
-    becomes a ramp-up, and the robot, still turning at full rate when the commands end, overshoots by the
-    deceleration's angle (about 17° at 1.5 rad/s and 4 rad/s²) before it reverses along the path — off the path it
-    is meant to retrace. So the stretch is turned closed-loop, tapering near the end like `RotateLeft`: back to
-    the heading the robot had when the turn began, when the buffer recorded it, else by the commanded angle (which
-    the acceleration limits make differ from the angle turned: 52° of commands for a 45° turn). Without a pose,
-    its commands are replayed as they are.
-    """
-
-    def __init__(self, ticks: list[tuple[float, float]], target_yaw: float = float("nan")):
-        self.ticks = list(ticks)
-        self.angle = float(sum(w for _, w in ticks) * CONTROL_DT)
-        self.rate = max(abs(w) for _, w in ticks)
-        self.target_yaw = target_yaw
-        self.max_ticks = 3 * len(ticks) + 10
-
-    def start(self, pose) -> None:
-        self.remaining, self.done = self.angle, 0
-        self.prev_yaw = float(pose[2]) if pose is not None else None
-        if pose is not None and math.isfinite(self.target_yaw):
-            self.remaining = math.remainder(self.target_yaw - float(pose[2]), math.tau)
-
-    def next(self, pose) -> float | None:
-        """This tick's yaw rate, or None when turned."""
-        if self.prev_yaw is None or pose is None:  # open loop
-            if self.done >= len(self.ticks):
-                return None
-            self.done += 1
-            return self.ticks[self.done - 1][1]
-        self.remaining -= math.remainder(float(pose[2]) - self.prev_yaw, math.tau)
-        self.prev_yaw = float(pose[2])
-        if abs(self.remaining) <= math.radians(1.0) or self.done >= self.max_ticks:
-            return None
-        self.done += 1
-        return math.copysign(float(np.clip(3.0 * abs(self.remaining), 0.25, self.rate)), self.remaining)
-
-
-def undo_plan(undo: list[tuple[float, float, float]], max_speed: float) -> list:
-    """A backtrack's plan from the buffer's reversed steps (v, ω, heading when sent): each run of in-place ticks
-    (v = 0) becomes one `_Turn` back to the heading the turn began at (the run's last step, in reverse order), and
-    the motion between is re-timed to ``max_speed`` (`retime`)."""
-    out: list = []
-    moving: list[tuple[float, float]] = []
-    turn: list[tuple[float, float, float]] = []
-    for v, w, yaw in undo + [(0.0, 0.0, float("nan"))]:  # a standstill sentinel flushes the last run
-        if v == 0.0 and w != 0.0:
-            if moving:
-                out += retime(moving, max_speed)
-                moving = []
-            turn.append((v, w, yaw))
-            continue
-        if turn:
-            out.append(_Turn([(a, b) for a, b, _ in turn], target_yaw=turn[-1][2]))
-            turn = []
-        if v != 0.0:
-            moving.append((v, w))
-        elif moving:  # a standstill: nothing to undo, and the motions either side are timed apart
-            out += retime(moving, max_speed)
-            moving = []
-    return out
 
 
 class Backtrack(_Guarded):
@@ -407,7 +206,7 @@ class Backtrack(_Guarded):
         speed = min(self.max_speed, -limits.v_min) if limits is not None and limits.v_min < 0 else self.max_speed
         self.plan = undo_plan(undo, speed)[::-1]  # pop() from the end
         self.total = len(self.plan)
-        self.turning: _Turn | None = None
+        self.turning: TurnBack | None = None
         self.remember()
 
     def update(self) -> Status:
@@ -415,7 +214,7 @@ class Backtrack(_Guarded):
             self.feedback_message = "nothing to backtrack"
             return Status.FAILURE
         while True:
-            if self.turning is None and self.plan and isinstance(self.plan[-1], _Turn):
+            if self.turning is None and self.plan and isinstance(self.plan[-1], TurnBack):
                 self.turning = self.plan.pop()
                 self.turning.start(self.read("pose"))
             if self.turning is None:
@@ -506,12 +305,6 @@ class Creep(_Guarded):
         self.crept += abs(self.robot.last_command[0]) * CONTROL_DT
         self.feedback_message = f"creeping {self.crept:.1f}/{self.distance_m:g} m"
         return Status.RUNNING
-
-
-def beside_only(bins) -> bool:
-    """Exactly one side bin OOD and the middle clear: the trouble is beside the robot, not ahead of it."""
-    left, middle, right = (bool(b) for b in bins)
-    return not middle and left != right
 
 
 class Wait(_Guarded):
