@@ -251,7 +251,7 @@ def test_eval_set_is_checked_like_a_missions_recovery_section():
 
 
 def test_eval_set_overrides_the_missions_recovery_section():
-    from infer_bt.cli import _with_settings
+    from infer_bt.cli.inputs import with_settings as _with_settings
     from infer_bt.mission.runner import mission_tree
     from infer_bt.mission.schema import load_mission
 

@@ -197,7 +197,7 @@ def test_the_calibrate_command_defaults_are_the_shipped_recipe():
     from dataclasses import replace
 
     from infer_bt.build_default import RECIPE
-    from infer_bt.cli import _CAL
+    from infer_bt.cli.calibrate import CAL as _CAL
     from infer_bt.ood.model_folder import ASSETS
 
     recipe = CalibrationConfig.from_dict(RECIPE["calibrate"])

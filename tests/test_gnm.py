@@ -205,7 +205,7 @@ def test_an_infeasible_goal_or_goal_views_with_a_path_follower_is_refused_at_its
 
 
 def test_eval_runs_by_default_the_scenarios_each_policy_can_run():
-    from infer_bt.cli import _runs_by_default
+    from infer_bt.cli.inputs import runs_by_default as _runs_by_default
     from infer_bt.mission.schema import load_mission
     from infer_bt.shipped import scenario_missions
 

@@ -46,14 +46,14 @@ def imports(path: Path) -> set[str]:
                 target = node.module or ""
             if target.split(".")[0] != "infer_bt":
                 continue
-            out.add(target)
-            for alias in node.names:
+            for alias in node.names:  # `from .x import y`: the module x.y when y is one, else x itself
                 sub = f"{target}.{alias.name}"
                 rel = Path(*sub.split(".")[1:])
-                if (PACKAGE / rel).with_suffix(".py").exists() or (PACKAGE / rel).is_dir():
-                    out.add(sub)
+                is_module = (PACKAGE / rel).with_suffix(".py").exists() or (PACKAGE / rel).is_dir()
+                out.add(sub if is_module else target)
         elif isinstance(node, ast.Import):
             out |= {a.name for a in node.names if a.name.split(".")[0] == "infer_bt"}
+    out.discard(name)
     return out
 
 

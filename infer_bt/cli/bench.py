@@ -1,0 +1,107 @@
+"""``infer-bt bench``: throughput and latency, the thread settings and code paths the CLI runs with."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+from rich.table import Table
+
+from .app import bench_app, console, out
+from .inputs import (
+    load_policy_arg,
+)
+
+
+@bench_app.command("sim")
+def bench_sim(
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+    frames: int = typer.Option(400, help="frames per resolution"),
+) -> None:
+    """Three-camera render rate at 64x48 and 96x72 on one thread, and collection throughput."""
+    from ..bench import bench_sim as run_bench
+
+    print_figures("bench sim", run_bench(frames), json_flag)
+
+
+@bench_app.command("policy")
+def bench_policy(
+    model: str = typer.Option("default", help="`default` or a model folder"),
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+    reps: int = typer.Option(200, help="timed repetitions"),
+) -> None:
+    """Per-step latency on one thread: plain forward vs the full step (forward + KL + score + heatmap + band + bins;
+    step_ms with the calibrated score, step_<score>_ms with each other one) vs pytorch-grad-cam."""
+    from ..bench import bench_policy as run_bench
+
+    load_policy_arg(model)
+    print_figures("bench policy", run_bench(model, reps), json_flag)
+
+
+@bench_app.command("tree")
+def bench_tree(
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+    ticks: int = typer.Option(3000, help="timed ticks for the overhead figure"),
+) -> None:
+    """Tree tick overhead (perception excluded) and campus_300m's real-time factor with the informed tree."""
+    from ..bench import bench_tree as run_bench
+
+    print_figures("bench tree", run_bench(ticks), json_flag)
+
+
+@bench_app.command("run")
+def bench_run(
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+    mission: str = typer.Option("campus_300m", help="the mission to time (a built-in name or a path)"),
+) -> None:
+    """Real-time factor of a whole run without observers, with a Rerun recording, and with the live view; and the
+    `infer-bt run` process's run time with one other core kept busy against a quiet one (busy_over_quiet)."""
+    from ..bench import bench_run as run_bench
+
+    print_figures("bench run", run_bench(str(mission)), json_flag)
+
+
+@bench_app.command("soak")
+def bench_soak(
+    runs: int = typer.Option(10, min=1, help="runs of the mission in one process"),
+    seed: int = typer.Option(0, min=0, max=2**32 - 1, help="draws every run's world seed and failure placements"),
+    mission: str = typer.Option("campus_300m", help="the mission (a built-in name or a path)"),
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Run a mission again and again with new seeds and moved failures, recording to Rerun: crashes, outcomes, and
+    resident memory at the start and end of every run (a leak shows as growth from the first run's end to the
+    last's)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..bench import bench_soak as run_bench
+
+    with Progress(TextColumn("soak"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+                  TimeElapsedColumn(), console=console, transient=True) as bar:
+        task = bar.add_task("soak", total=runs, last="")
+        figures = run_bench(runs, seed, mission, on_run=lambda r: bar.update(
+            task, advance=1, last=f"{r['outcome']} · RSS {r['rss_end_mb']:.0f} MB"))
+    if json_flag:
+        print(json.dumps(figures))
+        return
+    t = Table(title=f"bench soak · {runs} runs of {mission}")
+    for c in ("run", "seed", "outcome", "distance (m)", "RSS start (MB)", "RSS end (MB)"):
+        t.add_column(c)
+    for r in figures["per_run"]:
+        t.add_row(str(r["run"]), str(r["seed"]), r["outcome"], str(r.get("distance_m", "-")), f"{r['rss_start_mb']:.1f}",
+                  f"{r['rss_end_mb']:.1f}")
+    out.print(t)
+    out.print(f"crashes {figures['crashes']}; outcomes {figures['outcomes']}; RSS growth to the last run's end from the "
+              f"first's {figures['rss_growth_from_first_run_end']:+.1%}, from the second's "
+              f"{figures['rss_growth_from_second_run_end']:+.1%}")
+
+
+def print_figures(title: str, figures: dict, json_flag: bool) -> None:
+    if json_flag:
+        print(json.dumps(figures))
+        return
+    t = Table(title=title)
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    for k, v in figures.items():
+        t.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
+    out.print(t)

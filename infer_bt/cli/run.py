@@ -1,0 +1,200 @@
+"""Running missions: ``run`` one (with its summary, trace, map and Rerun recording) and ``plot`` its summary."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+from rich.text import Text
+
+from ..output_files import write_atomic
+from ..signals import graceful
+from ..specfile import printable
+from .app import app, bad_input, out, say, show
+from .inputs import (
+    FORCE_HELP,
+    check_outputs,
+    mission_arg,
+    mission_inputs,
+    one_of,
+    with_detector,
+)
+
+
+@app.command()
+def run(
+    mission_path: str = typer.Argument(..., metavar="MISSION", help="a mission YAML path, a built-in mission "
+                                       "(campus_300m, nf1_sensor_failure, …) or a built-in world (corridor, plaza, park, campus)"),
+    tree: Optional[str] = typer.Option(None, help="tree to tick: a built-in tree (infer, infer_blind, il_only) or a "
+                                       "YAML/XML path; default: the mission's"),
+    driver: str = typer.Option("tree", help="who drives: tree (the executive with the mission's policy) or expert "
+                               "(the privileged reference driver, no failure handling)"),
+    seed: Optional[int] = typer.Option(None, min=0, max=2**32 - 1, help="override the mission's seed"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="write the run summary (JSON, atomic)"),
+    trace: Optional[Path] = typer.Option(None, help="write one JSON line per tick"),
+    preview_png: Optional[Path] = typer.Option(None, "--preview", help="write a map of the run's trajectory"),
+    without_failures: bool = typer.Option(False, "--without-failures", help="drop the mission's injected failures"),
+    rerun_file: Optional[Path] = typer.Option(None, "--rerun", help="save a Rerun recording (.rrd); open it with `rerun FILE`"),
+    rerun_serve: bool = typer.Option(False, "--rerun-serve", help="serve the recording live on localhost (gRPC + web viewer)"),
+    rerun_connect: Optional[str] = typer.Option(None, "--rerun-connect", help="stream to a running viewer, e.g. "
+                                                "rerun+http://127.0.0.1:9876/proxy"),
+    live: bool = typer.Option(False, "--live", help="a live terminal view: tree statuses, leg progress, score vs band, events"),
+    quiet: bool = typer.Option(False, help="print nothing but errors"),
+    threads: int = typer.Option(1, min=1, help="torch and BLAS threads (the benchmarks' setting is 1)"),
+    detector: Optional[str] = typer.Option(None, help="which of the policy's calibrated detectors drives the tree "
+                                           "(proximity: this project's, shipped default; vib_kl: the paper's KL + "
+                                           "Grad-CAM; patch; mahalanobis; the paper's baselines flow, rnd, ae, vae_r, "
+                                           "vae_kl); default: the mission's, else the model's"),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+) -> None:
+    """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
+    machine allows, and summarise the run.
+
+    The summary (--json) is written atomically also when the run ends in help_requested, collision, timeout, an
+    internal error, or Ctrl-C (aborted; the robot is stopped first). Exit 0 for any finished run, 2 for bad input,
+    1 for an internal error.
+    """
+    one_of("--driver", driver, ("tree", "expert"))
+    if seed is not None and not 0 <= seed < 2**32:
+        bad_input(f"--seed: {seed} is not between 0 and 2^32 - 1")
+    mission = mission_arg(mission_path)
+    if without_failures:
+        mission = mission.model_copy(update={"failures": []})
+    if detector is not None:
+        mission = with_detector(mission, detector)
+    paths = check_outputs(mission_inputs(mission, tree), force, json=json_out, trace=trace, preview=preview_png,
+                     rerun=rerun_file)
+    json_out, trace, preview_png, rerun_file = (paths[k] for k in ("json", "trace", "preview", "rerun"))
+    from ..threads import hold_threads
+
+    hold_threads(threads)
+    trajectory: list = []
+    observers: list = []
+    runner = None
+    if driver == "expert":
+        from ..mission.expert_run import run_expert
+
+        with graceful():
+            rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
+    else:
+        from ..mission.runner import MissionRunner, mission_tree
+
+        src, dropped = mission_tree(mission, tree)  # bad input (exit 2) before a recording or a view is opened
+        for line in src.warnings:
+            say(line, "yellow")
+        if dropped:
+            say(f"{src.path}: tree {src.name!r} does not declare {', '.join(dropped)}; the mission's values for them "
+                "are not used", "yellow", "note: ")
+        if rerun_file or rerun_serve or rerun_connect:
+            from ..viz.rerun_log import RerunLogger
+
+            observers.append(RerunLogger(save=rerun_file, serve=rerun_serve, connect=rerun_connect))
+            for kind, url in observers[-1].urls.items():
+                out.print(f"Rerun {kind}: {url}")
+        if live:
+            from ..viz.live import LiveView
+
+            observers.append(LiveView(console=out))
+        runner = MissionRunner(mission, tree, seed, trace=trace, observers=observers, source=(src, dropped))
+        with graceful(runner.request_stop):
+            rec, robot = runner.run(), runner.robot
+        trajectory = [p[:2] for p in rec.track["pose"]]
+    summary = rec.as_dict()
+    # what could not be written (a disk that filled during the run) is reported after every other output is written
+    recorder = next((o for o in observers if hasattr(o, "save_path")), None)
+    failed = [(p, w.error) for p, w in ((trace, getattr(runner, "writer", None)), (rerun_file, recorder))
+              if w is not None and w.error]
+
+    def draw_preview(path: Path) -> None:
+        import cv2
+        import numpy as np
+
+        from ..sim.preview import run_map
+
+        img = run_map(robot, np.array(trajectory) if trajectory else None)
+        write_atomic(path, cv2.imencode(".png", img)[1].tobytes())
+
+    for path, write in ((json_out, rec.write), (preview_png, draw_preview)):
+        if path is not None:
+            try:
+                write(path)
+            except OSError as e:
+                failed.append((path, f"cannot write: {e.strerror or e}"))
+    if not quiet:
+        print_summary(summary)
+        if rerun_file and rerun_file not in dict(failed):
+            show(f"recording: {rerun_file} — open it with `rerun {rerun_file}`")
+        if json_out and json_out not in dict(failed):
+            show(f"summary: {json_out} — draw it with `infer-bt plot {json_out} --out run.png`")
+    if failed:
+        also = f" (also not written: {', '.join(str(p) for p, _ in failed[1:])})" if len(failed) > 1 else ""
+        bad_input(f"{failed[0][0]}: {failed[0][1]}{also}")
+    if rerun_serve and summary["outcome"] != "error" and not quiet:
+        out.print("serving the recording until Ctrl-C")
+        try:
+            import time
+
+            while True:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            pass
+    if summary["outcome"] == "error":
+        raise typer.Exit(1)
+
+
+def sites_text(s: dict) -> str:
+    placed = [f"{x['type']} at {x['at_m']:.0f} m" for x in s.get("sites") or []]
+    return f" (placed: {', '.join(placed)})" if placed else ""
+
+
+def print_summary(s: dict) -> None:
+    t = Table(title=Text(printable(f"{s['mission']} · {s['tree']} · seed {s['seed']}")))
+    for c in ("leg", "outcome", "time (s)", "detections", "recovery actions", "recovered"):
+        t.add_column(c)
+    t0 = 0.0
+    for leg in s["legs"]:
+        t1 = t0 + leg["time_s"] + 1e-6
+        ev = [e for e in s["events"] if t0 - 1e-6 <= e["t_s"] <= t1]
+        count = {k: sum(e["kind"] == k for e in ev) for k in ("ood_detected", "recovery_action", "recovered")}
+        t.add_row(Text(printable(leg["name"])), leg["outcome"], f"{leg['time_s']:.1f}", str(count["ood_detected"]),
+                  ", ".join(e["detail"] for e in ev if e["kind"] == "recovery_action") or "-", str(count["recovered"]))
+        t0 = t1
+    out.print(t)
+    rtf = s["sim_time_s"] / max(s["wall_time_s"], 1e-9)
+    out.print(Text.assemble("outcome ", (s["outcome"], "bold"), printable(f" — {s['reason']}" if s["reason"] else "")))
+    out.print(f"{s['distance_m']:.1f} m in {s['sim_time_s']:.1f} s simulated, {s['wall_time_s']:.2f} s wall "
+              f"({rtf:.0f}x real time); failures reached: {len(s['failures'])}" + sites_text(s))
+
+
+@app.command()
+def plot(
+    summary: Path = typer.Argument(..., metavar="RUN", help="a run summary (infer-bt run --json) or a recording (.rrd)"),
+    out_png: Path = typer.Option(..., "--out", help="PNG to write"),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+) -> None:
+    """Draw a run: the route map with the trajectory, detections and recoveries, the score against the band, and the
+    events — from the run summary or from its Rerun recording."""
+    from ..specfile import read_json
+    from ..viz.plot import MAX_SUMMARY_BYTES, RunPicture, plot_run
+
+    out_png = check_outputs((summary,), force, out=out_png)["out"]
+    if not os.path.isfile(summary):
+        bad_input(f"{summary}: no such file")
+    try:
+        if summary.suffix == ".rrd":
+            pic = RunPicture.from_recording(summary)
+        else:
+            data = read_json(summary, MAX_SUMMARY_BYTES)
+            if not isinstance(data, dict):
+                raise ValueError("a run summary is a JSON object")
+            pic = RunPicture.from_summary(data)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # noqa: BLE001 - a damaged file can fail anywhere in its reader (rerun raises a Rust panic)
+        first = (str(e).splitlines() or [""])[0][:200]
+        bad_input(f"{summary}: not a readable run summary or recording ({type(e).__name__}: {first})")
+    plot_run(pic, out_png)
+    out.print(Text(f"wrote {out_png}"))
