@@ -32,17 +32,14 @@ def preview(
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
     """Render the three cameras side by side above a local and a whole-route top-down map."""
-    from ..sim.preview import preview_image
+    from ..sim.preview import png_bytes, preview_image
 
     mission = mission_arg(target, style)
     if not 0 <= at_m <= mission.world.length_m:
         bad_input(f"--at-m: {at_m:g} is not on the route (0 to {mission.world.length_m:g} m)")
     out_png = check_outputs(mission_inputs(mission), force, out=out_png)["out"]
     img = preview_image(mission, mission.seed if seed is None else seed, at_m)
-    import cv2
-
-    ok, buf = cv2.imencode(".png", img)
-    write_or_report(out_png, buf.tobytes())
+    write_or_report(out_png, png_bytes(img))
     show(f"wrote {out_png} ({img.shape[1]}x{img.shape[0]})")
 
 

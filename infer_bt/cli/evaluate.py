@@ -48,9 +48,8 @@ def eval_cmd(
                                       "local, or a cluster address (needs the ray extra: pip install 'infer-bt\\[ray]')"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per run (the benchmarks' setting is 1)"),
     detector: Optional[str] = typer.Option(None, help="comma-separated detectors to compare, each driving the same "
-                                           "trees (proximity, vib_kl, patch, mahalanobis, and the paper's baselines "
-                                           "flow, rnd, ae, vae_r, vae_kl: those the missions' model calibrated); "
-                                           "default: each mission's own"),
+                                           "trees (those the missions' model calibrated; `infer-bt detectors` lists "
+                                           "the kinds); default: each mission's own"),
     settings: Optional[list[str]] = typer.Option(None, "--set", help="a tree parameter for every run, KEY=VALUE "
                                                  "(repeatable; a mission's recovery: key, as `infer-bt params` lists "
                                                  "them): e.g. --set memory_radius_m=0 switches the memory off"),
@@ -163,8 +162,8 @@ def ood_report(
     out_dir: Path = typer.Option(..., "--out", help="folder for report.json, roc.png, heatmaps.png"),
     seeds: int = typer.Option(6, min=1, help="held-out worlds per segment kind and style group"),
     json_flag: bool = typer.Option(False, "--json", help="print the report as one JSON object"),
-    detector: Optional[str] = typer.Option(None, help="the calibrated detector to report (proximity, vib_kl, patch, "
-                                           "mahalanobis); default: the model's"),
+    detector: Optional[str] = typer.Option(None, help="the calibrated detector to report (`infer-bt detectors` lists "
+                                           "the kinds); default: the model's"),
     split: str = typer.Option("dev", help="world seeds: dev (from 0, to tune on) or test (from 100000, to report)"),
 ) -> None:
     """Per-frame AUROC per failure type (familiar and novel styles) of a detector's score, beside every other

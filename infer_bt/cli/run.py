@@ -10,8 +10,6 @@ import typer
 from rich.table import Table
 from rich.text import Text
 
-from ..output_files import write_atomic
-from ..signals import graceful
 from ..specfile import printable
 from .app import app, bad_input, out, say, show
 from .inputs import (
@@ -45,9 +43,8 @@ def run(
     quiet: bool = typer.Option(False, help="print nothing but errors"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads (the benchmarks' setting is 1)"),
     detector: Optional[str] = typer.Option(None, help="which of the policy's calibrated detectors drives the tree "
-                                           "(proximity: this project's, shipped default; vib_kl: the paper's KL + "
-                                           "Grad-CAM; patch; mahalanobis; the paper's baselines flow, rnd, ae, vae_r, "
-                                           "vae_kl); default: the mission's, else the model's"),
+                                           "(`infer-bt detectors` lists the kinds); default: the mission's, else the "
+                                           "model's"),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
     """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
@@ -68,61 +65,15 @@ def run(
     paths = check_outputs(mission_inputs(mission, tree), force, json=json_out, trace=trace, preview=preview_png,
                      rerun=rerun_file)
     json_out, trace, preview_png, rerun_file = (paths[k] for k in ("json", "trace", "preview", "rerun"))
+    from ..run_session import RunOutputs, run_session
     from ..threads import hold_threads
 
     hold_threads(threads)
-    trajectory: list = []
-    observers: list = []
-    runner = None
-    if driver == "expert":
-        from ..mission.expert_run import run_expert
-
-        with graceful():
-            rec, robot = run_expert(mission, seed, trace=trace, on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
-    else:
-        from ..mission.runner import MissionRunner, mission_tree
-
-        src, dropped = mission_tree(mission, tree)  # bad input (exit 2) before a recording or a view is opened
-        for line in src.warnings:
-            say(line, "yellow")
-        if dropped:
-            say(f"{src.path}: tree {src.name!r} does not declare {', '.join(dropped)}; the mission's values for them "
-                "are not used", "yellow", "note: ")
-        if rerun_file or rerun_serve or rerun_connect:
-            from ..viz.rerun_log import RerunLogger
-
-            observers.append(RerunLogger(save=rerun_file, serve=rerun_serve, connect=rerun_connect))
-            for kind, url in observers[-1].urls.items():
-                out.print(f"Rerun {kind}: {url}")
-        if live:
-            from ..viz.live import LiveView
-
-            observers.append(LiveView(console=out))
-        runner = MissionRunner(mission, tree, seed, trace=trace, observers=observers, source=(src, dropped))
-        with graceful(runner.request_stop):
-            rec, robot = runner.run(), runner.robot
-        trajectory = [p[:2] for p in rec.track["pose"]]
-    summary = rec.as_dict()
-    # what could not be written (a disk that filled during the run) is reported after every other output is written
-    recorder = next((o for o in observers if hasattr(o, "save_path")), None)
-    failed = [(p, w.error) for p, w in ((trace, getattr(runner, "writer", None)), (rerun_file, recorder))
-              if w is not None and w.error]
-
-    def draw_preview(path: Path) -> None:
-        import cv2
-        import numpy as np
-
-        from ..sim.preview import run_map
-
-        img = run_map(robot, np.array(trajectory) if trajectory else None)
-        write_atomic(path, cv2.imencode(".png", img)[1].tobytes())
-
-    for path, write in ((json_out, rec.write), (preview_png, draw_preview)):
-        if path is not None:
-            try:
-                write(path)
-            except OSError as e:
-                failed.append((path, f"cannot write: {e.strerror or e}"))
+    kinds = {"warning": ("yellow", ""), "note": ("yellow", "note: ")}
+    result = run_session(mission, tree, seed, RunOutputs(json_out, trace, preview_png, rerun_file, rerun_serve,
+                                                         rerun_connect, out if live else None),
+                         driver, note=lambda line, kind: out.print(line) if kind == "url" else say(line, *kinds[kind]))
+    summary, failed = result.summary, result.failed
     if not quiet:
         print_summary(summary)
         if rerun_file and rerun_file not in dict(failed):

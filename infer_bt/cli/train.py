@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -11,7 +10,6 @@ from typing import Optional
 import typer
 
 from ..output_files import check_output, check_output_folder, write_atomic
-from ..training.calibration_config import CalibrationConfig
 from .app import app, bad_input, console, out
 from .inputs import (
     dataset,
@@ -151,8 +149,8 @@ def train_ranges_cmd(
 
 @app.command("train-baseline")
 def train_baseline_cmd(
-    kinds: str = typer.Argument(..., help="comma-separated baselines: flow, rnd, ae, vae_r, vae_kl (vae_r and vae_kl "
-                                "share one VAE), or all"),
+    kinds: str = typer.Argument(..., help="comma-separated baselines (`infer-bt detectors`: those fitted by "
+                                "train-baseline; vae_r and vae_kl share one VAE), or all"),
     data: Path = typer.Option(..., help="the demonstrations the policy was trained on (collect --split train)"),
     out_dir: Path = typer.Option(..., "--out", help="the model folder (beside policy.pt) to write baseline_<net>.pt into"),
     calibration: Optional[Path] = typer.Option(None, help="also calibrate them on this nominal dataset (collect --split "
@@ -169,67 +167,53 @@ def train_baseline_cmd(
     `infer-bt calibrate`, which fits every baseline found in the folder."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from ..ood.baselines import BASELINES, NET_OF, BaselineConfig, load_baselines
-    from ..ood.baselines.checkpoint import file_name
+    from ..ood.detectors import baselines
     from ..ood.model_folder import ModelFolderError, check_folder
-    from ..policy.config import PolicyConfig
     from ..threads import hold_threads
-    from ..training.baselines import BaselineTraining, demonstration_frames, save_baseline, train_baseline
+    from ..training.baselines import BaselineTraining, train_into_folder
 
-    names = list(BASELINES) if kinds.strip() == "all" else [k.strip() for k in kinds.split(",") if k.strip()]
+    known = baselines()
+    names = list(known) if kinds.strip() == "all" else [k.strip() for k in kinds.split(",") if k.strip()]
     for name in names:
-        one_of("KINDS", name, BASELINES)
+        one_of("KINDS", name, known)
     if not names:
         bad_input("KINDS: give at least one baseline")
     dataset(data)
     check_output_folder(out_dir, "--out", (data,))
     if calibration is not None:
         dataset(calibration, "--calibration")
-    if calibration is not None:
         try:
             check_folder(out_dir)
         except ModelFolderError as e:
             bad_input(f"--out: {e}; calibrate the folder first (`infer-bt calibrate --model {out_dir} --data ...`)")
     hold_threads(threads)
-    policy_model = None  # the folder's policy: its image size and action scales (RND's actions are normalised by them)
-    if os.path.isfile(out_dir / "policy.pt"):
-        from ..policy.train import load_checkpoint
-
-        policy_model = load_checkpoint(out_dir / "policy.pt")[0]
-    pcfg = policy_model.cfg if policy_model is not None else PolicyConfig()
-    scale = (pcfg.v_scale, pcfg.omega_scale)
-    nets = list(dict.fromkeys(NET_OF[n] for n in names))
-    tcfg = BaselineTraining(epochs=epochs, seed=seed, every=every, threads=threads)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    tasks: dict = {}
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                   console=console, disable=not console.is_terminal) as bar:
-        frames = demonstration_frames(data, every, scale, tcfg.val_fraction)
-        for net_name in nets:
-            task = bar.add_task(f"train {net_name}", total=epochs, info="")
-            net, metrics = train_baseline(frames, BaselineConfig(net_name, image=tuple(pcfg.image)), tcfg,
-                                          on_epoch=lambda m, task=task: bar.update(
-                                              task, completed=m["epoch"], info=f"val loss {m['val_loss']:.5f}"))
-            save_baseline(out_dir / file_name(net_name), net, metrics, data, tcfg)
-            out.print(f"wrote {out_dir / file_name(net_name)} ({metrics['frames']} frames; validation loss "
-                      f"{metrics['val_loss'][0]:.5f} → {metrics['val_loss'][-1]:.5f})")
+        def epoch(net: str, m: dict) -> None:
+            if net not in tasks:
+                tasks[net] = bar.add_task(f"train {net}", total=epochs, info="")
+            bar.update(tasks[net], completed=m["epoch"], info=f"val loss {m['val_loss']:.5f}")
+
+        written = train_into_folder(names, data, out_dir, BaselineTraining(epochs=epochs, seed=seed, every=every,
+                                                                           threads=threads), on_epoch=epoch)
+    for path, metrics in written.values():
+        out.print(f"wrote {path} ({metrics['frames']} frames; validation loss {metrics['val_loss'][0]:.5f} → "
+                  f"{metrics['val_loss'][-1]:.5f})")
     if calibration is None:
         out.print(f"calibrate them: infer-bt train-baseline ... --calibration DATA, or infer-bt calibrate --model {out_dir}")
         return
-    from ..training.calibrate import add_to_folder, calibrate_baselines
+    from ..training.calibrate import add_baselines_to_folder, band_choice
 
-    cal = json.loads((out_dir / "band.json").read_text())
-    cfg = CalibrationConfig.from_dict(cal.get("calibration") or {})
-    assert policy_model is not None  # check_folder found policy.pt
     with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
                   disable=not console.is_terminal) as bar:
         task = bar.add_task("calibrate", total=None, stage="")
-        done, report = calibrate_baselines(policy_model, calibration, load_baselines(out_dir, names), cfg,
-                                           on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
-    written = add_to_folder(out_dir, done, report)
+        done, report, band_json = add_baselines_to_folder(
+            out_dir, calibration, names, on_progress=lambda st, i, n: bar.update(task, total=n, completed=i, stage=st))
     for name in done:
-        out.print(f"  {name:8s} {report[name + '_chosen']} band; held-out false-alarm rate "
-                  f"{report[name + '_' + report[name + '_chosen'] + '_false_alarm_rate']:.3f}")
-    out.print(f"added {', '.join(done)} to {written}")
+        b = band_choice(report, name)
+        out.print(f"  {name:8s} {b['chosen']} band; held-out false-alarm rate {b['rate']:.3f}")
+    out.print(f"added {', '.join(done)} to {band_json}")
 
 
 @app.command("build-default")

@@ -51,3 +51,11 @@ def run_map(robot: SimRobot, trajectory: np.ndarray | None) -> np.ndarray:
     markers = [(np.array(robot.collision.xy), (0, 0, 255))] if robot.collision else []
     img = draw_map(robot.world, (lo + hi) / 2, float(max(hi - lo)) / 2, 900, robot.pose, trajectory=trajectory, markers=markers)
     return img
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """A BGR image as PNG bytes."""
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise ValueError("the image could not be encoded as PNG")
+    return buf.tobytes()

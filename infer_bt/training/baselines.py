@@ -20,12 +20,13 @@ import torch.nn.functional as F
 from .. import __version__
 from ..data.episodes import iter_episodes, manifest_digest, read_manifest
 from ..ood.baselines.autoencoder import ConvAutoencoder
-from ..ood.baselines.checkpoint import build_net
-from ..ood.baselines.config import BaselineConfig
+from ..ood.baselines.checkpoint import build_net, file_name
+from ..ood.baselines.config import NET_OF, BaselineConfig
 from ..ood.baselines.detectors import pool_cameras
 from ..ood.baselines.flow import FlowModel
 from ..ood.baselines.rnd import RND
 from ..output_files import write_atomic
+from ..policy.config import PolicyConfig
 from ..policy.model import kl_divergence, to_input
 
 
@@ -138,3 +139,26 @@ def save_baseline(path: str | Path, net: torch.nn.Module, metrics: dict, data: s
                 "data": {"path": str(data), "digest": manifest_digest(manifest), "counts": manifest["counts"]},
                 "train": asdict(tcfg), "code_version": __version__}, buf)
     write_atomic(Path(path), buf.getvalue())
+
+
+def train_into_folder(names: list[str], data: str | Path, folder: str | Path, tcfg: BaselineTraining,
+                      on_epoch: Callable[[str, dict], None] | None = None) -> dict[str, tuple[Path, dict]]:
+    """Train the nets the baselines ``names`` need (vae_r and vae_kl share one) on the demonstrations ``data`` and
+    save each into the model ``folder`` (`checkpoint.file_name`), at the folder's policy's image size and action
+    scales when it holds one. ``on_epoch(net, metrics)`` after each epoch. Returns, per net, its file and metrics."""
+    folder = Path(folder)
+    policy_cfg = PolicyConfig()
+    if (folder / "policy.pt").is_file():  # RND's actions are normalised by the policy's scales
+        from ..policy.train import load_checkpoint
+
+        policy_cfg = load_checkpoint(folder / "policy.pt")[0].cfg
+    frames = demonstration_frames(data, tcfg.every, (policy_cfg.v_scale, policy_cfg.omega_scale), tcfg.val_fraction)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for net_name in dict.fromkeys(NET_OF[n] for n in names):
+        net, metrics = train_baseline(frames, BaselineConfig(net_name, image=tuple(policy_cfg.image)), tcfg,
+                                      on_epoch=(lambda m, n=net_name: on_epoch(n, m)) if on_epoch else None)
+        path = folder / file_name(net_name)
+        save_baseline(path, net, metrics, data, tcfg)
+        written[net_name] = (path, metrics)
+    return written

@@ -245,6 +245,31 @@ def calibrate_baselines(model: VIBPolicy, data: str | Path, baselines: dict[str,
     return done, report
 
 
+def band_choice(report: dict, name: str) -> dict:
+    """A calibrated detector's band in ``report``: which was chosen (``plain`` / ``modulated``) and the held-out
+    false-alarm rate of each and of the chosen one."""
+    key = legacy(name)
+    chosen = report[f"{key}_chosen"]
+    rates = {kind: report[f"{key}_{kind}_false_alarm_rate"] for kind in ("plain", "modulated")}
+    return {"chosen": chosen, "rate": rates[chosen], **rates}
+
+
+def add_baselines_to_folder(folder: str | Path, data: str | Path, names: list[str],
+                            on_progress: Callable[[str, int, int], None] | None = None) -> tuple[list[str], dict, Path]:
+    """Calibrate the baselines ``names`` trained into a calibrated model ``folder`` on ``data``, with the folder's own
+    calibration settings, and add their entries to its band.json (the other entries left as they are). Returns
+    (the calibrated names, their report, the band.json path)."""
+    from ..ood.baselines import load_baselines
+    from ..policy.train import load_checkpoint
+
+    folder = Path(folder)
+    cal = json.loads((folder / "band.json").read_text())
+    cfg = CalibrationConfig.from_dict(cal.get("calibration") or {})
+    model = load_checkpoint(folder / "policy.pt")[0]
+    done, report = calibrate_baselines(model, data, load_baselines(folder, names), cfg, on_progress)
+    return list(done), report, add_to_folder(folder, done, report)
+
+
 def add_to_folder(folder: str | Path, calibrated: dict[str, CalibratedDetector], report: dict) -> Path:
     """Add (or replace) these detectors' entries in ``folder``'s band.json, leaving every other entry as it was;
     written atomically. Returns the band.json path."""

@@ -3,7 +3,16 @@ and band.json's ``calibration`` entry. No torch here, so the CLI reads its defau
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+
+def _setting(default: Any, help: str, **meta: Any) -> Any:
+    """A field the command line takes (``infer-bt calibrate``): its default, help text and range, declared once.
+
+    ``ge`` / ``le``: the range (checked here for every caller); ``choices``: the allowed words; ``option``: the
+    flags (default ``--field-name``); ``none_as``: the command-line value that means None."""
+    return field(default=default, metadata={"help": help, **meta})
 
 
 @dataclass
@@ -33,39 +42,60 @@ class CalibrationConfig:
             largest standardised deviation of a camera's KL (needs a ``per_camera`` bottleneck).
     """
 
-    detector: str = "auto"
+    detector: str = _setting("auto", "the folder's default detector (`infer-bt detectors` lists the kinds): every "
+                             "kind is fitted and can drive a run (run --detector); auto: proximity when proximity.pt "
+                             "is there, else patch", option=("--detector", "--score"))
     detectors: tuple[str, ...] | None = None
-    alpha: float = 0.05
-    T: int = 100
-    onset_alpha: float = 0.02
-    onset_history: int = 10
-    onset_source: str = "score"
-    change_alpha: float = 0.02
-    change_hold: int = 10
-    debounce: int = 3
+    alpha: float = _setting(0.05, "significance level", ge=0.001, le=0.5)
+    T: int = _setting(100, "T: calibration window length in steps", ge=5, option=("--chunk",))
+    onset_alpha: float = _setting(0.02, "significance level of the onset channel (the score over the median of its "
+                                  "last --onset-history ticks; catches sudden onsets under the band); the detector's "
+                                  "nominal false-alarm rate is at most alpha + this; 0: off", ge=0.0, le=0.5)
+    onset_history: int = _setting(10, "ticks the onset channel's recent level is the median of", ge=1)
+    onset_source: str = _setting("score", "what the onset ratio is taken of: score (the detector's own) or patch (its "
+                                 "appearance part, for the proximity detector)", choices=("score", "patch"))
+    change_alpha: float = _setting(0.02, "significance level of the change channel (what the previous frame, shifted "
+                                   "by the robot's motion, cannot explain: something that appeared within a tick); "
+                                   "0: off", ge=0.0, le=0.5)
+    change_hold: int = _setting(10, "ticks the change channel stays OOD after its score passed the bound (at least "
+                                "the missions' detection.n_consecutive)", ge=1)
+    debounce: int = _setting(3, "fit the bands for a detector that waits for this many consecutive ticks outside a "
+                             "bound (run missions with detection.n_consecutive at least this; the shipped trees wait "
+                             "3); 1: every tick outside is an alarm (the paper's band)", ge=1, le=50)
     held_out: float = 0.3
-    seed: int = 0
+    seed: int = _setting(0, "fixes the C_mu / C_w and held-out splits (and the patch channels)", ge=0, le=2**32 - 1)
     heatmap_every: int = 3
     patch_top_k: int = 5
-    patch_dims: int | None = None
-    vib_kl_sides: int = 2
-    vib_kl_smoothing: float | None = None
-    vib_kl_bins: str = "share"
+    patch_dims: int | None = _setting(None, "feature channels the patch score's per-cell Gaussians keep, drawn at "
+                                      "random with --seed (PaDiM's reduction: fewer is faster; 40 of the default "
+                                      "encoder's 80 lost close-pedestrian detections); 0: all (shipped)", ge=0,
+                                      none_as=0)
+    vib_kl_sides: int = _setting(2, "2: a two-sided band for the paper's KL (it falls for a black frame); 1: the "
+                                 "paper's upper band", ge=1, le=2)
+    vib_kl_smoothing: float | None = _setting(None, "a Kalman smoother on the paper's KL, as the ratio of its process "
+                                              "to measurement variance (smaller: smoother); 0: none", ge=0.0,
+                                              none_as=0.0)
+    vib_kl_bins: str = _setting("share", "the paper's KL heatmap bins: share (each bin's share of the Grad-CAM mass) or "
+                                "otsu (Otsu-binarised Grad-CAM, as the authors' code)", choices=("share", "otsu"))
     vib_kl_per_camera: bool = False
 
     def __post_init__(self) -> None:
-        if self.onset_source not in ("score", "patch"):
-            raise ValueError("CalibrationConfig.onset_source must be score or patch")
-        if not 0 <= self.change_alpha < 1:
-            raise ValueError("CalibrationConfig.change_alpha must be in [0, 1)")
-        if self.change_hold < 1:
-            raise ValueError("CalibrationConfig.change_hold must be at least 1")
-        if self.vib_kl_sides not in (1, 2):
-            raise ValueError("CalibrationConfig.vib_kl_sides must be 1 or 2")
-        if self.vib_kl_bins not in ("share", "otsu"):
-            raise ValueError("CalibrationConfig.vib_kl_bins must be share or otsu")
+        for f in fields(self):
+            m = f.metadata
+            v = getattr(self, f.name)
+            if not m or v is None:
+                continue
+            if "choices" in m and v not in m["choices"]:
+                raise ValueError(f"CalibrationConfig.{f.name} must be {' or '.join(m['choices'])}, not {v!r}")
+            if ("ge" in m and v < m["ge"]) or ("le" in m and v > m["le"]):
+                raise ValueError(f"CalibrationConfig.{f.name}: {v!r} is outside {m.get('ge', '')}..{m.get('le', '')}")
         if self.detectors is not None:  # the names are checked against the registered kinds by `calibrate`
             self.detectors = tuple(self.detectors)
+
+    @classmethod
+    def options(cls) -> list:
+        """The settings the command line takes, each with its default, help, range and flags (field metadata)."""
+        return [f for f in fields(cls) if f.metadata]
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -1,0 +1,105 @@
+"""One run of a mission with everything it writes: the observers (Rerun, the live view), the summary, the trace, the
+trajectory map; a write that fails (a disk that filled during the run) is reported, never raised, after every other
+output is written.
+
+`infer-bt run` is a thin client of `run_session`: it parses the options, checks the outputs, calls this and prints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .mission.summary import RunRecord
+from .output_files import write_atomic
+from .signals import graceful
+from .sim.preview import png_bytes, run_map
+
+
+@dataclass
+class RunOutputs:
+    """Where a run writes (None: not written) and how it is watched.
+
+    Attributes:
+        json, trace, preview, rerun: the summary, one JSON line per tick, the trajectory map (PNG), the recording.
+        rerun_serve, rerun_connect: serve the recording live on localhost, or stream it to a running viewer.
+        live_console: a rich console for the live terminal view (None: no live view).
+    """
+
+    json: Path | None = None
+    trace: Path | None = None
+    preview: Path | None = None
+    rerun: Path | None = None
+    rerun_serve: bool = False
+    rerun_connect: str | None = None
+    live_console: object | None = None
+
+
+@dataclass
+class RunResult:
+    """A finished run: its record, the summary dict, what could not be written ``[(path, why)]``, viewer URLs."""
+
+    record: RunRecord
+    summary: dict
+    failed: list[tuple[Path, str]] = field(default_factory=list)
+    urls: dict[str, str] = field(default_factory=dict)
+
+
+def run_session(mission, tree: str | None, seed: int | None, outputs: RunOutputs, driver: str = "tree",
+                note: Callable[[str, str], None] = lambda line, kind: None) -> RunResult:
+    """Run ``mission`` (``driver``: ``tree``, the executive, or ``expert``, the privileged reference) and write its
+    outputs. ``note(line, kind)`` hears what the user should know before the run ends: the tree's warnings
+    (``warning``), mission values the tree does not take (``note``) and where to watch the recording (``url``).
+    Ctrl-C and SIGTERM stop the robot and end the run as aborted (`signals.graceful`)."""
+    trajectory: list = []
+    observers: list = []
+    runner = None
+    urls: dict[str, str] = {}
+    if driver == "expert":
+        from .mission.expert_run import run_expert
+
+        with graceful():
+            rec, robot = run_expert(mission, seed, trace=outputs.trace,
+                                    on_tick=lambda r: trajectory.append(r.pose[:2].copy()))
+    else:
+        from .mission.runner import MissionRunner, mission_tree
+
+        src, dropped = mission_tree(mission, tree)  # bad input (exit 2) before a recording or a view is opened
+        for line in src.warnings:
+            note(line, "warning")
+        if dropped:
+            note(f"{src.path}: tree {src.name!r} does not declare {', '.join(dropped)}; the mission's values for them "
+                 "are not used", "note")
+        if outputs.rerun or outputs.rerun_serve or outputs.rerun_connect:
+            from .viz.rerun_log import RerunLogger
+
+            observers.append(RerunLogger(save=outputs.rerun, serve=outputs.rerun_serve, connect=outputs.rerun_connect))
+            urls = dict(observers[-1].urls)
+            for kind, url in urls.items():
+                note(f"Rerun {kind}: {url}", "url")
+        if outputs.live_console is not None:
+            from .viz.live import LiveView
+
+            observers.append(LiveView(console=outputs.live_console))
+        runner = MissionRunner(mission, tree, seed, trace=outputs.trace, observers=observers, source=(src, dropped))
+        with graceful(runner.request_stop):
+            rec, robot = runner.run(), runner.robot
+        trajectory = [p[:2] for p in rec.track["pose"]]
+    summary = rec.as_dict()
+    recorder = next((o for o in observers if hasattr(o, "save_path")), None)
+    failed = [(p, w.error) for p, w in ((outputs.trace, getattr(runner, "writer", None)), (outputs.rerun, recorder))
+              if w is not None and w.error]
+
+    def draw_map(path: Path) -> None:
+        write_atomic(path, png_bytes(run_map(robot, np.array(trajectory) if trajectory else None)))
+
+    for path, write in ((outputs.json, rec.write), (outputs.preview, draw_map)):
+        if path is not None:
+            try:
+                write(path)
+            except OSError as e:
+                failed.append((path, f"cannot write: {e.strerror or e}"))
+    return RunResult(rec, summary, failed, urls)
