@@ -12,6 +12,7 @@ from infer_bt.bt.btcpp_nodes import Delay, ForceFailure, ForceSuccess, KeepRunni
 from infer_bt.mission.runner import MissionRunner
 from infer_bt.mission.schema import load_mission
 from infer_bt.testing import ScriptedPolicy
+from tests.test_parameters import MISSION  # a straight corridor; {tree}, {extra}
 
 GROOT_TREE = """<?xml version="1.0" encoding="UTF-8"?>
 <root BTCPP_format="4" main_tree_to_execute="Main">
@@ -55,14 +56,6 @@ GROOT_TREE = """<?xml version="1.0" encoding="UTF-8"?>
 </root>
 """
 
-MISSION = """name: straight
-tree: {tree}
-world:
-  segments:
-    - {{kind: corridor, length_m: 30, turns: 0, pedestrians_per_100m: 0}}
-legs:
-  - {{name: a, end_m: 20, time_budget_s: 60}}
-{extra}"""
 
 
 def test_a_groot_tree_with_standard_nodes_and_left_out_parameters_validates_and_runs(tmp_path, run_cli):

@@ -4,10 +4,8 @@ GNM reads a short context of past frames and a goal image through CNN encoders a
 action and the temporal distance to the goal. Here each camera's view and the goal's view of that camera go through
 one shared CNN (a Siamese pair) with a coarser last feature map than ``dec``'s (four stride-2 blocks: 3×4 cells
 per camera at 48×64, against 6×8); the feature map is the view's features stacked with their absolute difference
-from the goal's, ``[f(view), |f(view) − f(goal)|]``. Two other fusions did not learn the distance on this data (its
-head read a constant, the labels' mean, for goals from the same route and from others alike): the two images stacked
-as one 6-channel input, as GNM's goal encoder does, and the signed difference (a linear head cannot take its
-magnitude). The
+from the goal's, ``[f(view), |f(view) − f(goal)|]``: the absolute difference gives the distance head the size of
+the mismatch directly, which a linear head cannot take from a signed difference or from the two images stacked. The
 bottleneck q(z | view, goal) sits on that feature map, so the detectors read it exactly as they read ``dec``'s, and
 its KL rises for a goal that does not go with the view as well as for a view unlike the training data. The MLP
 head reads z with the latents of the ``context`` frames before it (the state carried between ticks) and outputs
