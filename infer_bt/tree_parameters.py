@@ -4,8 +4,9 @@ Everything else is generated from `PARAMETERS`:
 
 * a mission's ``recovery:`` section (`mission.schema.RecoverySpec`) and ``detection.n_consecutive``, and so
   ``eval --set KEY=VALUE``;
-* the types of the node parameters they feed (`tuned`: a node's constructor annotates ``distance_m: tuned("backtrack_m")``),
-  so a tree file, a mission and an XML node are checked against one range;
+* the ranges of the node parameters they feed (a node's constructor annotates
+  ``distance_m: Annotated[float, tunable("backtrack_m")]``), so a tree file, a mission and an XML node are checked
+  against one range;
 * the default of a node parameter a tree leaves out (in YAML or BT.CPP XML): the tree's value of that tunable when
   the tree exposes it, else the default declared here;
 * the ``parameters:`` a tree exposes by name (`bt.loader`), and `infer-bt nodes` / ``docs/nodes.md``.
@@ -16,8 +17,9 @@ No torch, no numpy: the mission schema and the tree loader read this without the
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Iterator, Literal
 
+import annotated_types
 from pydantic import Field
 
 
@@ -47,12 +49,20 @@ class TreeParameter:
     section: Literal["recovery", "detection"] = "recovery"
 
     @property
+    def __is_annotated_types_grouped_metadata__(self) -> bool:  # pydantic unpacks it into its bounds (`__iter__`)
+        return True
+
+    def __iter__(self) -> Iterator[object]:
+        """The range as annotated-types constraints, which pydantic checks wherever this declaration annotates a type."""
+        for name, cls in (("ge", annotated_types.Ge), ("gt", annotated_types.Gt), ("le", annotated_types.Le),
+                          ("lt", annotated_types.Lt)):
+            if getattr(self, name) is not None:
+                yield cls(getattr(self, name))
+
+    @property
     def annotated(self) -> Any:
-        """The range-checked type (pydantic ``Annotated``), with this declaration as its last metadata."""
-        if self.type is bool:
-            return Annotated[bool, self]
-        bounds = {k: getattr(self, k) for k in ("ge", "gt", "le", "lt") if getattr(self, k) is not None}
-        return Annotated[self.type, Field(**bounds), self]
+        """The range-checked type, ``Annotated[type, this declaration]``."""
+        return Annotated[self.type, self]
 
     def range_text(self) -> str:
         """The range as a reader writes it: ``0 < x <= 20 m``."""
@@ -129,14 +139,14 @@ PARAMETERS: dict[str, TreeParameter] = {p.name: p for p in (
 )}
 
 
-def tuned(name: str) -> Any:
-    """The type of a node parameter fed by the tunable ``name``: its range, and (when a tree leaves the parameter
-    out) its default (`bt.palette`)."""
-    return PARAMETERS[name].annotated
+def tunable(name: str) -> TreeParameter:
+    """The declaration of ``name``, for a node parameter it feeds: ``Annotated[float, tunable("rotate_deg")]`` gives
+    the parameter its range and, when a tree leaves it out, its default (`bt.palette`)."""
+    return PARAMETERS[name]
 
 
 def declaration(tp: Any) -> TreeParameter | None:
-    """The tunable a node parameter's type (`tuned`) was made from, or None."""
+    """The tunable a node parameter's type names (`tunable`), or None."""
     for meta in getattr(tp, "__metadata__", ()):
         if isinstance(meta, TreeParameter):
             return meta

@@ -87,14 +87,15 @@ def test_each_tunable_has_one_range_everywhere():
         with pytest.raises(pydantic.ValidationError):
             spec.model_validate({name: bad})
         spec.model_validate({name: decl.default})
-        for tag, k, prm in fed.get(name, []):
+        for _tag, _k, prm in fed.get(name, []):
             assert prm.tunable is decl
             with pytest.raises(pydantic.ValidationError):
                 TypeAdapter(decl.annotated).validate_python(bad)
 
 
 def test_a_parameter_is_declared_once():
-    """grep finds one declaration per tunable: no other module of the package gives one of them a range."""
+    """grep finds one declaration per tunable: no other module of the package gives one of them a range (node
+    parameters and the schema name the declaration, `tunable("name")`)."""
     import re
 
     from infer_bt.tree_parameters import PARAMETERS
@@ -105,7 +106,7 @@ def test_a_parameter_is_declared_once():
             continue
         text = f.read_text()
         for name in PARAMETERS:
-            assert not re.search(rf"\b{name}\b\s*:[^\n]*(Field\(|Annotated\[)", text), f"{f}: {name}"
+            assert not re.search(rf"\b{name}\b\s*:[^\n]*Field\([^)\n]*\b(ge|gt|le|lt)=", text), f"{f}: {name}"
 
 
 def test_a_node_left_without_a_parameter_follows_the_tree_then_the_declaration(tmp_path):

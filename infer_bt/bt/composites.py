@@ -2,12 +2,13 @@
 
 
 import typing
+from typing import Annotated
 
 import py_trees
 from py_trees.common import Status
 from py_trees.ports import PortInformation, PortsMixin
 
-from ..tree_parameters import tuned
+from ..tree_parameters import tunable
 from .services import Services
 
 
@@ -39,7 +40,8 @@ class RecoveryRetry(PortsMixin, py_trees.decorators.Decorator):
     STATUSES = "RUNNING while attempting (and after a failed attempt); SUCCESS when an attempt succeeds; FAILURE on the last failure"
 
     def __init__(self, name: str, child: py_trees.behaviour.Behaviour, services: Services,
-                 num_failures: tuned("t_max_tries"), reset_after_m: tuned("reset_after_m"), **kwargs: typing.Any):
+                 num_failures: Annotated[int, tunable("t_max_tries")],
+                 reset_after_m: Annotated[float, tunable("reset_after_m")], **kwargs: typing.Any):
         super().__init__(name=name, child=child, **kwargs)
         self.services = services
         self.num_failures, self.reset_after_m = num_failures, reset_after_m

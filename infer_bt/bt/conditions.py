@@ -1,7 +1,7 @@
 """Conditions: the CP-detection guard, the heatmap-bin checks, and leg completion."""
 
 
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from py_trees.common import Status
@@ -13,7 +13,7 @@ from ..recovery.guard import nearest_in_path
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory
 from ..robot import RangeScan
-from ..tree_parameters import tuned
+from ..tree_parameters import tunable
 from .base import ServiceBehaviour
 from .params import Bearing, Count, Fraction, PositiveMetres
 from .services import Services
@@ -52,7 +52,8 @@ class InDistribution(ServiceBehaviour):
                     "perception": "/perception", "suspect": "/suspect"}
     STATUSES = "SUCCESS while in distribution; FAILURE from detection until ResumeNavigation clears the latch"
 
-    def __init__(self, name: str, services: Services, n_consecutive: tuned("n_consecutive"), **kwargs):
+    def __init__(self, name: str, services: Services, n_consecutive: Annotated[int, tunable("n_consecutive")],
+                 **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if n_consecutive < 1:
             raise ValueError("n_consecutive must be at least 1")
@@ -128,8 +129,9 @@ class HeatmapLeans(ServiceBehaviour):
     DEFAULT_KEYS = {"heat_lean": "/heat_lean", "heat_lean_middle": "/heat_lean_middle"}
     STATUSES = "SUCCESS if the heatmap leans that way, else FAILURE"
 
-    def __init__(self, name: str, services: Services, side: Literal["left", "right"], margin: tuned("lean_margin"),
-                 region: Literal["all", "middle"] = "all", **kwargs):
+    def __init__(self, name: str, services: Services, side: Literal["left", "right"],
+                 margin: Annotated[float, tunable("lean_margin")], region: Literal["all", "middle"] = "all",
+                 **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if side not in ("left", "right"):
             raise ValueError("side must be left or right")
@@ -285,9 +287,9 @@ class TriedHere(ServiceBehaviour):
     STATUSES = "SUCCESS if tried here in this episode (that often), else FAILURE"
 
     def __init__(self, name: str, services: Services,
-                 action: Literal["rotate_left", "rotate_right", "backtrack", "wait", "creep"], radius_m: tuned("memory_radius_m"),
-                 at_least: Count = 1, revisit: bool = False, blocked_on: Literal["", "left", "right", "ahead"] = "",
-                 **kwargs):
+                 action: Literal["rotate_left", "rotate_right", "backtrack", "wait", "creep"],
+                 radius_m: Annotated[float, tunable("memory_radius_m")], at_least: Count = 1, revisit: bool = False,
+                 blocked_on: Literal["", "left", "right", "ahead"] = "", **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.action, self.radius_m, self.at_least, self.revisit = action, radius_m, at_least, revisit
         self.blocked_on = blocked_on or None
@@ -326,7 +328,7 @@ class PathClear(ServiceBehaviour):
     STATUSES = "SUCCESS if nothing is perceived in the way for distance_m, else FAILURE (or no scan)"
 
     def __init__(self, name: str, services: Services, side: Literal["left", "right"], angle_deg: Bearing,
-                 distance_m: tuned("turn_clear_m"), **kwargs):
+                 distance_m: Annotated[float, tunable("turn_clear_m")], **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if side not in ("left", "right"):
             raise ValueError("side must be left or right")
@@ -365,8 +367,9 @@ class RouteTurns(ServiceBehaviour):
     DEFAULT_KEYS = {"pose": "/pose", "leg_path": "/leg_path"}
     STATUSES = "SUCCESS if the path ahead lies that way, else FAILURE (or no path)"
 
-    def __init__(self, name: str, services: Services, side: Literal["left", "right"], ahead_m: tuned("route_ahead_m"),
-                 min_deg: tuned("route_min_deg"), **kwargs):
+    def __init__(self, name: str, services: Services, side: Literal["left", "right"],
+                 ahead_m: Annotated[float, tunable("route_ahead_m")],
+                 min_deg: Annotated[float, tunable("route_min_deg")], **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if side not in ("left", "right"):
             raise ValueError("side must be left or right")
@@ -402,8 +405,8 @@ class LegReached(ServiceBehaviour):
     DEFAULT_KEYS = {"pose": "/pose", "goal": "/goal", "leg_reached": "/leg_reached"}
     STATUSES = "SUCCESS once reached (and leg_reached set), else FAILURE"
 
-    def __init__(self, name: str, services: Services, radius_m: tuned("goal_radius_m"), width_m: PositiveMetres = 4.0,
-                 **kwargs):
+    def __init__(self, name: str, services: Services, radius_m: Annotated[float, tunable("goal_radius_m")],
+                 width_m: PositiveMetres = 4.0, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.radius_m, self.width_m = radius_m, width_m
 

@@ -40,8 +40,8 @@ def groot_palette() -> str:
             attrs = {"name": name, "type": p.tunable.type.__name__ if p.tunable else _type_name(p.type)}
             if p.default is not REQUIRED and p.default is not None:
                 attrs["default"] = str(p.default).lower() if isinstance(p.default, bool) else str(p.default)
-            port = ET.SubElement(el, "input_port", attrs)
-            port.text = (f"{p.tunable.description} ({p.tunable.range_text()}; left out: ${p.tunable.name})"
+            param = ET.SubElement(el, "input_port", attrs)
+            param.text = (f"{p.tunable.description} ({p.tunable.range_text()}; left out: ${p.tunable.name})"
                          if p.tunable else p.type_name())
         for name, port in nt.ports.items():
             attrs = {"name": name, "type": _type_name(port.type)}

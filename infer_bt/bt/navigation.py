@@ -1,6 +1,8 @@
 """The IL-OOD policy leaf and the end of a recovery."""
 
 
+from typing import Annotated
+
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
@@ -8,7 +10,7 @@ from ..ood.perception import Perception
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.memory import RecoveryMemory
 from ..robot import CONTROL_DT
-from ..tree_parameters import tuned
+from ..tree_parameters import tunable
 from .base import ServiceBehaviour
 
 
@@ -36,7 +38,8 @@ class FollowPolicy(ServiceBehaviour):
                     "suspect": "/suspect"}
     STATUSES = "RUNNING (navigating) every tick; FAILURE if no perception is available"
 
-    def __init__(self, name: str, services, caution_v: tuned("caution_v") | None = None, **kwargs):
+    def __init__(self, name: str, services, caution_v: Annotated[float, tunable("caution_v")] | None = None,
+                 **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if caution_v is not None and caution_v < 0:
             raise ValueError("caution_v must be >= 0")
@@ -87,7 +90,7 @@ class ResumeNavigation(ServiceBehaviour):
                     "recovery_memory": "/recovery_memory"}
     STATUSES = "SUCCESS"
 
-    def __init__(self, name: str, services, grace_m: tuned("grace_m"), **kwargs):
+    def __init__(self, name: str, services, grace_m: Annotated[float, tunable("grace_m")], **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.grace_m = grace_m
 

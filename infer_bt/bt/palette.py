@@ -146,6 +146,9 @@ def _params(cls: Any) -> dict[str, Param]:
             continue
         tp = hints.get(p.name, str)
         tunable = declaration(_tuned_part(tp))
+        if tunable is not None and typing.get_args(_tuned_part(tp))[0] is not tunable.type:
+            raise TypeError(f"{cls.__name__}.{p.name}: annotated as {_tuned_part(tp)}, but {tunable.name} is declared "
+                            f"a {tunable.type.__name__}")
         default = p.default if p.default is not p.empty else tunable.default if tunable is not None else REQUIRED
         out[p.name] = Param(tp, default, tunable)
     if cls in PROJECT_NODES or cls in BTCPP_NODES:

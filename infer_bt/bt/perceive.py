@@ -3,13 +3,14 @@
 
 import time
 from collections import deque
+from typing import Annotated
 
 import numpy as np
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
 from ..ood.perception import Perception
-from ..tree_parameters import tuned
+from ..tree_parameters import tunable
 from .base import ServiceBehaviour
 from .services import Services
 
@@ -84,7 +85,8 @@ class Perceive(ServiceBehaviour):
     STATUSES = "SUCCESS every tick; FAILURE on a perception fault (robot stopped, reason in services.fault)"
     EVERY_TICK = True  # the tree's eyes: a composite with memory above it would skip it (validate warns)
 
-    def __init__(self, name: str, services: Services, window: tuned("n_consecutive"), heat_filter: tuned("heat_filter") = 0.0, **kwargs):
+    def __init__(self, name: str, services: Services, window: Annotated[int, tunable("n_consecutive")],
+                 heat_filter: Annotated[float, tunable("heat_filter")] = 0.0, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if window < 1:
             raise ValueError("window must be at least 1")

@@ -14,7 +14,7 @@ reason when it is stopped, for `TriedHere`.
 
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from py_trees.common import Status
@@ -29,7 +29,7 @@ from ..recovery.memory import RecoveryMemory, Tried
 from ..recovery.motion import FAILURE, RUNNING, SUCCESS, TurnBack, undo_plan
 from ..recovery.sidestep import SidestepMotion
 from ..robot import CONTROL_DT
-from ..tree_parameters import tuned
+from ..tree_parameters import tunable
 from .base import ServiceBehaviour
 from .services import Services
 
@@ -124,9 +124,11 @@ class _Rotate(_Guarded):
     STATUSES = ("RUNNING while turning; SUCCESS when turned; FAILURE if the robot could not turn (in 3× the time) or "
                 "the guard stopped it")
 
-    def __init__(self, name: str, services: Services, angle_deg: tuned("rotate_deg"), rate: tuned("rotate_rate"),
-                 advance_m: tuned("advance_m"), advance_speed: tuned("advance_speed"), turn_back: tuned("turn_back"),
-                 pass_m: tuned("pass_m"), clearance_m: tuned("guard_clearance_m") = 0.0,
+    def __init__(self, name: str, services: Services, angle_deg: Annotated[float, tunable("rotate_deg")],
+                 rate: Annotated[float, tunable("rotate_rate")], advance_m: Annotated[float, tunable("advance_m")],
+                 advance_speed: Annotated[float, tunable("advance_speed")],
+                 turn_back: Annotated[bool, tunable("turn_back")], pass_m: Annotated[float, tunable("pass_m")],
+                 clearance_m: Annotated[float, tunable("guard_clearance_m")] = 0.0,
                  pass_along: Literal["heading", "route"] = "heading", **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.clearance_m = clearance_m
@@ -191,8 +193,9 @@ class Backtrack(_Guarded):
                     "recovery_memory": "/recovery_memory"}
     STATUSES = "RUNNING while reversing; SUCCESS when retraced; FAILURE when there is nothing to retrace or the guard stopped it"
 
-    def __init__(self, name: str, services: Services, distance_m: tuned("backtrack_m"),
-                 max_speed: tuned("backtrack_speed"), clearance_m: tuned("guard_clearance_m") = 0.0, **kwargs):
+    def __init__(self, name: str, services: Services, distance_m: Annotated[float, tunable("backtrack_m")],
+                 max_speed: Annotated[float, tunable("backtrack_speed")],
+                 clearance_m: Annotated[float, tunable("guard_clearance_m")] = 0.0, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if distance_m <= 0 or max_speed <= 0:
             raise ValueError("distance_m and max_speed must be positive")
@@ -272,9 +275,10 @@ class Creep(_Guarded):
     STATUSES = ("RUNNING while creeping; SUCCESS at distance_m or once in distribution; FAILURE if the guard stops it, "
                 "or with the guard off, without a range scan, or with the whole view OOD and still")
 
-    def __init__(self, name: str, services: Services, distance_m: tuned("creep_m"),
-                 max_speed: tuned("creep_speed"), clearance_m: tuned("guard_clearance_m"), k_clear: tuned("k_clear"),
-                 **kwargs):
+    def __init__(self, name: str, services: Services, distance_m: Annotated[float, tunable("creep_m")],
+                 max_speed: Annotated[float, tunable("creep_speed")],
+                 clearance_m: Annotated[float, tunable("guard_clearance_m")],
+                 k_clear: Annotated[int, tunable("k_clear")], **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         self.distance_m, self.max_speed, self.clearance_m, self.k_clear = distance_m, max_speed, clearance_m, k_clear
 
@@ -332,7 +336,8 @@ class Wait(_Guarded):
     DEFAULT_KEYS = {"perception": "/perception", "pose": "/pose", "recovery_memory": "/recovery_memory"}
     STATUSES = "RUNNING while waiting; SUCCESS once clear; FAILURE if still OOD after max_s"
 
-    def __init__(self, name: str, services: Services, max_s: tuned("wait_s"), k_clear: tuned("k_clear"), **kwargs):
+    def __init__(self, name: str, services: Services, max_s: Annotated[float, tunable("wait_s")],
+                 k_clear: Annotated[int, tunable("k_clear")], **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if max_s <= 0 or k_clear < 1:
             raise ValueError("max_s must be positive and k_clear at least 1")
@@ -390,8 +395,8 @@ class Recheck(ServiceBehaviour):
     DEFAULT_KEYS = {"ok_streak": "/ok_streak", "detection_bins": "/detection_bins", "perception": "/perception"}
     STATUSES = "RUNNING while waiting; SUCCESS once clear (or beside only); FAILURE at the timeout (still OOD)"
 
-    def __init__(self, name: str, services: Services, k_clear: tuned("k_clear"), timeout_s: tuned("recheck_s"), accept_beside: bool = False,
-                 **kwargs):
+    def __init__(self, name: str, services: Services, k_clear: Annotated[int, tunable("k_clear")],
+                 timeout_s: Annotated[float, tunable("recheck_s")], accept_beside: bool = False, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if k_clear < 1:
             raise ValueError("k_clear must be at least 1")

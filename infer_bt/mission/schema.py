@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Annotated, Any, Literal, Optional
 
 from pydantic import (
     Field,
@@ -17,8 +17,8 @@ from pydantic import (
 from ..shipped import MISSION_SUFFIXES, resolve
 from ..sim.spec import MAX_WORLD_M, MIN_PLACED_M, FailureSpec, WorldSpec
 from ..specfile import Setting, SpecError, SpecModel, read_yaml, validate
-from ..tree_parameters import PARAMETERS
 from ..tree_parameters import section as tunables_of
+from ..tree_parameters import tunable
 
 MAX_LEG_S = 36_000.0  # ten hours of simulated time per leg: a run always ends
 PLACED = ("dead_end", "local_minimum")  # failures that put geometry on the route
@@ -53,7 +53,7 @@ class DetectionSpec(SpecModel):
                                 description="the band's miscoverage; must match the policy's calibration (default: as calibrated)")
     chunk: int | None = Field(default=None, ge=1, le=100_000,
                               description="the band's T; must match the calibration (default: as calibrated)")
-    n_consecutive: Optional[PARAMETERS["n_consecutive"].annotated] = PARAMETERS["n_consecutive"].field()
+    n_consecutive: Annotated[int, tunable("n_consecutive")] | None = tunable("n_consecutive").field()
     goal_check: Literal["reason", "detect"] | None = Field(
         default=None,
         description="a goal-conditioned policy's goal check (its distance head against the calibrated bound): "
@@ -61,12 +61,13 @@ class DetectionSpec(SpecModel):
                     "detector's score detects; detect: a goal read beyond the bound makes the tick OOD by itself")
 
 
-RecoverySpec = create_model(
-    "RecoverySpec", __base__=SpecModel, __module__=__name__,
-    __doc__="Overrides of the tree's parameters; a key left out keeps the tree's value (`infer-bt params`). "
-            "Generated from `tree_parameters.PARAMETERS`: one declaration per parameter.",
-    **{p.name: (Optional[p.annotated], p.field()) for p in tunables_of("recovery")},
-)
+_RECOVERY_FIELDS: dict[str, Any] = {p.name: (Optional[p.annotated], p.field()) for p in tunables_of("recovery")}
+_Recovery: Any = create_model("_Recovery", __base__=SpecModel, __module__=__name__, **_RECOVERY_FIELDS)
+
+
+class RecoverySpec(_Recovery):
+    """Overrides of the tree's parameters; a key left out keeps the tree's value (`infer-bt params`). Its fields are
+    generated from `tree_parameters.PARAMETERS`: one declaration per parameter."""
 
 
 class MissionSpec(SpecModel):

@@ -71,7 +71,8 @@ class TurnBack:
     Replaying an in-place turn's commands reversed inverts its profile: the taper that stopped the original turn
     becomes a ramp-up, and the robot, still turning at full rate when the commands end, overshoots by the
     deceleration's angle (about 17° at 1.5 rad/s and 4 rad/s²) before it reverses along the path — off the path it
-    is meant to retrace. So the stretch is turned closed-loop, tapering near the end like a sidestep's turn (`sidestep.SidestepMotion`): back to
+    is meant to retrace. So the stretch is turned closed-loop, tapering near the end like a sidestep's turn
+    (`sidestep.SidestepMotion`): back to
     the heading the robot had when the turn began, when the buffer recorded it, else by the commanded angle (which
     the acceleration limits make differ from the angle turned: 52° of commands for a 45° turn). Without a pose,
     its commands are replayed as they are.
