@@ -84,13 +84,20 @@ def one_of(option: str, value: str, allowed) -> str:
 def with_detector(mission, detector: str | None = None):
     """The mission with ``detector`` (None: its own, else its model folder's default) in its ``detector`` field, so
     tables say which detector ran; a name the folder has not calibrated is bad input naming the option."""
-    from ..ood.model_folder import ModelFolderError, calibrated_names, canonical_name, policy_folder, read_calibration
+    from ..ood.model_folder import (
+        ModelFolderError,
+        calibrated_names,
+        chosen_detector,
+        policy_folder,
+        read_calibration,
+    )
 
     try:
-        names = calibrated_names(read_calibration(policy_folder(mission.policy)))
+        cal = read_calibration(policy_folder(mission.policy))
     except (ModelFolderError, OSError):
         return mission  # check_policy reports the policy field
-    name = canonical_name(detector or mission.detector or names[0])  # names[0]: the folder's default
+    names = calibrated_names(cal)
+    name = chosen_detector(cal, detector, mission.detector)
     if name not in names and detector is None:
         return mission  # the mission's own field: check_policy reports it at its line
     if name not in names:

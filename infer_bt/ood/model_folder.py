@@ -77,12 +77,19 @@ def calibrated_names(cal: dict) -> list[str]:
     return [default_name(cal), *(n for n in cal.get("detectors", {}) if n != default_name(cal))]
 
 
+def chosen_detector(cal: dict, *names: str | None) -> str:
+    """The detector a run uses, by its kind's own name: the first of ``names`` given (an option, then a mission's
+    field), else the folder's default. The one place a detector name is resolved."""
+    name = next((n for n in names if n), None)
+    return canonical_name(name, calibrated_names(cal)) if name else default_name(cal)
+
+
 def detector_entry(cal: dict, name: str | None, folder: Path | str | None = None) -> dict:
     """The band.json entry (detector, band, bins, onset, smoother, change, name) for the detector ``name`` (None: the
     default). The change channel reads images, not a score, so one top-level ``change`` entry serves every detector
     that has none of its own. A ValueError names the calibrated ones when ``name`` is not among them."""
     default = default_name(cal)
-    name = canonical_name(name, calibrated_names(cal)) if name else default
+    name = chosen_detector(cal, name)
     if name == default:
         return {"name": default, "detector": cal.get("score"), "band": cal["band"], "bins": cal["bins"],
                 "onset": cal.get("onset"), "smoother": cal.get("smoother"), "change": cal.get("change")}
