@@ -129,3 +129,19 @@ class RangeSensor(Protocol):
     def ranges(self) -> RangeScan | None:
         """The latest scan, or None when there is none this period."""
         ...
+
+
+@runtime_checkable
+class GroundTruth(Protocol):
+    """Optional, for evaluation only: what a simulator knows and a robot does not (`sim.SimRobot` has it).
+
+    The mission runner reads it when the robot has it, to end a run at a collision and to record the injected
+    failures in the summary; the executive (the tree, the policy) never does. A run on a robot without it says so
+    (the summary's ``ground_truth: false``) and ends only by its legs, a help request or a time budget.
+    """
+
+    collision: Any  # None, or what was hit (``.kind``, ``.t_s``)
+
+    def pop_failure_events(self) -> list:
+        """The failure events since the last call (each with ``.type`` and ``as_dict()``)."""
+        ...

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import py_trees
@@ -25,9 +26,11 @@ from ..bt.tree_source import TreeSource, find_tree, read_tree
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory
+from ..robot import GroundTruth, Robot
 from ..sim.robot import SimRobot
 from ..sim.route import Route
 from ..specfile import SpecError
+from .robot_view import ObservedRobot, observed
 from .schema import MissionSpec
 from .summary import RunRecord, TraceWriter
 
@@ -207,7 +210,16 @@ class MissionRunner:
 
     def __init__(self, mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
                  render: bool = True, trace: str | Path | None = None, observers: list | None = None,
-                 renderer: str = "compiled", source: tuple[TreeSource, list[str]] | None = None):
+                 renderer: str = "compiled", source: tuple[TreeSource, list[str]] | None = None,
+                 robot: Robot | None = None, route: Route | None = None, goal_views=None):
+        """Args:
+            robot: the robot to drive (None: the built-in simulator, `SimRobot`, of the mission's world). Any object
+                with the four `Robot` methods; a `RangeSensor` feeds the guard, a `GroundTruth` the summary.
+            route: the route the legs are on, in the robot's odometry frame (None: the simulated world's); needed
+                with ``robot``.
+            goal_views: for a goal-conditioned policy on ``robot``: ``(every_m, start_m, end_m) -> (images
+                [G, 3, H, W, 3], route progress [G])``, the leg's goal chain (the simulator renders its own).
+        """
         self.mission = mission
         self.seed = mission.seed if seed is None else seed
         self.tree_name = str(tree or mission.tree)
@@ -225,10 +237,18 @@ class MissionRunner:
         if hasattr(self.policy, "goal_check_detects"):  # set on every run: a worker's shared policy serves many missions
             self.policy.goal_check_detects = mission.detection.goal_check == "detect"
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
-        self.robot = SimRobot(mission.world, seed=self.seed, failures=mission.failures, rig=rig, render=render,
-                              renderer=renderer)
-        self.ends_m = leg_ends_m(mission, self.robot.world.route)
-        self.guard = GuardedRobot(self.robot)
+        if robot is None:
+            self.robot: SimRobot | ObservedRobot = SimRobot(mission.world, seed=self.seed, failures=mission.failures,
+                                                            rig=rig, render=render, renderer=renderer)
+            self.route = route or self.robot.world.route
+        else:
+            if route is None:
+                raise ValueError("a robot other than the built-in simulator needs the route its legs are on (route=)")
+            self.robot, self.route = (robot if isinstance(robot, SimRobot) else observed(robot)), route
+        self.goal_views = goal_views or getattr(self.robot, "route_goal_views", None)
+        self.truth: GroundTruth | None = self.robot if isinstance(self.robot, GroundTruth) else None  # for the summary
+        self.ends_m = leg_ends_m(mission, self.route)
+        self.guard = GuardedRobot(self.robot, getattr(self.robot, "limits", None))
         self.services = Services(self.guard, self.policy, rng=np.random.default_rng([self.seed, 11]), on_event=self._event)
         py_trees.blackboard.Blackboard.clear()  # process-global: no key of an earlier tree leaks into this run
         self.root = build_tree(self.source, self.services)
@@ -266,7 +286,7 @@ class MissionRunner:
 
     # --- legs -----------------------------------------------------------------------------------------------
     def _start_leg(self) -> None:
-        route = self.robot.world.route
+        route = self.route
         self.bb.goal = np.asarray(route.pose_at(self.ends_m[self.leg_i]), float)
         start_m = self.ends_m[self.leg_i - 1] if self.leg_i else 0.0
         self.bb.leg_path = leg_path(route, start_m, self.ends_m[self.leg_i])
@@ -275,7 +295,9 @@ class MissionRunner:
         self.policy.reset()
         if getattr(self.policy, "goal_conditioned", False):
             every = self.mission.legs[self.leg_i].goal_every_m or self.policy.model.cfg.goals_every_m
-            self.policy.follow_goal_views(*self.robot.route_goal_views(every, start_m, self.ends_m[self.leg_i]))
+            if self.goal_views is None:
+                raise ValueError("a goal-conditioned policy on this robot needs the leg's goal views (goal_views=)")
+            self.policy.follow_goal_views(*self.goal_views(every, start_m, self.ends_m[self.leg_i]))
 
     def _end_leg(self, outcome: str) -> None:
         leg = self.mission.legs[self.leg_i]
@@ -295,11 +317,12 @@ class MissionRunner:
     def step(self) -> None:
         """One tick of the tree and the checks that follow it."""
         tick_once(self.tree, self.guard)
-        for ev in self.robot.pop_failure_events():
+        sim: Any = self.truth  # the simulator's own calls below (a robot without ground truth has no failures)
+        for ev in sim.pop_failure_events() if sim is not None else ():
             self.rec.failures.append(ev.as_dict())
             chain = getattr(self.policy, "goal_chain", None)
             if ev.type == "infeasible_goal" and chain is not None:  # the simulator hands the policy a goal it cannot reach
-                chain.replace_rest(self.robot.infeasible_goal_view())
+                chain.replace_rest(sim.infeasible_goal_view())
         p = self.perception()
         self.rec.track_tick(self.robot.t, self.robot.pose, p and p.score, p and p.bound, p and p.kl, p and bool(p.ood))
         if self.writer:
@@ -313,8 +336,8 @@ class MissionRunner:
             self._emit("get_help", reason)
         if self.guard.help_reason is not None:
             self._finish("help_requested", self.guard.help_reason, "help_requested")
-        elif self.robot.collision is not None:
-            c = self.robot.collision
+        elif self.truth is not None and self.truth.collision is not None:
+            c = self.truth.collision
             self._emit("collision", c.kind)
             self._finish("collision", f"collided with {c.kind} at t={c.t_s:.1f} s", "collision")
         elif self.bb.leg_reached:
@@ -381,7 +404,8 @@ class MissionRunner:
             self.rec.wall_time_s = time.perf_counter() - start
             if self.services.steps:
                 self.rec.step_ms = round(1000 * self.services.step_s / self.services.steps, 3)
-            self.rec.sites = [dict(s) for s in self.robot.world.sites]
+            self.rec.sites = [dict(s) for s in self.robot.world.sites] if self.robot.world is not None else []
+            self.rec.ground_truth = self.truth is not None
             self._notify("on_end", self)
         return self.rec
 

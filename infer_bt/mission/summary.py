@@ -38,6 +38,7 @@ class RunRecord:
     world: dict | None = None
     sites: list[dict] = field(default_factory=list)
     track: dict[str, list] = field(default_factory=lambda: {k: [] for k in TRACK_KEYS})
+    ground_truth: bool = True  # False: a robot without a simulator's ground truth (no collisions, no failure events)
 
     def track_tick(self, t_s: float, pose, score: float | None, bound: float | None, kl: float | None, ood: bool | None) -> None:
         tr = self.track
@@ -65,6 +66,7 @@ class RunRecord:
             "distance_m": round(self.distance_m, 2), "sim_time_s": round(self.sim_time_s, 2),
             "wall_time_s": round(self.wall_time_s, 3), "ticks": self.ticks, "step_ms": self.step_ms,
             "world": self.world, "sites": self.sites, "track": self.track,
+            **({} if self.ground_truth else {"ground_truth": False}),  # additive: said only when there was none
         }
 
     def write(self, path: str | Path) -> None:

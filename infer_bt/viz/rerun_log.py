@@ -142,7 +142,8 @@ class RerunLogger:
         self.layout = TreeLayout.of(runner.root)
         rec.log("run", rr.TextDocument(f"{runner.mission.name} · {runner.rec.tree} · seed {runner.seed}"), static=True)
         rec.log("tree/graph", rr.GraphEdges(self.layout.edges, graph_type="directed"), static=True)
-        self._log_world(runner.robot.world)
+        if runner.robot.world is not None:  # a simulated world to draw (a real robot has none)
+            self._log_world(runner.robot.world)
         rec.log("detector/score", rr.SeriesLines(colors=[[40, 110, 230]], names=["score"], widths=[2]), static=True)
         rec.log("detector/bound", rr.SeriesLines(colors=[[230, 60, 60]], names=["band bound"], widths=[2]), static=True)
         rec.log("detector/kl", rr.SeriesLines(colors=[[150, 150, 150]], names=["KL"]), static=True)
@@ -190,7 +191,7 @@ class RerunLogger:
             return
         rec.set_time("tick", sequence=robot.ticks)
         rec.set_time("sim_time", duration=robot.t)
-        if len(robot.world.sites) != self.n_sites:  # a failure placed during the run (triggered by time)
+        if robot.world is not None and len(robot.world.sites) != self.n_sites:  # a failure placed by time
             self._log_sites(robot.world)
             self._log_walls(robot.world)
         obs = runner.services.observation
