@@ -12,6 +12,7 @@ Observers see each tick after it happened and never change it: they get the runn
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -63,13 +64,34 @@ LEG_PATH_MARGIN_M = 5.0  # before the leg's start and past its end: a robot back
 
 
 def check_route(mission: MissionSpec, seed: int | None = None) -> None:
-    """The legs fit the route the mission's world builds with ``seed`` (default: its own): each waypoint on it, the
-    legs in order (`leg_ends_m`; only the route is built, not the world). Raises `SpecError` at the leg's line."""
+    """The legs fit the mission's route: its route file's (`mission_route`), else the one its world builds with
+    ``seed`` (default: its own). Each waypoint on it, the legs in order and within its length (`leg_ends_m`; only the
+    route is built, not the world). Raises `SpecError` at the leg's or the route file's line."""
     from ..sim.route import build_route
 
     seed = mission.seed if seed is None else seed
-    if any(leg.waypoint is not None for leg in mission.legs):
+    route = mission_route(mission)
+    if route is not None:
+        ends = leg_ends_m(mission, route)
+        for i, end in enumerate(ends):
+            if end > route.length + 1e-6:
+                raise mission.error(("legs", i), f"leg {mission.legs[i].name!r} ends at {end:g} m, past the route "
+                                    f"file's end ({route.length:.1f} m)")
+    elif any(leg.waypoint is not None for leg in mission.legs):
         leg_ends_m(mission, build_route(mission.world.segments, np.random.default_rng([seed, 0])))
+
+
+def mission_route(mission: MissionSpec) -> Route | None:
+    """The route of the mission's route file (None: it has none). Raises `SpecError` at the mission's ``route``
+    line when the file is missing, or at the file's own line when a value in it is bad."""
+    from .route_file import read_route_file
+
+    path = mission.route_path()
+    if path is None:
+        return None
+    if not os.path.isfile(path):
+        raise mission.error(("route",), f"no route file {str(path)!r}")
+    return read_route_file(path)
 
 
 def leg_path(route: Route, start_m: float, end_m: float) -> LegPath:
@@ -237,6 +259,7 @@ class MissionRunner:
         if hasattr(self.policy, "goal_check_detects"):  # set on every run: a worker's shared policy serves many missions
             self.policy.goal_check_detects = mission.detection.goal_check == "detect"
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
+        route = route or mission_route(mission)  # a route file: the same code path as on a robot
         if robot is None:
             self.robot: SimRobot | ObservedRobot = SimRobot(mission.world, seed=self.seed, failures=mission.failures,
                                                             rig=rig, render=render, renderer=renderer)

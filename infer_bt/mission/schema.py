@@ -80,6 +80,9 @@ class MissionSpec(SpecModel):
     failures: list[FailureSpec] = Field(default_factory=list, max_length=100)
     tree: str = Field(default="infer", description="behaviour tree to run (trees/NAME.yaml)")
     policy: str = Field(default="default", description="OOD-aware policy to load")
+    route: str | None = Field(default=None, min_length=1, max_length=4096,
+                              description="a route file (YAML waypoints or CSV, in the robot's odometry frame; relative "
+                                          "to the mission file) the legs follow instead of the world's centreline")
     detector: str | None = Field(default=None, min_length=1, max_length=100,
                                     description="which of the policy's calibrated detectors drives the tree (proximity, "
                                     "vib_kl, patch, mahalanobis, …; default: the model folder's own)")
@@ -92,6 +95,13 @@ class MissionSpec(SpecModel):
         path, lines = self._source
         line = next((lines[field[:n]] for n in range(len(field), -1, -1) if field[:n] in lines), None)
         return SpecError(path or self.name, line, ".".join(map(str, field)), message)
+
+    def route_path(self) -> Path | None:
+        """The route file, resolved against the mission file's folder (None: the world's own route)."""
+        if self.route is None:
+            return None
+        p = Path(self.route)
+        return p if p.is_absolute() or not self._source[0] else Path(self._source[0]).parent / p
 
     def tree_parameters(self) -> dict[str, Setting]:
         """What this mission sets of its tree's ``parameters:`` (detection.n_consecutive and the recovery section),
