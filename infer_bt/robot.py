@@ -145,3 +145,13 @@ class GroundTruth(Protocol):
     def pop_failure_events(self) -> list:
         """The failure events since the last call (each with ``.type`` and ``as_dict()``)."""
         ...
+
+
+@runtime_checkable
+class SensorHealth(Protocol):
+    """Optional: a robot whose sensors arrive as messages (a ROS 2 driver) says how old each one's latest is. The
+    runner's watchdog (`mission.realtime.SensorWatchdog`) stops a run when one falls silent."""
+
+    def sensor_ages(self) -> dict[str, float]:
+        """Seconds since each sensor's latest message, by a name that says which (``camera /cam_left``)."""
+        ...

@@ -79,3 +79,52 @@ def test_the_view_keeps_time_ticks_and_distance_from_what_the_robot_reports():
     view.observe()
     assert view.ticks == 10 and view.t == pytest.approx(sim.t)
     assert view.distance_m == pytest.approx(np.hypot(*(sim.state.pose[:2] - sim.world.route.pose_at(0.0)[:2])), abs=1e-6)
+
+
+def test_the_rate_keeper_holds_the_period_and_counts_overruns():
+    from infer_bt.mission.realtime import RateKeeper
+
+    now = [0.0]
+    slept = []
+    rate = RateKeeper(0.1, clock=lambda: now[0], sleep=lambda s: (slept.append(round(s, 6)), now.__setitem__(0, now[0] + s)))
+    for work in (0.02, 0.05, 0.25, 0.01):  # the third tick overruns its period
+        rate.wait()
+        now[0] += work
+    rate.wait()
+    assert rate.overruns == 1 and rate.ticks == 5
+    assert slept == [0.08, 0.05, 0.09] and rate.summary()["worst_tick_ms"] == 250.0
+
+
+class SilentCamera(PlainRobot):
+    """A robot whose left camera stops after 2 s of its own time."""
+
+    def sensor_ages(self):
+        t = self._sim.t
+        return {"camera /cam_left": max(0.0, t - 2.0), "odometry /odom": 0.0}
+
+
+def test_a_silent_sensor_stops_the_run_naming_it(tmp_path):
+    from infer_bt.testing import ScriptedPolicy
+
+    mission = load_mission("nf2_dead_end").model_copy(update={"failures": []})
+    sim = SimRobot(mission.world, seed=mission.seed, render=False)
+    robot = SilentCamera(sim)
+    rec = MissionRunner(mission, policy=ScriptedPolicy("ok*400"), robot=robot, route=sim.world.route,
+                        realtime=False).run()
+    assert rec.outcome == "help_requested" and rec.reason == "camera /cam_left silent for 0.6 s"
+    assert robot.help == rec.reason and abs(rec.sim_time_s - 2.6) < 0.15  # the sixth silent period stops it
+    assert rec.realtime is None
+
+
+def test_on_a_robot_the_run_is_held_to_the_control_rate():
+    import time
+
+    from infer_bt.testing import ScriptedPolicy
+
+    mission = load_mission("nf2_dead_end").model_copy(update={"failures": []})
+    mission.legs[0].time_budget_s = 1.0
+    sim = SimRobot(mission.world, seed=mission.seed, render=False)
+    start = time.monotonic()
+    d = MissionRunner(mission, policy=ScriptedPolicy("ok*400"), robot=PlainRobot(sim), route=sim.world.route).run().as_dict()
+    assert d["outcome"] == "timeout" and time.monotonic() - start >= 0.9
+    assert d["realtime"]["ticks"] == d["ticks"] and d["realtime"]["overruns"] >= 0

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..robot import CONTROL_DT, Limits, Observation, RangeScan, RangeSensor, Robot
+from ..robot import CONTROL_DT, Limits, Observation, RangeScan, RangeSensor, Robot, SensorHealth
 
 
 class ObservedRobot:
@@ -57,6 +57,11 @@ class ObservedRobot:
         self.t = round(self._observed_t + CONTROL_DT, 6)
 
 
+class _SensorAges:
+    def sensor_ages(self) -> dict[str, float]:
+        return self.inner.sensor_ages()  # type: ignore[attr-defined]
+
+
 class ObservedRangeRobot(ObservedRobot):
     """An `ObservedRobot` whose robot also measures its free space (`RangeSensor`): the guard reads it."""
 
@@ -65,5 +70,8 @@ class ObservedRangeRobot(ObservedRobot):
 
 
 def observed(robot: Robot) -> ObservedRobot:
-    """``robot`` with the runner's view of it (a range sensor kept a range sensor)."""
-    return ObservedRangeRobot(robot) if isinstance(robot, RangeSensor) else ObservedRobot(robot)
+    """``robot`` with the runner's view of it: a range sensor stays one, and so do sensors that report their age."""
+    base: type[ObservedRobot] = ObservedRangeRobot if isinstance(robot, RangeSensor) else ObservedRobot
+    if isinstance(robot, SensorHealth):
+        base = type(f"{base.__name__}WithAges", (_SensorAges, base), {})
+    return base(robot)

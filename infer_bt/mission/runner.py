@@ -31,6 +31,7 @@ from ..robot import GroundTruth, Robot
 from ..sim.robot import SimRobot
 from ..sim.route import Route
 from ..specfile import SpecError
+from .realtime import STALE_S, RateKeeper, SensorWatchdog
 from .robot_view import ObservedRobot, observed
 from .schema import MissionSpec
 from .summary import RunRecord, TraceWriter
@@ -233,7 +234,8 @@ class MissionRunner:
     def __init__(self, mission: MissionSpec, tree: str | Path | None = None, seed: int | None = None, policy=None,
                  render: bool = True, trace: str | Path | None = None, observers: list | None = None,
                  renderer: str = "compiled", source: tuple[TreeSource, list[str]] | None = None,
-                 robot: Robot | None = None, route: Route | None = None, goal_views=None):
+                 robot: Robot | None = None, route: Route | None = None, goal_views=None,
+                 realtime: bool | None = None, stale_s: float = STALE_S):
         """Args:
             robot: the robot to drive (None: the built-in simulator, `SimRobot`, of the mission's world). Any object
                 with the four `Robot` methods; a `RangeSensor` feeds the guard, a `GroundTruth` the summary.
@@ -241,6 +243,8 @@ class MissionRunner:
                 with ``robot``.
             goal_views: for a goal-conditioned policy on ``robot``: ``(every_m, start_m, end_m) -> (images
                 [G, 3, H, W, 3], route progress [G])``, the leg's goal chain (the simulator renders its own).
+            realtime: hold the control rate in wall time (`RateKeeper`; None: on a robot, not in the simulator).
+            stale_s: a sensor the robot reports silent this long (`robot.SensorHealth`) stops the run.
         """
         self.mission = mission
         self.seed = mission.seed if seed is None else seed
@@ -271,6 +275,8 @@ class MissionRunner:
         self.goal_views = goal_views or getattr(self.robot, "route_goal_views", None)
         self.truth: GroundTruth | None = self.robot if isinstance(self.robot, GroundTruth) else None  # for the summary
         self.ends_m = leg_ends_m(mission, self.route)
+        self.rate = RateKeeper() if (realtime if realtime is not None else robot is not None) else None
+        self.watchdog = SensorWatchdog(stale_s)
         self.guard = GuardedRobot(self.robot, getattr(self.robot, "limits", None))
         self.services = Services(self.guard, self.policy, rng=np.random.default_rng([self.seed, 11]), on_event=self._event)
         py_trees.blackboard.Blackboard.clear()  # process-global: no key of an earlier tree leaks into this run
@@ -338,7 +344,15 @@ class MissionRunner:
         return tip.name.rsplit(".", 1)[-1] if tip is not None else ""
 
     def step(self) -> None:
-        """One tick of the tree and the checks that follow it."""
+        """One tick of the tree and the checks that follow it (a silent sensor first: then nothing is ticked)."""
+        stale = self.watchdog.check(self.robot)
+        if stale is not None:
+            self.guard.new_tick()
+            self.guard.request_help(stale)
+            self._emit("get_help", stale)
+            self._finish("help_requested", stale, "help_requested")
+            self._notify("on_tick", self)
+            return
         tick_once(self.tree, self.guard)
         sim: Any = self.truth  # the simulator's own calls below (a robot without ground truth has no failures)
         for ev in sim.pop_failure_events() if sim is not None else ():
@@ -413,6 +427,8 @@ class MissionRunner:
             while not self.done:
                 if self.stop_reason is not None:
                     raise KeyboardInterrupt(self.stop_reason)
+                if self.rate is not None:
+                    self.rate.wait()
                 self.step()
         except KeyboardInterrupt as e:
             self.robot.stop()
@@ -429,6 +445,7 @@ class MissionRunner:
                 self.rec.step_ms = round(1000 * self.services.step_s / self.services.steps, 3)
             self.rec.sites = [dict(s) for s in self.robot.world.sites] if self.robot.world is not None else []
             self.rec.ground_truth = self.truth is not None
+            self.rec.realtime = self.rate.summary() if self.rate is not None else None
             self._notify("on_end", self)
         return self.rec
 

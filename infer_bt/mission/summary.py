@@ -39,6 +39,7 @@ class RunRecord:
     sites: list[dict] = field(default_factory=list)
     track: dict[str, list] = field(default_factory=lambda: {k: [] for k in TRACK_KEYS})
     ground_truth: bool = True  # False: a robot without a simulator's ground truth (no collisions, no failure events)
+    realtime: dict | None = None  # on a robot: the control rate held (`RateKeeper.summary`: ticks, overruns)
 
     def track_tick(self, t_s: float, pose, score: float | None, bound: float | None, kl: float | None, ood: bool | None) -> None:
         tr = self.track
@@ -67,6 +68,7 @@ class RunRecord:
             "wall_time_s": round(self.wall_time_s, 3), "ticks": self.ticks, "step_ms": self.step_ms,
             "world": self.world, "sites": self.sites, "track": self.track,
             **({} if self.ground_truth else {"ground_truth": False}),  # additive: said only when there was none
+            **({"realtime": self.realtime} if self.realtime is not None else {}),  # additive: on a robot
         }
 
     def write(self, path: str | Path) -> None:
