@@ -14,7 +14,7 @@ FLOORS = {
     "output_files": 2, "tree_parameters": 2,
     "robot": 3,
     "sim": 4,
-    "data": 5,
+    "data": 5, "ros2": 5,
     "policy": 6,
     "ood": 7,
     "training": 8, "recovery": 8,
