@@ -27,6 +27,9 @@ COMMAND_QOS = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(millise
                   Policy.Durability.Volatile)
 
 
+_DOMAINS: dict[int, Domain] = {}
+
+
 def ros_topic(name: str) -> str:
     """The DDS topic of a ROS 2 topic: ``/cmd_vel`` → ``rt/cmd_vel``."""
     return "rt/" + name.lstrip("/")
@@ -44,7 +47,8 @@ class Node:
         self.domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0")) if domain_id is None else domain_id
         if config is None and not os.environ.get("CYCLONEDDS_URI"):
             config = LOOPBACK
-        self.domain = Domain(self.domain_id, config) if config is not None else None
+        if config is not None and self.domain_id not in _DOMAINS:  # one configured domain per id and process
+            _DOMAINS[self.domain_id] = Domain(self.domain_id, config)
         self.participant = DomainParticipant(self.domain_id)
         self._topics: dict[str, Topic] = {}
 

@@ -1,0 +1,157 @@
+"""A ROS 2 robot over DDS: three cameras and odometry in, velocity commands, the help request and the tree's status
+out, as the four-method `Robot` the runner drives.
+
+Topics follow ROS 2 (`Ros2Topics`; the DDS names and QoS are `ros2.dds`'s). `observe` waits up to ``wait_s`` for
+every camera and the odometry to have sent something and returns the latest of each (in ``lockstep``, the first
+set newer than the previous observation: the simulator served one period per command, `infer-bt sim-serve`). A
+topic that falls silent is not hidden: `sensor_ages` reports how long ago each last arrived, and the runner's
+watchdog stops the run when one is older than its ``stale_s``. A ``scan`` topic, when given, makes the robot a
+`RangeSensor` for the tree's guard.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..robot import Limits, Observation, RangeScan
+from .dds import Node
+from .messages import Image, LaserScan, Odometry, String, Twist, image_array, odometry_pose, seconds, twist_msg
+
+
+@dataclass(frozen=True)
+class Ros2Topics:
+    """The robot's topics (ROS 2 names; DDS adds ``rt/``).
+
+    Attributes:
+        cameras: left, middle and right ``sensor_msgs/msg/Image`` (``rgb8`` or ``bgr8``).
+        odom: ``nav_msgs/msg/Odometry``: the pose the executive reads, and the observation's time.
+        scan: an optional ``sensor_msgs/msg/LaserScan`` for the guard.
+        cmd_vel: ``geometry_msgs/msg/Twist`` out. help, status: ``std_msgs/msg/String`` out.
+    """
+
+    cameras: tuple[str, str, str] = ("/camera/left/image_raw", "/camera/middle/image_raw", "/camera/right/image_raw")
+    odom: str = "/odom"
+    scan: str | None = None
+    cmd_vel: str = "/cmd_vel"
+    help: str = "/infer/help"
+    status: str = "/infer/status"
+
+
+class Ros2Robot:
+    """The executive's robot on a ROS 2 graph.
+
+    Args:
+        topics: what to subscribe to and publish on.
+        image_size: ``(H, W)`` each camera image is resized to (None: as it arrives; the policy's size is expected).
+        wait_s: how long `observe` waits for the first message of every topic (then it raises `TimeoutError`).
+        lockstep: wait for a set of observations newer than the last one (a simulator stepped per command).
+        node: the DDS node (default: a new one, on the loopback configuration unless ``CYCLONEDDS_URI`` says else).
+        limits: the platform's limits (the guard clamps every command to them).
+        clock: the wall clock (replaced in tests).
+    """
+
+    def __init__(self, topics: Ros2Topics | None = None, image_size: tuple[int, int] | None = None,
+                 wait_s: float = 2.0, lockstep: bool = False, node: Node | None = None, limits: Limits | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.topics = topics or Ros2Topics()
+        self.image_size, self.wait_s, self.lockstep, self.clock = image_size, wait_s, lockstep, clock
+        self.limits = limits or Limits()
+        self.node = node or Node()
+        self._readers = {name: self.node.subscription(name, Image) for name in self.topics.cameras}
+        self._readers[self.topics.odom] = self.node.subscription(self.topics.odom, Odometry)
+        if self.topics.scan:
+            self._readers[self.topics.scan] = self.node.subscription(self.topics.scan, LaserScan)
+        self._cmd = self.node.publisher(self.topics.cmd_vel, Twist)
+        self._help = self.node.publisher(self.topics.help, String)
+        self._status = self.node.publisher(self.topics.status, String)
+        self._latest: dict[str, tuple[object, float]] = {}  # topic -> (message, when it arrived)
+        self._started = clock()
+        self._last_stamp = -math.inf
+
+    # --- the Robot interface --------------------------------------------------------------------------------
+    def observe(self) -> Observation:
+        needed = (*self.topics.cameras, self.topics.odom)
+        deadline = self.clock() + self.wait_s
+        while True:
+            self._poll()
+            if all(t in self._latest for t in needed) and (not self.lockstep or self._fresh_set(needed)):
+                break
+            if self.clock() > deadline:
+                missing = [t for t in needed if t not in self._latest] or ["a set newer than the last observation"]
+                raise TimeoutError(f"no message on {', '.join(missing)} within {self.wait_s:g} s")
+            time.sleep(0.001)
+        images = np.stack([self._image(self._latest[t][0]) for t in self.topics.cameras])  # type: ignore[arg-type]
+        odom: Odometry = self._latest[self.topics.odom][0]  # type: ignore[assignment]
+        self._last_stamp = seconds(odom.header.stamp)
+        return Observation(images=images, pose=odometry_pose(odom), t=self._last_stamp)
+
+    def command(self, v: float, omega: float) -> None:
+        self._cmd.write(twist_msg(v, omega))
+
+    def stop(self) -> None:
+        self._cmd.write(twist_msg(0.0, 0.0))
+
+    def request_help(self, reason: str) -> None:
+        self.stop()
+        self._help.write(String(reason))
+
+    # --- what else a ROS 2 robot offers ---------------------------------------------------------------------
+    def publish_status(self, text: str) -> None:
+        """The tree's status this tick (active node, statuses, score against bound, bins), for any ROS 2 tool."""
+        self._status.write(String(text))
+
+    def sensor_ages(self) -> dict[str, float]:
+        """Seconds since each camera's and the odometry's latest message arrived (since the start, for one that
+        never did)."""
+        self._poll()
+        now = self.clock()
+        names = [(f"camera {t}", t) for t in self.topics.cameras] + [(f"odometry {self.topics.odom}", self.topics.odom)]
+        return {name: now - self._latest.get(t, (None, self._started))[1] for name, t in names}
+
+    def close(self) -> None:
+        self.stop()
+
+    # --- internals ------------------------------------------------------------------------------------------
+    def _poll(self) -> None:
+        for topic, reader in self._readers.items():
+            msgs = reader.take(N=16)
+            if msgs:
+                self._latest[topic] = (msgs[-1], self.clock())
+
+    def _fresh_set(self, needed) -> bool:
+        stamps = {seconds(self._latest[t][0].header.stamp) for t in needed}  # type: ignore[attr-defined]
+        return len(stamps) == 1 and stamps.pop() > self._last_stamp
+
+    def _image(self, msg: Image) -> np.ndarray:
+        img = image_array(msg)
+        if self.image_size is not None and img.shape[:2] != tuple(self.image_size):
+            import cv2
+
+            img = cv2.resize(img, (self.image_size[1], self.image_size[0]), interpolation=cv2.INTER_AREA)
+        return img
+
+
+class Ros2RangeRobot(Ros2Robot):
+    """A `Ros2Robot` with a ``scan`` topic: a `RangeSensor` for the guard."""
+
+    def ranges(self) -> RangeScan | None:
+        self._poll()
+        got = self._latest.get(self.topics.scan or "")
+        if got is None:
+            return None
+        scan: LaserScan = got[0]  # type: ignore[assignment]
+        r = np.asarray(scan.ranges, float)
+        bearings = scan.angle_min + scan.angle_increment * np.arange(len(r))
+        r = np.where(np.isfinite(r) & (r <= scan.range_max), np.maximum(r, scan.range_min), np.inf)
+        return RangeScan(bearings, r, float(scan.range_min), f"laser {self.topics.scan}")
+
+
+def ros2_robot(topics: Ros2Topics | None = None, **kwargs) -> Ros2Robot:
+    """The ROS 2 robot for ``topics``: a `RangeSensor` when it names a scan topic."""
+    topics = topics or Ros2Topics()
+    return (Ros2RangeRobot if topics.scan else Ros2Robot)(topics, **kwargs)
