@@ -7,12 +7,14 @@ output is written.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from .mission.realtime import STALE_S
 from .mission.summary import RunRecord
 from .output_files import write_atomic
 from .signals import graceful
@@ -48,10 +50,29 @@ class RunResult:
     urls: dict[str, str] = field(default_factory=dict)
 
 
+class StatusPublisher:
+    """An observer that publishes the tree's status every tick on a robot that offers it (``publish_status``): the
+    active node, the score against the bound, the OOD bins, the outcome once it ends."""
+
+    def __init__(self, robot):
+        self.robot = robot
+
+    def on_tick(self, runner) -> None:
+        p = runner.perception()
+        status = {"t_s": round(runner.robot.t, 2), "active": runner.active(), "leg": runner.leg_i,
+                  "score": None if p is None else round(float(p.score), 4),
+                  "bound": None if p is None else round(float(p.bound), 4),
+                  "ood_bins": None if p is None else [bool(b) for b in p.bin_ood],
+                  "outcome": runner.rec.outcome if runner.done else None}
+        self.robot.publish_status(json.dumps(status))
+
+
 def run_session(mission, tree: str | None, seed: int | None, outputs: RunOutputs, driver: str = "tree",
-                note: Callable[[str, str], None] = lambda line, kind: None) -> RunResult:
+                note: Callable[[str, str], None] = lambda line, kind: None, robot=None,
+                realtime: bool | None = None, stale_s: float = STALE_S) -> RunResult:
     """Run ``mission`` (``driver``: ``tree``, the executive, or ``expert``, the privileged reference) and write its
-    outputs. ``note(line, kind)`` hears what the user should know before the run ends: the tree's warnings
+    outputs, on ``robot`` (None: the built-in simulator). ``note(line, kind)`` hears what the user should know
+    before the run ends: the tree's warnings
     (``warning``), mission values the tree does not take (``note``) and where to watch the recording (``url``).
     Ctrl-C and SIGTERM stop the robot and end the run as aborted (`signals.graceful`)."""
     trajectory: list = []
@@ -84,7 +105,10 @@ def run_session(mission, tree: str | None, seed: int | None, outputs: RunOutputs
             from .viz.live import LiveView
 
             observers.append(LiveView(console=outputs.live_console))
-        runner = MissionRunner(mission, tree, seed, trace=outputs.trace, observers=observers, source=(src, dropped))
+        if robot is not None and hasattr(robot, "publish_status"):
+            observers.append(StatusPublisher(robot))
+        runner = MissionRunner(mission, tree, seed, trace=outputs.trace, observers=observers, source=(src, dropped),
+                               robot=robot, realtime=realtime, stale_s=stale_s)
         with graceful(runner.request_stop):
             rec, robot = runner.run(), runner.robot
         trajectory = [p[:2] for p in rec.track["pose"]]
@@ -94,6 +118,8 @@ def run_session(mission, tree: str | None, seed: int | None, outputs: RunOutputs
               if w is not None and w.error]
 
     def draw_map(path: Path) -> None:
+        if getattr(robot, "world", None) is None:
+            raise OSError("a robot without a simulated world has no map to draw")
         write_atomic(path, png_bytes(run_map(robot, np.array(trajectory) if trajectory else None)))
 
     for path, write in ((outputs.json, rec.write), (outputs.preview, draw_map)):

@@ -51,7 +51,7 @@ def until(check, timeout=5.0):
 
 def test_the_robot_reads_its_sensors_and_sends_commands_and_help(graph):
     topics, pubs, subs = graph
-    robot = ros2_robot(topics, node=Node(DOMAIN), image_size=(12, 16), wait_s=5.0)
+    robot = ros2_robot(topics, node=Node(DOMAIN), image_size=(12, 16), first_wait_s=5.0)
     until(lambda: (publish(topics, pubs, 3.25), robot.sensor_ages()["odometry /odom"] < 0.2)[1])
     obs = robot.observe()
     assert obs.images.shape == (3, 12, 16, 3) and obs.images[1, 0, 0, 0] == 80  # resized to the policy's size
@@ -68,7 +68,7 @@ def test_the_robot_reads_its_sensors_and_sends_commands_and_help(graph):
 
 def test_a_silent_camera_is_named_by_the_watchdog(graph):
     topics, pubs, _ = graph
-    robot = ros2_robot(topics, node=Node(DOMAIN), wait_s=5.0)
+    robot = ros2_robot(topics, node=Node(DOMAIN), first_wait_s=5.0)
     until(lambda: (publish(topics, pubs, 1.0), robot.sensor_ages()["odometry /odom"] < 0.2)[1])
     end = time.monotonic() + 0.8
     while time.monotonic() < end:  # the left camera falls silent; the others go on

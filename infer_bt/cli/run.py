@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 from rich.text import Text
 
+from ..signals import graceful
 from ..specfile import printable
 from .app import app, bad_input, out, say, show
 from .inputs import (
@@ -46,15 +47,27 @@ def run(
                                            "(`infer-bt detectors` lists the kinds); default: the mission's, else the "
                                            "model's"),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    robot: str = typer.Option("sim", help="who is driven: sim (the built-in simulator, as fast as it runs) or ros2 (a "
+                              "ROS 2 robot over DDS, in real time: three camera topics and /odom in, /cmd_vel out; "
+                              "`infer-bt sim-serve` serves the simulator as one; the ros2 extra)"),
+    domain_id: Optional[int] = typer.Option(None, "--domain-id", min=0, max=232,
+                                            help="with --robot ros2: the ROS_DOMAIN_ID (default: the environment's, else 0)"),
+    realtime: bool = typer.Option(True, "--realtime/--no-realtime", help="with --robot ros2: hold 10 Hz of wall time "
+                                  "(--no-realtime: as fast as the robot answers, for a lockstep sim-serve)"),
+    stale_s: float = typer.Option(0.3, "--stale-s", min=0.05, max=10.0, help="with --robot ros2: a camera or /odom "
+                                  "silent this long stops the robot and asks for help, naming it"),
 ) -> None:
-    """Run a mission in the built-in simulator: tick the behaviour tree at 10 Hz of simulated time, as fast as the
-    machine allows, and summarise the run.
+    """Run a mission: tick the behaviour tree at 10 Hz (in the built-in simulator as fast as the machine allows, on a
+    ROS 2 robot in real time) and summarise the run.
 
     The summary (--json) is written atomically also when the run ends in help_requested, collision, timeout, an
     internal error, or Ctrl-C (aborted; the robot is stopped first). Exit 0 for any finished run, 2 for bad input,
     1 for an internal error.
     """
     one_of("--driver", driver, ("tree", "expert"))
+    one_of("--robot", robot, ("sim", "ros2"))
+    if robot == "ros2" and driver == "expert":
+        bad_input("--driver expert: the privileged driver runs in the simulator only (--robot sim)")
     if seed is not None and not 0 <= seed < 2**32:
         bad_input(f"--seed: {seed} is not between 0 and 2^32 - 1")
     mission = mission_arg(mission_path)
@@ -70,9 +83,18 @@ def run(
 
     hold_threads(threads)
     kinds = {"warning": ("yellow", ""), "note": ("yellow", "note: ")}
+    the_robot = None
+    if robot == "ros2":
+        try:
+            from ..ros2.dds import Node
+            from ..ros2.robot import ros2_robot
+        except ImportError:
+            bad_input("--robot ros2: needs the ros2 extra (pip install 'infer-bt[ros2]')")
+        the_robot = ros2_robot(node=Node(domain_id))
     result = run_session(mission, tree, seed, RunOutputs(json_out, trace, preview_png, rerun_file, rerun_serve,
                                                          rerun_connect, out if live else None),
-                         driver, note=lambda line, kind: out.print(line) if kind == "url" else say(line, *kinds[kind]))
+                         driver, note=lambda line, kind: out.print(line) if kind == "url" else say(line, *kinds[kind]),
+                         robot=the_robot, realtime=realtime if the_robot is not None else None, stale_s=stale_s)
     summary, failed = result.summary, result.failed
     if not quiet:
         print_summary(summary)
@@ -149,3 +171,29 @@ def plot(
         bad_input(f"{summary}: not a readable run summary or recording ({type(e).__name__}: {first})")
     plot_run(pic, out_png)
     out.print(Text(f"wrote {out_png}"))
+
+
+@app.command("sim-serve")
+def sim_serve(
+    mission_path: str = typer.Argument(..., metavar="MISSION", help="a mission YAML path or a built-in mission"),
+    lockstep: bool = typer.Option(False, "--lockstep", help="one control period per command received (the "
+                                  "two-process run then equals the in-process one); default: real time, 10 Hz"),
+    seed: Optional[int] = typer.Option(None, min=0, max=2**32 - 1, help="override the mission's seed"),
+    domain_id: Optional[int] = typer.Option(None, "--domain-id", min=0, max=232,
+                                            help="the ROS_DOMAIN_ID (default: the environment's, else 0)"),
+    idle_timeout: float = typer.Option(30.0, "--idle-timeout", min=0.1, help="stop after this long without a command (s)"),
+) -> None:
+    """Serve the built-in simulator as a ROS 2 robot over DDS: the three cameras and /odom at 10 Hz, /cmd_vel in
+    (a zero Twist stops). Loopback only unless CYCLONEDDS_URI says otherwise. Then `infer-bt run MISSION --robot
+    ros2` drives it from another process."""
+    try:
+        from ..ros2.dds import Node
+        from ..ros2.sim_serve import serve
+    except ImportError:
+        bad_input("sim-serve: needs the ros2 extra (pip install 'infer-bt[ros2]')")
+    mission = mission_arg(mission_path)
+    with graceful():
+        result = serve(mission, seed, lockstep=lockstep, node=Node(domain_id), idle_timeout_s=idle_timeout)
+    show(f"sim-serve: {result.reason} after {result.ticks} periods ({result.t_s:.1f} s simulated)"
+         + (f"; collided with {result.collision}" if result.collision else "; no collision")
+         + (f"; help requested: {result.help}" if result.help else ""))

@@ -239,8 +239,8 @@ class MissionRunner:
         """Args:
             robot: the robot to drive (None: the built-in simulator, `SimRobot`, of the mission's world). Any object
                 with the four `Robot` methods; a `RangeSensor` feeds the guard, a `GroundTruth` the summary.
-            route: the route the legs are on, in the robot's odometry frame (None: the simulated world's); needed
-                with ``robot``.
+            route: the route the legs are on, in the robot's odometry frame (None: the mission's route file, else
+                the route its world spec lays out with the seed).
             goal_views: for a goal-conditioned policy on ``robot``: ``(every_m, start_m, end_m) -> (images
                 [G, 3, H, W, 3], route progress [G])``, the leg's goal chain (the simulator renders its own).
             realtime: hold the control rate in wall time (`RateKeeper`; None: on a robot, not in the simulator).
@@ -268,9 +268,11 @@ class MissionRunner:
             self.robot: SimRobot | ObservedRobot = SimRobot(mission.world, seed=self.seed, failures=mission.failures,
                                                             rig=rig, render=render, renderer=renderer)
             self.route = route or self.robot.world.route
-        else:
+        else:  # the route given: a route file, else the route the mission's world spec lays out (not the world)
             if route is None:
-                raise ValueError("a robot other than the built-in simulator needs the route its legs are on (route=)")
+                from ..sim.route import build_route
+
+                route = build_route(mission.world.segments, np.random.default_rng([self.seed, 0]))
             self.robot, self.route = (robot if isinstance(robot, SimRobot) else observed(robot)), route
         self.goal_views = goal_views or getattr(self.robot, "route_goal_views", None)
         self.truth: GroundTruth | None = self.robot if isinstance(self.robot, GroundTruth) else None  # for the summary

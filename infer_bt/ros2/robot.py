@@ -1,17 +1,17 @@
 """A ROS 2 robot over DDS: three cameras and odometry in, velocity commands, the help request and the tree's status
 out, as the four-method `Robot` the runner drives.
 
-Topics follow ROS 2 (`Ros2Topics`; the DDS names and QoS are `ros2.dds`'s). `observe` waits up to ``wait_s`` for
-every camera and the odometry to have sent something and returns the latest of each (in ``lockstep``, the first
-set newer than the previous observation: the simulator served one period per command, `infer-bt sim-serve`). A
-topic that falls silent is not hidden: `sensor_ages` reports how long ago each last arrived, and the runner's
-watchdog stops the run when one is older than its ``stale_s``. A ``scan`` topic, when given, makes the robot a
-`RangeSensor` for the tree's guard.
+Topics follow ROS 2 (`Ros2Topics`; the DDS names and QoS are `ros2.dds`'s). `observe` returns, for every camera
+and the odometry, its first message stamped after the one the previous observation used: a fresh set each control
+period, which also keeps a simulator served one period per command (`infer-bt sim-serve --lockstep`) in step. It
+waits up to ``first_wait_s`` for the first set (discovery takes a moment), then up to ``fresh_wait_s`` for each next
+one, and returns the latest it has if none came: a topic that falls silent is not hidden, `sensor_ages` reports how
+long ago each last arrived, and the runner's watchdog stops the run when one is older than its ``stale_s``. A
+``scan`` topic, when given, makes the robot a `RangeSensor` for the tree's guard.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -48,18 +48,19 @@ class Ros2Robot:
     Args:
         topics: what to subscribe to and publish on.
         image_size: ``(H, W)`` each camera image is resized to (None: as it arrives; the policy's size is expected).
-        wait_s: how long `observe` waits for the first message of every topic (then it raises `TimeoutError`).
-        lockstep: wait for a set of observations newer than the last one (a simulator stepped per command).
+        first_wait_s: how long the first `observe` waits for every topic (then it raises `TimeoutError`).
+        fresh_wait_s: how long a later `observe` waits for a newer message of every topic.
         node: the DDS node (default: a new one, on the loopback configuration unless ``CYCLONEDDS_URI`` says else).
         limits: the platform's limits (the guard clamps every command to them).
         clock: the wall clock (replaced in tests).
     """
 
     def __init__(self, topics: Ros2Topics | None = None, image_size: tuple[int, int] | None = None,
-                 wait_s: float = 2.0, lockstep: bool = False, node: Node | None = None, limits: Limits | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 first_wait_s: float = 10.0, fresh_wait_s: float = 0.3, node: Node | None = None,
+                 limits: Limits | None = None, clock: Callable[[], float] = time.monotonic):
         self.topics = topics or Ros2Topics()
-        self.image_size, self.wait_s, self.lockstep, self.clock = image_size, wait_s, lockstep, clock
+        self.image_size, self.clock = image_size, clock
+        self.first_wait_s, self.fresh_wait_s = first_wait_s, fresh_wait_s
         self.limits = limits or Limits()
         self.node = node or Node()
         self._readers = {name: self.node.subscription(name, Image) for name in self.topics.cameras}
@@ -71,24 +72,28 @@ class Ros2Robot:
         self._status = self.node.publisher(self.topics.status, String)
         self._latest: dict[str, tuple[object, float]] = {}  # topic -> (message, when it arrived)
         self._started = clock()
-        self._last_stamp = -math.inf
+        self._used: dict[str, float] | None = None  # topic -> the stamp the previous observation used
 
     # --- the Robot interface --------------------------------------------------------------------------------
     def observe(self) -> Observation:
         needed = (*self.topics.cameras, self.topics.odom)
-        deadline = self.clock() + self.wait_s
+        first = self._used is None
+        deadline = self.clock() + (self.first_wait_s if first else self.fresh_wait_s)
         while True:
             self._poll()
-            if all(t in self._latest for t in needed) and (not self.lockstep or self._fresh_set(needed)):
+            if all(t in self._latest for t in needed) and (first or all(
+                    self._stamp(t) > self._used[t] for t in needed)):  # type: ignore[index]
                 break
             if self.clock() > deadline:
-                missing = [t for t in needed if t not in self._latest] or ["a set newer than the last observation"]
-                raise TimeoutError(f"no message on {', '.join(missing)} within {self.wait_s:g} s")
-            time.sleep(0.001)
+                missing = [t for t in needed if t not in self._latest]
+                if missing:
+                    raise TimeoutError(f"no message on {', '.join(missing)} within {self.first_wait_s:g} s")
+                break  # nothing newer: the latest, stale (the watchdog reads the ages)
+            time.sleep(0.0005)
+        self._used = {t: self._stamp(t) for t in needed}
         images = np.stack([self._image(self._latest[t][0]) for t in self.topics.cameras])  # type: ignore[arg-type]
         odom: Odometry = self._latest[self.topics.odom][0]  # type: ignore[assignment]
-        self._last_stamp = seconds(odom.header.stamp)
-        return Observation(images=images, pose=odometry_pose(odom), t=self._last_stamp)
+        return Observation(images=images, pose=odometry_pose(odom), t=seconds(odom.header.stamp))
 
     def command(self, v: float, omega: float) -> None:
         self._cmd.write(twist_msg(v, omega))
@@ -123,9 +128,8 @@ class Ros2Robot:
             if msgs:
                 self._latest[topic] = (msgs[-1], self.clock())
 
-    def _fresh_set(self, needed) -> bool:
-        stamps = {seconds(self._latest[t][0].header.stamp) for t in needed}  # type: ignore[attr-defined]
-        return len(stamps) == 1 and stamps.pop() > self._last_stamp
+    def _stamp(self, topic: str) -> float:
+        return seconds(self._latest[topic][0].header.stamp)  # type: ignore[attr-defined]
 
     def _image(self, msg: Image) -> np.ndarray:
         img = image_array(msg)
