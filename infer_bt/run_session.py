@@ -38,6 +38,7 @@ class RunOutputs:
     rerun_serve: bool = False
     rerun_connect: str | None = None
     live_console: object | None = None
+    bag: Path | None = None  # a ROS 2 bag of the run (the ros2 extra)
 
 
 @dataclass
@@ -105,6 +106,10 @@ def run_session(mission, tree: str | None, seed: int | None, outputs: RunOutputs
             from .viz.live import LiveView
 
             observers.append(LiveView(console=outputs.live_console))
+        if outputs.bag is not None:
+            from .ros2.bag import BagRecorder
+
+            observers.append(BagRecorder(outputs.bag, getattr(robot, "topics", None)))
         if robot is not None and hasattr(robot, "publish_status"):
             observers.append(StatusPublisher(robot))
         runner = MissionRunner(mission, tree, seed, trace=outputs.trace, observers=observers, source=(src, dropped),
@@ -114,7 +119,9 @@ def run_session(mission, tree: str | None, seed: int | None, outputs: RunOutputs
         trajectory = [p[:2] for p in rec.track["pose"]]
     summary = rec.as_dict()
     recorder = next((o for o in observers if hasattr(o, "save_path")), None)
-    failed = [(p, w.error) for p, w in ((outputs.trace, getattr(runner, "writer", None)), (outputs.rerun, recorder))
+    bag = next((o for o in observers if type(o).__name__ == "BagRecorder"), None)
+    failed = [(p, w.error) for p, w in ((outputs.trace, getattr(runner, "writer", None)), (outputs.rerun, recorder),
+                                        (outputs.bag, bag))
               if w is not None and w.error]
 
     def draw_map(path: Path) -> None:

@@ -47,6 +47,8 @@ def run(
                                            "(`infer-bt detectors` lists the kinds); default: the mission's, else the "
                                            "model's"),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    bag: Optional[Path] = typer.Option(None, "--bag", help="record the run as a ROS 2 bag folder (MCAP): cameras, "
+                                       "odometry, commands, the tree's status, the help request (the ros2 extra)"),
     robot: str = typer.Option("sim", help="who is driven: sim (the built-in simulator, as fast as it runs) or ros2 (a "
                               "ROS 2 robot over DDS, in real time: three camera topics and /odom in, /cmd_vel out; "
                               "`infer-bt sim-serve` serves the simulator as one; the ros2 extra)"),
@@ -91,8 +93,17 @@ def run(
         except ImportError:
             bad_input("--robot ros2: needs the ros2 extra (pip install 'infer-bt[ros2]')")
         the_robot = ros2_robot(node=Node(domain_id))
+    if bag is not None:
+        if os.path.lexists(bag):
+            bad_input(f"--bag: {bag} exists; a bag is a new folder")
+        if not os.path.isdir(bag.parent or "."):
+            bad_input(f"--bag: {bag.parent} is not a folder")
+        try:
+            import rosbags  # noqa: F401
+        except ImportError:
+            bad_input("--bag: needs the ros2 extra (pip install 'infer-bt[ros2]')")
     result = run_session(mission, tree, seed, RunOutputs(json_out, trace, preview_png, rerun_file, rerun_serve,
-                                                         rerun_connect, out if live else None),
+                                                         rerun_connect, out if live else None, bag),
                          driver, note=lambda line, kind: out.print(line) if kind == "url" else say(line, *kinds[kind]),
                          robot=the_robot, realtime=realtime if the_robot is not None else None, stale_s=stale_s)
     summary, failed = result.summary, result.failed
