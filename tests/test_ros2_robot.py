@@ -91,3 +91,37 @@ def test_a_twist_from_another_process_arrives_on_loopback():
     finally:
         proc.wait(timeout=10)
     assert got and got[0].linear.x == 0.5
+
+
+def test_compressed_camera_topics_are_decoded():
+    import cv2
+
+    node = Node(DOMAIN + 3)
+    topics = Ros2Topics(compressed=True)
+    pubs = {t: node.publisher(t, m.CompressedImage, reliable=False) for t in topics.cameras}
+    odom = node.publisher(topics.odom, m.Odometry, reliable=False)
+    rgb = np.random.default_rng(1).integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    png = cv2.imencode(".png", rgb[..., ::-1])[1].tobytes()
+    robot = ros2_robot(topics, node=Node(DOMAIN + 3), first_wait_s=5.0)
+
+    def send():
+        for t in topics.cameras:
+            pubs[t].write(m.CompressedImage(m.Header(m.stamp(1.0), "cam"), "png", png))
+        odom.write(m.odometry_msg(np.zeros(3), 0.0, 0.0, 1.0))
+        return robot.sensor_ages()["odometry /odom"] < 0.2
+
+    until(send)
+    assert (robot.observe().images[2] == rgb).all()  # PNG is lossless
+
+
+def test_a_mission_names_its_ros2_robot(tmp_path, run_cli):
+    from infer_bt.mission.schema import load_mission
+
+    text = ("name: r\nworld:\n  segments:\n    - {kind: corridor, length_m: 20}\nlegs:\n  - {name: a, end_m: 15, "
+            "time_budget_s: 60}\nrobot: ros2\nros2:\n  cameras: [/l, /m, /r]\n  compressed: true\n  stale_s: 0.4\n")
+    (tmp_path / "m.yaml").write_text(text)
+    mission = load_mission(tmp_path / "m.yaml")
+    assert mission.robot == "ros2" and Ros2Topics.of(mission.ros2).cameras == ("/l", "/m", "/r")
+    (tmp_path / "m.yaml").write_text(text.replace("stale_s: 0.4", "stale_s: 0") .replace("robot: ros2", "robot: ros3"))
+    code, _, err = run_cli("validate", tmp_path / "m.yaml")
+    assert code == 2 and ":7: robot" in err

@@ -49,15 +49,17 @@ def run(
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
     bag: Optional[Path] = typer.Option(None, "--bag", help="record the run as a ROS 2 bag folder (MCAP): cameras, "
                                        "odometry, commands, the tree's status, the help request (the ros2 extra)"),
-    robot: str = typer.Option("sim", help="who is driven: sim (the built-in simulator, as fast as it runs) or ros2 (a "
-                              "ROS 2 robot over DDS, in real time: three camera topics and /odom in, /cmd_vel out; "
-                              "`infer-bt sim-serve` serves the simulator as one; the ros2 extra)"),
+    robot: Optional[str] = typer.Option(None, help="who is driven (default: the mission's robot:): sim (the built-in "
+                                        "simulator, as fast as it runs) or ros2 (a ROS 2 robot over DDS, in real "
+                                        "time: three camera topics and /odom in, /cmd_vel out; `infer-bt sim-serve` "
+                                        "serves the simulator as one; the ros2 extra)"),
     domain_id: Optional[int] = typer.Option(None, "--domain-id", min=0, max=232,
                                             help="with --robot ros2: the ROS_DOMAIN_ID (default: the environment's, else 0)"),
     realtime: bool = typer.Option(True, "--realtime/--no-realtime", help="with --robot ros2: hold 10 Hz of wall time "
                                   "(--no-realtime: as fast as the robot answers, for a lockstep sim-serve)"),
-    stale_s: float = typer.Option(0.3, "--stale-s", min=0.05, max=10.0, help="with --robot ros2: a camera or /odom "
-                                  "silent this long stops the robot and asks for help, naming it"),
+    stale_s: Optional[float] = typer.Option(None, "--stale-s", min=0.05, max=10.0, help="with --robot ros2: a camera "
+                                            "or /odom silent this long stops the robot and asks for help, naming it "
+                                            "(default: the mission's ros2.stale_s, 0.3)"),
 ) -> None:
     """Run a mission: tick the behaviour tree at 10 Hz (in the built-in simulator as fast as the machine allows, on a
     ROS 2 robot in real time) and summarise the run.
@@ -67,9 +69,8 @@ def run(
     1 for an internal error.
     """
     one_of("--driver", driver, ("tree", "expert"))
-    one_of("--robot", robot, ("sim", "ros2"))
-    if robot == "ros2" and driver == "expert":
-        bad_input("--driver expert: the privileged driver runs in the simulator only (--robot sim)")
+    if robot is not None:
+        one_of("--robot", robot, ("sim", "ros2"))
     if seed is not None and not 0 <= seed < 2**32:
         bad_input(f"--seed: {seed} is not between 0 and 2^32 - 1")
     mission = mission_arg(mission_path)
@@ -85,14 +86,19 @@ def run(
 
     hold_threads(threads)
     kinds = {"warning": ("yellow", ""), "note": ("yellow", "note: ")}
+    robot = robot or mission.robot
+    if robot == "ros2" and driver == "expert":
+        bad_input("--driver expert: the privileged driver runs in the simulator only (--robot sim)")
     the_robot = None
+    spec = mission.ros2
     if robot == "ros2":
         try:
             from ..ros2.dds import Node
-            from ..ros2.robot import ros2_robot
+            from ..ros2.robot import Ros2Topics, ros2_robot
         except ImportError:
             bad_input("--robot ros2: needs the ros2 extra (pip install 'infer-bt[ros2]')")
-        the_robot = ros2_robot(node=Node(domain_id))
+        the_robot = ros2_robot(Ros2Topics.of(spec), image_size=spec.image_size,
+                               node=Node(domain_id if domain_id is not None else spec.domain_id))
     if bag is not None:
         if os.path.lexists(bag):
             bad_input(f"--bag: {bag} exists; a bag is a new folder")
@@ -105,7 +111,8 @@ def run(
     result = run_session(mission, tree, seed, RunOutputs(json_out, trace, preview_png, rerun_file, rerun_serve,
                                                          rerun_connect, out if live else None, bag),
                          driver, note=lambda line, kind: out.print(line) if kind == "url" else say(line, *kinds[kind]),
-                         robot=the_robot, realtime=realtime if the_robot is not None else None, stale_s=stale_s)
+                         robot=the_robot, realtime=realtime if the_robot is not None else None,
+                         stale_s=stale_s if stale_s is not None else spec.stale_s)
     summary, failed = result.summary, result.failed
     if not quiet:
         print_summary(summary)

@@ -70,6 +70,33 @@ class RecoverySpec(_Recovery):
     generated from `tree_parameters.PARAMETERS`: one declaration per parameter."""
 
 
+class Ros2Spec(SpecModel):
+    """A ROS 2 robot's topics and settings (``robot: ros2``); every field has ROS 2's usual default."""
+
+    cameras: tuple[str, str, str] = Field(
+        default=("/camera/left/image_raw", "/camera/middle/image_raw", "/camera/right/image_raw"),
+        description="the left, middle and right camera topics (sensor_msgs/msg/Image, or CompressedImage)")
+    compressed: bool = Field(default=False, description="the cameras publish sensor_msgs/msg/CompressedImage")
+    odom: str = Field(default="/odom", min_length=1, max_length=200, description="nav_msgs/msg/Odometry")
+    scan: str | None = Field(default=None, min_length=1, max_length=200,
+                             description="an optional sensor_msgs/msg/LaserScan for the guard")
+    cmd_vel: str = Field(default="/cmd_vel", min_length=1, max_length=200, description="geometry_msgs/msg/Twist out")
+    help: str = Field(default="/infer/help", min_length=1, max_length=200, description="the help request out")
+    status: str = Field(default="/infer/status", min_length=1, max_length=200, description="the tree's status out")
+    image_size: tuple[int, int] | None = Field(default=None, description="[H, W] each camera image is resized to "
+                                                                         "(default: the policy's)")
+    stale_s: float = Field(default=0.3, gt=0.0, le=10.0,
+                           description="a camera or the odometry silent this long stops the robot and asks for help")
+    domain_id: int | None = Field(default=None, ge=0, le=232, description="ROS_DOMAIN_ID (default: the environment's)")
+
+    @field_validator("cameras")
+    @classmethod
+    def _topics(cls, cams: tuple[str, str, str]) -> tuple[str, str, str]:
+        if any(not c or len(c) > 200 for c in cams):
+            raise ValueError("each camera topic is a name of 1 to 200 characters")
+        return cams
+
+
 class MissionSpec(SpecModel):
     """A mission: a world, a route split into legs, and failures to inject."""
 
@@ -88,6 +115,9 @@ class MissionSpec(SpecModel):
                                     "vib_kl, patch, mahalanobis, …; default: the model folder's own)")
     detection: DetectionSpec = Field(default_factory=DetectionSpec)
     recovery: RecoverySpec = Field(default_factory=RecoverySpec)
+    robot: Literal["sim", "ros2"] = Field(default="sim", description="the robot the mission drives: sim (the built-in "
+                                          "simulator) or ros2 (a ROS 2 robot over DDS; --robot overrides)")
+    ros2: Ros2Spec = Field(default_factory=Ros2Spec, description="the ROS 2 robot's topics and settings")
     _source: tuple[str, dict] = PrivateAttr(default=("", {}))  # file and key-path -> line, for errors found later
 
     def error(self, field: tuple, message: str) -> SpecError:

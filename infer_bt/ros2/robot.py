@@ -20,7 +20,18 @@ import numpy as np
 
 from ..robot import Limits, Observation, RangeScan
 from .dds import Node
-from .messages import Image, LaserScan, Odometry, String, Twist, image_array, odometry_pose, seconds, twist_msg
+from .messages import (
+    CompressedImage,
+    Image,
+    LaserScan,
+    Odometry,
+    String,
+    Twist,
+    image_array,
+    odometry_pose,
+    seconds,
+    twist_msg,
+)
 
 
 @dataclass(frozen=True)
@@ -32,6 +43,7 @@ class Ros2Topics:
         odom: ``nav_msgs/msg/Odometry``: the pose the executive reads, and the observation's time.
         scan: an optional ``sensor_msgs/msg/LaserScan`` for the guard.
         cmd_vel: ``geometry_msgs/msg/Twist`` out. help, status: ``std_msgs/msg/String`` out.
+        compressed: the cameras publish ``sensor_msgs/msg/CompressedImage`` (JPEG or PNG) instead.
     """
 
     cameras: tuple[str, str, str] = ("/camera/left/image_raw", "/camera/middle/image_raw", "/camera/right/image_raw")
@@ -40,6 +52,12 @@ class Ros2Topics:
     cmd_vel: str = "/cmd_vel"
     help: str = "/infer/help"
     status: str = "/infer/status"
+    compressed: bool = False
+
+    @classmethod
+    def of(cls, spec) -> "Ros2Topics":
+        """From a mission's ``ros2:`` section (`mission.schema.Ros2Spec`)."""
+        return cls(tuple(spec.cameras), spec.odom, spec.scan, spec.cmd_vel, spec.help, spec.status, spec.compressed)
 
 
 class Ros2Robot:
@@ -63,7 +81,8 @@ class Ros2Robot:
         self.first_wait_s, self.fresh_wait_s = first_wait_s, fresh_wait_s
         self.limits = limits or Limits()
         self.node = node or Node()
-        self._readers = {name: self.node.subscription(name, Image) for name in self.topics.cameras}
+        camera_type = CompressedImage if self.topics.compressed else Image
+        self._readers = {name: self.node.subscription(name, camera_type) for name in self.topics.cameras}
         self._readers[self.topics.odom] = self.node.subscription(self.topics.odom, Odometry)
         if self.topics.scan:
             self._readers[self.topics.scan] = self.node.subscription(self.topics.scan, LaserScan)
@@ -131,11 +150,17 @@ class Ros2Robot:
     def _stamp(self, topic: str) -> float:
         return seconds(self._latest[topic][0].header.stamp)  # type: ignore[attr-defined]
 
-    def _image(self, msg: Image) -> np.ndarray:
-        img = image_array(msg)
-        if self.image_size is not None and img.shape[:2] != tuple(self.image_size):
-            import cv2
+    def _image(self, msg: Image | CompressedImage) -> np.ndarray:
+        import cv2
 
+        if isinstance(msg, CompressedImage):
+            bgr = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise ValueError(f"a compressed image ({msg.format!r}) that does not decode")
+            img = bgr[..., ::-1].copy()
+        else:
+            img = image_array(msg)
+        if self.image_size is not None and img.shape[:2] != tuple(self.image_size):
             img = cv2.resize(img, (self.image_size[1], self.image_size[0]), interpolation=cv2.INTER_AREA)
         return img
 
