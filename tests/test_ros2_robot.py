@@ -100,6 +100,7 @@ def test_compressed_camera_topics_are_decoded():
     topics = Ros2Topics(compressed=True)
     pubs = {t: node.publisher(t, m.CompressedImage, reliable=False) for t in topics.cameras}
     odom = node.publisher(topics.odom, m.Odometry, reliable=False)
+    listener = node.subscription(topics.cmd_vel, m.Twist, reliable=True)  # the robot's side hears commands
     rgb = np.random.default_rng(1).integers(0, 256, (6, 8, 3), dtype=np.uint8)
     png = cv2.imencode(".png", rgb[..., ::-1])[1].tobytes()
     robot = ros2_robot(topics, node=Node(DOMAIN + 3), first_wait_s=5.0)
@@ -111,7 +112,7 @@ def test_compressed_camera_topics_are_decoded():
         return robot.sensor_ages()["odometry /odom"] < 0.2
 
     until(send)
-    assert (robot.observe().images[2] == rgb).all()  # PNG is lossless
+    assert (robot.observe().images[2] == rgb).all() and listener is not None  # PNG is lossless
 
 
 def test_a_mission_names_its_ros2_robot(tmp_path, run_cli):
@@ -125,3 +126,16 @@ def test_a_mission_names_its_ros2_robot(tmp_path, run_cli):
     (tmp_path / "m.yaml").write_text(text.replace("stale_s: 0.4", "stale_s: 0") .replace("robot: ros2", "robot: ros3"))
     code, _, err = run_cli("validate", tmp_path / "m.yaml")
     assert code == 2 and ":7: robot" in err
+
+
+def test_a_robot_that_does_not_listen_for_commands_is_named():
+    node = Node(DOMAIN + 4)
+    topics = Ros2Topics()
+    pubs = {t: node.publisher(t, m.Image, reliable=False) for t in topics.cameras}
+    pubs[topics.odom] = node.publisher(topics.odom, m.Odometry, reliable=False)
+    robot = ros2_robot(topics, node=Node(DOMAIN + 4), first_wait_s=1.0)
+    publish(topics, pubs, 1.0)
+    with pytest.raises(TimeoutError, match="nothing subscribes to /cmd_vel"):
+        for _ in range(20):  # the sensors arrive, but no command could ever reach the robot
+            publish(topics, pubs, 1.0)
+            robot.observe()

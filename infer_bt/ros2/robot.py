@@ -109,6 +109,11 @@ class Ros2Robot:
                     raise TimeoutError(f"no message on {', '.join(missing)} within {self.first_wait_s:g} s")
                 break  # nothing newer: the latest, stale (the watchdog reads the ages)
             time.sleep(0.0005)
+        if first:  # a command written before the robot's /cmd_vel reader is discovered would be lost
+            while not self._cmd.get_matched_subscriptions():
+                if self.clock() > deadline:
+                    raise TimeoutError(f"nothing subscribes to {self.topics.cmd_vel} within {self.first_wait_s:g} s")
+                time.sleep(0.001)
         self._used = {t: self._stamp(t) for t in needed}
         images = np.stack([self._image(self._latest[t][0]) for t in self.topics.cameras])  # type: ignore[arg-type]
         odom: Odometry = self._latest[self.topics.odom][0]  # type: ignore[assignment]
