@@ -64,3 +64,28 @@ def test_a_missing_route_file_or_a_leg_past_its_end_is_bad_input_at_the_mission(
     with pytest.raises(SpecError, match="past the route file's end") as e:
         check_route(load_mission(m))
     assert e.value.field == "legs.0"
+
+
+def test_a_route_file_carries_its_goal_views(tmp_path):
+    import cv2
+    import numpy as np
+
+    from infer_bt.mission.route_file import goal_views_between, goal_views_folder, read_goal_views
+
+    views = tmp_path / "views"
+    views.mkdir()
+    rows = ["s_m,left,middle,right"]
+    for i, s in enumerate((2.0, 4.0, 6.0)):
+        for cam in ("l", "m", "r"):
+            cv2.imwrite(str(views / f"{i}_{cam}.png"), np.full((6, 8, 3), 10 * i, np.uint8))
+        rows.append(f"{s},{i}_l.png,{i}_m.png,{i}_r.png")
+    (views / "views.csv").write_text("\n".join(rows) + "\n")
+    (tmp_path / "route.yaml").write_text("waypoints: [[0, 0], [8, 0]]\ngoal_views: views\n")
+    images, s = read_goal_views(goal_views_folder(tmp_path / "route.yaml"))
+    assert images.shape == (3, 3, 6, 8, 3) and s.tolist() == [2.0, 4.0, 6.0] and images[2].max() == 20
+    imgs, dist = goal_views_between(images, s)(2.0, 2.0, 6.0)
+    assert dist.tolist() == [4.0, 6.0] and len(imgs) == 2
+    (views / "views.csv").write_text("s_m,left,middle,right\n2.0,0_l.png,0_m.png,missing.png\n")
+    with pytest.raises(SpecError) as e:
+        read_goal_views(views)
+    assert e.value.line == 2 and e.value.field == "missing.png"

@@ -8,6 +8,7 @@ What a real robot is given in place of the simulator's world: where it goes, not
       - [0.0, 0.0]
       - [12.0, 0.0]
       - [12.0, 9.0]
+    goal_views: views        # optional, for a goal-conditioned policy: a folder of goal views (`read_goal_views`)
 
 or CSV, one ``x,y`` per line (a header line ``x,y`` is allowed), with the default half-width. The polyline is
 sampled every `sim.route.DS` metres into the same `Route` the simulator builds, so legs, the leg path, `RouteTurns`
@@ -43,10 +44,10 @@ def read_route_file(path: str | Path) -> Route:
         data, lines = read_yaml(path)
         if not isinstance(data, dict):
             raise SpecError(path, 1, None, "a route file is a mapping with waypoints:")
-        unknown = sorted(set(map(str, data)) - {"frame", "half_width_m", "waypoints"})
+        unknown = sorted(set(map(str, data)) - {"frame", "half_width_m", "waypoints", "goal_views"})
         if unknown:
             raise SpecError(path, lines.get((unknown[0],)), unknown[0], "unknown field (fields: frame, half_width_m, "
-                            "waypoints)")
+                            "waypoints, goal_views)")
         if data.get("frame", "odom") != "odom":
             raise SpecError(path, lines.get(("frame",)), "frame", "only odom (the robot's odometry frame) is supported")
         half = data.get("half_width_m", DEFAULT_HALF_WIDTH_M)
@@ -117,3 +118,75 @@ def route_from_waypoints(points: np.ndarray, half_width_m: float = DEFAULT_HALF_
     n = len(s)
     return Route(pts=pts, s=s, heading=heading, seg=np.zeros(n, int), half_width=np.full(n, half_width_m),
                  segments=[], bounds=[(0.0, length)], length=length)
+
+
+def goal_views_folder(path: str | Path) -> Path | None:
+    """The goal-view folder a YAML route file names (resolved against the file's folder), or None."""
+    path = Path(path)
+    if path.suffix.lower() == ".csv":
+        return None
+    data, lines = read_yaml(path)
+    folder = data.get("goal_views") if isinstance(data, dict) else None
+    if folder is None:
+        return None
+    if not isinstance(folder, str) or not (path.parent / folder).is_dir():
+        raise SpecError(path, lines.get(("goal_views",)), "goal_views", f"{folder!r} is not a folder of goal views")
+    return path.parent / folder
+
+
+def read_goal_views(folder: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """A route's goal views, as GNM's topological maps keep them: ``views.csv`` (lines ``s_m,left,middle,right``:
+    the route distance of each view and its three camera images, PNG or JPEG, in the folder) in route order.
+    Returns (images ``uint8 [G, 3, H, W, 3]`` RGB, route distance ``[G]``).
+
+    Raises:
+        SpecError: the line of a bad entry, or an image that cannot be read.
+    """
+    import cv2
+
+    folder = Path(folder)
+    index = folder / "views.csv"
+    try:
+        text = read_capped(index, 16_000_000).decode("utf-8", "replace")
+    except ValueError as e:
+        raise SpecError(index, None, None, str(e)) from None
+    views: list[np.ndarray] = []
+    dists: list[float] = []
+    for n, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#") or (n == 1 and line.lower().startswith("s_m")):
+            continue
+        parts = [x.strip() for x in line.split(",")]
+        try:
+            s_m = float(parts[0])
+            if len(parts) != 4 or not math.isfinite(s_m) or (dists and s_m <= dists[-1]):
+                raise ValueError
+        except ValueError:
+            raise SpecError(index, n, "s_m,left,middle,right", "a route distance, increasing, and three image "
+                            "files") from None
+        cams = []
+        for name in parts[1:]:
+            img = cv2.imread(str(folder / name), cv2.IMREAD_COLOR) if (folder / name).is_file() else None
+            if img is None:
+                raise SpecError(index, n, name, "not a readable image in the folder")
+            cams.append(img[..., ::-1])
+        if len({c.shape for c in cams}) != 1 or (views and cams[0].shape != views[0][0].shape):
+            raise SpecError(index, n, None, "every goal view's images must have one size")
+        views.append(np.stack(cams))
+        dists.append(s_m)
+    if not views:
+        raise SpecError(index, None, None, "no goal views")
+    return np.stack(views).astype(np.uint8), np.array(dists, np.float32)
+
+
+def goal_views_between(images: np.ndarray, s: np.ndarray):
+    """A runner's ``goal_views(every_m, start_m, end_m)`` over recorded views: those after ``start_m`` up to
+    ``end_m``, the last one always included (the spacing is the recording's)."""
+
+    def chain(every_m: float, start_m: float, end_m: float) -> tuple[np.ndarray, np.ndarray]:
+        keep = (s > start_m + 1e-6) & (s <= end_m + 1e-6)
+        if not keep.any():
+            keep = s >= min(float(s[-1]), end_m) - 1e-6
+        return images[keep], s[keep]
+
+    return chain
