@@ -53,14 +53,19 @@ class RunResult:
 
 class StatusPublisher:
     """An observer that publishes the tree's status every tick on a robot that offers it (``publish_status``): the
-    active node, the score against the bound, the OOD bins, the outcome once it ends."""
+    active node, every ticked node's status, the score against the bound, the OOD bins, the outcome once it ends."""
 
     def __init__(self, robot):
         self.robot = robot
+        self.names: dict | None = None  # node id -> its name in the tree
 
     def on_tick(self, runner) -> None:
         p = runner.perception()
+        if self.names is None:
+            self.names = {n.id: n.name.rsplit(".", 1)[-1] for n in runner.root.iterate()}
+        visited = runner.snapshot.visited  # the nodes ticked this tick and their statuses
         status = {"t_s": round(runner.robot.t, 2), "active": runner.active(), "leg": runner.leg_i,
+                  "statuses": {self.names.get(i, str(i)): s.value for i, s in visited.items()},
                   "score": None if p is None else round(float(p.score), 4),
                   "bound": None if p is None else round(float(p.bound), 4),
                   "ood_bins": None if p is None else [bool(b) for b in p.bin_ood],

@@ -55,10 +55,13 @@ def test_a_robot_of_ones_own_drives_the_same_run_as_the_simulator():
     assert "ground_truth" not in expected and expected["failures"]
 
 
-def test_the_route_is_required_and_a_range_sensor_is_kept():
+def test_without_a_route_the_mission_lays_one_out_and_a_range_sensor_is_kept():
+    from infer_bt.testing import ScriptedPolicy
+
     mission = load_mission("nf2_dead_end")
-    with pytest.raises(ValueError, match="route"):
-        MissionRunner(mission, policy=object(), robot=PlainRobot(SimRobot(mission.world)))
+    sim = SimRobot(mission.world, seed=mission.seed, render=False)
+    runner = MissionRunner(mission, policy=ScriptedPolicy("ok*10"), robot=PlainRobot(sim), realtime=False)
+    assert runner.route is not sim.world.route and np.allclose(runner.route.pts, sim.world.route.pts)  # the spec's
 
     class Ranged(PlainRobot):
         def ranges(self):

@@ -23,7 +23,11 @@ def serve(mission, domain, *extra):
 
 @pytest.mark.parametrize("mission,outcome", [("nf2_dead_end", "help_requested"), ("nf2_local_minimum", "completed")])
 def test_two_processes_in_lockstep_give_the_in_process_run(tmp_path, run_cli, mission, outcome):
+    from infer_bt.ros2.dds import Node
+    from infer_bt.ros2.messages import String
+
     domain = DOMAIN + (mission == "nf2_local_minimum")
+    status = Node(domain).subscription("/infer/status", String, reliable=True, depth=2000)  # anyone may watch
     server = serve(mission, domain, "--lockstep")
     try:
         code, _, err = run_cli("run", mission, "--robot", "ros2", "--no-realtime", "--domain-id", domain,
@@ -37,20 +41,29 @@ def test_two_processes_in_lockstep_give_the_in_process_run(tmp_path, run_cli, mi
     assert ros2["outcome"] == sim["outcome"] == outcome and ros2["reason"] == sim["reason"]
     assert ros2["events"] == sim["events"] and ros2["ticks"] == sim["ticks"]
     assert ros2["ground_truth"] is False and "ground_truth" not in sim
+    seen = [json.loads(msg.data) for msg in status.take(N=2000)]
+    assert seen and seen[-1]["outcome"] == outcome and {"active", "statuses", "score", "bound", "ood_bins"} <= set(seen[0])
 
 
 def test_a_server_killed_mid_run_stops_the_executive_naming_the_silent_topic(tmp_path, run_cli):
+    from infer_bt.ros2.dds import Node
+    from infer_bt.ros2.messages import String
+
     server = serve("nf2_local_minimum", DOMAIN + 2)
+    status = Node(DOMAIN + 2).subscription("/infer/status", String, reliable=True, depth=2000)
     killed = []
 
-    def kill():
-        time.sleep(4.0)
+    def kill():  # once the executive has driven 20 ticks (its status says so)
+        seen = 0
+        while seen < 20 and server.poll() is None:
+            seen += len(status.take(N=100))
+            time.sleep(0.01)
         server.kill()
         killed.append(time.monotonic())
 
     threading.Thread(target=kill, daemon=True).start()
-    code, _, err = run_cli("run", "nf2_local_minimum", "--robot", "ros2", "--domain-id", DOMAIN + 2,
-                           "--json", tmp_path / "run.json", "--quiet")
+    code, _, err = run_cli("run", "nf2_local_minimum", "--robot", "ros2", "--domain-id", DOMAIN + 2, "--stale-s", "0.35",
+                           "--json", tmp_path / "run.json", "--quiet")  # 0.35: room for a busy machine's jitter
     ended = time.monotonic()
     server.wait(timeout=10)
     assert code == 0, err

@@ -56,7 +56,8 @@ def run(
     domain_id: Optional[int] = typer.Option(None, "--domain-id", min=0, max=232,
                                             help="with --robot ros2: the ROS_DOMAIN_ID (default: the environment's, else 0)"),
     realtime: bool = typer.Option(True, "--realtime/--no-realtime", help="with --robot ros2: hold 10 Hz of wall time "
-                                  "(--no-realtime: as fast as the robot answers, for a lockstep sim-serve)"),
+                                  "(--no-realtime: as fast as the robot answers, waiting for each answer, for a "
+                                  "lockstep sim-serve; a sensor is then stale only after 30 s)"),
     stale_s: Optional[float] = typer.Option(None, "--stale-s", min=0.05, max=10.0, help="with --robot ros2: a camera "
                                             "or /odom silent this long stops the robot and asks for help, naming it "
                                             "(default: the mission's ros2.stale_s, 0.3)"),
@@ -97,7 +98,8 @@ def run(
             from ..ros2.robot import Ros2Topics, ros2_robot
         except ImportError:
             bad_input("--robot ros2: needs the ros2 extra (pip install 'infer-bt[ros2]')")
-        the_robot = ros2_robot(Ros2Topics.of(spec), image_size=spec.image_size,
+        # --no-realtime waits for each answer (a lockstep sim-serve steps when it can), so a slow one is not silent
+        the_robot = ros2_robot(Ros2Topics.of(spec), image_size=spec.image_size, fresh_wait_s=0.1 if realtime else 30.0,
                                node=Node(domain_id if domain_id is not None else spec.domain_id))
     if bag is not None:
         if os.path.lexists(bag):
@@ -112,7 +114,7 @@ def run(
                                                          rerun_connect, out if live else None, bag),
                          driver, note=lambda line, kind: out.print(line) if kind == "url" else say(line, *kinds[kind]),
                          robot=the_robot, realtime=realtime if the_robot is not None else None,
-                         stale_s=stale_s if stale_s is not None else spec.stale_s)
+                         stale_s=stale_s if stale_s is not None else spec.stale_s if realtime else 30.0)
     summary, failed = result.summary, result.failed
     if not quiet:
         print_summary(summary)

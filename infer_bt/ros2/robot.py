@@ -74,7 +74,7 @@ class Ros2Robot:
     """
 
     def __init__(self, topics: Ros2Topics | None = None, image_size: tuple[int, int] | None = None,
-                 first_wait_s: float = 10.0, fresh_wait_s: float = 0.3, node: Node | None = None,
+                 first_wait_s: float = 10.0, fresh_wait_s: float = 0.1, node: Node | None = None,
                  limits: Limits | None = None, clock: Callable[[], float] = time.monotonic):
         self.topics = topics or Ros2Topics()
         self.image_size, self.clock = image_size, clock
