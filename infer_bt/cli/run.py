@@ -201,7 +201,8 @@ def sim_serve(
     seed: Optional[int] = typer.Option(None, min=0, max=2**32 - 1, help="override the mission's seed"),
     domain_id: Optional[int] = typer.Option(None, "--domain-id", min=0, max=232,
                                             help="the ROS_DOMAIN_ID (default: the environment's, else 0)"),
-    idle_timeout: float = typer.Option(30.0, "--idle-timeout", min=0.1, help="stop after this long without a command (s)"),
+    idle_timeout: float = typer.Option(30.0, "--idle-timeout", min=0.1,
+                                       help="stop after this long without a command, once commands have come (s)"),
 ) -> None:
     """Serve the built-in simulator as a ROS 2 robot over DDS: the three cameras and /odom at 10 Hz, /cmd_vel in
     (a zero Twist stops). Loopback only unless CYCLONEDDS_URI says otherwise. Then `infer-bt run MISSION --robot

@@ -43,7 +43,7 @@ def serve(mission, seed: int | None = None, lockstep: bool = False, topics: Ros2
           command_timeout_s: float = 0.5, idle_timeout_s: float = 30.0, republish_s: float = 0.2,
           should_stop: Callable[[], bool] = lambda: False) -> ServeResult:
     """Serve ``mission``'s world and failures until ``max_s`` of simulated time (default: the legs' budgets), a help
-    request, ``idle_timeout_s`` of wall time without a command, or ``should_stop()``."""
+    request, ``idle_timeout_s`` of wall time without a command once commands have come, or ``should_stop()``."""
     topics = topics or Ros2Topics()
     node = node or Node()
     seed = mission.seed if seed is None else seed
@@ -66,7 +66,8 @@ def serve(mission, seed: int | None = None, lockstep: bool = False, topics: Ros2
         robot.stop() if v == 0.0 and w == 0.0 else robot.command(v, w)
 
     publish()
-    last_cmd = last_pub = time.monotonic()
+    last_pub = time.monotonic()
+    last_cmd: float | None = None  # the idle timeout counts from the first command: an executive takes a while to start
     latest: Twist | None = None
     help_reason = None
     next_step = time.monotonic() + CONTROL_DT
@@ -77,6 +78,7 @@ def serve(mission, seed: int | None = None, lockstep: bool = False, topics: Ros2
         now = time.monotonic()
         if got:
             last_cmd = now
+        idle = last_cmd is not None and now - last_cmd > idle_timeout_s
         if lockstep:
             for twist in got:  # one period per command, in order
                 apply(twist)
@@ -85,7 +87,7 @@ def serve(mission, seed: int | None = None, lockstep: bool = False, topics: Ros2
             if help_reason is not None:
                 return _result(robot, "help requested", help_reason)
             if not got:
-                if now - last_cmd > idle_timeout_s:
+                if idle:
                     return _result(robot, f"no command for {idle_timeout_s:g} s")
                 if now - last_pub > republish_s:
                     publish()
@@ -95,7 +97,7 @@ def serve(mission, seed: int | None = None, lockstep: bool = False, topics: Ros2
         if got:
             latest = got[-1]
         if now >= next_step:  # real time: one period of wall time per step
-            if latest is not None and now - last_cmd <= command_timeout_s:
+            if latest is not None and last_cmd is not None and now - last_cmd <= command_timeout_s:
                 apply(latest)
             else:
                 robot.stop()  # no command within the timeout: the robot side stops
@@ -103,7 +105,7 @@ def serve(mission, seed: int | None = None, lockstep: bool = False, topics: Ros2
             next_step += CONTROL_DT
             if help_reason is not None:
                 return _result(robot, "help requested", help_reason)
-            if now - last_cmd > idle_timeout_s:
+            if idle:
                 return _result(robot, f"no command for {idle_timeout_s:g} s")
         time.sleep(0.0005)
     return _result(robot, "the mission's time is over" if robot.t >= limit else "stopped")
