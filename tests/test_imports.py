@@ -21,7 +21,7 @@ FLOORS = {
     "bt": 9,
     "mission": 10,
     "evaluation": 11, "viz": 11, "testing": 11,
-    "bench": 12, "build_default": 12, "pytest_plugin": 12, "run_session": 12,
+    "bench": 12, "build_default": 12, "pytest_plugin": 12, "run_outputs": 12,
     "cli": 13,
     "entry": 14,
 }

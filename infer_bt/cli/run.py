@@ -82,7 +82,7 @@ def run(
     paths = check_outputs(mission_inputs(mission, tree), force, json=json_out, trace=trace, preview=preview_png,
                      rerun=rerun_file)
     json_out, trace, preview_png, rerun_file = (paths[k] for k in ("json", "trace", "preview", "rerun"))
-    from ..run_session import RunOutputs, run_session
+    from ..run_outputs import RunOutputs, run_with_outputs
     from ..threads import hold_threads
 
     hold_threads(threads)
@@ -110,11 +110,11 @@ def run(
             import rosbags  # noqa: F401
         except ImportError:
             bad_input("--bag: needs the ros2 extra (pip install 'infer-bt[ros2]')")
-    result = run_session(mission, tree, seed, RunOutputs(json_out, trace, preview_png, rerun_file, rerun_serve,
-                                                         rerun_connect, out if live else None, bag),
-                         driver, note=lambda line, kind: out.print(line) if kind == "url" else say(line, *kinds[kind]),
-                         robot=the_robot, realtime=realtime if the_robot is not None else None,
-                         stale_s=stale_s if stale_s is not None else spec.stale_s if realtime else 30.0)
+    result = run_with_outputs(mission, tree, seed, RunOutputs(json_out, trace, preview_png, rerun_file, rerun_serve,
+                                                              rerun_connect, out if live else None, bag),
+                              driver, note=lambda line, kind: out.print(line) if kind == "url" else say(line, *kinds[kind]),
+                              robot=the_robot, realtime=realtime if the_robot is not None else None,
+                              stale_s=stale_s if stale_s is not None else spec.stale_s if realtime else 30.0)
     summary, failed = result.summary, result.failed
     if not quiet:
         print_summary(summary)

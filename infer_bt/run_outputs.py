@@ -2,7 +2,7 @@
 trajectory map; a write that fails (a disk that filled during the run) is reported, never raised, after every other
 output is written.
 
-`infer-bt run` is a thin client of `run_session`: it parses the options, checks the outputs, calls this and prints.
+`infer-bt run` is a thin client of `run_with_outputs`: it parses the options, checks the outputs, calls it and prints.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ class StatusPublisher:
         self.robot.publish_status(json.dumps(status))
 
 
-def run_session(mission, tree: str | None, seed: int | None, outputs: RunOutputs, driver: str = "tree",
+def run_with_outputs(mission, tree: str | None, seed: int | None, outputs: RunOutputs, driver: str = "tree",
                 note: Callable[[str, str], None] = lambda line, kind: None, robot=None,
                 realtime: bool | None = None, stale_s: float = STALE_S) -> RunResult:
     """Run ``mission`` (``driver``: ``tree``, the executive, or ``expert``, the privileged reference) and write its
