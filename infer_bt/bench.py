@@ -332,42 +332,24 @@ def _rss_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
 
 
-def soak_mission(base, i: int, seed: int):
-    """Run ``i`` of a soak: ``base`` with a fresh world seed and every failure moved up to 10 m along its leg (and
-    to a random side), all drawn from ``(seed, i)``."""
-    rng = np.random.default_rng([seed, i])
-    failures = []
-    length = base.world.length_m
-    for f in base.failures:
-        upd: dict = {}
-        if f.at_m is not None:
-            upd["at_m"] = float(np.clip(f.at_m + rng.uniform(-10.0, 10.0), 5.0, length - 5.0))
-        if f.type in ("dynamic_obstacle", "local_minimum"):
-            upd["side"] = str(rng.choice(["left", "right"]))
-        failures.append(f.model_copy(update=upd))
-    m = base.model_copy(update={"failures": failures, "seed": int(rng.integers(2**31))})
-    m._source = base._source
-    return m
-
-
-def bench_soak(runs: int = 10, seed: int = 0, mission: str = "campus_300m",
+def bench_soak(runs: int = 10, first: int = 0, preset: str = "realistic",
                on_run=None) -> dict[str, float | str | None | list]:
-    """``runs`` runs of ``mission`` in one process, each with a new seed and moved failures, recording to Rerun:
-    crashes, outcomes, and the resident memory at the start and end of each run. A leak in the recording, the
-    blackboard, the action buffer or the onset tracker shows as memory that grows run after run."""
+    """``runs`` campaign routes (the dev stream's, from its ``first``-th: `evaluation.campaign.draw_route`) in one
+    process, recording to Rerun: crashes, outcomes, and the resident memory at the start and end of each run. A leak
+    in the recording, the blackboard, the action buffer or the onset tracker shows as memory that grows run after
+    run."""
     import gc
 
+    from .evaluation.campaign import draw_route
     from .mission.runner import MissionRunner, load_policy
-    from .mission.schema import load_mission
     from .viz.rerun_log import RerunLogger
 
     hold_threads(1)
-    base = load_mission(mission)
-    policy = load_policy(base.policy)
+    policy = load_policy("default")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(runs):
-            m = soak_mission(base, i, seed)
+            m = draw_route("dev", first + i, preset=preset)
             gc.collect()
             start = _rss_mb()
             try:

@@ -44,12 +44,15 @@ class Observation:
         t: time in seconds since the robot was started.
         extras: driver-specific extras. The simulator puts ground truth here (route progress, collisions) for
             evaluation only; the executive must not read it.
+        map_pose: optional ``(x, y, yaw)`` from a map-based localiser, in the route's frame (None: the robot has no
+            localiser; the executive then aligns the route to the odometry itself).
     """
 
     images: np.ndarray
     pose: np.ndarray
     t: float
     extras: dict[str, Any] = field(default_factory=dict)
+    map_pose: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

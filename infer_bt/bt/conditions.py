@@ -390,7 +390,8 @@ class LegReached(ServiceBehaviour):
 
     Reached means within ``radius_m`` of the goal, or past the goal line (the line through the goal square to its
     heading) by at most ``width_m`` and within ``width_m`` to either side — a robot that swerved round an obstacle still finishes the leg.
-    The runner writes the goal (x, y, yaw) at the start of each leg.
+    The runner writes the goal (x, y, yaw) at the start of each leg. Where the robot knows its progress only within a
+    tolerance (drifting odometry, ``goal_tolerance_m`` from the runner), the goal line counts that much before it.
 
     Args:
         radius_m: distance to the goal that counts as reached.
@@ -400,9 +401,13 @@ class LegReached(ServiceBehaviour):
     INPUT_PORTS = {
         "pose": PortInformation(np.ndarray, description="from Perceive"),
         "goal": PortInformation(np.ndarray, description="(x, y, yaw) of the leg's end, written by the runner"),
+        "goal_tolerance_m": PortInformation(float, description="how far before the goal line the leg may end: the "
+                                            "progress's uncertainty, written by the runner (0 when exact)",
+                                            required=False, default_value=0.0),
     }
     OUTPUT_PORTS = {"leg_reached": PortInformation(bool, description="read by the runner", default_value=False)}
-    DEFAULT_KEYS = {"pose": "/pose", "goal": "/goal", "leg_reached": "/leg_reached"}
+    DEFAULT_KEYS = {"pose": "/pose", "goal": "/goal", "leg_reached": "/leg_reached",
+                    "goal_tolerance_m": "/goal_tolerance_m"}
     STATUSES = "SUCCESS once reached (and leg_reached set), else FAILURE"
 
     def __init__(self, name: str, services: Services, radius_m: Annotated[float, tunable("goal_radius_m")],
@@ -418,7 +423,8 @@ class LegReached(ServiceBehaviour):
         d = pose[:2] - goal[:2]
         along = d[0] * np.cos(goal[2]) + d[1] * np.sin(goal[2])
         across = -d[0] * np.sin(goal[2]) + d[1] * np.cos(goal[2])
-        reached = float(np.hypot(*d)) <= self.radius_m or (0.0 <= along <= self.width_m and abs(across) <= self.width_m)
+        early = float(self.read("goal_tolerance_m", 0.0) or 0.0)
+        reached = float(np.hypot(*d)) <= self.radius_m or (-early <= along <= self.width_m and abs(across) <= self.width_m)
         self._set_output("leg_reached", bool(reached))
         self.feedback_message = f"{np.hypot(*d):.1f} m to the goal"
         return Status.SUCCESS if reached else Status.FAILURE

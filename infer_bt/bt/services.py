@@ -175,10 +175,10 @@ def _tick(tree: "py_trees.trees.BehaviourTree") -> None:
 
 
 def executive_blackboard(name: str) -> "py_trees.blackboard.Client":
-    """The blackboard client of whoever drives a tree: writes the leg ``goal`` and ``leg_path``, the
-    ``action_buffer``, the ``recovery_memory`` and ``leg_reached``; reads the ``perception``."""
+    """The blackboard client of whoever drives a tree: writes the leg ``goal``, ``goal_tolerance_m`` and
+    ``leg_path``, the ``action_buffer``, the ``recovery_memory`` and ``leg_reached``; reads the ``perception``."""
     bb = py_trees.blackboard.Client(name=name)
-    for key in ("goal", "leg_path", "action_buffer", "recovery_memory", "leg_reached"):
+    for key in ("goal", "goal_tolerance_m", "leg_path", "action_buffer", "recovery_memory", "leg_reached"):
         bb.register_key(key, access=py_trees.common.Access.WRITE, remap_to="/" + key)
     bb.register_key("perception", access=py_trees.common.Access.READ, remap_to="/perception")
     return bb

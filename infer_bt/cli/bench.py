@@ -8,9 +8,7 @@ import typer
 from rich.table import Table
 
 from .app import bench_app, console, out
-from .inputs import (
-    load_policy_arg,
-)
+from .inputs import load_policy_arg, one_of
 
 
 @bench_app.command("sim")
@@ -63,27 +61,28 @@ def bench_run(
 
 @bench_app.command("soak")
 def bench_soak(
-    runs: int = typer.Option(10, min=1, help="runs of the mission in one process"),
-    seed: int = typer.Option(0, min=0, max=2**32 - 1, help="draws every run's world seed and failure placements"),
-    mission: str = typer.Option("campus_300m", help="the mission (a built-in name or a path)"),
+    runs: int = typer.Option(10, min=1, help="campaign routes run one after the other in one process"),
+    first: int = typer.Option(0, min=0, max=10_000_000, help="the first route of the campaign's dev stream"),
+    preset: str = typer.Option("realistic", help="realism of every route: realistic, ideal"),
     json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Run a mission again and again with new seeds and moved failures, recording to Rerun: crashes, outcomes, and
-    resident memory at the start and end of every run (a leak shows as growth from the first run's end to the
-    last's)."""
+    """Run campaign routes (drawn worlds and failures, as `infer-bt campaign`) one after the other in one process,
+    recording to Rerun: crashes, outcomes, and resident memory at the start and end of every run (a leak shows as
+    growth from the first run's end to the last's)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from ..bench import bench_soak as run_bench
 
+    one_of("--preset", preset, ("ideal", "realistic"))
     with Progress(TextColumn("soak"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
                   TimeElapsedColumn(), console=console, transient=True) as bar:
         task = bar.add_task("soak", total=runs, last="")
-        figures = run_bench(runs, seed, mission, on_run=lambda r: bar.update(
+        figures = run_bench(runs, first, preset, on_run=lambda r: bar.update(
             task, advance=1, last=f"{r['outcome']} · RSS {r['rss_end_mb']:.0f} MB"))
     if json_flag:
         print(json.dumps(figures))
         return
-    t = Table(title=f"bench soak · {runs} runs of {mission}")
+    t = Table(title=f"bench soak · {runs} {preset} campaign routes from dev route {first}")
     for c in ("run", "seed", "outcome", "distance (m)", "RSS start (MB)", "RSS end (MB)"):
         t.add_column(c)
     for r in figures["per_run"]:

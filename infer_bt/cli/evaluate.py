@@ -53,6 +53,8 @@ def eval_cmd(
     settings: Optional[list[str]] = typer.Option(None, "--set", help="a tree parameter for every run, KEY=VALUE "
                                                  "(repeatable; a mission's recovery: key, as `infer-bt params` lists "
                                                  "them): e.g. --set memory_radius_m=0 switches the memory off"),
+    preset: Optional[str] = typer.Option(None, help="run every mission under this realism preset (ideal, realistic) in "
+                                         "place of its own realism: section"),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
     """Det. SR, Han. SR and time from first detection to recovery / get_help, per failure type and tree (the
@@ -77,6 +79,11 @@ def eval_cmd(
     json_out = check_outputs([f for m in specs for f in mission_inputs(m)], force, json=json_out)["json"]
     if without_failures:
         specs = [m.model_copy(update={"failures": []}) for m in specs]
+    if preset is not None:
+        from ..sim.realism import PRESETS, RealismSpec
+
+        one_of("--preset", preset, tuple(PRESETS))
+        specs = [m.model_copy(update={"realism": RealismSpec.model_validate({"preset": preset})}) for m in specs]
     if settings:
         specs = [with_settings(m, settings) for m in specs]
     if detector is not None:
@@ -108,7 +115,7 @@ def eval_cmd(
         except ValueError as e:  # --ray without Ray, or no cluster at the address
             bad_input(str(e))
     t = Table(title=f"scenario missions · {seeds} {split} seeds (from {result['first_seed']})"
-              + (f" · policy {policy}" if policy else ""))
+              + (f" · policy {policy}" if policy else "") + (f" · {preset}" if preset else ""))
     for c in ("failure", "detector", "tree", "Det. SR", "Han. SR", "time (s)", "false det.", "step (ms)", "outcomes"):
         t.add_column(c)
     for row in table_rows(result):
@@ -118,7 +125,7 @@ def eval_cmd(
         if r["outcome"] == "error":
             say(f"{r['mission']} · {r['tree']} · seed {r['seed']}: {r['reason']}", "red", "run failed: ")
     if json_out:
-        write_or_report(json_out, json.dumps(result, indent=1))
+        write_or_report(json_out, json.dumps({**result, "preset": preset} if preset else result, indent=1))
 
 
 @app.command("guard-report")

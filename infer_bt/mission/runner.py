@@ -22,17 +22,21 @@ import py_trees
 from py_trees.common import Status
 
 from ..bt.loader import build_tree, check_tree
+from ..bt.navigation import FollowPolicy
 from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
 from ..bt.tree_source import TreeSource, find_tree, read_tree
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.leg_path import LegPath
 from ..recovery.memory import RecoveryMemory
-from ..robot import GroundTruth, Robot
+from ..robot import CONTROL_DT, GroundTruth, Robot
+from ..sim.flawed_robot import FlawedRobot, planned_route
 from ..sim.robot import SimRobot
 from ..sim.route import Route
 from ..specfile import SpecError
 from .realtime import STALE_S, RateKeeper, SensorWatchdog
 from .robot_view import ObservedRobot, observed
+from .route_file import route_from_waypoints
+from .route_tracking import RouteTracker
 from .schema import MissionSpec
 from .summary import RunRecord, TraceWriter
 
@@ -265,9 +269,13 @@ class MissionRunner:
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
         route = route or mission_route(mission)  # a route file: the same code path as on a robot
         if robot is None:
-            self.robot: SimRobot | ObservedRobot = SimRobot(mission.world, seed=self.seed, failures=mission.failures,
-                                                            rig=rig, render=render, renderer=renderer)
-            self.route = route or self.robot.world.route
+            flaws = mission.realism
+            sim_args: dict[str, Any] = dict(seed=self.seed, failures=mission.failures, rig=rig, render=render,
+                                            renderer=renderer)
+            self.robot: SimRobot | ObservedRobot = (SimRobot(mission.world, **sim_args) if flaws.ideal else
+                                                    FlawedRobot(mission.world, realism=flaws, **sim_args))
+            planned = None if route is not None else planned_route(self.robot.world.route, flaws.route, self.seed)
+            self.route = route or (route_from_waypoints(planned) if planned is not None else self.robot.world.route)
         else:  # the route given: a route file, else the route the mission's world spec lays out (not the world)
             if route is None:
                 from ..sim.route import build_route
@@ -284,6 +292,7 @@ class MissionRunner:
         self.goal_views = goal_views or getattr(self.robot, "route_goal_views", None)
         self.truth: GroundTruth | None = self.robot if isinstance(self.robot, GroundTruth) else None  # for the summary
         self.ends_m = leg_ends_m(mission, self.route)
+        self.tracker = RouteTracker(self.route.pts[::4]) if mission.aligned() else None
         self.rate = RateKeeper() if (realtime if realtime is not None else robot is not None) else None
         self.watchdog = SensorWatchdog(stale_s)
         self.guard = GuardedRobot(self.robot, getattr(self.robot, "limits", None))
@@ -323,11 +332,30 @@ class MissionRunner:
         self.services.event(kind, detail)
 
     # --- legs -----------------------------------------------------------------------------------------------
-    def _start_leg(self) -> None:
-        route = self.route
-        self.bb.goal = np.asarray(route.pose_at(self.ends_m[self.leg_i]), float)
+    def _leg_in_odometry(self) -> None:
+        """The leg's goal and path, as the tree reads them against its odometry pose: through the tracker's transform
+        when the executive aligns the route, else as given."""
         start_m = self.ends_m[self.leg_i - 1] if self.leg_i else 0.0
-        self.bb.leg_path = leg_path(route, start_m, self.ends_m[self.leg_i])
+        goal = np.asarray(self.route.pose_at(self.ends_m[self.leg_i]), float)
+        path = leg_path(self.route, start_m, self.ends_m[self.leg_i])
+        if self.tracker is not None:
+            goal, path = self.tracker.to_odom(goal), LegPath.of(self.tracker.points_to_odom(path.pts))
+            self.bb.goal_tolerance_m = self.mission.odometry_tolerance * (self.ends_m[self.leg_i] - start_m)
+        self.bb.goal, self.bb.leg_path = goal, path
+
+    def _track_route(self) -> None:
+        """Move the tracker on by this tick's odometry (and localiser), and the leg with it."""
+        obs = self.services.observation
+        if self.tracker is None or obs is None or self.done:
+            return
+        p = self.perception()
+        following = isinstance(self.root.tip(), FollowPolicy) and p is not None and not bool(p.ood)
+        if self.tracker.update(obs.pose, obs.map_pose, following, CONTROL_DT):
+            self._leg_in_odometry()
+
+    def _start_leg(self) -> None:
+        start_m = self.ends_m[self.leg_i - 1] if self.leg_i else 0.0
+        self._leg_in_odometry()
         self.bb.leg_reached = False
         self.leg_t0 = self.robot.t
         self.policy.reset()
@@ -363,6 +391,7 @@ class MissionRunner:
             self._notify("on_tick", self)
             return
         tick_once(self.tree, self.guard)
+        self._track_route()
         sim: Any = self.truth  # the simulator's own calls below (a robot without ground truth has no failures)
         for ev in sim.pop_failure_events() if sim is not None else ():
             self.rec.failures.append(ev.as_dict())
@@ -398,6 +427,19 @@ class MissionRunner:
             leg = self.mission.legs[self.leg_i]
             self._finish("timeout", f"leg {leg.name!r} exceeded its {leg.time_budget_s:g} s budget", "timeout")
         self._notify("on_tick", self)  # after the checks, so observers see every event of this tick
+
+    def _realism_summary(self) -> dict | None:
+        """The flaws the run had (None in the ideal world) and, when the route was aligned, the odometry's error at
+        the end against the truth and the route tracker's (both in metres)."""
+        if not isinstance(self.robot, FlawedRobot):
+            return None
+        out: dict = {"preset": self.mission.realism.preset}
+        truth = self.robot.pose[:2]
+        out["odometry_error_m"] = round(float(np.hypot(*(self.robot.odometry.pose[:2] - truth))), 3)
+        if self.tracker is not None:
+            out["tracked_error_m"] = round(float(np.hypot(*(self.tracker.to_map(self.robot.odometry.pose)[:2] - truth))), 3)
+            out["route_fits"] = self.tracker.fits
+        return out
 
     def request_stop(self, reason: str) -> None:
         """End the run before the next tick, as Ctrl-C does (robot stopped, summary complete); safe from a signal
@@ -455,6 +497,7 @@ class MissionRunner:
             self.rec.sites = [dict(s) for s in self.robot.world.sites] if self.robot.world is not None else []
             self.rec.ground_truth = self.truth is not None
             self.rec.realtime = self.rate.summary() if self.rate is not None else None
+            self.rec.realism = self._realism_summary()
             self._notify("on_end", self)
         return self.rec
 

@@ -15,6 +15,7 @@ from pydantic import (
 )
 
 from ..shipped import MISSION_SUFFIXES, resolve
+from ..sim.realism import RealismSpec
 from ..sim.spec import MAX_WORLD_M, MIN_PLACED_M, FailureSpec, WorldSpec
 from ..specfile import Setting, SpecError, SpecModel, read_yaml, validate
 from ..tree_parameters import section as tunables_of
@@ -118,6 +119,17 @@ class MissionSpec(SpecModel):
     robot: Literal["sim", "ros2"] = Field(default="sim", description="the robot the mission drives: sim (the built-in "
                                           "simulator) or ros2 (a ROS 2 robot over DDS; --robot overrides)")
     ros2: Ros2Spec = Field(default_factory=Ros2Spec, description="the ROS 2 robot's topics and settings")
+    realism: RealismSpec = Field(default_factory=RealismSpec,
+                                 description="the simulated robot's flaws: preset ideal (the default) or realistic, "
+                                             "and any part set apart from it (docs/realism.md)")
+    route_frame: Literal["odometry", "aligned"] | None = Field(
+        default=None, description="how the executive reads the route against the pose: odometry (the route is in "
+                                  "the odometry frame, exactly) or aligned (it aligns the route to the odometry as it "
+                                  "drives, through the localiser when the robot has one); default: odometry in the "
+                                  "ideal world and on a ROS 2 robot, aligned under any other realism")
+    odometry_tolerance: float = Field(default=0.02, ge=0.0, le=0.2,
+                                      description="with an aligned route: the share of a leg's length by which "
+                                                  "odometry may misjudge it (a leg may end that much before its goal)")
     _source: tuple[str, dict] = PrivateAttr(default=("", {}))  # file and key-path -> line, for errors found later
 
     def error(self, field: tuple, message: str) -> SpecError:
@@ -125,6 +137,12 @@ class MissionSpec(SpecModel):
         path, lines = self._source
         line = next((lines[field[:n]] for n in range(len(field), -1, -1) if field[:n] in lines), None)
         return SpecError(path or self.name, line, ".".join(map(str, field)), message)
+
+    def aligned(self) -> bool:
+        """Does the executive align the route to the odometry (`route_frame`, or its default)?"""
+        if self.route_frame is not None:
+            return self.route_frame == "aligned"
+        return self.robot == "sim" and not self.realism.ideal
 
     def route_path(self) -> Path | None:
         """The route file, resolved against the mission file's folder (None: the world's own route)."""

@@ -40,6 +40,7 @@ class RunRecord:
     track: dict[str, list] = field(default_factory=lambda: {k: [] for k in TRACK_KEYS})
     ground_truth: bool = True  # False: a robot without a simulator's ground truth (no collisions, no failure events)
     realtime: dict | None = None  # on a robot: the control rate held (`RateKeeper.summary`: ticks, overruns)
+    realism: dict | None = None  # a simulated robot with flaws: the preset, and how the route was tracked
 
     def track_tick(self, t_s: float, pose, score: float | None, bound: float | None, kl: float | None, ood: bool | None) -> None:
         tr = self.track
@@ -69,6 +70,7 @@ class RunRecord:
             "world": self.world, "sites": self.sites, "track": self.track,
             **({} if self.ground_truth else {"ground_truth": False}),  # additive: said only when there was none
             **({"realtime": self.realtime} if self.realtime is not None else {}),  # additive: on a robot
+            **({"realism": self.realism} if self.realism is not None else {}),  # additive: under flaws
         }
 
     def write(self, path: str | Path) -> None:

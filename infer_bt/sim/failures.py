@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .pedestrians import Crowd, close_pedestrian
+from .pedestrians import Crowd, WalkIn, close_pedestrian
 from .spec import FailureSpec
 from .style import BARRIER_COLOURS
 from .world import PEDESTRIAN_RADIUS, ROBOT_RADIUS, Kind, World
@@ -81,9 +81,11 @@ class FailureSchedule:
     robot comes within ``ahead_m`` of the site. Everything else takes effect when its trigger is reached.
     """
 
-    def __init__(self, specs: list[FailureSpec], world: World, seed: int):
+    def __init__(self, specs: list[FailureSpec], world: World, seed: int, pedestrian_model=None):
         self.world = world
         self.rng = np.random.default_rng([seed, 3])
+        self.pedestrian_model = pedestrian_model  # a `PedestrianModel` (None: the scripted close pedestrian)
+        self.walk_rng = np.random.default_rng([seed, 25])  # its draws: the ideal world's stay the same
         self.pending: list[FailureSpec] = []
         self.static_sites: list[tuple[FailureSpec, float, str | None]] = []
         self.events: list[FailureEvent] = []
@@ -130,6 +132,29 @@ class FailureSchedule:
                 break
         return distance, bearing
 
+    def _walk_in(self, spec: FailureSpec, s: float, pose: np.ndarray, side: str, distance: float, bearing: float,
+                 speed: float) -> tuple[float, WalkIn | None, float]:
+        """The close pedestrian's linger (drawn around ``spec.linger_s`` when the model spreads it), its walk in
+        (None: it appears in place) and the route progress it stays until (-inf: it leaves after its linger)."""
+        m = self.pedestrian_model
+        if m is None:
+            return spec.linger_s, None, -np.inf
+        linger = spec.linger_s * float(np.exp(m.linger_spread * self.walk_rng.standard_normal())) \
+            if m.linger_spread > 0 else spec.linger_s
+        stays = m.stay_p > 0 and bool(self.walk_rng.random() < m.stay_p)
+        robot_speed = max(speed, 0.0)
+        walk = WalkIn(m.approach_speed_m_s, robot_speed)
+        ahead = (robot_speed * walk.walk_m / walk.speed if m.approach else 0.0) + distance * np.cos(np.radians(bearing))
+        stay = s + ahead + 1.0 if stays else -np.inf
+        if not m.approach:
+            return linger, None, stay
+        route = self.world.route
+        k = route.index_at(s + ahead)
+        _, _, lateral = route.project(pose[:2])
+        sign = 1.0 if side == "left" else -1.0
+        room = float(route.half_width[k]) - 0.3 - sign * lateral - distance * np.sin(np.radians(bearing))
+        return linger, WalkIn(walk.speed, robot_speed, room_m=room), stay
+
     def update(self, t: float, s: float, pose: np.ndarray, crowd: Crowd, speed: float = 0.0) -> list[FailureEvent]:
         """Trigger what is due at time ``t``, route progress ``s`` (the robot at ``pose``, driving at ``speed``);
         returns the new events."""
@@ -154,7 +179,9 @@ class FailureSchedule:
                 event_side = side if spec.type == "local_minimum" else None
             elif spec.type == "dynamic_obstacle":
                 distance, bearing = self._step_in(spec, speed)
-                crowd.add(close_pedestrian(pose, side, distance, bearing, spec.linger_s, self.world.style, self.rng))
+                linger, walk_in, stay = self._walk_in(spec, s, pose, side, distance, bearing, speed)
+                crowd.add(close_pedestrian(pose, side, distance, bearing, linger, self.world.style, self.rng, walk_in,
+                                           stay))
                 event_side = side
             elif spec.type == "infeasible_goal":
                 self.goal_feasible = False

@@ -26,7 +26,11 @@ class Pedestrian:
 
     Attributes:
         kind: ``crossing`` | ``ahead`` | ``oncoming`` | ``close`` (the injected failure).
-        linger_s: time to stand at the first waypoint before walking on (the close-range one lingers).
+        linger_s: time to stand before walking on toward waypoint ``linger_at`` (0: where it starts; the close-range
+            one lingers, and a nominal walker may stop in the path).
+        stay_until_s: it also stands until the robot's route progress passes this (the robot has gone round it).
+        keep_off_m: it does not step nearer to the robot than this, centre to centre (0: it walks on regardless; a
+            person who walks in beside a robot does not then walk into it).
         vanish: disappear after the last waypoint (through a door, out of view) instead of standing there.
     """
 
@@ -38,6 +42,9 @@ class Pedestrian:
     height: float = 1.75
     trigger_s: float = -np.inf
     linger_s: float = 0.0
+    linger_at: int = 0
+    stay_until_s: float = -np.inf
+    keep_off_m: float = 0.0
     vanish: bool = True
     yields: bool = True
     wp: int = 0
@@ -73,7 +80,7 @@ class Pedestrian:
             if robot_s < self.trigger_s:
                 return
             self.started = True
-        if self.linger_s > 0.0:
+        if self.wp == self.linger_at and (self.linger_s > 0.0 or robot_s < self.stay_until_s):
             self.linger_s -= dt
             return
         if self.wp >= len(self.waypoints):
@@ -91,6 +98,9 @@ class Pedestrian:
         if self.yields and d_robot < YIELD_M and heading @ to_robot > np.cos(np.deg2rad(45.0)) * d_robot:
             return  # heading straight at the robot: wait for it to pass
         step = min(dist, self.speed * dt)
+        if self.keep_off_m > 0 and d_robot - step < self.keep_off_m and \
+                float(np.linalg.norm(robot_xy - (self.pos + heading * step))) < min(d_robot, self.keep_off_m):
+            return  # the step would bring it into the robot's way: it waits
         self.pos = self.pos + heading * step
         self.vel = heading * self.speed
         self.facing = heading
@@ -195,18 +205,61 @@ def nominal_crowd(route: Route, style: Style, rng: np.random.Generator) -> Crowd
 
 
 def close_pedestrian(
-    pose: np.ndarray, side: str, distance: float, bearing_deg: float, linger_s: float, style: Style, rng: np.random.Generator
+    pose: np.ndarray, side: str, distance: float, bearing_deg: float, linger_s: float, style: Style, rng: np.random.Generator,
+    walk_in: "WalkIn | None" = None, stay_until_s: float = -np.inf,
 ) -> Pedestrian:
     """The NF3 failure: a pedestrian at ``distance`` (centre to centre) at ``bearing_deg`` to one side.
 
-    It stands for ``linger_s``, then walks away sideways, out of the path, and vanishes.
+    It stands for ``linger_s``, then walks away sideways, out of the path, and vanishes. With ``walk_in`` it first
+    walks there from out of view, timed to arrive as the robot, driving on, has the pedestrian at that distance and
+    bearing. It stands until the robot's route progress passes ``stay_until_s`` too (the robot has gone round it).
     """
     sign = 1.0 if side == "left" else -1.0
-    a = pose[2] + sign * np.deg2rad(bearing_deg)
-    pos = pose[:2] + distance * np.array([np.cos(a), np.sin(a)])
+    heading = np.array([np.cos(pose[2]), np.sin(pose[2])])
     away = np.array([-np.sin(pose[2]), np.cos(pose[2])]) * sign
+    ahead = heading * (walk_in.robot_speed * walk_in.walk_m / walk_in.speed if walk_in is not None else 0.0)
+    a = pose[2] + sign * np.deg2rad(bearing_deg)
+    pos = pose[:2] + ahead + distance * np.array([np.cos(a), np.sin(a)])
+    colours, height = _colours(style, rng), float(rng.uniform(1.65, 1.85))
     toward_robot = (pose[:2] - pos) / max(np.linalg.norm(pose[:2] - pos), 1e-9)
-    return Pedestrian(
-        "close", pos, [pos + away * 4.0], 1.0, _colours(style, rng), float(rng.uniform(1.65, 1.85)),
-        linger_s=linger_s, vanish=True, yields=False, started=True, facing=toward_robot,
-    )
+    if walk_in is None:
+        return Pedestrian("close", pos, [pos + away * 4.0], 1.0, colours, height,
+                          linger_s=linger_s, stay_until_s=stay_until_s, vanish=True, yields=False, started=True,
+                          facing=toward_robot)
+    aside = min(walk_in.walk_m * np.cos(np.deg2rad(WALK_IN_BACK_DEG)), max(walk_in.room_m, 0.0))
+    behind = np.sqrt(max(walk_in.walk_m**2 - aside**2, 0.0))
+    start = pos + away * aside - heading * behind
+    return Pedestrian("close", start, [pos, pos + away * 4.0], walk_in.speed, colours, height, linger_s=linger_s,
+                      linger_at=1, stay_until_s=stay_until_s, keep_off_m=WALK_IN_KEEP_OFF_M, vanish=True, yields=False, started=True)
+
+
+WALK_IN_BACK_DEG = 45.0  # the walk in starts this far behind the side: out of the side camera's view (±70°)
+WALK_IN_KEEP_OFF_M = 0.5  # a walker-in keeps this far from the robot's centre (contact is at 0.44 m)
+
+
+@dataclass(frozen=True)
+class WalkIn:
+    """How the close pedestrian walks in (`PedestrianModel.approach`).
+
+    Attributes:
+        speed: its walking speed, m/s.
+        robot_speed: the robot's speed when it set off (its arrival is timed by it).
+        walk_m: how far it walks in.
+        room_m: how far out to the side there is room to start (the tube's edge).
+    """
+
+    speed: float
+    robot_speed: float
+    walk_m: float = 3.5
+    room_m: float = 3.0
+
+
+def stops_in_path(crowd: Crowd, model, rng: np.random.Generator) -> None:
+    """Some nominal walkers ahead stop in the path for a while (``model``: a `PedestrianModel`): each with chance
+    ``nominal_stop_p``, halfway along its walk, for a time drawn in ``nominal_stop_s``."""
+    for p in crowd.pedestrians:
+        if p.kind != "ahead" or len(p.waypoints) < 3:
+            continue
+        if rng.random() < model.nominal_stop_p:
+            p.linger_at = len(p.waypoints) // 2
+            p.linger_s = float(rng.uniform(*model.nominal_stop_s))

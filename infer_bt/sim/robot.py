@@ -10,7 +10,8 @@ import numpy as np
 from ..robot import CONTROL_DT, Observation
 from .failures import FailureEvent, FailureSchedule
 from .kinematics import Limits, UnicycleState, integrate, step_velocity
-from .pedestrians import Crowd, nominal_crowd
+from .pedestrians import Crowd, nominal_crowd, stops_in_path
+from .realism import PedestrianModel
 from .render import CameraRig
 from .renderers import make_renderer
 from .spec import FailureSpec, WorldSpec
@@ -56,6 +57,8 @@ class SimRobot:
         start_s: route distance to start at.
         depth_labels: also put each frame's pooled inverse depth in ``Observation.extras["inv_depth"]`` (for
             `collect --depth`; None otherwise, so missions do not pay for it).
+        pedestrian_model: how pedestrians walk in, linger and stop (`sim.realism.PedestrianModel`; None: as
+            scripted, the ideal world's).
     """
 
     def __init__(
@@ -70,6 +73,7 @@ class SimRobot:
         start_s: float = 0.0,
         depth_labels: bool = False,
         renderer: str = "compiled",
+        pedestrian_model: PedestrianModel | None = None,
     ):
         self.world = world if isinstance(world, World) else build_world(world, seed)
         self._spec = None if isinstance(world, World) else world  # for the goal views' world, without failures
@@ -83,7 +87,9 @@ class SimRobot:
         self.renderer_kind = renderer
         route = self.world.route
         self.crowd = nominal_crowd(route, self.world.style, np.random.default_rng([seed, 2])) if pedestrians else Crowd()
-        self.failures = FailureSchedule(list(failures or []), self.world, seed)
+        if pedestrian_model is not None and pedestrian_model.nominal_stop_p > 0:
+            stops_in_path(self.crowd, pedestrian_model, np.random.default_rng([seed, 24]))
+        self.failures = FailureSchedule(list(failures or []), self.world, seed, pedestrian_model)
         self.state = UnicycleState(pose=route.pose_at(start_s))
         self.t = 0.0
         self.ticks = 0
