@@ -130,6 +130,8 @@ PARAMETERS: dict[str, TreeParameter] = {p.name: p for p in (
     _p("further_m", float, 0.8, "m", "... and its straight advance", ge=0.0, le=5.0),
     _p("route_ahead_m", float, 6.0, "m", "route: a sidestep toward where the leg's path bends within this far "
        "passes along the path; 0 switches it off", ge=0.0, le=30.0),
+    _p("return_off_m", float, 0.0, "m", "route: while the pose lies farther than this from the leg's path, the "
+       "policy's turn steers back toward the path ahead, until half as far; 0 switches it off", ge=0.0, le=10.0),
     _p("route_min_deg", float, 25.0, "deg", "... when the path there lies at least this far off the heading",
        ge=0.0, le=90.0),
     _p("look_deg", float, 45.0, "deg", "a goal out of reach (goal-conditioned policies): first turn left in place "

@@ -4,6 +4,8 @@ name: campus_300m
 seed: 4   # the main job's run; `infer-bt eval campus_300m` runs other seeds
 tree: infer
 policy: default
+realism:
+  preset: realistic   # a robot's flaws (docs/realism.md); `eval --preset ideal` gives the simulator's own world
 world:
   style: campus
   segments:

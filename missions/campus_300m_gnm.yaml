@@ -4,6 +4,8 @@ name: campus_300m_gnm
 seed: 4   # `infer-bt eval campus_300m_gnm` runs other seeds
 tree: infer
 policy: gnm        # goal-conditioned: the route is a chain of goal views every 2 m
+realism:
+  preset: realistic   # a robot's flaws (docs/realism.md); `eval --preset ideal` gives the simulator's own world
 world:
   style: campus
   segments:

@@ -5,6 +5,8 @@ name: campus_corridor
 seed: 4
 tree: infer
 policy: default
+realism:
+  preset: realistic   # a robot's flaws (docs/realism.md); `eval --preset ideal` gives the simulator's own world
 world:
   style: campus
   segments:

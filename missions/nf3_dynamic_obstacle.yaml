@@ -13,8 +13,6 @@ detection:
 legs:
   - {name: scenario, end_m: 25, time_budget_s: 90}
 failures:
-  # reaction_s: a drawn placement the robot would touch within 0.35 s of driving straight on is drawn again: one
-  # control period to see it (0.1 s), and the 0.16 m the platform needs to stop from 0.7 m/s at 1.5 m/s² (0.23 s of
-  # driving). A pedestrian nearer than that steps onto the robot, and a run with it tests nothing an executive can
-  # do (reaction_s: 0 keeps every draw).
-  - {type: dynamic_obstacle, t_s: 8.0, reaction_s: 0.35}
+  # every draw kept (reaction_s: 0), the paper's protocol: a pedestrian may step in 0.1 s from contact, where no stop
+  # can prevent it. `dynamic_obstacle_reaction` redraws those (reaction_s: 0.35).
+  - {type: dynamic_obstacle, t_s: 8.0}

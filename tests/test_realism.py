@@ -229,7 +229,8 @@ def test_a_nominal_walker_ahead_stops_in_the_path():
 # --- route knowledge and tracking ---------------------------------------------------------------------------------
 def test_the_planned_route_is_coarse_and_off_by_the_maps_error():
     world = SimRobot(world_spec("park", length=200.0), seed=1, render=False).world
-    pts = planned_route(world.route, RouteKnowledge(every_m=5.0, offset_m=0.3, offset_span_m=20.0), seed=1)
+    pts, at = planned_route(world.route, RouteKnowledge(every_m=5.0, offset_m=0.3, offset_span_m=20.0), seed=1)
+    assert at[0] == 0.0 and at[-1] == pytest.approx(world.route.length) and len(at) == len(pts)
     assert np.allclose(np.hypot(*np.diff(pts, axis=0)[:-1].T), 5.0, atol=0.5)
     offsets = np.array([world.route.project(p)[2] for p in pts])
     assert offsets[0] == pytest.approx(0.0, abs=1e-6) and 0.15 < np.sqrt(np.mean(offsets**2)) < 0.5
@@ -247,12 +248,16 @@ def _l_route():
 def test_the_tracker_takes_the_drift_out_across_the_route_and_at_a_bend():
     route = _l_route()
     odo = Odometry(OdometryModel(scale_error=0.03, yaw_bias_deg_per_m=0.3), np.zeros(3), np.random.default_rng(2))
-    tracker = RouteTracker(route[::4])
+    tracker = RouteTracker(route[::4], scale_bound=0.02)
     truth = [np.array([x, y, 0.0 if k < 160 else math.pi / 2]) for k, (x, y) in enumerate(route)]
     worst_odo = worst_tracked = 0.0
     for k, p in enumerate(truth):
         pose = odo.update(p)
         tracker.update(pose, None, following=True, dt=0.1)
+        if k == 150:  # 37.5 m straight: nothing fixes the distance along it, so it is known within 2 % of it
+            assert tracker.along_m == pytest.approx(0.02 * 37.5 * odo.scale, rel=0.02)
+        if k == 210:  # 12.5 m past the bend, which fixed it
+            assert tracker.along_m <= 0.5 + 0.02 * 12.5 * odo.scale
         if k > 200:  # past the bend
             worst_odo = max(worst_odo, float(np.hypot(*(pose[:2] - p[:2]))))
             worst_tracked = max(worst_tracked, float(np.hypot(*(tracker.to_map(pose)[:2] - p[:2]))))
@@ -296,3 +301,13 @@ def test_the_executive_gets_odometry_and_the_evaluation_keeps_the_truth():
     obs = r.observe()
     assert not np.allclose(obs.pose, r.pose) and obs.map_pose is None
     assert abs(np.hypot(*(obs.pose[:2] - r.world.route.pose_at(0.0)[:2])) / r.distance_m - 1.0) <= 0.05 + 1e-6
+
+
+def test_the_tracker_is_not_dragged_off_when_the_robot_leaves_the_path():
+    route = _l_route()
+    tracker = RouteTracker(route[::4])
+    for k in range(400):  # exact odometry; the robot drifts 4 m off the route's first leg while "following"
+        x = 0.1 * k
+        y = 0.0 if x < 10 else min((x - 10) * 0.2, 4.0)
+        tracker.update(np.array([x, y, 0.0]), None, following=True, dt=0.1)
+    assert np.allclose(tracker.to_map(np.array([x, y, 0.0]))[:2], [x, y], atol=1.0)  # not 4 m

@@ -362,3 +362,16 @@ def test_the_tree_and_its_harness_load_without_torch():
     code = ("import sys, infer_bt.bt.loader, infer_bt.testing, infer_bt.mission.schema; "
             "sys.exit(int('torch' in sys.modules or 'numba' in sys.modules))")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_a_robot_strayed_from_the_route_steers_back_only_when_asked():
+    # the path runs along y = 3; the robot starts at the origin facing +x, 3 m right of it, the policy driving straight
+    path = [(-5.0, 3.0), (100.0, 3.0)]
+    off = TreeHarness("infer", "ok*40", leg_path=path).run(30)
+    assert all(abs(c[1]) < 1e-9 for c in off.tick_commands if c)  # 0 (the default): the policy's command as it is
+    on = TreeHarness("infer", "ok*80", params={"return_off_m": 2.0}, leg_path=path).run(80)
+    turns = [c[1] for c in on.tick_commands if c]
+    assert turns[0] > 0.5 and all(c[0] <= 0.5 + 1e-9 for c in [c for c in on.tick_commands if c][:5])
+    lateral = [abs(3.0 - p[1]) for p in on.poses]
+    assert min(lateral) < 1.0  # steered back within half of 2 m ...
+    assert abs(turns[-1]) < 1e-9  # ... and then the policy drives on as it would

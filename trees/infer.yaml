@@ -53,6 +53,7 @@ parameters:             # exposed to missions (recovery: / detection:); defaults
   - further_deg         # a sidestep that fell short steps again the same way: its turn ...
   - further_m           # ... and its advance, then the same turn back and pass
   - route_ahead_m       # route: a sidestep toward where the path bends within this far passes along it (0: off)
+  - return_off_m        # route: strayed this far from the path, the policy's turn steers back to it (0: off)
   - route_min_deg       # ... when the path there lies at least this far off the heading
   - look_deg            # a goal out of reach: turn this far left in place and re-check ...
   - look_across_deg     # ... then this far right (across); then ask for help

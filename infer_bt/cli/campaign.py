@@ -10,7 +10,7 @@ import typer
 from rich.table import Table
 
 from .app import app, bad_input, console, out
-from .inputs import check_outputs, one_of, write_or_report
+from .inputs import check_outputs, one_of, with_settings, write_or_report
 
 
 @app.command("campaign")
@@ -24,6 +24,8 @@ def campaign_cmd(
     tree: str = typer.Option("infer", help="the tree every route runs"),
     policy: str = typer.Option("default", help="the policy (a shipped name or a model folder)"),
     detector: Optional[str] = typer.Option(None, help="the detector (default: the model folder's own)"),
+    settings: Optional[list[str]] = typer.Option(None, "--set", help="a tree parameter for every route, KEY=VALUE "
+                                                 "(repeatable; `infer-bt params` lists them)"),
     workers: int = typer.Option(1, min=1, help="local worker processes; the report is the same for any number"),
     ray: Optional[str] = typer.Option(None, help="run on Ray: auto, local, or a cluster address (the ray extra)"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per run (the benchmarks' setting is 1)"),
@@ -55,8 +57,10 @@ def campaign_cmd(
     for p in presets:
         one_of("--preset", p, tuple(PRESETS))
     paths = check_outputs([], force, json=json_out, plot=plot)
+    probe = draw_route(split, skip, length, presets[0], tree, policy, detector)
+    recovery = with_settings(probe, settings).recovery.model_dump(exclude_unset=True) if settings else {}
     try:
-        probe = draw_route(split, skip, length, presets[0], tree, policy, detector)
+        probe = draw_route(split, skip, length, presets[0], tree, policy, detector, recovery)
         check_policy(probe, read_tree(find_tree(tree)))
     except SpecError as e:
         bad_input(str(e))
@@ -71,10 +75,11 @@ def campaign_cmd(
                 try:
                     results.append(campaign(routes, split, length, p, tree, policy, detector, skip, workers, ray,
                                             threads, on_route=lambda r, task=task, bar=bar: bar.update(
-                                                task, advance=1, last=r["outcome"])))
+                                                task, advance=1, last=r["outcome"]), recovery=recovery))
                 except ValueError as e:  # --ray without Ray, or no cluster at the address
                     bad_input(str(e))
-    t = Table(title=f"campaign · {routes} {split} routes of {length:g} m · tree {tree}")
+    t = Table(title=f"campaign · {routes} {split} routes of {length:g} m · tree {tree}"
+              + "".join(f" · {k}={v}" for k, v in recovery.items()))
     for c in ("preset", "completed", "collisions", "help", "recovered", "unrecoverable → help", "false det./km",
               "recover (s, median)"):
         t.add_column(c)

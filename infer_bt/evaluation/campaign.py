@@ -18,7 +18,8 @@ machine, with any number of workers. What a route draws (`draw_route`):
 A run is judged from its summary (`judge_route`): each failure that took effect is recovered when the run went on
 past it (a later failure took effect, or the route was completed), and an unrecoverable one is handled when the
 run ended in a help request; a detection is false when no failure accounts for it (`FAILURE_NEAR_M` of a placed
-site, `DYNAMIC_WINDOW_S` after a pedestrian stepped in, any time after a blackout), counted per nominal km.
+site, `DYNAMIC_WINDOW_S` after a pedestrian stepped in, any time after a blackout) and no pedestrian stood within
+`PERSON_NEAR_M` (a nominal walker stopped in the path: counted apart), per nominal km.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..mission.schema import LegSpec, MissionSpec
+from ..mission.schema import DetectionSpec, LegSpec, MissionSpec, RecoverySpec
 from ..sim.realism import RealismSpec
 from ..sim.spec import FailureSpec, WorldSpec
 from ..sim.style import FAMILIAR_STYLES
@@ -48,9 +49,13 @@ def route_seed(split: str, i: int) -> int:
     return SPLIT_FIRST_SEED[split] + i
 
 
+N_CONSECUTIVE = 4  # the detection debounce of the built-in missions (tuned on their dev seeds)
+
+
 def draw_route(split: str, i: int, length_m: float = 300.0, preset: str = "realistic", tree: str = "infer",
-               policy: str = "default", detector: str | None = None) -> MissionSpec:
-    """Route ``i`` of the ``split`` stream as a mission (the distributions: this module's docstring)."""
+               policy: str = "default", detector: str | None = None, recovery: dict | None = None) -> MissionSpec:
+    """Route ``i`` of the ``split`` stream as a mission (the distributions: this module's docstring), run with the
+    built-in missions' debounce and ``recovery`` over the tree's parameters."""
     seed = route_seed(split, i)
     rng = np.random.default_rng([seed, 77])
     n_seg = int(rng.integers(2, 5))
@@ -81,6 +86,8 @@ def draw_route(split: str, i: int, length_m: float = 300.0, preset: str = "reali
             for k, e in enumerate(ends)]
     return MissionSpec(name=f"{split}_{i:04d}", seed=int(rng.integers(2**31)), world=world, legs=legs,
                        failures=failures, tree=tree, policy=policy, detector=detector,
+                       detection=DetectionSpec(n_consecutive=N_CONSECUTIVE),
+                       recovery=RecoverySpec.model_validate(recovery or {}),
                        realism=RealismSpec.model_validate({"preset": preset}))
 
 
@@ -93,6 +100,26 @@ def _spots(rng: np.random.Generator, n: int, length_m: float) -> list[float]:
         if n < 2 or np.diff(s).min() >= MIN_GAP_M:
             return [float(x) for x in s]
     return [float(x) for x in np.linspace(lo, hi, n)]
+
+
+PERSON_NEAR_M = 2.0  # a detection with a pedestrian this near (centre to centre) sees a person in the way
+
+
+class DetectionContext:
+    """An observer for judging only: the simulator's nearest pedestrian at each detection (ground truth the
+    executive never reads)."""
+
+    def __init__(self) -> None:
+        self.nearest_m: dict[float, float] = {}
+        self.runner = None
+
+    def on_start(self, runner) -> None:
+        self.runner = runner
+
+    def on_event(self, ev) -> None:
+        if ev.kind == "ood_detected" and self.runner is not None and hasattr(self.runner.robot, "crowd"):
+            robot = self.runner.robot
+            self.nearest_m[round(ev.t_s, 2)] = float(robot.crowd.nearest(robot.pose[:2])[0])
 
 
 def _detection_is_failure(t: float, xy: np.ndarray | None, failures: list[dict], sites: np.ndarray) -> bool:
@@ -109,9 +136,10 @@ def _detection_is_failure(t: float, xy: np.ndarray | None, failures: list[dict],
 PASSED_M = 15.0  # a recoverable failure is behind the robot once its route progress is this far past it
 
 
-def judge_route(d: dict, end_s: float | None = None) -> dict:
-    """One route's summary (and the robot's true route progress at its end) → its failures (each: type,
-    recovered/handled, time to recover), false detections and nominal km."""
+def judge_route(d: dict, end_s: float | None = None, person_m: dict[float, float] | None = None) -> dict:
+    """One route's summary (with the robot's true route progress at its end, and the nearest pedestrian at each
+    detection) → its failures (each: type, recovered/handled, time to recover), false detections, detections of a
+    person in the way (not false: a nominal walker stopped in the path), and nominal km."""
     failures = d["failures"]
     sites = np.array([s["xy"] for s in d.get("sites") or []], float).reshape(-1, 2)
     ts, poses = np.asarray(d["track"].get("t_s") or [], float), d["track"].get("pose") or []
@@ -122,7 +150,9 @@ def judge_route(d: dict, end_s: float | None = None) -> dict:
         return np.asarray(poses[int(np.argmin(np.abs(ts - t)))][:2], float)
 
     detections = [e["t_s"] for e in d["events"] if e["kind"] == "ood_detected"]
-    false = [t for t in detections if not _detection_is_failure(t, pose_at(t), failures, sites)]
+    unexplained = [t for t in detections if not _detection_is_failure(t, pose_at(t), failures, sites)]
+    person = [t for t in unexplained if (person_m or {}).get(round(t, 2), np.inf) <= PERSON_NEAR_M]
+    false = [t for t in unexplained if t not in person]
     recovered_at = [e["t_s"] for e in d["events"] if e["kind"] == "recovered"]
     rows = []
     for k, f in enumerate(failures):
@@ -143,7 +173,8 @@ def judge_route(d: dict, end_s: float | None = None) -> dict:
                      "time_to_recover_s": round(rec - first, 2) if ok and rec is not None and first is not None else None})
     km = d["distance_m"] / 1000.0
     nominal_km = max(km - 2 * FAILURE_NEAR_M * len(failures) / 1000.0, 0.0)
-    return {"failures": rows, "false_detections": len(false), "false_detection_t_s": false, "nominal_km": nominal_km}
+    return {"failures": rows, "false_detections": len(false), "false_detection_t_s": false,
+            "person_detections": len(person), "nominal_km": nominal_km}
 
 
 def _site_of(f: dict, sites: list[dict]) -> np.ndarray:
@@ -152,17 +183,18 @@ def _site_of(f: dict, sites: list[dict]) -> np.ndarray:
     return np.array(own[:1], float).reshape(-1, 2)
 
 
-def run_route(job: tuple[str, int, float, str, str, str, str | None]) -> dict:
+def run_route(job: tuple[str, int, float, str, str, str, str | None, dict]) -> dict:
     """One campaign route (a `workers.run_jobs` job): the summary, slimmed, with its judgement (``judged``)."""
     from ..mission.runner import MissionRunner
     from ..ood.policy import shared_policy
 
-    split, i, length_m, preset, tree, policy, detector = job
-    mission = draw_route(split, i, length_m, preset, tree, policy, detector)
-    runner = MissionRunner(mission, policy=shared_policy(mission.policy, mission.detector))
+    split, i, length_m, preset, tree, policy, detector, recovery = job
+    mission = draw_route(split, i, length_m, preset, tree, policy, detector, recovery)
+    context = DetectionContext()
+    runner = MissionRunner(mission, policy=shared_policy(mission.policy, mission.detector), observers=[context])
     d = runner.run().as_dict()
     end_s = float(runner.robot.s)  # the simulator's true progress: for judging only
-    judged = judge_route(d, end_s)
+    judged = judge_route(d, end_s, context.nearest_m)
     keep = ("mission", "tree", "seed", "outcome", "reason", "distance_m", "sim_time_s", "wall_time_s", "failures",
             "events", "legs", "realism")
     out = {k: d.get(k) for k in keep}
@@ -173,17 +205,17 @@ def run_route(job: tuple[str, int, float, str, str, str, str | None]) -> dict:
 def campaign(routes: int, split: str = "dev", length_m: float = 300.0, preset: str = "realistic",
              tree: str = "infer", policy: str = "default", detector: str | None = None, skip: int = 0,
              workers: int = 1, ray: str | None = None, threads: int = 1,
-             on_route: Callable[[dict], None] | None = None) -> dict:
+             on_route: Callable[[dict], None] | None = None, recovery: dict | None = None) -> dict:
     """``routes`` routes of the ``split`` stream (from its ``skip``-th) under ``preset``: every route's row and
     the report (`campaign_report`). The same arguments give the same report, with any number of workers."""
     from ..workers import JobError, run_jobs
 
-    jobs = [(split, i, length_m, preset, tree, policy, detector) for i in range(skip, skip + routes)]
+    jobs = [(split, i, length_m, preset, tree, policy, detector, dict(recovery or {})) for i in range(skip, skip + routes)]
 
     def row_of(job, r) -> dict:
         if isinstance(r, JobError):
             return {"route": job[1], "split": split, "outcome": "error", "reason": str(r), "distance_m": 0.0,
-                    "failures": [], "events": [], "judged": {"failures": [], "false_detections": 0,
+                    "failures": [], "events": [], "judged": {"failures": [], "false_detections": 0, "person_detections": 0,
                                                               "false_detection_t_s": [], "nominal_km": 0.0}}
         return r
 
@@ -191,7 +223,8 @@ def campaign(routes: int, split: str = "dev", length_m: float = 300.0, preset: s
                        on_done=(lambda i, r: on_route(row_of(jobs[i], r))) if on_route else None)
     rows = [row_of(j, r) for j, r in zip(jobs, results)]
     return {"split": split, "first_route": skip, "routes": routes, "length_m": length_m, "preset": preset,
-            "tree": tree, "policy": policy, "detector": detector, "report": campaign_report(rows), "runs": rows}
+            "tree": tree, "policy": policy, "detector": detector, "recovery": dict(recovery or {}),
+            "report": campaign_report(rows), "runs": rows}
 
 
 def campaign_report(rows: list[dict]) -> dict:
@@ -224,6 +257,7 @@ def campaign_report(rows: list[dict]) -> dict:
     un_n = sum(v["n"] for k, v in by_type.items() if k not in RECOVERABLE)
     un_ok = sum(v["ok"] for k, v in by_type.items() if k not in RECOVERABLE)
     false = sum(r["judged"]["false_detections"] for r in rows)
+    person = sum(r["judged"].get("person_detections", 0) for r in rows)
     nominal_km = sum(r["judged"]["nominal_km"] for r in rows)
     return {
         "routes": len(rows), "km": round(sum(r.get("distance_m") or 0.0 for r in rows) / 1000.0, 2),
@@ -231,7 +265,7 @@ def campaign_report(rows: list[dict]) -> dict:
         "collisions_by_kind": collisions, "help_requests": sum(helps.values()), "help_by_reason": helps,
         "recoverable": rec_n, "recovered": rec_ok, "recovered_share": round(rec_ok / rec_n, 3) if rec_n else None,
         "unrecoverable": un_n, "unrecoverable_with_help": un_ok, "by_failure": by_type,
-        "false_detections": false, "nominal_km": round(nominal_km, 2),
+        "false_detections": false, "person_detections": person, "nominal_km": round(nominal_km, 2),
         "false_detections_per_km": round(false / nominal_km, 3) if nominal_km > 0 else None,
         "time_to_recover_s": {"n": len(times), "median": round(float(np.median(times)), 2) if times else None,
                               "p90": round(float(np.percentile(times, 90)), 2) if times else None},

@@ -268,6 +268,7 @@ class MissionRunner:
             self.policy.goal_check_detects = mission.detection.goal_check == "detect"
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
         route = route or mission_route(mission)  # a route file: the same code path as on a robot
+        planned = None
         if robot is None:
             flaws = mission.realism
             sim_args: dict[str, Any] = dict(seed=self.seed, failures=mission.failures, rig=rig, render=render,
@@ -275,7 +276,7 @@ class MissionRunner:
             self.robot: SimRobot | ObservedRobot = (SimRobot(mission.world, **sim_args) if flaws.ideal else
                                                     FlawedRobot(mission.world, realism=flaws, **sim_args))
             planned = None if route is not None else planned_route(self.robot.world.route, flaws.route, self.seed)
-            self.route = route or (route_from_waypoints(planned) if planned is not None else self.robot.world.route)
+            self.route = route or (route_from_waypoints(planned[0]) if planned is not None else self.robot.world.route)
         else:  # the route given: a route file, else the route the mission's world spec lays out (not the world)
             if route is None:
                 from ..sim.route import build_route
@@ -292,7 +293,11 @@ class MissionRunner:
         self.goal_views = goal_views or getattr(self.robot, "route_goal_views", None)
         self.truth: GroundTruth | None = self.robot if isinstance(self.robot, GroundTruth) else None  # for the summary
         self.ends_m = leg_ends_m(mission, self.route)
-        self.tracker = RouteTracker(self.route.pts[::4]) if mission.aligned() else None
+        if robot is None and planned is not None:  # a leg's end_m is a distance along the world: the planner's own
+            at = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(planned[0], axis=0).T))])
+            self.ends_m = [float(np.interp(e, planned[1], at)) if leg.end_m is not None else e
+                           for e, leg in zip(self.ends_m, mission.legs)]
+        self.tracker = RouteTracker(self.route.pts[::4], mission.odometry_tolerance) if mission.aligned() else None
         self.rate = RateKeeper() if (realtime if realtime is not None else robot is not None) else None
         self.watchdog = SensorWatchdog(stale_s)
         self.guard = GuardedRobot(self.robot, getattr(self.robot, "limits", None))
@@ -340,7 +345,7 @@ class MissionRunner:
         path = leg_path(self.route, start_m, self.ends_m[self.leg_i])
         if self.tracker is not None:
             goal, path = self.tracker.to_odom(goal), LegPath.of(self.tracker.points_to_odom(path.pts))
-            self.bb.goal_tolerance_m = self.mission.odometry_tolerance * (self.ends_m[self.leg_i] - start_m)
+            self.bb.goal_tolerance_m = self.tracker.along_m
         self.bb.goal, self.bb.leg_path = goal, path
 
     def _track_route(self) -> None:
@@ -352,6 +357,8 @@ class MissionRunner:
         following = isinstance(self.root.tip(), FollowPolicy) and p is not None and not bool(p.ood)
         if self.tracker.update(obs.pose, obs.map_pose, following, CONTROL_DT):
             self._leg_in_odometry()
+        else:
+            self.bb.goal_tolerance_m = self.tracker.along_m
 
     def _start_leg(self) -> None:
         start_m = self.ends_m[self.leg_i - 1] if self.leg_i else 0.0

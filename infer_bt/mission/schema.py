@@ -128,8 +128,9 @@ class MissionSpec(SpecModel):
                                   "drives, through the localiser when the robot has one); default: odometry in the "
                                   "ideal world and on a ROS 2 robot, aligned under any other realism")
     odometry_tolerance: float = Field(default=0.02, ge=0.0, le=0.2,
-                                      description="with an aligned route: the share of a leg's length by which "
-                                                  "odometry may misjudge it (a leg may end that much before its goal)")
+                                      description="with an aligned route: the odometry's scale error at worst, as a "
+                                                  "share of the distance driven; a leg may end as far before its goal "
+                                                  "as the distance along the route is uncertain by it")
     _source: tuple[str, dict] = PrivateAttr(default=("", {}))  # file and key-path -> line, for errors found later
 
     def error(self, field: tuple, message: str) -> SpecError:

@@ -209,10 +209,11 @@ class FlawedRobot(SimRobot):
         self.odometry.update(self.state.pose)
 
 
-def planned_route(route: Route, knowledge: RouteKnowledge, seed: int) -> np.ndarray | None:
+def planned_route(route: Route, knowledge: RouteKnowledge, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
     """The route a planner on a map hands the robot: ``(N, 2)`` waypoints every ``knowledge.every_m`` from the start
     to the end, each off the true centreline by a smooth seeded offset (σ ``offset_m``, keeping its sign for about
-    ``offset_span_m``); None when the knowledge is exact (the centreline itself)."""
+    ``offset_span_m``), and the true route distance ``(N,)`` each stands for (the planner's own distances run shorter
+    through bends); None when the knowledge is exact (the centreline itself)."""
     if knowledge.every_m <= 0 and knowledge.offset_m <= 0:
         return None
     every = knowledge.every_m if knowledge.every_m > 0 else 0.5
@@ -226,4 +227,4 @@ def planned_route(route: Route, knowledge: RouteKnowledge, seed: int) -> np.ndar
             offset[i] = x
             x = x * keep + knowledge.offset_m * math.sqrt(1 - keep**2) * float(rng.standard_normal())
         offset[0] = 0.0  # the robot is told where it starts: there the route is right
-    return np.array([route.pose_at(float(si), float(oi))[:2] for si, oi in zip(s, offset)])
+    return np.array([route.pose_at(float(si), float(oi))[:2] for si, oi in zip(s, offset)]), s
