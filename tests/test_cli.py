@@ -52,7 +52,7 @@ def test_bad_mission_is_one_line_with_file_line_field_and_exit_2(tmp_path, text,
 def test_shipped_missions_validate():
     r = cli("validate", *sorted((ROOT / "missions").glob("*.yaml")))
     assert r.returncode == 0, r.stderr
-    assert r.stdout.count(": ok") == 8
+    assert r.stdout.count(": ok") == 9
     r = cli("validate", *sorted((ROOT / "trees").glob("*.yaml")))
     assert r.returncode == 0 and r.stdout.count(": ok") == 3, r.stderr
 
