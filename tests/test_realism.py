@@ -311,3 +311,35 @@ def test_the_tracker_is_not_dragged_off_when_the_robot_leaves_the_path():
         y = 0.0 if x < 10 else min((x - 10) * 0.2, 4.0)
         tracker.update(np.array([x, y, 0.0]), None, following=True, dt=0.1)
     assert np.allclose(tracker.to_map(np.array([x, y, 0.0]))[:2], [x, y], atol=1.0)  # not 4 m
+
+
+@pytest.mark.parametrize("localiser", [False, True])
+def test_a_mission_under_realism_drives_on_odometry_and_keeps_the_truth_for_its_summary(localiser):
+    from infer_bt.mission.runner import MissionRunner
+    from infer_bt.mission.schema import load_mission
+
+    m = load_mission("campus_corridor")
+    flaws = realism("realistic", odometry={"scale_error": 0.05, "yaw_bias_deg_per_m": 0.5},
+                    localisation={"enabled": localiser})
+    m = m.model_copy(update={"realism": flaws, "failures": [], "legs": [m.legs[0].model_copy(update={"end_m": 40.0})]})
+    runner = MissionRunner(m)
+    assert isinstance(runner.robot, FlawedRobot) and runner.tracker is not None and m.aligned()
+    rec = runner.run().as_dict()
+    assert rec["outcome"] == "completed", rec["reason"]
+    r = rec["realism"]
+    assert r["preset"] == "realistic" and r["odometry_error_m"] > 1.0
+    # a localiser bounds the error; without one the distance along a straight stays odometry's (5 % here)
+    assert r["tracked_error_m"] < (0.6 if localiser else 0.6 * r["odometry_error_m"])
+    # the track is the truth (evaluation); the executive's pose was the drifting odometry
+    assert np.allclose(rec["track"]["pose"][-1][:2], runner.robot.pose[:2], atol=1e-3)
+    assert not np.allclose(runner.robot.odometry.pose[:2], runner.robot.pose[:2], atol=0.3)
+
+
+def test_the_ideal_preset_builds_the_simulator_itself():
+    from infer_bt.mission.runner import MissionRunner
+    from infer_bt.mission.schema import load_mission
+
+    m = load_mission("nf2_dead_end")
+    runner = MissionRunner(m)
+    assert type(runner.robot) is SimRobot and runner.tracker is None and not m.aligned()
+    assert runner.route is runner.robot.world.route
