@@ -339,10 +339,8 @@ class MissionRunner:
     # --- legs -----------------------------------------------------------------------------------------------
     def _leg_in_odometry(self) -> None:
         """The leg's goal and path, as the tree reads them against its odometry pose: through the tracker's transform
-        when the executive aligns the route, else as given."""
-        start_m = self.ends_m[self.leg_i - 1] if self.leg_i else 0.0
-        goal = np.asarray(self.route.pose_at(self.ends_m[self.leg_i]), float)
-        path = leg_path(self.route, start_m, self.ends_m[self.leg_i])
+        when the executive aligns the route, else as given (both sampled on the route once per leg, `_start_leg`)."""
+        goal, path = self._leg_on_route
         if self.tracker is not None:
             goal, path = self.tracker.to_odom(goal), LegPath.of(self.tracker.points_to_odom(path.pts))
             self.bb.goal_tolerance_m = self.tracker.along_m
@@ -362,6 +360,8 @@ class MissionRunner:
 
     def _start_leg(self) -> None:
         start_m = self.ends_m[self.leg_i - 1] if self.leg_i else 0.0
+        self._leg_on_route = (np.asarray(self.route.pose_at(self.ends_m[self.leg_i]), float),
+                              leg_path(self.route, start_m, self.ends_m[self.leg_i]))
         self._leg_in_odometry()
         self.bb.leg_reached = False
         self.leg_t0 = self.robot.t
