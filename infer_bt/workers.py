@@ -106,3 +106,39 @@ def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int = 1, ra
             except Exception as e:  # noqa: BLE001 - a worker that died (killed, out of memory) fails its job only
                 done(i, JobError(type(e).__name__, str(e) or "the worker process died", ""))
     return results
+
+
+def job_error(e: BaseException) -> JobError:
+    """The `JobError` of an exception caught outside `_guarded` (a job of a lockstep batch)."""
+    return JobError(type(e).__name__, (str(e).splitlines() or [""])[0],
+                    "".join(traceback.format_exception(type(e), e, e.__traceback__)))
+
+
+def run_batched(fn: Callable[[Any], list], jobs: Sequence[Any], batch: int, workers: int = 1, ray: str | None = None,
+                threads: int = 1, invariant: bool = False, on_done: Callable[[int, Any], None] | None = None,
+                per_chunk: int = 4) -> list[Any]:
+    """`run_jobs` for jobs run ``batch`` at a time in lockstep within each worker (`mission.lockstep`).
+
+    The jobs go out in contiguous chunks of about ``per_chunk`` batches (at least one chunk per worker): ``fn((jobs,
+    batch, invariant))`` runs one chunk and returns its results in order. A chunk whose worker failed gives its
+    `JobError` to each of its jobs. The results come back in job order, and ``on_done(i, result)`` is called for
+    each job as its chunk finishes.
+    """
+    if batch < 1:
+        raise ValueError("batch must be at least 1")
+    n_chunks = max(1, min(len(jobs), max(workers, -(-len(jobs) // (batch * per_chunk)))))
+    bounds = [round(k * len(jobs) / n_chunks) for k in range(n_chunks + 1)]
+    chunks = [(list(jobs[a:b]), batch, invariant) for a, b in zip(bounds, bounds[1:]) if b > a]
+    starts = [a for a, b in zip(bounds, bounds[1:]) if b > a]
+    results: list[Any] = [None] * len(jobs)
+
+    def chunk_done(k: int, out: Any) -> None:
+        size = len(chunks[k][0])
+        rows = out if isinstance(out, list) and len(out) == size else [out] * size
+        for j, r in enumerate(rows):
+            results[starts[k] + j] = r
+            if on_done:
+                on_done(starts[k] + j, r)
+
+    run_jobs(fn, chunks, workers=workers, ray=ray, threads=threads, on_done=chunk_done)
+    return results

@@ -3,16 +3,17 @@
 
 import time
 from collections import deque
-from typing import Annotated
+from typing import Annotated, Iterator
 
 import numpy as np
+import py_trees
 from py_trees.common import Status
 from py_trees.ports import PortInformation
 
 from ..ood.perception import Perception
 from ..tree_parameters import tunable
 from .base import ServiceBehaviour
-from .services import Services
+from .services import Services, StepRequest
 
 
 def heat_centroid(heatmap: np.ndarray) -> float:
@@ -99,18 +100,46 @@ class Perceive(ServiceBehaviour):
         self._lean_mid: deque[float] = deque(maxlen=window)
         self._onset: deque[bool] = deque(maxlen=window)
         self._previous: np.ndarray | None = None  # last tick's score and bin scores, for view_still
+        self._request: StepRequest | None = None  # this tick's step, observed in `tick` when batched
 
-    def update(self) -> Status:
+    def tick(self) -> Iterator[py_trees.behaviour.Behaviour]:  # and a StepRequest, when batched
+        """With ``services.batched``, observe first and yield the step as a `StepRequest` for whoever batches
+        steps, then tick as usual (`update` reads the served request)."""
+        if self.services.batched:
+            self._request = self._observe()
+            if self._request.error is None:
+                yield self._request  # type: ignore[misc]  # passed on by every composite, taken by the runner
+        yield from super().tick()
+
+    def _observe(self) -> StepRequest:
+        """This tick's observation, in a request for the policy's step (its ``error`` set when observing failed)."""
         svc = self.services
+        req = StepRequest(svc.policy)
         try:
             obs = svc.robot.observe()
             svc.now = float(obs.t)
             svc.observation = obs
             if obs.images.dtype.kind == "f" and not np.isfinite(obs.images).all():
                 raise FloatingPointError("non-finite camera image")
-            t0 = time.perf_counter()
-            p = svc.policy.step(obs)
-            svc.step_s += time.perf_counter() - t0
+            req.observation = obs
+        except Exception as e:  # noqa: BLE001 - reported as a perception fault by update
+            req.error = e
+        return req
+
+    def update(self) -> Status:
+        svc = self.services
+        req, self._request = self._request or self._observe(), None
+        try:
+            if req.error is not None:
+                raise req.error
+            obs = req.observation
+            assert obs is not None
+            if req.perception is None:  # not served by a batch: step here
+                t0 = time.perf_counter()
+                req.perception = svc.policy.step(obs)
+                req.seconds = time.perf_counter() - t0
+            p: Perception = req.perception
+            svc.step_s += req.seconds
             svc.steps += 1
             if not (np.isfinite(p.score) and np.isfinite(p.action).all()):
                 raise FloatingPointError(f"non-finite policy output (score {p.score}, action {p.action})")

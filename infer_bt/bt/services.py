@@ -12,7 +12,7 @@ becomes a stop, and it counts actuations so the runner can guarantee exactly one
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 import py_trees
@@ -104,6 +104,8 @@ class Services:
         events: what happened, in order (detections, recovery actions, recoveries, help).
         on_event: optional observer called with each new event (run summary, live view, Rerun).
         step_s, steps: wall time spent in the policy's step and how many steps (the run summary's ``step_ms``).
+        batched: ``Perceive`` hands its step out (yields a `StepRequest` from the tree's tick) instead of stepping
+            the policy itself: a lockstep driver (`mission.lockstep`) serves many trees' steps in one forward.
 
     `ranges` is the guard's sensor: the robot's range sensor or the policy's estimate (never the simulator's truth).
     """
@@ -118,6 +120,7 @@ class Services:
     on_event: Callable[[Event], None] | None = None
     step_s: float = 0.0
     steps: int = 0
+    batched: bool = False
     _scan: tuple[float, RangeScan | None] | None = field(default=None, repr=False)
 
     def ranges(self) -> RangeScan | None:
@@ -145,28 +148,58 @@ class Services:
         return [e for e in self.events if e.kind == kind and e.t_s >= t_s - 1e-9]
 
 
+class StepRequest:
+    """A policy step handed out of a tree's tick (`Services.batched`): ``Perceive`` fills ``observation`` (or
+    ``error``, when observing failed) and yields it; whoever serves it sets ``perception`` (or ``error``, when the
+    step raised) and the seconds the step took, then resumes the tick. A request left unserved is stepped by
+    ``Perceive`` itself."""
+
+    __slots__ = ("policy", "observation", "perception", "error", "seconds")
+
+    def __init__(self, policy: PolicyLike):
+        self.policy = policy
+        self.observation: Observation | None = None
+        self.perception: Any = None  # the policy's Perception, once served
+        self.error: BaseException | None = None
+        self.seconds = 0.0
+
+
 def tick_once(tree: "py_trees.trees.BehaviourTree", guard: GuardedRobot) -> None:
     """One control period: tick the tree; a tick that sent nothing holds the robot still (one command or stop per
     period, the `Robot` timing contract). The runner, the test harness and the benchmark all tick through here."""
+    for _ in tick_steps(tree, guard):
+        pass  # a request nobody serves: Perceive steps the policy itself
+
+
+def tick_steps(tree: "py_trees.trees.BehaviourTree", guard: GuardedRobot):
+    """`tick_once` as a generator: it yields each `StepRequest` the tick hands out (none unless the tree's services
+    are ``batched``), and resumes once it is served."""
     guard.new_tick()
-    _tick(tree)
+    yield from _tick(tree)
     if not guard.actuated:
         guard.stop()
 
 
-def _tick(tree: "py_trees.trees.BehaviourTree") -> None:
-    """`BehaviourTree.tick`, less its second walk over every node for "full" visitors when there are none (a
-    recursive generator over the whole tree, a third of the informed tree's tick)."""
-    if any(v.full for v in tree.visitors):
-        tree.tick()
-        return
+def _tick(tree: "py_trees.trees.BehaviourTree"):
+    """`BehaviourTree.tick` (without its one-shot handlers), its second walk over every node for "full" visitors
+    skipped when there are none (a recursive generator over the whole tree, a third of the informed tree's tick);
+    a `StepRequest` a node yields is passed on, not visited."""
+    full = [v for v in tree.visitors if v.full]
+    partial = [v for v in tree.visitors if not v.full]
     for handler in tree.pre_tick_handlers:
         handler(tree)
     for visitor in tree.visitors:
         visitor.initialise()
     for node in tree.root.tick():
-        for visitor in tree.visitors:
+        if isinstance(node, StepRequest):
+            yield node
+            continue
+        for visitor in partial:
             node.visit(visitor)
+    if full:
+        for node in tree.root.iterate():
+            for visitor in full:
+                node.visit(visitor)
     for visitor in tree.visitors:
         visitor.finalise()
     for handler in tree.post_tick_handlers:

@@ -10,7 +10,7 @@ import typer
 from rich.table import Table
 
 from .app import app, bad_input, console, out
-from .inputs import check_outputs, one_of, with_settings, write_or_report
+from .inputs import BATCH_HELP, BATCH_INVARIANT_HELP, check_outputs, one_of, with_settings, write_or_report
 
 
 @app.command("campaign")
@@ -29,6 +29,8 @@ def campaign_cmd(
     workers: int = typer.Option(1, min=1, help="local worker processes; the report is the same for any number"),
     ray: Optional[str] = typer.Option(None, help="run on Ray: auto, local, or a cluster address (the ray extra)"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per run (the benchmarks' setting is 1)"),
+    batch: int = typer.Option(1, min=1, max=256, help=BATCH_HELP),
+    batch_invariant: bool = typer.Option(False, "--batch-invariant", help=BATCH_INVARIANT_HELP),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write the report and every route's row (JSON)"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="write the figure (PNG): outcomes, recoveries, time to "
                                         "recover, false detections per km"),
@@ -75,7 +77,8 @@ def campaign_cmd(
                 try:
                     results.append(campaign(routes, split, length, p, tree, policy, detector, skip, workers, ray,
                                             threads, on_route=lambda r, task=task, bar=bar: bar.update(
-                                                task, advance=1, last=r["outcome"]), recovery=recovery))
+                                                task, advance=1, last=r["outcome"]), recovery=recovery,
+                                            batch=batch, batch_invariant=batch_invariant))
                 except ValueError as e:  # --ray without Ray, or no cluster at the address
                     bad_input(str(e))
     t = Table(title=f"campaign · {routes} {split} routes of {length:g} m · tree {tree}"

@@ -14,6 +14,8 @@ from ..output_files import check_output, check_output_folder, write_atomic
 from ..tree_parameters import PARAMETERS
 from .app import app, bad_input, console, out, say
 from .inputs import (
+    BATCH_HELP,
+    BATCH_INVARIANT_HELP,
     FORCE_HELP,
     check_outputs,
     load_policy_arg,
@@ -47,6 +49,8 @@ def eval_cmd(
     ray: Optional[str] = typer.Option(None, help="run on Ray instead: auto (a running cluster, else a local instance), "
                                       "local, or a cluster address (needs the ray extra: pip install 'infer-bt\\[ray]')"),
     threads: int = typer.Option(1, min=1, help="torch and BLAS threads per run (the benchmarks' setting is 1)"),
+    batch: int = typer.Option(1, min=1, max=256, help=BATCH_HELP),
+    batch_invariant: bool = typer.Option(False, "--batch-invariant", help=BATCH_INVARIANT_HELP),
     detector: Optional[str] = typer.Option(None, help="comma-separated detectors to compare, each driving the same "
                                            "trees (those the missions' model calibrated; `infer-bt detectors` lists "
                                            "the kinds); default: each mission's own"),
@@ -111,7 +115,8 @@ def eval_cmd(
         task = bar.add_task("runs", total=len(specs) * len(names) * seeds)
         try:
             result = evaluate(specs, names, seeds, policies, on_run=lambda d: bar.advance(task), split=split,
-                              workers=workers, ray=ray, threads=threads, skip=skip)
+                              workers=workers, ray=ray, threads=threads, skip=skip, batch=batch,
+                              batch_invariant=batch_invariant)
         except ValueError as e:  # --ray without Ray, or no cluster at the address
             bad_input(str(e))
     t = Table(title=f"scenario missions · {seeds} {split} seeds (from {result['first_seed']})"

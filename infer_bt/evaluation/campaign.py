@@ -183,32 +183,62 @@ def _site_of(f: dict, sites: list[dict]) -> np.ndarray:
     return np.array(own[:1], float).reshape(-1, 2)
 
 
-def run_route(job: tuple[str, int, float, str, str, str, str | None, dict]) -> dict:
-    """One campaign route (a `workers.run_jobs` job): the summary, slimmed, with its judgement (``judged``)."""
+RouteJob = tuple[str, int, float, str, str, str, "str | None", dict]
+
+
+def route_run(job: RouteJob, policy_for: Callable) -> tuple:
+    """One campaign route's runner, its policy from ``policy_for(name, detector)``, and what gives its row from
+    the ended run: the summary, slimmed, with its judgement (``judged``)."""
     from ..mission.runner import MissionRunner
-    from ..ood.policy import shared_policy
 
     split, i, length_m, preset, tree, policy, detector, recovery = job
     mission = draw_route(split, i, length_m, preset, tree, policy, detector, recovery)
     context = DetectionContext()
-    runner = MissionRunner(mission, policy=shared_policy(mission.policy, mission.detector), observers=[context])
-    d = runner.run().as_dict()
-    end_s = float(runner.robot.s)  # the simulator's true progress: for judging only
-    judged = judge_route(d, end_s, context.nearest_m)
-    keep = ("mission", "tree", "seed", "outcome", "reason", "distance_m", "sim_time_s", "wall_time_s", "failures",
-            "events", "legs", "realism")
-    out = {k: d.get(k) for k in keep}
-    out.update(route=i, split=split, world=mission.world.model_dump(mode="json"), end_m=round(end_s, 1), judged=judged)
-    return out
+    runner = MissionRunner(mission, policy=policy_for(mission.policy, mission.detector), observers=[context])
+
+    def row(r) -> dict:
+        d = r.rec.as_dict()
+        end_s = float(r.robot.s)  # the simulator's true progress: for judging only
+        judged = judge_route(d, end_s, context.nearest_m)
+        keep = ("mission", "tree", "seed", "outcome", "reason", "distance_m", "sim_time_s", "wall_time_s", "failures",
+                "events", "legs", "realism")
+        out = {k: d.get(k) for k in keep}
+        out.update(route=i, split=split, world=mission.world.model_dump(mode="json"), end_m=round(end_s, 1),
+                   judged=judged)
+        return out
+
+    return runner, row
+
+
+def run_route(job: RouteJob) -> dict:
+    """One campaign route (a `workers.run_jobs` job): its row (`route_run`)."""
+    from ..ood.policy import shared_policy
+
+    runner, row = route_run(job, shared_policy)
+    runner.run()
+    return row(runner)
+
+
+def run_route_batch(chunk: tuple[list[RouteJob], int, bool]) -> list:
+    """Campaign routes in lockstep, ``batch`` at a time (a `workers.run_batched` chunk): each route's row as
+    `run_route` gives it, or the `JobError` of a route that raised."""
+    from ..mission.lockstep import run_lockstep
+    from ..workers import job_error
+
+    jobs, batch, invariant = chunk
+    starts = [lambda policy_for, job=job: route_run(job, policy_for) for job in jobs]
+    return [job_error(r) if isinstance(r, BaseException) else r for r in run_lockstep(starts, batch, invariant)]
 
 
 def campaign(routes: int, split: str = "dev", length_m: float = 300.0, preset: str = "realistic",
              tree: str = "infer", policy: str = "default", detector: str | None = None, skip: int = 0,
              workers: int = 1, ray: str | None = None, threads: int = 1,
-             on_route: Callable[[dict], None] | None = None, recovery: dict | None = None) -> dict:
+             on_route: Callable[[dict], None] | None = None, recovery: dict | None = None, batch: int = 1,
+             batch_invariant: bool = False) -> dict:
     """``routes`` routes of the ``split`` stream (from its ``skip``-th) under ``preset``: every route's row and
-    the report (`campaign_report`). The same arguments give the same report, with any number of workers."""
-    from ..workers import JobError, run_jobs
+    the report (`campaign_report`). The same arguments give the same report, with any number of workers. ``batch``
+    above 1 runs that many routes at a time in lockstep within each worker (`mission.lockstep`)."""
+    from ..workers import JobError, run_batched, run_jobs
 
     jobs = [(split, i, length_m, preset, tree, policy, detector, dict(recovery or {})) for i in range(skip, skip + routes)]
 
@@ -219,8 +249,12 @@ def campaign(routes: int, split: str = "dev", length_m: float = 300.0, preset: s
                                                               "false_detection_t_s": [], "nominal_km": 0.0}}
         return r
 
-    results = run_jobs(run_route, jobs, workers=workers, ray=ray, threads=threads,
-                       on_done=(lambda i, r: on_route(row_of(jobs[i], r))) if on_route else None)
+    on_done = (lambda i, r: on_route(row_of(jobs[i], r))) if on_route else None
+    if batch > 1:
+        results = run_batched(run_route_batch, jobs, batch, workers=workers, ray=ray, threads=threads,
+                              invariant=batch_invariant, on_done=on_done)
+    else:
+        results = run_jobs(run_route, jobs, workers=workers, ray=ray, threads=threads, on_done=on_done)
     rows = [row_of(j, r) for j, r in zip(jobs, results)]
     return {"split": split, "first_route": skip, "routes": routes, "length_m": length_m, "preset": preset,
             "tree": tree, "policy": policy, "detector": detector, "recovery": dict(recovery or {}),

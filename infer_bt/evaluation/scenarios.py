@@ -71,15 +71,38 @@ def score_run(d: dict, n: int = 3, clear_m: float = 6.0) -> dict:
             "time_s": round(end - det, 2) if handled and end is not None else None, "false_detections": len(false)}
 
 
+def scenario_run(job: tuple[MissionSpec, str, int], policy) -> tuple[MissionRunner, Callable[[MissionRunner], dict]]:
+    """One evaluation run's runner, with ``policy``, and what gives its row from the ended run: the run summary,
+    judged (``score``)."""
+    mission, tree, seed = job
+    runner = MissionRunner(mission, tree, seed, policy=policy)
+
+    def row(r: MissionRunner) -> dict:
+        d = r.rec.as_dict()
+        d["score"] = score_run(d, n=r.n_consecutive or 1)
+        return d
+
+    return runner, row
+
+
 def run_scenario(job: tuple[MissionSpec, str, int]) -> dict:
     """One evaluation run (a `workers.run_jobs` job): the run summary, judged (``score``)."""
     from ..ood.policy import shared_policy
 
-    mission, tree, seed = job
-    runner = MissionRunner(mission, tree, seed, policy=shared_policy(mission.policy, mission.detector))
-    d = runner.run().as_dict()
-    d["score"] = score_run(d, n=runner.n_consecutive or 1)
-    return d
+    runner, row = scenario_run(job, shared_policy(job[0].policy, job[0].detector))
+    runner.run()
+    return row(runner)
+
+
+def run_scenario_batch(chunk: tuple[list[tuple[MissionSpec, str, int]], int, bool]) -> list:
+    """Evaluation runs in lockstep, ``batch`` at a time (a `workers.run_batched` chunk): each run's row as
+    `run_scenario` gives it, or the `JobError` of a run that raised."""
+    from ..mission.lockstep import run_lockstep
+    from ..workers import job_error
+
+    jobs, batch, invariant = chunk
+    starts = [lambda policy_for, job=job: scenario_run(job, policy_for(job[0].policy, job[0].detector)) for job in jobs]
+    return [job_error(r) if isinstance(r, BaseException) else r for r in run_lockstep(starts, batch, invariant)]
 
 
 def failed_run(mission: MissionSpec, tree: str, seed: int, error: object) -> dict:
@@ -92,12 +115,15 @@ def failed_run(mission: MissionSpec, tree: str, seed: int, error: object) -> dic
 
 def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies: dict | None = None,
              on_run: Callable[[dict], None] | None = None, split: str = "dev", workers: int = 1,
-             ray: str | None = None, threads: int = 1, skip: int = 0) -> dict:
+             ray: str | None = None, threads: int = 1, skip: int = 0, batch: int = 1,
+             batch_invariant: bool = False) -> dict:
     """Every (mission, tree, seed) run on ``seeds`` seeds of the ``split`` stream (from its ``skip``-th), and the
     table. The runs go to ``workers`` local processes or to Ray (`workers.run_jobs`); the result is the same, in the
-    same order, for any number of workers. ``policies`` are already-loaded policies by name, used by runs in this process."""
+    same order, for any number of workers. ``policies`` are already-loaded policies by name, used by runs in this
+    process. ``batch`` above 1 runs that many at a time in lockstep within each worker, their steps in one forward
+    (`mission.lockstep`; ``batch_invariant``: each stepped alone, bit for bit the serial runs)."""
     from ..ood.policy import sharing
-    from ..workers import JobError, run_jobs
+    from ..workers import JobError, run_batched, run_jobs
     if skip < 0:
         raise ValueError("skip must be at least 0")
     first = SPLIT_FIRST_SEED[split] + skip
@@ -108,7 +134,11 @@ def evaluate(missions: list[MissionSpec], trees: list[str], seeds: int, policies
             on_run(r if not isinstance(r, JobError) else failed_run(*jobs[i], r))
 
     with sharing(policies or {}):  # runs in this process use the caller's policies; workers load their own
-        results = run_jobs(run_scenario, jobs, workers=workers, ray=ray, threads=threads, on_done=done)
+        if batch > 1:
+            results = run_batched(run_scenario_batch, jobs, batch, workers=workers, ray=ray, threads=threads,
+                                  invariant=batch_invariant, on_done=done)
+        else:
+            results = run_jobs(run_scenario, jobs, workers=workers, ray=ray, threads=threads, on_done=done)
     runs = [failed_run(*job, r) if isinstance(r, JobError) else r for job, r in zip(jobs, results)]
     table = []
     for m in missions:

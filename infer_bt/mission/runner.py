@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import py_trees
@@ -23,7 +23,7 @@ from py_trees.common import Status
 
 from ..bt.loader import build_tree, check_tree
 from ..bt.navigation import FollowPolicy
-from ..bt.services import Event, GuardedRobot, Services, executive_blackboard, tick_once
+from ..bt.services import Event, GuardedRobot, Services, StepRequest, executive_blackboard, tick_steps
 from ..bt.tree_source import TreeSource, find_tree, read_tree
 from ..recovery.action_buffer import ActionBuffer
 from ..recovery.leg_path import LegPath
@@ -389,6 +389,12 @@ class MissionRunner:
 
     def step(self) -> None:
         """One tick of the tree and the checks that follow it (a silent sensor first: then nothing is ticked)."""
+        for _ in self.step_requests():
+            pass  # a step nobody serves: Perceive steps the policy itself
+
+    def step_requests(self) -> Iterator[StepRequest]:
+        """`step` as a generator: it yields the policy steps the tick hands out (`StepRequest`, only when the
+        services are ``batched``) and resumes once each is served (`mission.lockstep`)."""
         stale = self.watchdog.check(self.robot)
         if stale is not None:
             self.guard.new_tick()
@@ -397,7 +403,7 @@ class MissionRunner:
             self._finish("help_requested", stale, "help_requested")
             self._notify("on_tick", self)
             return
-        tick_once(self.tree, self.guard)
+        yield from tick_steps(self.tree, self.guard)
         self._track_route()
         sim: Any = self.truth  # the simulator's own calls below (a robot without ground truth has no failures)
         for ev in sim.pop_failure_events() if sim is not None else ():
@@ -477,28 +483,58 @@ class MissionRunner:
         return row
 
     def run(self) -> RunRecord:
+        """Run to the end: `begin`, `tick` until done, `end` (the summary is complete whatever ends it)."""
+        self.begin()
+        try:
+            while not self.done:
+                for _ in self.tick():
+                    pass  # a step nobody serves: Perceive steps the policy itself
+        finally:
+            self.end()
+        return self.rec
+
+    def begin(self) -> None:
+        """Open the trace, tell the observers, start the first leg (a fault here ends the run, `fail`)."""
         self.writer = TraceWriter(self.trace_path) if self.trace_path else None
-        start = time.perf_counter()
+        self._started = time.perf_counter()
         try:
             self._notify("on_start", self)
             self._start_leg()
-            while not self.done:
-                if self.stop_reason is not None:
-                    raise KeyboardInterrupt(self.stop_reason)
-                if self.rate is not None:
-                    self.rate.wait()
-                self.step()
-        except KeyboardInterrupt as e:
+        except BaseException as e:  # noqa: BLE001 - `fail` ends the run on Ctrl-C or an error, re-raises the rest
+            self.fail(e)
+
+    def tick(self) -> Iterator[StepRequest]:
+        """One control period, as a generator of the steps it hands out (`step_requests`): a stop asked for ends
+        the run, a robot holds the rate, and any fault ends the run (`fail`)."""
+        try:
+            if self.stop_reason is not None:
+                raise KeyboardInterrupt(self.stop_reason)
+            if self.rate is not None:
+                self.rate.wait()
+            yield from self.step_requests()
+        except BaseException as e:  # noqa: BLE001 - `fail` ends the run on Ctrl-C or an error, re-raises the rest
+            self.fail(e)
+
+    def fail(self, e: BaseException) -> None:
+        """End the run on ``e``, the robot stopped: Ctrl-C (or a stop asked for) as ``aborted``, anything else as
+        ``error``; the summary is still complete. Anything but those two propagates (a generator closed, exit)."""
+        if isinstance(e, KeyboardInterrupt):
             self.robot.stop()
             self._finish("aborted", str(e) or "interrupted by the user", "aborted")
-        except Exception as e:  # noqa: BLE001 - an internal error still stops the robot and writes the summary
+        elif isinstance(e, Exception):  # an internal error still stops the robot and writes the summary
             self.robot.stop()
             self._finish("error", f"internal error: {type(e).__name__}: {e}", "error")
-        finally:
+        else:
+            raise e
+
+    def end(self) -> RunRecord:
+        """Close the trace, complete the summary, tell the observers; the record."""
+        try:
             if self.writer:
                 self.writer.close()
+        finally:
             self.rec.distance_m, self.rec.sim_time_s, self.rec.ticks = self.robot.distance_m, self.robot.t, self.robot.ticks
-            self.rec.wall_time_s = time.perf_counter() - start
+            self.rec.wall_time_s = time.perf_counter() - self._started
             if self.services.steps:
                 self.rec.step_ms = round(1000 * self.services.step_s / self.services.steps, 3)
             self.rec.sites = [dict(s) for s in self.robot.world.sites] if self.robot.world is not None else []

@@ -57,6 +57,20 @@ class Forward:
     taps: torch.Tensor | None = None
     extra: dict = field(default_factory=dict)
 
+    def split(self, n: int) -> list["Forward"]:
+        """A forward over ``n`` runs' frames → one `Forward` per run: the posterior and feature maps by row, the
+        taps and each extra array by their equal share of rows (a run's cameras)."""
+
+        def part(a, i: int):
+            if not isinstance(a, (torch.Tensor, np.ndarray)) or a.ndim == 0 or a.shape[0] % n:
+                return a
+            k = a.shape[0] // n
+            return a[i * k : (i + 1) * k]
+
+        return [Forward(part(self.x, i), part(self.fm, i), part(self.mu, i), part(self.logvar, i),
+                        part(self.taps, i) if self.taps is not None else None,
+                        {key: part(v, i) for key, v in self.extra.items()}) for i in range(n)]
+
 
 @dataclass
 class Evaluation:
@@ -145,6 +159,12 @@ class Detector(ABC):
     @abstractmethod
     def evaluate(self, fwd: Forward, model: VIBPolicy) -> Evaluation:
         """One frame's score, heatmap and bin masses from its forward pass (``N = 1``)."""
+
+    def evaluate_many(self, fwd: Forward, model: VIBPolicy, n: int) -> list[Evaluation]:
+        """`evaluate` for a forward over ``n`` runs' frames (one frame each, a lockstep batch's step): one
+        `Evaluation` per run, in order. The default evaluates each run's part (`Forward.split`); a detector may
+        batch its own work instead, as long as each frame's reading is the one `evaluate` gives."""
+        return [self.evaluate(f, model) for f in fwd.split(n)]
 
     @abstractmethod
     def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:

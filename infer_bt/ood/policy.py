@@ -9,6 +9,7 @@ detectors' heatmaps are per-cell maps of the same pass, so no backward is run.
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 from pathlib import Path
 from typing import Iterator
@@ -142,10 +143,15 @@ class OODAwarePolicy:
     def range_scan(self, obs: Observation) -> RangeScan | None:
         """The free space the cameras show (`ProximityRanges`: the folder's free-space net, else its proximity net),
         for the tree's guard; None when the model folder has neither. The net is loaded at the first call."""
+        ranges = self._range_net()
+        return ranges.scan(obs.images) if ranges is not None else None
+
+    def _range_net(self) -> ProximityRanges | None:
+        """The folder's range net (`range_scan`), loaded at the first call."""
         if self._ranges is False:
             self._ranges = (ProximityRanges.from_folder(self.folder, self.model.cfg.rig().column_angles())
                             if self.folder is not None else None)
-        return self._ranges.scan(obs.images) if isinstance(self._ranges, ProximityRanges) else None
+        return self._ranges if isinstance(self._ranges, ProximityRanges) else None
 
     def reset(self) -> None:
         """Reset the recurrent state, the band's time index and the alarm's recent level (leg start, end of
@@ -159,6 +165,16 @@ class OODAwarePolicy:
         """The policy's forward with the taps the detector asks for, the action, the detector's reading, the alarm;
         a goal-conditioned policy's input is each view with the chain's current goal, and the chain moves on by its
         distance head (`GoalChain.update`)."""
+        images, switched = self.step_input(obs)
+        fwd = self.detector.encode(self.model, to_input(images)[None])  # [1, 3, 3 (6 with a goal), H, W]
+        previous = self.state
+        with torch.no_grad():
+            act, state = self.model.decode(fwd.mu.detach()[:, None], self.state)
+        return self.step_output(obs, fwd, act, state, previous, switched)
+
+    def step_input(self, obs: Observation) -> tuple[np.ndarray, bool]:
+        """The images the forward reads for this observation (uint8 ``[3, H, W, 3 (6 with a goal)]``), and
+        whether the goal switched since the last step (a goal-conditioned policy; the goal's key is kept)."""
         images = obs.images
         chain = self.goal_chain
         switched = False
@@ -168,10 +184,16 @@ class OODAwarePolicy:
             images = with_goal(obs.images, chain.current)
             key = chain.key
             switched, self._goal_key = self._goal_key is not None and key != self._goal_key, key
-        fwd = self.detector.encode(self.model, to_input(images)[None])  # [1, 3, 3 (6 with a goal), H, W]
-        previous = self.state
-        with torch.no_grad():
-            act, self.state = self.model.decode(fwd.mu.detach()[:, None], self.state)
+        return images, switched
+
+    def step_output(self, obs: Observation, fwd, act: torch.Tensor, state: torch.Tensor | None,
+                    previous: torch.Tensor | None, switched: bool, ev=None) -> Perception:
+        """The rest of `step` from its forward ``fwd`` (one frame) and the decoded action ``act [1, 1, 2]`` with the
+        new recurrent ``state`` (``previous`` the one it was decoded from): the goal chain, the detector's reading
+        (``ev``, when the batched step evaluated it already), the alarm and the bins. Shared with the batched step
+        (`ood.batched_step`)."""
+        self.state = state
+        chain = self.goal_chain
         goal_d = goal_index = since = stall_m = None
         stalled = False
         if chain is not None and self.goal_conditioned:
@@ -183,9 +205,15 @@ class OODAwarePolicy:
             # pose) does not make the route unreachable; an infeasible goal ends the chain, so it is read alone
             goal_d = here if next_d is None else min(here, next_d)
             since, stall_m, stalled = chain.since_moved_m, chain.stall_m, chain.stalled
-        if ACTION in self.detector.needs:
-            fwd.extra["action"] = act[:, 0]
-        ev = self.detector.evaluate(fwd, self.model)
+        if ev is None:
+            if ACTION in self.detector.needs:
+                fwd.extra["action"] = act[:, 0]
+            ev = self.detector.evaluate(fwd, self.model)
+        return self.perception(obs, fwd, act, ev, switched, goal_d, goal_index, since, stall_m, stalled)
+
+    def perception(self, obs: Observation, fwd, act: torch.Tensor, ev, switched: bool, goal_d=None, goal_index=None,
+                   since=None, stall_m=None, stalled: bool = False) -> Perception:
+        """The step's tail from the detector's `Evaluation` ``ev``: the KL, the alarm, the bins, the `Perception`."""
         kl = ev.kl if ev.kl is not None else float(posterior_kl(fwd)[0])
         a = act.numpy()[0, 0]
         v = float(a[0]) * self.model.cfg.v_scale
@@ -211,6 +239,18 @@ class OODAwarePolicy:
                           c.score if c is not None else None, c.bound if c is not None else None,
                           bool(c is not None and c.held), goal_d, self.goal_bound_m if goal_d is not None else None,
                           goal_index, since, stall_m)
+
+    def fork(self) -> "OODAwarePolicy":
+        """Another stepper of the same model and detector, with its own state: recurrent state, step count, alarm
+        (band, onset and change channels, smoother) and goal chain. What each of a lockstep batch's runs steps
+        (`ood.batched_step`); the nets and the detector's arrays are shared, not copied."""
+        self._range_net()  # loaded once here, so that every fork shares the one net
+        other = OODAwarePolicy.__new__(OODAwarePolicy)
+        other.__dict__.update(self.__dict__)
+        other.alarm = copy.deepcopy(self.alarm)
+        other.state, other.t, other._goal_key, other.goal_chain, other._next_goal = None, 0, None, None, None
+        other.goal_check_detects = False
+        return other
 
 
 _SHARED: dict[tuple[str, str | None], OODAwarePolicy] = {}

@@ -268,6 +268,22 @@ class ProximityDetector(PatchDetector):
             masses = weights @ cells.ravel()
         return Evaluation(score, upsample_cells(cells, model.cfg.image), masses, patch_score)
 
+    def evaluate_many(self, fwd: Forward, model: VIBPolicy, n: int) -> list[Evaluation]:
+        """On the fast path, every run's distance map and proximity head in one call each, then each frame's tail
+        (`ProximityScore.frame`) as `evaluate` runs it."""
+        if "proximity_features" not in fwd.extra:
+            return super().evaluate_many(fwd, model, n)
+        g, weights = self.gaussian, self.bin_weights(model.cfg.image)
+        dmaps = g.distance_map(fwd.taps)  # [n, 3, h, w]
+        estimates = self._shared[1].estimate(fwd.extra["proximity_features"])  # [n·3, h, w]
+        cams = estimates.shape[0] // n
+        out = []
+        for i in range(n):
+            score, patch_score, cells, masses = self.proximity.frame(dmaps[i], estimates[i * cams : (i + 1) * cams],
+                                                                     g.top_k, g.dim, weights)
+            out.append(Evaluation(score, upsample_cells(cells, model.cfg.image), masses, patch_score))
+        return out
+
     def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:
         patch = self.gaussian.score(self.gaussian.distance_map(fwd.taps))
         return self.proximity.fuse(patch, self.proximity.excess(self.proximity.zmap(fwd.x)))

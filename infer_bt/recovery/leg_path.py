@@ -30,12 +30,18 @@ class LegPath:
         seg = np.diff(pts, axis=0)
         return cls(pts, np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))]))
 
+    def __post_init__(self) -> None:
+        # the segments and their squared lengths, once: `locate` runs several times a tick
+        seg = np.diff(self.pts, axis=0)
+        object.__setattr__(self, "_seg", seg)
+        object.__setattr__(self, "_seg_len2", np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-12))
+
     def locate(self, xy) -> tuple[float, float]:
         """Arc length of the path's point nearest ``xy``, and the signed offset of ``xy`` from it (left positive)."""
         xy = np.asarray(xy, float)[:2]
-        a, seg = self.pts[:-1], np.diff(self.pts, axis=0)
-        seg_len2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-12)
-        t = np.clip(np.einsum("ij,ij->i", xy - a, seg) / seg_len2, 0.0, 1.0)
+        a, seg, seg_len2 = self.pts[:-1], self._seg, self._seg_len2
+        # np.minimum / np.maximum, not np.clip: the same values, without np.clip's dispatch, a large share of a call
+        t = np.minimum(np.maximum(np.einsum("ij,ij->i", xy - a, seg) / seg_len2, 0.0), 1.0)
         near = a + t[:, None] * seg
         i = int(np.argmin(np.hypot(*(near - xy).T)))
         d = xy - near[i]
@@ -44,8 +50,8 @@ class LegPath:
 
     def point(self, s: float, lateral: float = 0.0) -> np.ndarray:
         """The path's point at arc length ``s`` (clamped to the ends), shifted ``lateral`` to its left."""
-        s = float(np.clip(s, 0.0, self.s_at[-1]))
-        i = int(np.clip(np.searchsorted(self.s_at, s, side="right") - 1, 0, len(self.pts) - 2))
+        s = min(max(float(s), 0.0), float(self.s_at[-1]))
+        i = min(max(int(np.searchsorted(self.s_at, s, side="right")) - 1, 0), len(self.pts) - 2)
         tangent = self.pts[i + 1] - self.pts[i]
         tangent = tangent / max(float(np.hypot(*tangent)), 1e-12)
         p = self.pts[i] + tangent * (s - self.s_at[i])
