@@ -51,11 +51,16 @@ def connect_ray(address: str, threads: int) -> None:
         raise ValueError("--ray needs Ray: pip install 'infer-bt[ray]'") from None
     if ray.is_initialized():
         return
+    import os
+
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a sweep sends nothing anywhere but to its cluster
     env = {"env_vars": {v: str(threads) for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}}
     opts = {"runtime_env": env, "include_dashboard": False, "log_to_driver": False, "configure_logging": False}
     if address == "local":
         ray.init(**opts)
         return
+    if address.split(":")[0] in ("127.0.0.1", "localhost"):  # a cluster on this machine: the driver stays on loopback
+        opts["_node_ip_address"] = "127.0.0.1"
     try:
         ray.init(address=address, **opts)
     except ConnectionError:

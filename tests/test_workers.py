@@ -1,7 +1,6 @@
 """Sweeps on workers: the same results, in the same order, for any number of workers or on Ray; a failed job does
 not sink the sweep; every entry point holds the measured thread settings."""
 
-import importlib.util
 import json
 import math
 
@@ -39,11 +38,43 @@ def test_skip_starts_further_into_the_split_and_gives_those_seeds_runs(serial_sw
     assert json.dumps(without_wall_time(later)["runs"][0]) == json.dumps(without_wall_time(serial)["runs"][1])
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is an optional extra")
-def test_a_local_ray_instance_gives_the_serial_sweep(serial_sweep):
+@pytest.fixture
+def local_ray_cluster():
+    """A Ray head started for the test and stopped after it, on 127.0.0.1 (usage reports off): its address."""
+    import os
+    import shutil
+    import signal
+    import socket
+    import subprocess
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    head = subprocess.Popen([shutil.which("ray") or "ray", "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
+                             "--port", str(port), "--num-cpus", "2", "--include-dashboard", "false",
+                             "--disable-usage-stats"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True, env=env)
+    try:
+        yield f"127.0.0.1:{port}"
+    finally:
+        import ray
+
+        ray.shutdown()
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(15)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait(15)
+
+
+def test_a_local_ray_cluster_gives_the_serial_sweep_byte_for_byte(serial_sweep, local_ray_cluster):
     missions, serial = serial_sweep
-    on_ray = evaluate(missions, ["infer"], 2, split="test", ray="auto")  # no cluster here: a local instance
+    on_ray = evaluate(missions, ["infer"], 2, split="test", ray=local_ray_cluster)
     assert json.dumps(without_wall_time(on_ray)) == json.dumps(without_wall_time(serial))
+    batched = evaluate(missions, ["infer"], 2, split="test", ray=local_ray_cluster, batch=2, batch_invariant=True)
+    assert json.dumps(without_wall_time(batched)) == json.dumps(without_wall_time(serial))
 
 
 @pytest.mark.parametrize("workers", [1, 2])
