@@ -374,3 +374,38 @@ def bench_soak(runs: int = 10, first: int = 0, preset: str = "realistic",
             "rss_first_run_end_mb": ends[0], "rss_last_run_end_mb": ends[-1],
             "rss_growth_from_first_run_end": round(growth, 4), "rss_growth_from_second_run_end": round(growth_2, 4),
             "sim_time_s_total": round(sum(r.get("sim_time_s", 0.0) for r in rows), 1), "per_run": rows}
+
+
+def bench_campaign(routes: int = 16, length_m: float = 100.0, batch: int = 16, preset: str = "realistic",
+                   on_mode=None) -> dict:
+    """Campaign throughput, in route-metres driven per core-second, on the same ``routes`` dev routes run three
+    ways in one call: serially, on two worker processes, and ``batch`` at a time in lockstep in one process
+    (`mission.lockstep`). Each mode's wall time counts once per core it used; whether each mode's routes ended as
+    the serial ones did is reported beside (the lockstep's floats may round differently: `ood.batched_step`)."""
+    from .evaluation.campaign import campaign
+    from .mission.runner import load_policy
+    from .ood.policy import sharing
+
+    hold_threads(1)  # what every CLI entry point holds
+    policy = load_policy("default")
+    modes = {"serial": dict(workers=1), "workers_2": dict(workers=2), f"batch_{batch}": dict(workers=1, batch=batch)}
+    cores = {"serial": 1, "workers_2": 2, f"batch_{batch}": 1}
+    out: dict = {"routes": routes, "length_m": length_m, "preset": preset}
+    courses = {}
+    with sharing({("default", None): policy}):
+        for name, kw in modes.items():
+            t0 = time.perf_counter()
+            r = campaign(routes, "dev", length_m, preset, **kw)
+            wall = time.perf_counter() - t0
+            metres = sum(row["distance_m"] for row in r["runs"])
+            courses[name] = [(row["outcome"], row.get("reason"), [e["kind"] for e in row["events"]]) for row in r["runs"]]
+            out[f"{name}_wall_s"] = round(wall, 1)
+            out[f"{name}_route_m_per_core_s"] = round(metres / (wall * cores[name]), 3)
+            if on_mode:
+                on_mode(name)
+    base = out["serial_route_m_per_core_s"]
+    for name in modes:
+        if name != "serial":
+            out[f"{name}_over_serial"] = round(out[f"{name}_route_m_per_core_s"] / base, 2)
+            out[f"{name}_same_outcomes_as_serial"] = courses[name] == courses["serial"]
+    return out

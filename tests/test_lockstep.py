@@ -1,9 +1,8 @@
 """Lockstep batches (`eval --batch`): many runs ticked together, their policy steps served by one batched forward,
-give the serial runs' outcomes and events; with ``batch_invariant`` the serial runs bit for bit."""
+give the serial runs bit for bit (with ``batch_invariant`` too, each step alone); a fault stays its own run's."""
 
 import json
 
-import numpy as np
 import py_trees
 import pytest
 
@@ -35,16 +34,12 @@ def serial():
     return missions, evaluate(missions, ["infer"], 2, split="test")
 
 
-def test_a_batch_gives_the_serial_runs_outcomes_and_events(serial):
+def test_a_batch_gives_the_serial_runs_bit_for_bit(serial):
     missions, ref = serial
     batched = evaluate(missions, ["infer"], 2, split="test", batch=3)  # 4 runs in 3 slots: one slot refills
     assert [course(r) for r in batched["runs"]] == [course(r) for r in ref["runs"]]
-    assert [r["outcomes"] for r in batched["table"]] == [r["outcomes"] for r in ref["table"]]
-    # the batched matrix products round differently (about 1e-6 of an action); the robot's track stays within a
-    # millimetre (the rendered views, and so the scores, follow the pose)
-    for a, b in zip(batched["runs"], ref["runs"]):
-        pa, pb = np.array(a["track"]["pose"], float), np.array(b["track"]["pose"], float)
-        assert pa.shape == pb.shape and np.abs(pa - pb).max() <= 2e-3
+    # each run's posterior and decode are its own (`posterior_of_each`): the floats are the serial ones too
+    assert json.dumps(without_timings(batched)) == json.dumps(without_timings(ref))
 
 
 def test_a_batch_invariant_batch_gives_the_serial_runs_bit_for_bit(serial):

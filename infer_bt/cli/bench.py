@@ -94,6 +94,29 @@ def bench_soak(
               f"{figures['rss_growth_from_second_run_end']:+.1%}")
 
 
+@bench_app.command("campaign")
+def bench_campaign(
+    routes: int = typer.Option(16, min=2, max=10_000, help="dev campaign routes, the same ones in every mode"),
+    length: float = typer.Option(100.0, min=100.0, max=5000.0, help="metres per route"),
+    batch: int = typer.Option(16, min=2, max=256, help="runs in lockstep in the batched mode"),
+    preset: str = typer.Option("realistic", help="realism of every route: realistic, ideal"),
+    json_flag: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Campaign throughput in route-metres per core-second: serial, --workers 2 and --batch N on the same routes,
+    in one run (a worker's wall time counts once per core); and whether each mode's routes ended as the serial
+    ones did."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..bench import bench_campaign as run_bench
+
+    one_of("--preset", preset, ("ideal", "realistic"))
+    with Progress(TextColumn("bench campaign"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=True) as bar:
+        task = bar.add_task("modes", total=3)
+        figures = run_bench(routes, length, batch, preset, on_mode=lambda name: bar.advance(task))
+    print_figures(f"bench campaign · {routes} {preset} dev routes of {length:g} m", figures, json_flag)
+
+
 def print_figures(title: str, figures: dict, json_flag: bool) -> None:
     if json_flag:
         print(json.dumps(figures))

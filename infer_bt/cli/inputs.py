@@ -71,8 +71,9 @@ def mission_inputs(mission, tree: str | None = None) -> list[Path]:
 
 
 BATCH_HELP = ("runs advanced together in lockstep in each worker, their policy steps in one batched forward (1: one "
-              "at a time); the outcomes are the serial runs', the floats within about 1e-6 (docs/throughput.md)")
-BATCH_INVARIANT_HELP = "with --batch: step each run alone, bit for bit the serial runs (slower)"
+              "at a time); the same results as serial runs (docs/throughput.md)")
+BATCH_INVARIANT_HELP = ("with --batch: step each run alone, which gives the serial runs' numbers on any CPU (slower; a "
+                        "batched step gives them on the CPUs it was tested on)")
 
 FORCE_HELP = ("write an output through a symbolic link to a regular file you own (outputs are never the command's inputs "
               "or the package's files)")

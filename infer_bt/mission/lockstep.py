@@ -7,8 +7,8 @@ one policy), then lets each tick go on. A run that ends frees its slot, and the 
 
 Each run keeps its own tree, blackboard (`BlackboardSpace`: py_trees' is process-wide), robot, random streams and
 policy state (a `fork` of the process's policy). Nothing else is shared between runs, so a run's course does not
-depend on which runs share its batch, nor in what order; only the float rounding of the batched matrix products may
-differ from a serial run's (``invariant`` steps each run alone: bit for bit the serial run).
+depend on which runs share its batch, nor in what order: it is the serial run's (`ood.batched_step` says where
+that rests on the kernels, and what ``invariant`` guarantees).
 """
 
 from __future__ import annotations

@@ -1,14 +1,14 @@
 """`step_many`: the steps of many runs' policies in one forward — what a lockstep batch serves each tick.
 
 Each run keeps its own `OODAwarePolicy` (a `fork`: its own recurrent state, alarm and goal chain, the nets shared).
-A tick's steps of forks of one policy run as one batched encode (every run's cameras in one conv stack), one
-batched decode (the recurrent states stacked) and one batched detector pass (`Detector.evaluate_many`); the
-alarm, the bins and the goal chain then run per run, as in `OODAwarePolicy.step`.
+A tick's steps of forks of one policy run as one batched encode (every run's cameras in one conv stack) and one
+batched detector pass (`Detector.evaluate_many`); each run's posterior and recurrent decode are its own
+(`detector.posterior_of_each`), since a linear layer's or a GRU's matrix product over more rows rounds differently.
+The alarm, the bins and the goal chain then run per run, as in `OODAwarePolicy.step`.
 
-The convolutions give every frame the same numbers whatever the batch; the matrix products (the bottleneck, the
-recurrent decoder, the proximity head) may round differently once the batch grows, by about 1e-6 of a posterior
-mean (docs/throughput.md gives the measured sizes and shows that no outcome moved). ``invariant`` steps each run
-alone, as a serial run does, so a lockstep batch gives serial runs' results bit for bit.
+On this project's machines a batched step gives each run the serial step's numbers bit for bit (tested: whole sweeps,
+`tests/test_lockstep.py`). The convolution library or the BLAS may pick other kernels for other batch sizes on other
+CPUs; ``invariant`` steps each run alone, which gives the serial numbers anywhere.
 """
 
 from __future__ import annotations
@@ -60,12 +60,9 @@ def step_many(policies: list, observations: list[Observation], invariant: bool =
         # `fast_path.elu_pool_` run fastest on (a torch.cat of converted inputs would not)
         fwd = detector.encode(model, to_input(np.stack([images for images, _ in inputs])))
         previous = [p.state for p in policies]
-        with torch.no_grad():
-            state = None
-            if model.gru is not None:
-                hidden = (model.gru.num_layers, 1, model.gru.hidden_size)
-                state = torch.cat([s if s is not None else torch.zeros(hidden) for s in previous], 1)
-            act, new_state = model.decode(fwd.mu.detach()[:, None], state)
+        with torch.no_grad():  # each run's decode alone: a batched GRU's products round differently (`posterior_of_each`)
+            decoded = [model.decode(fwd.mu.detach()[i : i + 1, None], s) for i, s in enumerate(previous)]
+        act = torch.cat([a for a, _ in decoded])
         if ACTION in detector.needs:
             fwd.extra["action"] = act[:, 0]
         n = len(policies)
@@ -78,8 +75,8 @@ def step_many(policies: list, observations: list[Observation], invariant: bool =
     out: list[StepResult] = []
     for i, (p, obs) in enumerate(zip(policies, observations)):
         try:
-            s_i = new_state[:, i : i + 1] if new_state is not None else None
-            out.append((p.step_output(obs, frames[i], act[i : i + 1], s_i, previous[i], inputs[i][1], evaluations[i]),
+            out.append((p.step_output(obs, frames[i], decoded[i][0], decoded[i][1], previous[i], inputs[i][1],
+                                      evaluations[i]),
                         None, 0.0))
         except Exception as e:  # noqa: BLE001 - this run's fault only
             out.append((None, e, 0.0))

@@ -145,15 +145,16 @@ class Detector(ABC):
             return encoder_taps(model, x, self.grid or model.fm_shape[1:])
 
     def encode(self, model: VIBPolicy, x: torch.Tensor) -> Forward:
-        """The policy's forward pass over ``x [N, 3, 3, H, W]`` with what this detector reads."""
+        """The policy's forward pass over ``x [N, 3, 3, H, W]`` with what this detector reads (the posterior frame
+        by frame, `posterior_of_each`: a step's numbers whatever the batch)."""
         fm, taps = self._features(model, x)
         if GRADIENT in self.needs:
             fm.requires_grad_(True)  # the retained feature map: the score's gradient stops here
             with torch.enable_grad():
-                mu, logvar = model.bottleneck(fm)
+                mu, logvar = posterior_of_each(model, fm)
         else:
             with torch.no_grad():
-                mu, logvar = model.bottleneck(fm)
+                mu, logvar = posterior_of_each(model, fm)
         return Forward(x, fm, mu, logvar, taps)
 
     @abstractmethod
@@ -203,6 +204,17 @@ def load_detector(d: dict | None, folder: str | Path | None) -> Detector:
     if kind not in DETECTORS:
         raise ValueError(f"unknown detector kind {kind!r} (known: {', '.join(sorted(DETECTORS))})")
     return DETECTORS[kind].from_dict(d, Path(folder) if folder is not None else None)
+
+
+def posterior_of_each(model: VIBPolicy, fm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """μ, logvar of each frame of the feature maps ``fm [N, 3, C, h, w]``, one frame at a time. A step's forward
+    (`Detector.encode`) uses it, so that the steps of a lockstep batch (`batched_step`) get the numbers each would
+    get alone: a linear layer's matrix product over more rows may round differently (by about 3e-6 here). Batched
+    scoring (`Detector.encode_batch`, calibration) keeps the one product."""
+    if fm.shape[0] == 1:
+        return model.bottleneck(fm)
+    parts = [model.bottleneck(fm[i : i + 1]) for i in range(fm.shape[0])]
+    return torch.cat([mu for mu, _ in parts]), torch.cat([logvar for _, logvar in parts])
 
 
 def posterior_kl(fwd: Forward) -> np.ndarray:

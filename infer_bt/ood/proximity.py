@@ -28,7 +28,7 @@ from torch import nn
 
 from ..policy.model import VIBPolicy, conv_blocks, to_input
 from .bins import upsample_cells
-from .detector import IMAGES, POSTERIOR, TAPS, Evaluation, Forward, register
+from .detector import IMAGES, POSTERIOR, TAPS, Evaluation, Forward, posterior_of_each, register
 from .fast_path import SharedPass, proximity_tail
 from .patch import PatchDetector, PatchGaussian
 
@@ -251,7 +251,7 @@ class ProximityDetector(PatchDetector):
         with torch.no_grad():  # the proximity net's blocks run in the same conv calls as the encoder's
             fm, taps, prox_features = shared.pooled(x.flatten(0, 1), self.grid)
             fm = fm.view(x.shape[0], x.shape[1], *fm.shape[1:])
-            mu, logvar = model.bottleneck(fm)
+            mu, logvar = posterior_of_each(model, fm)
         return Forward(x, fm, mu, logvar, taps, {"proximity_features": prox_features})
 
     def evaluate(self, fwd: Forward, model: VIBPolicy) -> Evaluation:
