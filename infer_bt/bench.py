@@ -206,7 +206,8 @@ def bench_policy(model: str = "default", reps: int = 200) -> dict[str, float | s
 def bench_tree(ticks: int = 3000, mission: str = "campus_300m") -> dict[str, float | str | None]:
     """Tree tick overhead with perception excluded (a scripted policy, its own step time subtracted; the robot is the
     recording fake), and the whole-run real-time factor of ``campus_300m`` with the informed tree and the shipped model
-    (no logging) — as shipped, and without its failures (the full 300 m); the median of three runs of each."""
+    (no logging) — as shipped (under its realism preset), without its failures (the full 300 m) and in the ideal
+    world; the median of three runs of each."""
 
     from .bt.services import tick_once
     from .mission.runner import MissionRunner
@@ -216,7 +217,7 @@ def bench_tree(ticks: int = 3000, mission: str = "campus_300m") -> dict[str, flo
     hold_threads(1)  # what every CLI entry point holds
     script = "ok*200, ood:R*3, ok*60, ood:M*3, ok*100"
     h = TreeHarness("infer", ScriptedPolicy(", ".join([script] * (ticks // 366 + 1))), prefill=[(0.5, 0.0)] * 100,
-                    params={"t_max_tries": 1000})
+                    params={"t_max_tries": 20})  # the range's top: the tree keeps recovering
     h.tick(5)  # warm up
     t0 = time.perf_counter()
     for _ in range(ticks):  # the runner's tick, without the harness's per-tick bookkeeping
@@ -235,6 +236,8 @@ def bench_tree(ticks: int = 3000, mission: str = "campus_300m") -> dict[str, flo
         recs.append(MissionRunner(m, "infer", 0).run())
         recs_numpy.append(MissionRunner(m, "infer", 0, renderer="numpy").run())
     nominals = [MissionRunner(m.model_copy(update={"failures": []}), "infer", 0).run() for _ in range(3)]
+    ideal = m.model_copy(update={"realism": m.realism.model_validate({"preset": "ideal"})})
+    rtf_ideal = [round(r.sim_time_s / r.wall_time_s, 1) for r in (MissionRunner(ideal, "infer", 0).run() for _ in range(3))]
     rtf = [round(r.sim_time_s / r.wall_time_s, 1) for r in recs]
     rtf_numpy = [round(r.sim_time_s / r.wall_time_s, 1) for r in recs_numpy]
     rtf_nominal = [round(r.sim_time_s / r.wall_time_s, 1) for r in nominals]
@@ -248,6 +251,9 @@ def bench_tree(ticks: int = 3000, mission: str = "campus_300m") -> dict[str, flo
         "campus_sim_time_s": round(rec.sim_time_s, 1),
         "campus_wall_time_s": round(rec.wall_time_s, 2),
         "realtime_factor_runs": rtf,
+        "realism": m.realism.preset,
+        "realtime_factor_ideal": float(np.median(rtf_ideal)),
+        "realtime_factor_ideal_runs": rtf_ideal,
         "realtime_factor_numpy_renderer": float(np.median(rtf_numpy)),
         "realtime_factor_numpy_renderer_runs": rtf_numpy,
         "realtime_factor_without_failures": round(nominal.sim_time_s / nominal.wall_time_s, 1),
@@ -376,7 +382,7 @@ def bench_soak(runs: int = 10, first: int = 0, preset: str = "realistic",
             "sim_time_s_total": round(sum(r.get("sim_time_s", 0.0) for r in rows), 1), "per_run": rows}
 
 
-def bench_campaign(routes: int = 16, length_m: float = 100.0, batch: int = 16, preset: str = "realistic",
+def bench_campaign(routes: int = 32, length_m: float = 100.0, batch: int = 16, preset: str = "realistic",
                    on_mode=None) -> dict:
     """Campaign throughput, in route-metres driven per core-second, on the same ``routes`` dev routes run three
     ways in one call: serially, on two worker processes, and ``batch`` at a time in lockstep in one process

@@ -119,3 +119,20 @@ def test_serve_groups_the_requests_of_one_policy_and_fills_each(monkeypatch):
     alone = [base.fork().step(req.observation) for req in requests]
     for req, p in zip(requests, alone):
         assert abs(req.perception.score - p.score) < 1e-4 and req.perception.ood == p.ood
+
+
+def test_campaign_on_the_command_line_gives_the_same_report_batched(tmp_path, run_cli):
+    code, _, err = run_cli("campaign", "--routes", "2", "--length", "100", "--json", tmp_path / "serial.json")
+    assert code == 0, err
+    code, _, err = run_cli("campaign", "--routes", "2", "--length", "100", "--batch", "2", "--json",
+                           tmp_path / "batched.json")
+    assert code == 0, err
+    serial, batched = (json.loads((tmp_path / f).read_text())["campaigns"][0] for f in ("serial.json", "batched.json"))
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMINGS} for r in rows]  # noqa: E731
+    assert strip(batched["runs"]) == strip(serial["runs"])
+    assert batched["report"] == serial["report"]
+
+
+def test_a_batch_below_one_is_bad_input(run_cli):
+    code, _, err = run_cli("eval", "nf2_dead_end", "--trees", "infer", "--seeds", "1", "--batch", "0")
+    assert code == 2 and "--batch" in err

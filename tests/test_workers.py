@@ -42,16 +42,17 @@ def test_skip_starts_further_into_the_split_and_gives_those_seeds_runs(serial_sw
 def local_ray_cluster():
     """A Ray head started for the test and stopped after it, on 127.0.0.1 (usage reports off): its address."""
     import os
-    import shutil
     import signal
     import socket
     import subprocess
+    import sys
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    head = subprocess.Popen([shutil.which("ray") or "ray", "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
+    ray_cli = [sys.executable, "-c", "import sys; from ray.scripts.scripts import main; sys.argv[0] = 'ray'; main()"]
+    head = subprocess.Popen([*ray_cli, "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
                              "--port", str(port), "--num-cpus", "2", "--include-dashboard", "false",
                              "--disable-usage-stats"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True, env=env)

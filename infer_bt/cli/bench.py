@@ -96,7 +96,8 @@ def bench_soak(
 
 @bench_app.command("campaign")
 def bench_campaign(
-    routes: int = typer.Option(16, min=2, max=10_000, help="dev campaign routes, the same ones in every mode"),
+    routes: int = typer.Option(32, min=2, max=10_000, help="dev campaign routes, the same ones in every mode (more "
+                               "than --batch: a batch that is not refilled runs its last ticks short)"),
     length: float = typer.Option(100.0, min=100.0, max=5000.0, help="metres per route"),
     batch: int = typer.Option(16, min=2, max=256, help="runs in lockstep in the batched mode"),
     preset: str = typer.Option("realistic", help="realism of every route: realistic, ideal"),
