@@ -127,10 +127,14 @@ def run_batched(fn: Callable[[Any], list], jobs: Sequence[Any], batch: int, work
     The jobs go out in contiguous chunks of about ``per_chunk`` batches (at least one chunk per worker): ``fn((jobs,
     batch, invariant))`` runs one chunk and returns its results in order. A chunk whose worker failed gives its
     `JobError` to each of its jobs. The results come back in job order, and ``on_done(i, result)`` is called for
-    each job as its chunk finishes.
+    each job as its chunk finishes; in this process (one worker, no Ray) all jobs are one chunk, and ``fn`` calls
+    ``on_done`` itself as each job ends (``fn(chunk, on_done=...)``).
     """
     if batch < 1:
         raise ValueError("batch must be at least 1")
+    if workers <= 1 and ray is None:  # in this process: one chunk, each job reported as it ends
+        hold_threads(threads)
+        return fn((list(jobs), batch, invariant), on_done=on_done)
     n_chunks = max(1, min(len(jobs), max(workers, -(-len(jobs) // (batch * per_chunk)))))
     bounds = [round(k * len(jobs) / n_chunks) for k in range(n_chunks + 1)]
     chunks = [(list(jobs[a:b]), batch, invariant) for a, b in zip(bounds, bounds[1:]) if b > a]

@@ -219,15 +219,14 @@ def run_route(job: RouteJob) -> dict:
     return row(runner)
 
 
-def run_route_batch(chunk: tuple[list[RouteJob], int, bool]) -> list:
+def run_route_batch(chunk: tuple[list[RouteJob], int, bool], on_done: Callable[[int, object], None] | None = None) -> list:
     """Campaign routes in lockstep, ``batch`` at a time (a `workers.run_batched` chunk): each route's row as
     `run_route` gives it, or the `JobError` of a route that raised."""
-    from ..mission.lockstep import run_lockstep
-    from ..workers import job_error
+    from ..mission.lockstep import run_chunk
 
     jobs, batch, invariant = chunk
     starts = [lambda policy_for, job=job: route_run(job, policy_for) for job in jobs]
-    return [job_error(r) if isinstance(r, BaseException) else r for r in run_lockstep(starts, batch, invariant)]
+    return run_chunk(starts, batch, invariant, on_done)
 
 
 def campaign(routes: int, split: str = "dev", length_m: float = 300.0, preset: str = "realistic",

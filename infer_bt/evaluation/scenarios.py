@@ -94,15 +94,15 @@ def run_scenario(job: tuple[MissionSpec, str, int]) -> dict:
     return row(runner)
 
 
-def run_scenario_batch(chunk: tuple[list[tuple[MissionSpec, str, int]], int, bool]) -> list:
+def run_scenario_batch(chunk: tuple[list[tuple[MissionSpec, str, int]], int, bool],
+                       on_done: Callable[[int, object], None] | None = None) -> list:
     """Evaluation runs in lockstep, ``batch`` at a time (a `workers.run_batched` chunk): each run's row as
     `run_scenario` gives it, or the `JobError` of a run that raised."""
-    from ..mission.lockstep import run_lockstep
-    from ..workers import job_error
+    from ..mission.lockstep import run_chunk
 
     jobs, batch, invariant = chunk
     starts = [lambda policy_for, job=job: scenario_run(job, policy_for(job[0].policy, job[0].detector)) for job in jobs]
-    return [job_error(r) if isinstance(r, BaseException) else r for r in run_lockstep(starts, batch, invariant)]
+    return run_chunk(starts, batch, invariant, on_done)
 
 
 def failed_run(mission: MissionSpec, tree: str, seed: int, error: object) -> dict:

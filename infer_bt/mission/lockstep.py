@@ -141,3 +141,16 @@ def run_lockstep(starts: Sequence[Start], batch: int, invariant: bool = False,
             end(slot)
         raise
     return results
+
+
+def run_chunk(starts: Sequence[Start], batch: int, invariant: bool = False,
+              on_done: Callable[[int, Any], None] | None = None) -> list[Any]:
+    """`run_lockstep` for a chunk of a sweep (`workers.run_batched`): a job that raised gives its `JobError`, as a
+    job run alone on a worker would."""
+    from ..workers import job_error
+
+    def row(r: Any) -> Any:
+        return job_error(r) if isinstance(r, BaseException) else r
+
+    done = (lambda i, r: on_done(i, row(r))) if on_done else None
+    return [row(r) for r in run_lockstep(starts, batch, invariant, on_done=done)]
