@@ -136,3 +136,9 @@ def test_campaign_on_the_command_line_gives_the_same_report_batched(tmp_path, ru
 def test_a_batch_below_one_is_bad_input(run_cli):
     code, _, err = run_cli("eval", "nf2_dead_end", "--trees", "infer", "--seeds", "1", "--batch", "0")
     assert code == 2 and "--batch" in err
+
+
+def test_batches_on_two_workers_give_the_serial_sweep(serial):
+    missions, ref = serial
+    batched = evaluate(missions, ["infer"], 2, split="test", batch=2, workers=2)  # a chunk of two runs per worker
+    assert json.dumps(without_timings(batched)) == json.dumps(without_timings(ref))
