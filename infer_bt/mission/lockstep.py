@@ -2,8 +2,8 @@
 
 ``run_lockstep(starts, batch)`` keeps up to ``batch`` runs going in this process. Every tick it advances each run's
 `MissionRunner.tick` to the point where its ``Perceive`` hands out the policy's step (a `StepRequest`), serves all
-of those steps together (`ood.batched_step.step_many`: one encode, one decode, one detector pass for the runs of
-one policy), then lets each tick go on. A run that ends frees its slot, and the next mission fills it.
+of those steps together (`ood.batched_step.step_many`: one encode and one detector pass for the runs of one
+policy), then lets each tick go on. A run that ends frees its slot, and the next mission fills it.
 
 Each run keeps its own tree, blackboard (`BlackboardSpace`: py_trees' is process-wide), robot, random streams and
 policy state (a `fork` of the process's policy). Nothing else is shared between runs, so a run's course does not
