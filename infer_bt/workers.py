@@ -119,7 +119,7 @@ def job_error(e: BaseException) -> JobError:
                     "".join(traceback.format_exception(type(e), e, e.__traceback__)))
 
 
-def run_batched(fn: Callable[[Any], list], jobs: Sequence[Any], batch: int, workers: int = 1, ray: str | None = None,
+def run_batched(fn: Callable[..., list], jobs: Sequence[Any], batch: int, workers: int = 1, ray: str | None = None,
                 threads: int = 1, invariant: bool = False, on_done: Callable[[int, Any], None] | None = None,
                 per_chunk: int = 4) -> list[Any]:
     """`run_jobs` for jobs run ``batch`` at a time in lockstep within each worker (`mission.lockstep`).

@@ -54,8 +54,9 @@ def serve(requests: list[StepRequest], invariant: bool = False) -> None:
         key = (id(getattr(p, "model", p)), id(getattr(p, "detector", p)))
         groups.setdefault(key, []).append(r)
     for group in groups.values():
-        results = step_many([r.policy for r in group], [r.observation for r in group if r.observation is not None],
-                            invariant)
+        observations = [r.observation for r in group if r.observation is not None]
+        assert len(observations) == len(group)  # Perceive yields a request only once it has observed
+        results = step_many([r.policy for r in group], observations, invariant)
         for r, (perception, error, seconds) in zip(group, results):
             r.perception, r.error, r.seconds = perception, error, seconds
 

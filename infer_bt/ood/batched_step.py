@@ -72,13 +72,12 @@ def step_many(policies: list, observations: list[Observation], invariant: bool =
         for p, key in zip(policies, goal_keys):
             p._goal_key = key
         return [_alone(p, o) for p, o in zip(policies, observations)]
-    out: list[StepResult] = []
+    out: list[tuple[object, BaseException | None]] = []
     for i, (p, obs) in enumerate(zip(policies, observations)):
         try:
             out.append((p.step_output(obs, frames[i], decoded[i][0], decoded[i][1], previous[i], inputs[i][1],
-                                      evaluations[i]),
-                        None, 0.0))
+                                      evaluations[i]), None))
         except Exception as e:  # noqa: BLE001 - this run's fault only
-            out.append((None, e, 0.0))
+            out.append((None, e))
     share = (time.perf_counter() - t0) / n
-    return [(r, e, share) for r, e, _ in out]
+    return [(r, e, share) for r, e in out]
