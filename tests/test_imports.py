@@ -12,7 +12,7 @@ FLOORS = {
     "infer_bt": 0, "yaml_core_schema": 0, "threads": 0, "compile_cache": 0, "signals": 0,
     "specfile": 1, "shipped": 1, "workers": 1,
     "output_files": 2, "tree_parameters": 2,
-    "robot": 3,
+    "robot": 3, "ros_formats": 3,
     "sim": 4,
     "data": 5, "ros2": 5,
     "policy": 6,

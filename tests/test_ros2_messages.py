@@ -59,8 +59,14 @@ def test_images_poses_and_times_convert():
     assert (m.image_array(m.image_msg(rgb, 0.0, "c")) == rgb).all()
     bgr = m.Image(m.Header(), 4, 5, "bgr8", 0, 15, rgb[..., ::-1].tobytes())
     assert (m.image_array(bgr) == rgb).all()
+    grey = m.image_array(m.Image(m.Header(), 4, 5, "mono8", 0, 5, rgb[..., 1].tobytes()))
+    assert (grey == rgb[..., 1:2]).all() and grey.shape == (4, 5, 3)
+    rgba = m.Image(m.Header(), 4, 5, "bgra8", 0, 20, np.dstack([rgb[..., ::-1], rgb[..., :1]]).tobytes())
+    assert (m.image_array(rgba) == rgb).all()
     with pytest.raises(ValueError, match="encoding"):
-        m.image_array(m.Image(m.Header(), 4, 5, "mono8", 0, 5, bytes(20)))
+        m.image_array(m.Image(m.Header(), 4, 5, "yuv422", 0, 10, bytes(40)))
+    with pytest.raises(ValueError, match="does not fit"):
+        m.image_array(m.Image(m.Header(), 4, 5, "rgb8", 0, 15, bytes(20)))
     pose = m.odometry_pose(m.odometry_msg(np.array([1.0, 2.0, -2.5]), 0.0, 0.0, 0.0))
     assert pose == pytest.approx([1.0, 2.0, -2.5])
     assert m.seconds(m.stamp(12.345678901)) == pytest.approx(12.345678901, abs=1e-9) and math.isclose(

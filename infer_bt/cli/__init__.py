@@ -3,5 +3,5 @@ library function and prints; the app, its consoles and the exit-code contract ar
 in `inputs`. Importing a theme's module registers its commands, in the order ``--help`` lists them."""
 
 # ruff: noqa: I001, F401  (the order of these imports is the order of the commands in --help)
-from . import data, run, evaluate, campaign, train, calibrate, trees, bench
+from . import data, own_data, run, evaluate, campaign, train, calibrate, trees, bench
 from .app import app, console, main, out

@@ -31,7 +31,7 @@ def preview(
     style: Optional[str] = typer.Option(None, help="override the world's style"),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
-    """Render the three cameras side by side above a local and a whole-route top-down map."""
+    """Render the cameras side by side above a local and a whole-route top-down map."""
     from ..sim.preview import png_bytes, preview_image
 
     mission = mission_arg(target, style)
@@ -54,6 +54,10 @@ def collect(
     width: int = typer.Option(CameraRig.width, help="camera width (px)"),
     height: int = typer.Option(CameraRig.height, help="camera height (px)"),
     camera_height: float = typer.Option(CameraRig.height_m, "--camera-height", help="camera height above the floor (m)"),
+    cameras: int = typer.Option(CameraRig.cameras, "--cameras", help="cameras side by side: 3 (left, middle, right) "
+                                "or 1 (one forward camera; its image's left, middle and right columns are the bins)"),
+    fov: float = typer.Option(CameraRig.fov_deg, "--fov", min=20.0, max=300.0, help="the cameras' horizontal field "
+                              "of view together (degrees; one camera: its own)"),
     driver: str = typer.Option("expert", help="expert (demonstrations) or policy (rollouts of --model, for calibration)"),
     model: str = typer.Option("default", help="with --driver policy: `default` or a model folder"),
     depth: bool = typer.Option(False, "--depth", help="also store per-cell inverse depth labels (for training with "
@@ -80,10 +84,12 @@ def collect(
     from ..data.collect import SPLIT_STREAM
     from ..data.collect import collect as do_collect
     from ..ood.policy import shared_policy
-    from ..sim.render import CameraRig
+    from ..sim.render import CAMERA_COUNTS, CameraRig
     from ..sim.style import STYLES
 
     one_of("--split", split, tuple(SPLIT_STREAM))
+    if cameras not in CAMERA_COUNTS:
+        bad_input(f"--cameras: {cameras} is not one of {', '.join(map(str, CAMERA_COUNTS))}")
     one_of("--driver", driver, ("expert", "policy"))
     check_output_folder(out_dir, "--out")
     policy = None
@@ -100,7 +106,8 @@ def collect(
             frames[0] += entry["frames"]
             bar.update(task, advance=1, frames=frames[0])
 
-        rig = policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height)
+        rig = policy.model.cfg.rig() if policy else CameraRig(width=width, height=height, height_m=camera_height,
+                                                              fov_deg=fov, cameras=cameras)
         try:
             with graceful():  # Ctrl-C and SIGTERM stop between episodes: the finished ones are kept
                 manifest = do_collect(out_dir, episodes, seed, split=split, style=style, steps=steps, rig=rig,

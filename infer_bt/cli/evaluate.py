@@ -18,6 +18,7 @@ from .inputs import (
     BATCH_INVARIANT_HELP,
     FORCE_HELP,
     check_outputs,
+    dataset,
     load_policy_arg,
     mission_arg,
     mission_inputs,
@@ -177,9 +178,14 @@ def ood_report(
     detector: Optional[str] = typer.Option(None, help="the calibrated detector to report (`infer-bt detectors` lists "
                                            "the kinds); default: the model's"),
     split: str = typer.Option("dev", help="world seeds: dev (from 0, to tune on) or test (from 100000, to report)"),
+    data: Optional[Path] = typer.Option(None, "--data", help="report on these episodes instead (your own, e.g. from "
+                                        "import-bag): the paper's detection and recognition figures, with --labels"),
+    labels: Optional[Path] = typer.Option(None, "--labels", help="with --data: CSV of failure intervals by time, "
+                                          "start_s,end_s[,bins][,episode] (docs/own-data.md)"),
 ) -> None:
     """Per-frame AUROC per failure type (familiar and novel styles) of a detector's score, beside every other
-    calibrated detector's; band false alarms; side-bin accuracy."""
+    calibrated detector's; band false alarms; side-bin accuracy. With --data and --labels: the paper's detection
+    and recognition figures of every calibrated detector on your recorded episodes."""
     from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
     from ..evaluation.ood_report import build_report, write_plots
@@ -187,6 +193,11 @@ def ood_report(
 
     one_of("--split", split, tuple(SPLIT_FIRST_SEED))
     check_output_folder(out_dir, "--out")
+    if (data is None) != (labels is None):
+        bad_input("--data and --labels go together: episodes and the failure intervals marked in them")
+    if data is not None and labels is not None:
+        _recorded_report(model, detector, data, labels, out_dir, json_flag)
+        return
     for name in ("report.json", "roc.png", "heatmaps.png"):
         check_output(out_dir / name, "--out")
     policy = load_policy_arg(model, detector)
@@ -321,3 +332,46 @@ def closed_loop_cmd(
     if json_out:
         write_or_report(json_out, json.dumps(result, indent=2))
     out.print(f"reached {length_m:g} m without collision: " + ", ".join(f"{k} {v}/{seeds}" for k, v in result["reached"].items()))
+
+
+def _recorded_report(model: str, detector: Optional[str], data: Path, labels: Path, out_dir: Path,
+                     json_flag: bool) -> None:
+    """`ood-report --data --labels`: every calibrated detector (or the one named) on recorded episodes."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from ..evaluation.recorded_report import read_labels, recorded_report
+    from ..ood.model_folder import calibrated_names, policy_folder
+
+    dataset(data)
+    marks = read_labels(labels)
+    report_path = check_output(out_dir / "report.json", "--out")
+    first = load_policy_arg(model, detector)
+    names = [first.detector_name] if detector else calibrated_names(
+        json.loads((policy_folder(model) / "band.json").read_text()))
+    policies = {n: first if n == first.detector_name else load_policy_arg(model, n) for n in names}
+    with Progress(TextColumn("ood-report"), BarColumn(), MofNCompleteColumn(), console=console) as bar:
+        task = bar.add_task("trajectories", total=None)
+        try:
+            report = recorded_report(policies, data, marks, on_progress=lambda i, n: bar.update(task, completed=i,
+                                                                                                total=n))
+        except ValueError as e:
+            bad_input(str(e))
+    report["model"] = model
+    write_atomic(report_path, json.dumps(report, indent=2))
+    if json_flag:
+        print(json.dumps(report))
+        return
+    t = Table(title=f"detection and recognition on {data} · {report['failures']} failure and {report['normals']} "
+                    f"normal trajectories of {report['T']} frames")
+    for col in ("detector", "detection AUC", "TPR · FPR at its alpha", "alpha at TPR 0.9", "recognition AUC l · m · r"):
+        t.add_column(col, justify="left" if col == "detector" else "right")
+    for name, e in report["detectors"].items():
+        rec = e["recognition_auc"]
+        rec_s = " · ".join("–" if rec is None or rec.get(b) is None else f"{rec[b]:.2f}" for b in ("left", "middle", "right"))
+        t.add_row(name, f"{e['detection_auc']:.3f}", f"{e['tpr_at_shipped_alpha']:.2f} · {e['fpr_at_shipped_alpha']:.2f}",
+                  f"{e['alpha_at_tpr_0.9']:g}", rec_s)
+    out.print(t)
+    if report["unused_labels"]:
+        say(f"{labels}: intervals on lines {', '.join(map(str, report['unused_labels']))} fall outside every episode",
+            "yellow")
+    out.print(f"wrote {report_path}")

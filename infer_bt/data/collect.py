@@ -166,7 +166,7 @@ def collect(
     out = Path(out)
     rig = rig or CameraRig()
     config = {
-        "rig": asdict(rig), "expert": asdict(ExpertConfig()), "steps": steps, "length_m": length_m,
+        "rig": rig.to_dict(), "expert": asdict(ExpertConfig()), "steps": steps, "length_m": length_m,
         "pedestrians_per_100m": pedestrians_per_100m, "dart": {"sigma_v": 0.08, "sigma_omega": 0.2, "tau_s": 0.7},
     }
     if policy is not None:

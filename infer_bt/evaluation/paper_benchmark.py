@@ -159,17 +159,24 @@ def band_widths(policy, alphas=ALPHAS) -> dict[float, tuple[float, float | None]
     return out
 
 
-def _entry(policy, trajs: list[ScoredTrajectory], alphas) -> dict:
+def detection_entry(policy, trajs: list[ScoredTrajectory], alphas) -> dict:
+    """The detection half of a detector's entry: the ROC points and AUC over ``alphas``, TPR / FPR at the band's
+    own α, and the α whose TPR first reaches 0.9."""
     pts = detection_points(trajs, band_widths(policy, alphas))
     band = policy.alarm.band
     shipped = detection_points(trajs, {band.alpha: (band.width, band.lower_width)})[0]
-    a90 = alpha_at_tpr(pts, 0.9)
+    return {"detection_auc": detection_auc(pts), "points": pts, "alpha_at_tpr_0.9": alpha_at_tpr(pts, 0.9),
+            "shipped_alpha": band.alpha, "tpr_at_shipped_alpha": shipped["tpr"], "fpr_at_shipped_alpha": shipped["fpr"]}
+
+
+def protocol_entry(policy, trajs: list[ScoredTrajectory], alphas) -> dict:
+    """A detector's entry: `detection_entry`, and the per-bin recognition ROCs and AUCs at the α of TPR 0.9."""
+    entry = detection_entry(policy, trajs, alphas)
+    a90 = entry["alpha_at_tpr_0.9"]
     rec = recognition(trajs, band_widths(policy, (a90,))[a90])
     recognises = any(np.any(t.bin_mass > 0) for t in trajs)  # False: an all-zero heatmap (flow, rnd)
-    return {"detection_auc": detection_auc(pts), "points": pts, "alpha_at_tpr_0.9": a90, "shipped_alpha": band.alpha,
-            "recognises": recognises,
-            "tpr_at_shipped_alpha": shipped["tpr"], "fpr_at_shipped_alpha": shipped["fpr"],
-            "recognition_auc": {b: r["auc"] for b, r in rec.items()}, "recognition": rec}
+    return {**entry, "recognises": recognises, "recognition_auc": {b: r["auc"] for b, r in rec.items()},
+            "recognition": rec}
 
 
 def benchmark(policies: dict, n: int = 180, on_progress: Callable[[int, int], None] | None = None,
@@ -185,9 +192,9 @@ def benchmark(policies: dict, n: int = 180, on_progress: Callable[[int, int], No
                     "first_seed": FIRST_SEED, "default": next(iter(policies), None), "detectors": {}, "alarms": {}}
     for name, p in policies.items():
         alone = [replace(t, extra=None) for t in scored[name]]
-        report["detectors"][name] = {**_entry(p, alone, alphas), "step_ms": step_ms[name]}
+        report["detectors"][name] = {**protocol_entry(p, alone, alphas), "step_ms": step_ms[name]}
         if p.alarm.onset is not None or p.alarm.change is not None:
-            report["alarms"][name] = {**_entry(p, scored[name], alphas), "step_ms": step_ms[name]}
+            report["alarms"][name] = {**protocol_entry(p, scored[name], alphas), "step_ms": step_ms[name]}
     return report
 
 

@@ -140,7 +140,7 @@ def recognition(trajectories: list[ScoredTrajectory], width: Width) -> dict[str,
 
 def truth_bins(pose, rig: CameraRig, objects: list[np.ndarray], blackout: bool = False,
                max_range_m: float = 8.0) -> tuple[bool, bool, bool]:
-    """Which bins (cameras: left, middle, right) see any of ``objects`` (each ``[N, 2]`` sample points on the
+    """Which bins (left, middle, right: `CameraRig.bearing_bin`) see any of ``objects`` (each ``[N, 2]`` sample points on the
     failure's pedestrian, barrier or clutter) from ``pose`` (x, y, yaw), within ``max_range_m``; every bin for a
     blackout. Occlusion by other geometry is not modelled: the protocol's failures stand in front of the robot."""
     if blackout:
@@ -153,7 +153,7 @@ def truth_bins(pose, rig: CameraRig, objects: list[np.ndarray], blackout: bool =
         near = np.hypot(d[:, 0], d[:, 1]) <= max_range_m
         for dx, dy in d[near]:
             b = (np.arctan2(dy, dx) - yaw + np.pi) % (2 * np.pi) - np.pi
-            cam = rig.bearing_camera(float(b))
+            cam = rig.bearing_bin(float(b))
             if cam is not None:
                 seen[cam] = True
     return (seen[0], seen[1], seen[2])

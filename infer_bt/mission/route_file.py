@@ -134,14 +134,25 @@ def goal_views_folder(path: str | Path) -> Path | None:
     return path.parent / folder
 
 
+VIEW_POSE_COLUMNS = ("x_m", "y_m", "yaw_rad")
+
+
 def read_goal_views(folder: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """A route's goal views, as GNM's topological maps keep them: ``views.csv`` (lines ``s_m,left,middle,right``:
-    the route distance of each view and its three camera images, PNG or JPEG, in the folder) in route order.
-    Returns (images ``uint8 [G, 3, H, W, 3]`` RGB, route distance ``[G]``).
+    """A route's goal views, as GNM's topological maps keep them: ``views.csv`` in route order, each line a view's
+    route distance and its camera images (PNG or JPEG, in the folder). Either lines ``s_m,left,middle,right`` (three
+    cameras), or a header naming the columns: ``s_m``, optionally the view's odometry pose ``x_m,y_m,yaw_rad``
+    (what `infer-bt make-route` writes), then one column per camera (three, or one).
+    Returns (images ``uint8 [G, C, H, W, 3]`` RGB, route distance ``[G]``).
 
     Raises:
         SpecError: the line of a bad entry, or an image that cannot be read.
     """
+    views, dists, _ = read_goal_view_table(folder)
+    return views, dists
+
+
+def read_goal_view_table(folder: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """`read_goal_views`, with each view's odometry pose ``[G, 3]`` when the table gives them (else None)."""
     import cv2
 
     folder = Path(folder)
@@ -152,20 +163,33 @@ def read_goal_views(folder: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise SpecError(index, None, None, str(e)) from None
     views: list[np.ndarray] = []
     dists: list[float] = []
+    poses: list[tuple[float, ...]] = []
+    columns = ["s_m", "left", "middle", "right"]
     for n, line in enumerate(text.splitlines(), 1):
         line = line.strip()
-        if not line or line.startswith("#") or (n == 1 and line.lower().startswith("s_m")):
+        if not line or line.startswith("#"):
             continue
         parts = [x.strip() for x in line.split(",")]
+        if not views and not dists and parts[0].lower() == "s_m":
+            columns = [p.lower() for p in parts]
+            has_pose = tuple(columns[1:4]) == VIEW_POSE_COLUMNS
+            n_cams = len(columns) - (4 if has_pose else 1)
+            if n_cams not in (1, 3) or len(set(columns)) != len(columns):
+                raise SpecError(index, n, "header", "s_m, optionally x_m,y_m,yaw_rad, then one column per camera "
+                                "(three, or one)")
+            continue
+        has_pose = tuple(columns[1:4]) == VIEW_POSE_COLUMNS
+        numbers = 4 if has_pose else 1
         try:
-            s_m = float(parts[0])
-            if len(parts) != 4 or not math.isfinite(s_m) or (dists and s_m <= dists[-1]):
+            values = [float(x) for x in parts[:numbers]]
+            if len(parts) != len(columns) or not all(math.isfinite(v) for v in values) or (
+                    dists and values[0] <= dists[-1]):
                 raise ValueError
         except ValueError:
-            raise SpecError(index, n, "s_m,left,middle,right", "a route distance, increasing, and three image "
-                            "files") from None
+            raise SpecError(index, n, ",".join(columns), "a route distance, increasing, "
+                            + ("the view's pose, " if has_pose else "") + "and an image file per camera") from None
         cams = []
-        for name in parts[1:]:
+        for name in parts[numbers:]:
             img = cv2.imread(str(folder / name), cv2.IMREAD_COLOR) if (folder / name).is_file() else None
             if img is None:
                 raise SpecError(index, n, name, "not a readable image in the folder")
@@ -173,10 +197,27 @@ def read_goal_views(folder: str | Path) -> tuple[np.ndarray, np.ndarray]:
         if len({c.shape for c in cams}) != 1 or (views and cams[0].shape != views[0][0].shape):
             raise SpecError(index, n, None, "every goal view's images must have one size")
         views.append(np.stack(cams))
-        dists.append(s_m)
+        dists.append(values[0])
+        if has_pose:
+            poses.append(tuple(values[1:]))
     if not views:
         raise SpecError(index, None, None, "no goal views")
-    return np.stack(views).astype(np.uint8), np.array(dists, np.float32)
+    return (np.stack(views).astype(np.uint8), np.array(dists, np.float32),
+            np.array(poses, float) if poses else None)
+
+
+VIEW_OFF_ROUTE_M = 1.0  # how far a goal view's pose may lie beyond the route's half-width, or from its route distance
+
+
+def check_goal_view_poses(route: Route, s: np.ndarray, poses: np.ndarray, folder: str | Path) -> None:
+    """Each goal view's pose lies on the route, at its route distance (within `VIEW_OFF_ROUTE_M`): the views and
+    the waypoints are of one drive, in one frame. Raises `SpecError` naming the view's line in ``views.csv``."""
+    for i, (s_m, p) in enumerate(zip(s, poses)):
+        k, s_p, lateral = route.project(np.asarray(p[:2], float))
+        if abs(lateral) > float(route.half_width[k]) + VIEW_OFF_ROUTE_M or abs(s_p - float(s_m)) > VIEW_OFF_ROUTE_M:
+            raise SpecError(Path(folder) / "views.csv", None, f"view {i}", f"its pose ({p[0]:.1f}, {p[1]:.1f}) is "
+                            f"{abs(lateral):.1f} m off the route at {s_p:.1f} m, not at its s_m {float(s_m):.1f} m: "
+                            "the views and the waypoints are not of one drive")
 
 
 def goal_views_between(images: np.ndarray, s: np.ndarray):

@@ -285,11 +285,14 @@ class MissionRunner:
             self.robot, self.route = (robot if isinstance(robot, SimRobot) else observed(robot)), route
         route_file = mission.route_path()
         if goal_views is None and route_file is not None:  # a route file's recorded goal views, if any
-            from .route_file import goal_views_between, goal_views_folder, read_goal_views
+            from .route_file import check_goal_view_poses, goal_views_between, goal_views_folder, read_goal_view_table
 
             folder = goal_views_folder(route_file)
             if folder is not None:
-                goal_views = goal_views_between(*read_goal_views(folder))
+                views, s_views, poses = read_goal_view_table(folder)
+                if poses is not None:
+                    check_goal_view_poses(self.route, s_views, poses, folder)
+                goal_views = goal_views_between(views, s_views)
         self.goal_views = goal_views or getattr(self.robot, "route_goal_views", None)
         self.truth: GroundTruth | None = self.robot if isinstance(self.robot, GroundTruth) else None  # for the summary
         self.ends_m = leg_ends_m(mission, self.route)

@@ -35,13 +35,14 @@ def _alone(policy, obs: Observation) -> StepResult:
 
 def batchable(policies: list) -> bool:
     """Whether these policies' steps can share one forward: forks of one `OODAwarePolicy` (the same model and
-    detector), with a detector whose reading needs no gradient of its own frame."""
+    detector), with a detector whose reading needs no gradient of its own frame, and a model that can (a wrapped
+    module, `ModulePolicy`, keeps one pass at a time)."""
     from .policy import OODAwarePolicy
 
     first = policies[0]
     return (len(policies) > 1 and all(isinstance(p, OODAwarePolicy) for p in policies)
             and all(p.model is first.model and p.detector is first.detector for p in policies)
-            and GRADIENT not in first.detector.needs)
+            and GRADIENT not in first.detector.needs and getattr(first.model, "batchable", True))
 
 
 def step_many(policies: list, observations: list[Observation], invariant: bool = False) -> list[StepResult]:

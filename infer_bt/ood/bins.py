@@ -29,9 +29,10 @@ def side_of(bin_ood) -> str | None:
 
 
 def bin_masses(heatmap: np.ndarray) -> np.ndarray:
-    """Mean heatmap value in each third of the columns (left, middle, right)."""
+    """Mean heatmap value in each third of the columns (left, middle, right): the three cameras of a three-camera
+    rig, the left, middle and right columns of a one-camera rig's image."""
     heatmap = np.asarray(heatmap)
-    if heatmap.shape[1] % 3 == 0:  # three equal camera widths (every rig here): one reduction, not three
+    if heatmap.shape[1] % 3 == 0:  # three equal thirds (every rig here): one reduction, not three
         return heatmap.reshape(heatmap.shape[0], 3, -1).mean((0, 2), dtype=float)
     return np.array([b.mean() for b in np.array_split(np.asarray(heatmap, float), 3, axis=1)])
 
@@ -48,17 +49,19 @@ def otsu_masses(heatmap: np.ndarray) -> np.ndarray:
     return bin_masses(mask.astype(np.float32))
 
 
-def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int]) -> np.ndarray:
-    """A cell map ``[h, 3w]`` → ``[H, 3W]`` by OpenCV's linear resize (torch's bilinear half-pixel sampling)."""
-    return cv2.resize(cells, (3 * image_hw[1], image_hw[0]), interpolation=cv2.INTER_LINEAR)
+def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int], cameras: int = 3) -> np.ndarray:
+    """A cell map ``[h, cams·w]`` → ``[H, cams·W]`` by OpenCV's linear resize (torch's bilinear half-pixel
+    sampling); ``image_hw`` is one camera's size."""
+    return cv2.resize(cells, (cameras * image_hw[1], image_hw[0]), interpolation=cv2.INTER_LINEAR)
 
 
-def bin_weights(cells_hw: tuple[int, int], image_hw: tuple[int, int]) -> np.ndarray:
-    """``[3, h·3w]``: each cell's share of each bin's mean in the upsampled map (`upsample_cells` is linear), so
-    ``bin_weights @ cells.ravel()`` is `bin_masses` of the upsampled map without upsampling it."""
+def bin_weights(cells_hw: tuple[int, int], image_hw: tuple[int, int], cameras: int = 3) -> np.ndarray:
+    """``[3, h·cams·w]`` for cells ``cells_hw`` (all cameras side by side): each cell's share of each bin's mean in
+    the upsampled map (`upsample_cells` is linear), so ``bin_weights @ cells.ravel()`` is `bin_masses` of the
+    upsampled map without upsampling it."""
     n = cells_hw[0] * cells_hw[1]
     impulses = np.eye(n, dtype=np.float32).reshape(n, *cells_hw)
-    return np.stack([bin_masses(upsample_cells(m, image_hw)) for m in impulses], 1)
+    return np.stack([bin_masses(upsample_cells(m, image_hw, cameras)) for m in impulses], 1)
 
 
 @dataclass

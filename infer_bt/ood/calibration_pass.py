@@ -62,7 +62,7 @@ class CalibrationPass:
         """The one forward pass over every episode: the posterior per frame, and (``taps``) the tapped features'
         running sums over the fit episodes."""
         fit_set = set(np.asarray(self.fit_idx).tolist())
-        acc = PatchGaussian.Accumulator() if taps else None
+        acc = PatchGaussian.Accumulator(self.model.cfg.cameras) if taps else None
         grid = self.model.fm_shape[1:]
         per_camera = bool(getattr(self.config, "vib_kl_per_camera", False))
         for i, ep in enumerate(self.episodes):

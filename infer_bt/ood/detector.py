@@ -122,6 +122,7 @@ class Detector(ABC):
     trained: ClassVar[bool] = False  # its net is trained before calibration (`infer-bt train-baseline`)
     fit_reads_taps: ClassVar[bool] = False  # fitting reads the shared pass's tapped-feature sums
     onset_sources: ClassVar[tuple[str, ...]] = ("score",)  # what its onset channel may read (``patch``: a part)
+    reads_kl: ClassVar[bool] = False  # its score is the posterior's KL (not fitted for a module without one)
 
     @classmethod
     def from_calibration(cls, calib) -> "Detector | None":

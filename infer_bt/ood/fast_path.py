@@ -42,20 +42,21 @@ CACHE = cache_for(__file__)  # numba cannot cache everywhere: see compile_cache
 def packed_mahalanobis(taps, channels, mean_t, packed_t, out):  # pragma: no cover - compiled
     """Squared Mahalanobis distance per cell, reading each symmetric precision matrix's upper triangle only.
 
-    ``taps [N·3, C_all, h, w]``, ``channels [C]`` (which of ``C_all`` the Gaussians keep), ``mean_t [C, L]``,
-    ``packed_t [C(C+1)/2, L]`` (row-major upper triangles, off-diagonal entries doubled) → ``out [N, 3, h, w]``.
-    Cells are the innermost axis, so every loop is a contiguous run of L = 3·h·w lanes.
+    ``taps [N·cams, C_all, h, w]``, ``channels [C]`` (which of ``C_all`` the Gaussians keep), ``mean_t [C, L]``,
+    ``packed_t [C(C+1)/2, L]`` (row-major upper triangles, off-diagonal entries doubled) → ``out [N, cams, h, w]``.
+    Cells are the innermost axis, so every loop is a contiguous run of L = cams·h·w lanes.
     """
     n3, _, h, w = taps.shape
     c, cells = mean_t.shape
     hw = h * w
+    cams = cells // hw  # three cameras, or one
     y = np.empty((c, cells), np.float32)
     acc = np.empty(cells, np.float32)
     row = np.empty(cells, np.float32)
-    for f in range(n3 // 3):
+    for f in range(n3 // cams):
         for i in range(c):
-            for cam in range(3):
-                src = taps[f * 3 + cam, channels[i]]
+            for cam in range(cams):
+                src = taps[f * cams + cam, channels[i]]
                 for r in range(h):
                     for col in range(w):
                         y[i, cam * hw + r * w + col] = src[r, col] - mean_t[i, cam * hw + r * w + col]
@@ -71,7 +72,7 @@ def packed_mahalanobis(taps, channels, mean_t, packed_t, out):  # pragma: no cov
             yi = y[i]
             for m in range(cells):
                 acc[m] += yi[m] * row[m]
-        for cam in range(3):
+        for cam in range(cams):
             for r in range(h):
                 for col in range(w):
                     out[f, cam, r, col] = acc[cam * hw + r * w + col]

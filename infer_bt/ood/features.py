@@ -27,6 +27,8 @@ def encoder_taps(model, x: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.T
     ``[N, 3, C, h, w]``, the taps ``[N·3, ΣC, h, w]``). A goal-conditioned encoder (`GoalEncoder`: each camera's view
     and goal view, 6 channels) is tapped on the view alone, so a detector on the taps judges what the cameras see
     whatever the goal; its goal views go through the same CNN untapped, and the two are fused as its forward does."""
+    if hasattr(model, "tapped_pass"):  # a wrapped module (`ModulePolicy`): its hooks give the taps
+        return model.tapped_pass(x, grid)
     enc = model.encoder
     if getattr(model, "goal_conditioned", False):
         view, taps = tapped_features(enc.net, x[:, :, :3].flatten(0, 1), grid)

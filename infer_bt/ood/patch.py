@@ -40,7 +40,8 @@ def symmetric(upper: np.ndarray, dim: int) -> np.ndarray:
 
 @dataclass
 class PatchGaussian:
-    """Per-cell Gaussians over pooled multi-layer features; ``mean [L, C]``, ``precision [L, C, C]``, L = 3·h·w."""
+    """Per-cell Gaussians over pooled multi-layer features; ``mean [L, C]``, ``precision [L, C, C]``, L = cams·h·w
+    (three cameras, or one)."""
 
     grid: tuple[int, int]
     mean: np.ndarray
@@ -72,9 +73,14 @@ class PatchGaussian:
     def dim(self) -> int:
         return int(self._m.shape[1])
 
+    @property
+    def cameras(self) -> int:
+        """How many cameras' cells the Gaussians cover."""
+        return len(self._m) // (self.grid[0] * self.grid[1])
+
     def distance_map(self, taps: torch.Tensor) -> np.ndarray:
-        """``taps [N·3, C, h, w]`` (cameras in order; every tapped channel, or only the kept ``channels``) →
-        squared Mahalanobis distance per cell ``[N, 3, h, w]``.
+        """``taps [N·cams, C, h, w]`` (cameras in order; every tapped channel, or only the kept ``channels``) →
+        squared Mahalanobis distance per cell ``[N, cams, h, w]``.
 
         From here on the maps are numpy: on one frame each torch call on these few cells costs more than its
         arithmetic (the step's score, fusion, heatmap and bins take a fifth of the time in numpy). The distances
@@ -85,7 +91,8 @@ class PatchGaussian:
         t = np.ascontiguousarray(taps.numpy() if isinstance(taps, torch.Tensor) else taps, np.float32)
         picked = self.channels if self.channels is not None and t.shape[1] != self.dim else self._own
         n3, _, h, w = t.shape
-        out = np.empty((n3 // 3, 3, h, w), np.float32)
+        cams = self.cameras
+        out = np.empty((n3 // cams, cams, h, w), np.float32)
         packed_mahalanobis(t, picked, self._mean_t, self._packed_t, out)
         return out
 
@@ -96,10 +103,11 @@ class PatchGaussian:
         if self.channels is not None and t.shape[1] != self.dim:
             t = t[:, self.channels]
         n3, c, h, w = t.shape
-        x = t.reshape(n3 // 3, 3, c, h, w).transpose(0, 1, 3, 4, 2).reshape(n3 // 3, 3 * h * w, c)  # [N, L, C]
+        k = self.cameras
+        x = t.reshape(n3 // k, k, c, h, w).transpose(0, 1, 3, 4, 2).reshape(n3 // k, k * h * w, c)  # [N, L, C]
         d = x - self._m.astype(np.float64)[None]
         q = np.einsum("nlc,lcd,nld->nl", d, np.asarray(self.precision, np.float64), d)
-        return q.reshape(n3 // 3, 3, h, w).astype(np.float32)
+        return q.reshape(n3 // k, k, h, w).astype(np.float32)
 
     def score(self, dmap: np.ndarray) -> np.ndarray:
         """Mean of the ``top_k`` largest cells per frame ``[N]``."""
@@ -108,13 +116,13 @@ class PatchGaussian:
         return top_k_means(flat, min(self.top_k, flat.shape[1]))
 
     def heatmap(self, dmap: np.ndarray, image_hw: tuple[int, int], extra: np.ndarray | None = None) -> np.ndarray:
-        """One frame's map ``[3, h, w]`` → ``[H, 3W]``: the excess over the distance a nominal cell has on average
+        """One frame's map ``[cams, h, w]`` → ``[H, cams·W]``: the excess over the distance a nominal cell has on average
         (``C``, the dimension), plus ``extra`` per cell when given (the proximity term), cameras side by side,
         bilinearly upsampled like the Grad-CAM map (OpenCV's linear resize: the same half-pixel sampling)."""
-        return upsample_cells(self.cell_map(dmap, extra), image_hw)
+        return upsample_cells(self.cell_map(dmap, extra), image_hw, len(dmap))
 
     def cell_map(self, dmap: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
-        """The heatmap before upsampling: ``[h, 3w]``, cameras side by side."""
+        """The heatmap before upsampling: ``[h, cams·w]``, cameras side by side."""
         cams, h, w = dmap.shape
         out = np.empty((h, cams, w), np.float32)  # written in the side-by-side order: no copy after
         np.subtract(dmap.transpose(1, 0, 2), np.float32(self.dim), out=out)
@@ -128,20 +136,22 @@ class PatchGaussian:
     class Accumulator:
         """Running sums of the per-cell features, so fitting never holds all calibration frames in memory."""
 
-        def __init__(self) -> None:
+        def __init__(self, cameras: int = 3) -> None:
+            self.cameras = cameras
             self.n = 0
             self.s: torch.Tensor | None = None
             self.ss: torch.Tensor | None = None
 
         def add(self, taps: torch.Tensor) -> None:
             n3, c, h, w = taps.shape
-            x = taps.view(n3 // 3, 3, c, h, w).permute(1, 3, 4, 0, 2).reshape(3 * h * w, n3 // 3, c).double()
+            k = self.cameras
+            x = taps.view(n3 // k, k, c, h, w).permute(1, 3, 4, 0, 2).reshape(k * h * w, n3 // k, c).double()
             if self.s is None:
                 self.s, self.ss = x.sum(1), torch.einsum("lnc,lnd->lcd", x, x)
             else:
                 self.s += x.sum(1)
                 self.ss += torch.einsum("lnc,lnd->lcd", x, x)
-            self.n += n3 // 3
+            self.n += n3 // k
 
     @staticmethod
     def fit(acc: "PatchGaussian.Accumulator", grid: tuple[int, int], top_k: int = 5,
@@ -217,15 +227,16 @@ class PatchDetector(Detector):
     def bin_weights(self, image_hw: tuple[int, int]) -> np.ndarray:
         """Each cell's share of each bin's mean in the upsampled heatmap (built once per image size)."""
         if self._weights is None or self._weights[0] != tuple(image_hw):
-            self._weights = (tuple(image_hw), bin_weights((self.grid[0], 3 * self.grid[1]), image_hw))
+            cams = self.gaussian.cameras
+            self._weights = (tuple(image_hw), bin_weights((self.grid[0], cams * self.grid[1]), image_hw, cams))
         return self._weights[1]
 
     def evaluate(self, fwd: Forward, model: VIBPolicy) -> Evaluation:
-        dmap = self.gaussian.distance_map(fwd.taps)  # [1, 3, h, w]
+        dmap = self.gaussian.distance_map(fwd.taps)  # [1, cams, h, w]
         score = float(self.gaussian.score(dmap)[0])
         cells = self.gaussian.cell_map(dmap[0])
         masses = self.bin_weights(model.cfg.image) @ cells.ravel()  # = bin_masses(heatmap), from the cells
-        return Evaluation(score, upsample_cells(cells, model.cfg.image), masses, score)
+        return Evaluation(score, upsample_cells(cells, model.cfg.image, len(dmap[0])), masses, score)
 
     def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:
         return self.gaussian.score(self.gaussian.distance_map(fwd.taps))

@@ -102,6 +102,28 @@ class OODAwarePolicy:
             policy.goal_bound_m = float(cal["goal"]["bound_m"])
         return policy
 
+    @staticmethod
+    def from_module(module, taps: list[str] | None = None, preprocess=None, calibration: str | Path | None = None,
+                    detector: str | None = None, **adapter) -> "OODAwarePolicy":
+        """Any torch policy behind these detectors: ``module`` wrapped (`policy.module_adapter.ModulePolicy`, with
+        its ``taps``, ``preprocess`` and the ``adapter`` arguments: ``action``, ``posterior``, ``rig``; or a
+        `ModulePolicy` already), with the detector a calibration of it gives: the folder ``calibration`` holding
+        its band.json (``CalibrationResult.write`` of ``training.calibrate.calibrate(ModulePolicy(...), DATA)``),
+        its default detector or the one named."""
+        from ..policy.module_adapter import ModulePolicy
+
+        model = module if isinstance(module, ModulePolicy) else ModulePolicy(module, list(taps or []), preprocess,
+                                                                              **adapter)
+        if calibration is None:
+            raise ValueError("from_module needs the calibration folder of the wrapped module (its band.json)")
+        folder = Path(calibration)
+        cal = read_calibration(folder)
+        entry = detector_entry(cal, detector, folder)
+        policy = OODAwarePolicy(model, load_detector(entry["detector"], folder), Alarm.from_dict(entry),  # type: ignore[arg-type]
+                                HeatmapBins.from_dict(entry["bins"]), "module", entry["name"])
+        policy.folder = folder
+        return policy
+
     @property
     def goal_conditioned(self) -> bool:
         return bool(getattr(self.model, "goal_conditioned", False))
@@ -149,7 +171,8 @@ class OODAwarePolicy:
     def _range_net(self) -> ProximityRanges | None:
         """The folder's range net (`range_scan`), loaded at the first call."""
         if self._ranges is False:
-            self._ranges = (ProximityRanges.from_folder(self.folder, self.model.cfg.rig().column_angles())
+            self._ranges = (ProximityRanges.from_folder(self.folder, self.model.cfg.rig().column_angles(),
+                                                        self.model.cfg.cameras)
                             if self.folder is not None else None)
         return self._ranges if isinstance(self._ranges, ProximityRanges) else None
 

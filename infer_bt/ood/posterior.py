@@ -68,6 +68,7 @@ class VIBKLDetector(_GradCAMDetector):
     """
 
     kind = "vib_kl"
+    reads_kl = True
     help = "the paper's: the VIB's KL, Grad-CAM of the KL for the bins"
     aliases = ("kl",)
     rank = 1

@@ -162,8 +162,8 @@ class ProximityScore:
         The batch path's numpy calls, compiled into one (`fast_path.proximity_tail`): each of those calls started
         from a cold cache in the step.
         """
-        _, h, w = dmap.shape
-        cells = np.empty((h, 3 * w), np.float32)
+        cams, h, w = dmap.shape
+        cells = np.empty((h, cams * w), np.float32)
         masses = np.empty(len(bin_w))
         fused, patch = proximity_tail(np.ascontiguousarray(dmap, np.float32), np.ascontiguousarray(estimate, np.float32),
                                    self._m, self._s, np.float32(self.offset), np.float32(self.weight), int(top_k),
@@ -239,9 +239,10 @@ class ProximityDetector(PatchDetector):
     def shared_pass(self, model: VIBPolicy) -> SharedPass | None:
         """The encoder and the proximity net fused into one conv stack (built once per policy), or None when their
         blocks differ."""
-        if self._shared is None or self._shared[0] is not model.encoder.net:
-            net = model.encoder.net
-            self._shared = (net, SharedPass(net, self.proximity.net) if SharedPass.compatible(net, self.proximity.net) else None)
+        net = getattr(model.encoder, "net", None)  # a wrapped module (`ModulePolicy`) has no conv stack to share
+        if self._shared is None or self._shared[0] is not net:
+            self._shared = (net, SharedPass(net, self.proximity.net)
+                            if net is not None and SharedPass.compatible(net, self.proximity.net) else None)
         return self._shared[1]
 
     def encode(self, model: VIBPolicy, x: torch.Tensor) -> Forward:
@@ -266,7 +267,7 @@ class ProximityDetector(PatchDetector):
             score, patch_score = float(self.proximity.fuse(patch, excess)[0]), float(patch[0])
             cells = g.cell_map(dmap[0], excess[0])
             masses = weights @ cells.ravel()
-        return Evaluation(score, upsample_cells(cells, model.cfg.image), masses, patch_score)
+        return Evaluation(score, upsample_cells(cells, model.cfg.image, model.cfg.cameras), masses, patch_score)
 
     def evaluate_many(self, fwd: Forward, model: VIBPolicy, n: int) -> list[Evaluation]:
         """On the fast path, every run's distance map and proximity head in one call each, then each frame's tail
@@ -281,7 +282,7 @@ class ProximityDetector(PatchDetector):
         for i in range(n):
             score, patch_score, cells, masses = self.proximity.frame(dmaps[i], estimates[i * cams : (i + 1) * cams],
                                                                      g.top_k, g.dim, weights)
-            out.append(Evaluation(score, upsample_cells(cells, model.cfg.image), masses, patch_score))
+            out.append(Evaluation(score, upsample_cells(cells, model.cfg.image, model.cfg.cameras), masses, patch_score))
         return out
 
     def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:

@@ -29,29 +29,31 @@ class ProximityRanges:
 
     Args:
         net: the trained net.
-        column_bearings: bearing (rad, left positive) of every pixel column of the three cameras side by side
+        column_bearings: bearing (rad, left positive) of every pixel column of the cameras side by side
             (`CameraRig.column_angles`).
+        cameras: how many cameras those columns are of (three, or one).
     """
 
-    def __init__(self, net: ProximityNet, column_bearings: np.ndarray, source: str = "free-space net"):
+    def __init__(self, net: ProximityNet, column_bearings: np.ndarray, source: str = "free-space net",
+                 cameras: int = 3):
         self.net = net
         self.source = source
         w = net.grid[1]
-        cols = np.asarray(column_bearings, float).reshape(3, w, -1)  # [camera, cell column, pixels]
+        cols = np.asarray(column_bearings, float).reshape(cameras, w, -1)  # [camera, cell column, pixels]
         self.bearings = cols.mean(2).ravel()
         self.cap = float(net.cfg.cap)
 
     @staticmethod
-    def from_folder(folder: str | Path, column_bearings: np.ndarray) -> "ProximityRanges | None":
+    def from_folder(folder: str | Path, column_bearings: np.ndarray, cameras: int = 3) -> "ProximityRanges | None":
         """From a model folder's ``ranges.pt``, else its ``proximity.pt``; None when it has neither."""
         for file, source in (("ranges.pt", "free-space net"), ("proximity.pt", "proximity net")):
             path = Path(folder) / file
             if path.is_file():
-                return ProximityRanges(load_proximity(path), column_bearings, source)
+                return ProximityRanges(load_proximity(path), column_bearings, source, cameras)
         return None
 
     def scan(self, images: np.ndarray) -> RangeScan:
-        """uint8 ``[3, H, W, 3]`` camera images → the scan (one reading per cell column, left camera first)."""
+        """uint8 ``[C, H, W, 3]`` camera images → the scan (one reading per cell column, left camera first)."""
         with torch.no_grad():
             cells = self.net.cells(to_input(images)[None])[0].numpy()  # [3, h, w] inverse depth
         nearest = np.clip(cells.max(1), 1.0 / 50.0, self.cap).ravel()

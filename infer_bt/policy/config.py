@@ -18,6 +18,9 @@ class PolicyConfig:
             (image-goal-conditioned, `policy.gnm`: each camera's view stacked with the goal's, a context of past
             latents, and a temporal-distance head beside the action).
         image: (height, width) of each camera image.
+        cameras: how many cameras the rig has, side by side: 3 (left, middle, right) or 1 (the paper's authors'
+            robot). The encoder is shared by the cameras either way; the heatmap's bins are the thirds of the
+            cameras' columns.
         channels: conv channels; the last conv layer is the Grad-CAM target. With three stride-2 convs a 64×48
             image gives a 6×8 map: 8 columns per camera, so the three heatmap bins mean something.
         latent: K, the bottleneck size.
@@ -45,6 +48,7 @@ class PolicyConfig:
 
     arch: Literal["dec", "inet", "gnm"] = "dec"
     image: tuple[int, int] = (CameraRig.height, CameraRig.width)
+    cameras: int = CameraRig.cameras
     channels: tuple[int, ...] = (16, 32, 32)
     latent: int = 64
     bottleneck: Literal["fused", "per_camera"] = "fused"
@@ -70,10 +74,21 @@ class PolicyConfig:
         return self.arch == "gnm"
 
     def rig(self):
-        return CameraRig(width=self.image[1], height=self.image[0], height_m=self.camera_height_m, fov_deg=self.fov_deg)
+        return CameraRig(width=self.image[1], height=self.image[0], height_m=self.camera_height_m, fov_deg=self.fov_deg,
+                         cameras=self.cameras)
+
+    def take_rig(self, rig: dict) -> None:
+        """Set the camera fields from a dataset manifest's rig (the model is for the cameras its data came from)."""
+        self.image = (rig["height"], rig["width"])
+        self.camera_height_m, self.fov_deg = rig["height_m"], rig["fov_deg"]
+        self.cameras = int(rig.get("cameras", 3))
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The config as checkpoints store it (``cameras`` only when it is not 3, as for `CameraRig.to_dict`)."""
+        d = asdict(self)
+        if self.cameras == 3:
+            del d["cameras"]
+        return d
 
     @staticmethod
     def from_dict(d: dict) -> "PolicyConfig":

@@ -64,7 +64,7 @@ class GNMPolicy(VIBPolicy):
         self.cfg = cfg
         self.encoder = GoalEncoder(cfg)
         with torch.no_grad():
-            fm = self.encoder(torch.zeros(1, 3, 6, *cfg.image))
+            fm = self.encoder(torch.zeros(1, cfg.cameras, 6, *cfg.image))
         self.fm_shape = tuple(fm.shape[2:])
         self.latent = cfg.latent
         self.head = nn.Sequential(nn.Flatten(1), nn.Linear(fm[0].numel(), 2 * cfg.latent))

@@ -27,7 +27,7 @@ def conv_blocks(channels: tuple[int, ...], in_channels: int = 3) -> nn.Sequentia
 
 
 class Encoder(nn.Module):
-    """Shared per-camera CNN; returns the last conv feature map ``[B, 3, C, h, w]`` (the Grad-CAM target)."""
+    """Shared per-camera CNN; returns the last conv feature map ``[B, cams, C, h, w]`` (the Grad-CAM target)."""
 
     def __init__(self, cfg: PolicyConfig, in_channels: int = 3):
         super().__init__()
@@ -40,7 +40,8 @@ class Encoder(nn.Module):
 
 
 class VIBPolicy(nn.Module):
-    """``images [B, 3, 3, H, W]`` (float in [0, 1]) → action, μ, logvar; optional GRU state for ``dec``."""
+    """``images [B, cams, 3, H, W]`` (float in [0, 1]; cams = ``cfg.cameras``) → action, μ, logvar; optional GRU
+    state for ``dec``."""
 
     goal_conditioned = False  # `GNMPolicy`: its input is each view stacked with a goal view
 
@@ -49,14 +50,15 @@ class VIBPolicy(nn.Module):
         self.cfg = cfg
         self.encoder = Encoder(cfg)
         with torch.no_grad():
-            fm = self.encoder(torch.zeros(1, 3, 3, *cfg.image))
+            fm = self.encoder(torch.zeros(1, cfg.cameras, 3, *cfg.image))
         self.fm_shape = tuple(fm.shape[2:])  # (C, h, w)
+        cams = cfg.cameras
         if cfg.bottleneck == "per_camera":
-            self.latent = 3 * (cfg.latent // 3)
-            self.head = nn.Sequential(nn.Flatten(2), nn.Linear(fm[0, 0].numel(), 2 * (cfg.latent // 3)))
+            self.latent = cams * (cfg.latent // cams)
+            self.head = nn.Sequential(nn.Flatten(2), nn.Linear(fm[0, 0].numel(), 2 * (cfg.latent // cams)))
         else:
             self.latent = cfg.latent
-            self.head = nn.Sequential(nn.Flatten(1), nn.Linear(fm[0].numel(), 2 * cfg.latent))  # 3 cameras × C × h × w
+            self.head = nn.Sequential(nn.Flatten(1), nn.Linear(fm[0].numel(), 2 * cfg.latent))  # cameras × C × h × w
         self.gru = nn.GRU(self.latent, cfg.hidden, batch_first=True) if cfg.arch == "dec" else None
         dec_in = self.latent + (cfg.hidden if self.gru is not None else 0)
         self.decoder = nn.Sequential(nn.Linear(dec_in, cfg.hidden), nn.ELU(), nn.Linear(cfg.hidden, 2))
@@ -94,7 +96,7 @@ class VIBPolicy(nn.Module):
             return out
         if self.depth_head is None:
             raise ValueError("this model has no depth head (PolicyConfig.depth_weight is 0)")
-        depth = self.depth_head(fm.flatten(0, 1)).view(b, t, 3, *self.fm_shape[1:])
+        depth = self.depth_head(fm.flatten(0, 1)).view(b, t, self.cfg.cameras, *self.fm_shape[1:])
         return (*out, depth)
 
 

@@ -27,7 +27,7 @@ class Frames:
         n = 0
         for ep in iter_episodes(root):
             images.append(ep.images)
-            actions.append(ep.expert)
+            actions.append(ep.label)
             depths.append(ep.inv_depth)
             starts.append(n)
             lengths.append(len(ep))
@@ -91,8 +91,7 @@ def train(
     rng = np.random.default_rng(seed)
     frames = Frames(data)
     rig = read_manifest(data)["config"]["rig"]  # the model is for the cameras its data came from
-    cfg.image = (rig["height"], rig["width"])
-    cfg.camera_height_m, cfg.fov_deg = rig["height_m"], rig["fov_deg"]
+    cfg.take_rig(rig)
     n_ep = len(frames.lengths)
     n_val = max(1, int(round(n_ep * tcfg.val_fraction))) if n_ep > 1 else 0
     val_eps, train_eps = np.arange(n_ep - n_val, n_ep), np.arange(n_ep - n_val)

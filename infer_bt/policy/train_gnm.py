@@ -33,8 +33,8 @@ class GoalFrames:
             if ep.goal_images is None or ep.goal_s is None:
                 raise ValueError(f"{root}: episodes have no goal chains; collect them with --goals")
             images.append(ep.images)
-            actions.append(ep.expert)
-            s.append(ep.s)
+            actions.append(ep.label)
+            s.append(ep.progress())
             starts.append(n)
             lengths.append(len(ep))
             self.goal_images.append(ep.goal_images)
@@ -105,8 +105,7 @@ def train_gnm(data, cfg: PolicyConfig, tcfg: TrainConfig, seed: int = 0,
     frames = GoalFrames(data)
     manifest = read_manifest(data)
     rig = manifest["config"]["rig"]
-    cfg.image = (rig["height"], rig["width"])
-    cfg.camera_height_m, cfg.fov_deg = rig["height_m"], rig["fov_deg"]
+    cfg.take_rig(rig)
     cfg.goals_every_m = float(manifest["config"].get("goals_every_m", cfg.goals_every_m))
     n_ep = len(frames.lengths)
     n_val = max(1, int(round(n_ep * tcfg.val_fraction))) if n_ep > 1 else 0

@@ -15,6 +15,8 @@ import numpy as np
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.types import array, float32, float64, int32, sequence, uint8, uint32
 
+from ..ros_formats import image_rgb, quaternion_yaw
+
 
 def _name(ros_type: str) -> str:
     pkg, kind, name = ros_type.split("/")
@@ -149,18 +151,12 @@ def image_msg(rgb: np.ndarray, t_s: float, frame_id: str) -> Image:
 
 
 def image_array(msg: Image) -> np.ndarray:
-    """``uint8 [H, W, 3]`` RGB from an ``rgb8`` or ``bgr8`` image message.
+    """``uint8 [H, W, 3]`` RGB from an image message (`ros_formats.image_rgb`: rgb8, bgr8, rgba8, bgra8, mono8).
 
     Raises:
         ValueError: another encoding, or a size that does not match the data.
     """
-    if msg.encoding not in ("rgb8", "bgr8"):
-        raise ValueError(f"image encoding {msg.encoding!r}: rgb8 or bgr8 expected")
-    data = np.frombuffer(bytes(msg.data), np.uint8)
-    if msg.step < 3 * msg.width or len(data) < msg.step * msg.height:
-        raise ValueError(f"image {msg.width}x{msg.height} does not fit its {len(data)} bytes (step {msg.step})")
-    img = data[: msg.step * msg.height].reshape(msg.height, msg.step)[:, : 3 * msg.width].reshape(msg.height, msg.width, 3)
-    return img[..., ::-1].copy() if msg.encoding == "bgr8" else img.copy()
+    return image_rgb(msg)
 
 
 def odometry_msg(pose: np.ndarray, v: float, omega: float, t_s: float, frame_id: str = "odom",
@@ -174,9 +170,8 @@ def odometry_msg(pose: np.ndarray, v: float, omega: float, t_s: float, frame_id:
 
 def odometry_pose(msg: Odometry) -> np.ndarray:
     """``(x, y, yaw)`` from an odometry message (the yaw of its orientation quaternion)."""
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
-    return np.array([p.x, p.y, yaw])
+    p = msg.pose.pose.position
+    return np.array([p.x, p.y, quaternion_yaw(msg.pose.pose.orientation)])
 
 
 def twist_msg(v: float, omega: float) -> Twist:

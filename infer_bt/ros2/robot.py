@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from ..robot import Limits, Observation, RangeScan
+from ..ros_formats import image_rgb
 from .dds import Node
 from .messages import (
     CompressedImage,
@@ -27,7 +28,6 @@ from .messages import (
     Odometry,
     String,
     Twist,
-    image_array,
     odometry_pose,
     seconds,
     twist_msg,
@@ -158,13 +158,7 @@ class Ros2Robot:
     def _image(self, msg: Image | CompressedImage) -> np.ndarray:
         import cv2
 
-        if isinstance(msg, CompressedImage):
-            bgr = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise ValueError(f"a compressed image ({msg.format!r}) that does not decode")
-            img = bgr[..., ::-1].copy()
-        else:
-            img = image_array(msg)
+        img = image_rgb(msg)  # an Image or a CompressedImage
         if self.image_size is not None and img.shape[:2] != tuple(self.image_size):
             img = cv2.resize(img, (self.image_size[1], self.image_size[0]), interpolation=cv2.INTER_AREA)
         return img

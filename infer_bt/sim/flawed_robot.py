@@ -38,23 +38,25 @@ class CameraFlaws:
         model: the camera part of the realism spec.
         focal_px: the cameras' focal length in pixels (for the blur's length).
         rng: this model's stream.
+        cameras: how many cameras the rig has (each its own gain and drops).
     """
 
-    def __init__(self, model: CameraModel, focal_px: float, rng: np.random.Generator):
+    def __init__(self, model: CameraModel, focal_px: float, rng: np.random.Generator, cameras: int = 3):
         self.m, self.focal, self.rng = model, focal_px, rng
-        self.log_gain = np.zeros(3)
+        self.cameras = cameras
+        self.log_gain = np.zeros(cameras)
         self.queue: deque[np.ndarray] = deque()
         self.shown: np.ndarray | None = None  # the frames the robot reported last
 
     def __call__(self, images: np.ndarray, v: float, omega: float) -> np.ndarray:
-        """Images ``[3, H, W, 3]`` uint8 as rendered now → the images the robot reports now."""
+        """Images ``[C, H, W, 3]`` uint8 as rendered now → the images the robot reports now."""
         m = self.m
         frames = images.astype(np.float32)
         if m.exposure_s > 0:
             frames = np.stack([self._blur(f, v, omega) for f in frames])
         if m.gain_drift > 0:
             keep = math.exp(-CONTROL_DT / m.gain_tau_s)
-            self.log_gain = self.log_gain * keep + m.gain_drift * math.sqrt(1 - keep**2) * self.rng.standard_normal(3)
+            self.log_gain = self.log_gain * keep + m.gain_drift * math.sqrt(1 - keep**2) * self.rng.standard_normal(self.cameras)
             frames *= np.exp(self.log_gain)[:, None, None, None]
         if m.read_noise > 0 or m.shot_noise > 0:
             sigma = np.sqrt(m.read_noise**2 + m.shot_noise * np.maximum(frames, 0.0))
@@ -65,7 +67,7 @@ class CameraFlaws:
             self.queue.popleft()
         late = self.queue[0]  # latency_periods old once the queue is full; the first frame until then
         if m.drop_rate > 0 and self.shown is not None:
-            dropped = self.rng.random(3) < m.drop_rate
+            dropped = self.rng.random(self.cameras) < m.drop_rate
             if dropped.any():
                 late = late.copy()
                 late[dropped] = self.shown[dropped]
@@ -172,7 +174,8 @@ class FlawedRobot(SimRobot):
     def __init__(self, *args, realism: RealismSpec, **kwargs):
         super().__init__(*args, pedestrian_model=realism.pedestrians, **kwargs)
         self.realism = realism
-        self.camera = CameraFlaws(realism.camera, self.rig.focal, np.random.default_rng([self.seed, 21]))
+        self.camera = CameraFlaws(realism.camera, self.rig.focal, np.random.default_rng([self.seed, 21]),
+                                  self.rig.cameras)
         self.odometry = Odometry(realism.odometry, self.state.pose, np.random.default_rng([self.seed, 22]))
         self.localiser = (Localiser(realism.localisation, np.random.default_rng([self.seed, 23]))
                           if realism.localisation.enabled else None)

@@ -18,11 +18,11 @@ def _label(img: np.ndarray, text: str, org: tuple[int, int]) -> None:
 
 
 def camera_strip(images: np.ndarray, scale: int = UPSCALE) -> np.ndarray:
-    """The three camera images side by side (BGR), upscaled with nearest neighbour, labelled."""
+    """The camera images side by side (BGR), upscaled with nearest neighbour, labelled (one camera: ``camera``)."""
     strip = np.concatenate(list(images), axis=1)[..., ::-1]
     strip = cv2.resize(strip, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     w = images.shape[2] * scale
-    for i, name in enumerate(("left", "middle", "right")):
+    for i, name in enumerate(("left", "middle", "right") if len(images) == 3 else ("camera",)):
         cv2.line(strip, (i * w, 0), (i * w, strip.shape[0]), (0, 0, 0), 1)
         _label(strip, name, (i * w + 6, 18))
     return np.ascontiguousarray(strip)

@@ -1,6 +1,6 @@
-"""A 2.5D raycaster for three forward pinhole cameras.
+"""A 2.5D raycaster for forward pinhole cameras side by side (three, or one).
 
-Per frame: one ray per image column (3·W rays), intersected with the nearby wall segments and cylinders; the
+Per frame: one ray per image column (C·W rays for C cameras), intersected with the nearby wall segments and cylinders; the
 ``layers`` nearest hits per column are kept, and each pixel takes the colour of the nearest hit whose vertical
 extent covers it (so a low box in front of a wall shows the wall above it). Pixels no object covers are floor
 (cast through a rasterised material map, with tile / grass textures) or sky. Exponential distance fog on both.
@@ -9,7 +9,7 @@ Pure numpy and deterministic to the byte; `render_compiled.CompiledRenderer` dra
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -24,14 +24,16 @@ SKY_DEPTH_M = 50.0  # the depth reported for sky pixels (beyond every fog distan
 
 @dataclass(frozen=True)
 class CameraRig:
-    """Three forward cameras side by side, together covering ``fov_deg`` horizontally.
+    """Forward cameras side by side (three, or one), together covering ``fov_deg`` horizontally.
 
     Attributes:
         width, height: pixels per camera.
-        fov_deg: total horizontal field of view; each camera covers a third.
+        fov_deg: total horizontal field of view; each camera covers ``1 / cameras`` of it.
         height_m: camera height above the floor.
         view_m: primitives farther than this are not drawn (fog has hidden them).
         layers: hits kept per column (nearest first).
+        cameras: 3 (left, middle, right) or 1 (one forward camera, as the paper's authors' robot has). The heatmap
+            bins are the left, middle and right thirds of the cameras' columns side by side either way.
     """
 
     width: int = 64
@@ -40,24 +42,54 @@ class CameraRig:
     height_m: float = 0.5
     view_m: float = 26.0
     layers: int = 4
+    cameras: int = 3
+
+    def __post_init__(self):
+        if self.cameras not in CAMERA_COUNTS:
+            raise ValueError(f"a camera rig has {' or '.join(map(str, CAMERA_COUNTS))} cameras, not {self.cameras}")
 
     @property
     def focal(self) -> float:
-        return (self.width / 2.0) / np.tan(np.deg2rad(self.fov_deg / 3.0) / 2.0)
+        return (self.width / 2.0) / np.tan(np.deg2rad(self.fov_deg / self.cameras) / 2.0)
+
+    def camera_yaws(self) -> np.ndarray:
+        """Each camera's heading relative to the robot's (rad, left positive), left camera first."""
+        return np.deg2rad(self.fov_deg / self.cameras) * ((self.cameras - 1) / 2.0 - np.arange(self.cameras))
 
     def column_angles(self) -> np.ndarray:
         """Bearing of every column's ray relative to the robot heading (left positive), left camera first."""
         x = np.arange(self.width) + 0.5 - self.width / 2.0
         within = np.arctan(-x / self.focal)
-        yaw = np.deg2rad(self.fov_deg / 3.0)
-        return np.concatenate([within + yaw, within, within - yaw])
+        return np.concatenate([within + yaw for yaw in self.camera_yaws()])
 
     def bearing_camera(self, bearing: float) -> int | None:
-        """Which camera (0 left, 1 middle, 2 right) sees a point at this bearing (rad), None if outside."""
+        """Which camera (0 the leftmost) sees a point at this bearing (rad), None if outside."""
         half = np.deg2rad(self.fov_deg / 2.0)
         if abs(bearing) > half:
             return None
-        return int(np.clip((half - bearing) // (2 * half / 3), 0, 2))
+        return int(np.clip((half - bearing) // (2 * half / self.cameras), 0, self.cameras - 1))
+
+    def bearing_bin(self, bearing: float) -> int | None:
+        """Which heatmap bin (0 left, 1 middle, 2 right: the thirds of the cameras' columns side by side) sees a
+        point at this bearing (rad), None if outside: a three-camera rig's camera, a one-camera rig's column third."""
+        if self.cameras == 3:
+            return self.bearing_camera(bearing)
+        half = np.deg2rad(self.fov_deg / 2.0)
+        if abs(bearing) > half:
+            return None
+        col = self.width / 2.0 - self.focal * np.tan(bearing)  # the pixel column it projects to
+        return int(np.clip(col // (self.width / 3.0), 0, 2))
+
+    def to_dict(self) -> dict:
+        """The rig as a manifest and a checkpoint store it (``cameras`` only when it is not 3: a three-camera rig's
+        record is what it was before one-camera rigs)."""
+        d = asdict(self)
+        if self.cameras == 3:
+            del d["cameras"]
+        return d
+
+
+CAMERA_COUNTS = (1, 3)
 
 
 @dataclass
@@ -76,7 +108,7 @@ class Dynamic:
 
 
 class Renderer:
-    """Renders ``[3, H, W, 3]`` uint8 camera images of a `World` from a robot pose."""
+    """Renders ``[C, H, W, 3]`` uint8 camera images of a `World` from a robot pose."""
 
     def __init__(self, world: World, rig: CameraRig | None = None):
         self.world = world
@@ -84,7 +116,8 @@ class Renderer:
         H, W = rig.height, rig.width
         self.f = rig.focal
         self.col_ang = rig.column_angles()
-        cam_yaw = np.repeat(np.deg2rad(rig.fov_deg / 3.0) * np.array([1.0, 0.0, -1.0]), W)
+        cam_yaw = np.repeat(rig.camera_yaws(), W)
+        C = rig.cameras
         self.cos_col = np.cos(self.col_ang - cam_yaw)  # ray length -> depth along each camera's axis
         self.yc = (np.arange(H) + 0.5 - H / 2.0)[:, None]  # pixel-centre row offsets from the horizon
         style = world.style
@@ -94,11 +127,11 @@ class Renderer:
         hz = H // 2
         tsky = np.linspace(0.0, 1.0, hz)[:, None]
         sky = (1 - tsky) * np.array(style.sky_top) + tsky * np.array(style.sky_horizon)
-        self.sky = np.broadcast_to(sky[:, None, :], (hz, 3 * W, 3)).astype(np.float32)
+        self.sky = np.broadcast_to(sky[:, None, :], (hz, C * W, 3)).astype(np.float32)
         depth_row = rig.height_m * self.f / self.yc[hz:, 0]
         self.floor_dist = (depth_row[:, None] / self.cos_col[None, :]).astype(np.float32)
-        self.bg_depth = np.concatenate([np.full((hz, 3 * W), SKY_DEPTH_M, np.float32),
-                                        np.broadcast_to(depth_row[:, None], (H - hz, 3 * W)).astype(np.float32)])
+        self.bg_depth = np.concatenate([np.full((hz, C * W), SKY_DEPTH_M, np.float32),
+                                        np.broadcast_to(depth_row[:, None], (H - hz, C * W)).astype(np.float32)])
         fog = 1.0 - np.exp(-self.floor_dist / self.fog_m)
         self.floor_keep = (1.0 - fog)[..., None].astype(np.float32)
         self.floor_fogc = (fog[..., None] * self.fog_col).astype(np.float32)
@@ -113,7 +146,7 @@ class Renderer:
         self.noise = np.random.default_rng(12345).uniform(-1.0, 1.0, (256, 256)).astype(np.float32)
         self.yc32 = self.yc.astype(np.float32)
         self.yc_abs = self.yc + H / 2.0
-        self.cidx = np.arange(3 * W)[None, :]
+        self.cidx = np.arange(C * W)[None, :]
         self._cull_key: tuple | None = None
 
     # --- culling --------------------------------------------------------------------------------------------
@@ -138,7 +171,7 @@ class Renderer:
 
     # --- rendering ------------------------------------------------------------------------------------------
     def render(self, pose: np.ndarray, dynamic: Dynamic | None = None) -> np.ndarray:
-        """Render the three cameras at ``pose = (x, y, yaw)``; returns ``uint8 [3, H, W, 3]``."""
+        """Render the cameras at ``pose = (x, y, yaw)``; returns ``uint8 [C, H, W, 3]``."""
         return self.render_with_depth(pose, dynamic)[0]
 
     def render_with_depth(self, pose: np.ndarray, dynamic: Dynamic | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -150,7 +183,7 @@ class Renderer:
         t_cyl = ray_circle_hits(p, dirs, prims[7], prims[8])
         K = min(rig.layers, len(sa) + t_cyl.shape[1])
         if K == 0:
-            img = self._background(p, ang).astype(np.uint8).reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy()
+            img = self._background(p, ang).astype(np.uint8).reshape(H, rig.cameras, W, 3).transpose(1, 0, 2, 3).copy()
             return img, self._per_camera(self.bg_depth)
         idx, tk, u_sel = self._nearest(p, dirs, sa, sb, t_cyl, K)
         layers = self._layers(p, dirs, prims, idx, tk, u_sel)
@@ -241,7 +274,7 @@ class Renderer:
 
     def _pixels(self, p: np.ndarray, ang: np.ndarray, layers: tuple) -> tuple[np.ndarray, np.ndarray]:
         """Each pixel takes its nearest covering hit's colour (its z band's, shaded and fogged), else the floor or
-        sky; returns the images ``uint8 [3, H, W, 3]`` and the depth planes ``float32 [3, H, W]``."""
+        sky; returns the images ``uint8 [C, H, W, 3]`` and the depth planes ``float32 [C, H, W]``."""
         valid, depth, shade, top, bot, idx, split, col = layers
         rig = self.rig
         H, W = rig.height, rig.width
@@ -268,11 +301,11 @@ class Renderer:
         img = self._background(p, ang)  # a fresh array: covered pixels are written into it
         np.copyto(img, colour, where=covered[..., None])
         img = np.clip(img, 0, 255).astype(np.uint8)
-        return img.reshape(H, 3, W, 3).transpose(1, 0, 2, 3).copy(), self._per_camera(np.where(covered, d_pix, self.bg_depth))
+        return img.reshape(H, rig.cameras, W, 3).transpose(1, 0, 2, 3).copy(), self._per_camera(np.where(covered, d_pix, self.bg_depth))
 
     def _per_camera(self, plane: np.ndarray) -> np.ndarray:
         H, W = self.rig.height, self.rig.width
-        return np.ascontiguousarray(plane.reshape(H, 3, W).transpose(1, 0, 2), dtype=np.float32)
+        return np.ascontiguousarray(plane.reshape(H, self.rig.cameras, W).transpose(1, 0, 2), dtype=np.float32)
 
     def _background(self, p: np.ndarray, ang: np.ndarray) -> np.ndarray:
         """Sky above the horizon; below it, the floor material map cast through each pixel, fogged."""

@@ -102,14 +102,14 @@ def _layers(p, dirs, idx, tk, us, cos_col, z, slen, sshade, cc, cr, n_seg, H, h,
 def _paint(valid, top, bot, d32, prim, split32, col32, fog32, shade32, yc_abs, yc32, h, f, fog_col,
            sky, bg_depth, floor_cells, ca32, sa32, sx, sy, material, tile, tile_id, noise, floor_table, noise_amp,
            floor_keep, floor_fogc, W):
-    """Every pixel, as `Renderer._pixels` and `Renderer._background` compute it, into ``uint8 [3, H, W, 3]`` images
-    and ``float32 [3, H, W]`` depth planes."""
+    """Every pixel, as `Renderer._pixels` and `Renderer._background` compute it, into ``uint8 [C, H, W, 3]`` images
+    and ``float32 [C, H, W]`` depth planes."""
     K, R = valid.shape
     H = yc_abs.shape[0]
     hz = sky.shape[0]
     rows, cols = material.shape
-    img = np.empty((3, H, W, 3), np.uint8)
-    dep = np.empty((3, H, W), np.float32)
+    img = np.empty((R // W, H, W, 3), np.uint8)  # one image per camera: R = cameras × W rays
+    dep = np.empty((R // W, H, W), np.float32)
     one = np.float32(1.0)
     lo, hi = np.float32(0.0), np.float32(255.0)
     for r in range(R):  # column by column: the column's ray, camera and floor direction stay put

@@ -31,7 +31,7 @@ DEPTH_CELL = 8  # pixels per side of a depth-label cell: 64×48 cameras give the
 
 
 def pooled_inverse_depth(depth: np.ndarray, cell: int = DEPTH_CELL, cap: float = 2.0) -> np.ndarray:
-    """``[3, H, W]`` depth (m) → mean inverse depth per ``cell × cell`` block ``float16 [3, H/cell, W/cell]``, capped
+    """``[C, H, W]`` depth (m) → mean inverse depth per ``cell × cell`` block ``float16 [C, H/cell, W/cell]``, capped
     at ``cap`` m⁻¹ (2: 0.5 m): the proximity label an encoder can be taught beside the action
     (``PolicyConfig.depth_weight``)."""
     c, h, w = depth.shape
@@ -40,7 +40,7 @@ def pooled_inverse_depth(depth: np.ndarray, cell: int = DEPTH_CELL, cap: float =
 
 
 class SimRobot:
-    """A unicycle robot with three forward cameras in a procedurally built world.
+    """A unicycle robot with forward cameras (three, or one) in a procedurally built world.
 
     One ``command()`` / ``stop()`` call advances the simulation by one control period (see `infer_bt.robot`).
     A collision stops the robot where it last was collision-free and latches: later commands do nothing.
@@ -113,10 +113,10 @@ class SimRobot:
                 inv_depth = pooled_inverse_depth(depth)
             else:
                 images = self.renderer.render(pose, dynamic)
-            for cam in self.failures.black:
-                images[cam] = 0
+            for cam in self.failures.black:  # a one-camera rig's camera is every camera a blackout names
+                images[min(cam, len(images) - 1)] = 0
         else:
-            images = np.zeros((3, self.rig.height, self.rig.width, 3), np.uint8)
+            images = np.zeros((self.rig.cameras, self.rig.height, self.rig.width, 3), np.uint8)
         d_close, _ = self.crowd.nearest(pose[:2])
         return Observation(
             images=images,
@@ -151,7 +151,7 @@ class SimRobot:
         from .render import Dynamic
 
         if self.renderer is None:
-            return np.zeros((3, self.rig.height, self.rig.width, 3), np.uint8)
+            return np.zeros((self.rig.cameras, self.rig.height, self.rig.width, 3), np.uint8)
         if self._goal_renderer is None:
             nominal = self._spec is not None and self.failures.placed
             self._goal_renderer = (make_renderer(build_world(self._spec, self.seed), self.rig, self.renderer_kind)

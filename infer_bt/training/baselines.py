@@ -55,7 +55,7 @@ def demonstration_frames(data: str | Path, every: int, action_scale: tuple[float
     out = {}
     for split, part in (("train", eps[: len(eps) - n_val]), ("val", eps[len(eps) - n_val :] or eps[-1:])):
         out[split] = (np.concatenate([e.images[::every] for e in part]),
-                      np.concatenate([e.expert[::every] for e in part]).astype(np.float32) / scale)
+                      np.concatenate([e.label[::every] for e in part]).astype(np.float32) / scale)
     return out
 
 

@@ -174,6 +174,11 @@ def calibrate(model: VIBPolicy, data: str | Path, config: CalibrationConfig | No
     if default == "proximity" and proximity is None:
         raise ValueError("the proximity detector needs a proximity net")
     kinds = _kinds(cfg, default, goal)
+    if not getattr(model, "has_posterior", True):  # a wrapped module without a posterior (`ModulePolicy`)
+        if registry()[default].reads_kl:
+            raise ValueError(f"the {default} detector scores a posterior's KL: the module has none (give "
+                             "ModulePolicy a posterior)")
+        kinds = [k for k in kinds if not registry()[k].reads_kl]
     torch.set_num_threads(1)
     eps = list(iter_episodes(data))
     goal_switches = None

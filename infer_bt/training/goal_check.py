@@ -27,14 +27,14 @@ def with_chain_goals(ep, advance_m: float, ahead: int = 0):
     episode paired already can be paired again."""
     if ep.goal_images is None or ep.goal_s is None:
         raise ValueError("a goal-conditioned policy is calibrated on episodes with goal chains (collect --goals)")
-    idx = np.minimum(oracle_goal_index(ep.goal_s, ep.s, advance_m) + ahead, len(ep.goal_s) - 1)
+    idx = np.minimum(oracle_goal_index(ep.goal_s, ep.progress(), advance_m) + ahead, len(ep.goal_s) - 1)
     return replace(ep, images=with_goal(ep.images[..., :3], ep.goal_images[idx]))
 
 
 def goal_switch_ticks(ep, advance_m: float) -> np.ndarray:
     """``[T]`` bool: the frames whose chain goal differs from the frame before's (the onset channel's level restarts
     there: the score's level moves with the goal)."""
-    idx = oracle_goal_index(ep.goal_s, ep.s, advance_m)
+    idx = oracle_goal_index(ep.goal_s, ep.progress(), advance_m)
     return np.r_[False, np.diff(idx) != 0]
 
 

@@ -71,7 +71,7 @@ class BaselineDetector(Detector):
         with torch.no_grad():
             score = float(self.frame_scores(self.small(fwd.x), fwd.extra.get("action"))[0])
         h, w = model.cfg.image
-        return Evaluation(score, np.zeros((h, 3 * w), np.float32), np.zeros(3))
+        return Evaluation(score, np.zeros((h, model.cfg.cameras * w), np.float32), np.zeros(3))
 
     def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:
         with torch.no_grad():
@@ -161,7 +161,7 @@ class _ReconstructionDetector(BaselineDetector):
             err = self.errors(self.small(fwd.x))[0]  # [3, 3, h, w]
         pix = err.sum(1).numpy()  # [cams, h, w]
         cells = np.ascontiguousarray(pix.transpose(1, 0, 2).reshape(pix.shape[1], -1))  # [h, 3w]
-        heat = upsample_cells(cells, model.cfg.image)
+        heat = upsample_cells(cells, model.cfg.image, model.cfg.cameras)
         return Evaluation(float(err.mean()), heat, bin_masses(heat))
 
 
@@ -201,7 +201,7 @@ class VAEKLDetector(BaselineDetector):
         xs = self.small(fwd.x)
         with torch.no_grad():
             fm = self.net.encoder(xs.flatten(0, 1))
-        fm = fm.view(1, 3, *fm.shape[1:]).detach().requires_grad_(True)  # the Grad-CAM target
+        fm = fm.view(1, xs.shape[1], *fm.shape[1:]).detach().requires_grad_(True)  # the Grad-CAM target
         with torch.enable_grad():
             mu, logvar = self.net.code_of(fm.flatten(0, 1))
             kl = kl_divergence(mu, logvar).sum()
