@@ -232,10 +232,18 @@ def test_a_mission_follows_a_route_made_from_a_recorded_drive(tmp_path, run_cli)
     views = (tmp_path / "route" / "views" / "views.csv").read_text().splitlines()
     assert views[0] == "s_m,x_m,y_m,yaw_rad,left,middle,right" and len(views) > 15
     (tmp_path / "m.yaml").write_text(MISSION.format(end=45, route="route/route.yaml"))
+    assert run_cli("validate", tmp_path / "m.yaml")[0] == 0
     code, out, err = run_cli("run", tmp_path / "m.yaml", "--json", tmp_path / "run.json", "--quiet")
     assert code == 0, err
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["outcome"] == "completed" and run["distance_m"] > 40
+    table = tmp_path / "route" / "views" / "views.csv"
+    rows = table.read_text().splitlines()
+    x = rows[5].split(",")
+    rows[5] = ",".join([x[0], str(float(x[1]) + 5.0), *x[2:]])  # a view's pose 5 m off the route
+    table.write_text("\n".join(rows) + "\n")
+    code, _, err = run_cli("validate", tmp_path / "m.yaml")
+    assert code == 2 and "views.csv" in err and "view 4" in err
 
 
 def test_goal_views_off_their_route_are_bad_input_naming_the_view(tmp_path):
@@ -329,3 +337,16 @@ def test_ood_report_gives_the_papers_figures_on_recorded_data(tmp_path, tiny_tra
     code, _, err = run_cli("ood-report", "--model", folder, "--data", tmp_path / "rec", "--labels",
                            tmp_path / "bad.csv", "--out", tmp_path / "r2")
     assert code == 2 and "bad.csv" in err and ":1" in err
+
+
+def test_a_ros2_robot_has_three_cameras_or_one(tmp_path):
+    from infer_bt.mission.schema import load_mission
+    from infer_bt.specfile import SpecError
+
+    base = "name: m\nworld: {segments: [{kind: corridor, length_m: 20}]}\nlegs: [{name: a, end_m: 10, time_budget_s: 30}]\n"
+    (tmp_path / "one.yaml").write_text(base + "ros2: {cameras: [/camera/image_raw]}\n")
+    assert load_mission(tmp_path / "one.yaml").ros2.cameras == ("/camera/image_raw",)
+    (tmp_path / "two.yaml").write_text(base + "ros2: {cameras: [/a, /b]}\n")
+    with pytest.raises(SpecError) as e:
+        load_mission(tmp_path / "two.yaml")
+    assert e.value.line == 4 and "three" in str(e.value)

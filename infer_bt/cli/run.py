@@ -204,17 +204,36 @@ def sim_serve(
     idle_timeout: float = typer.Option(30.0, "--idle-timeout", min=0.1,
                                        help="stop after this long without a command, once commands have come (s)"),
 ) -> None:
-    """Serve the built-in simulator as a ROS 2 robot over DDS: the three cameras and /odom at 10 Hz, /cmd_vel in
-    (a zero Twist stops). Loopback only unless CYCLONEDDS_URI says otherwise. Then `infer-bt run MISSION --robot
-    ros2` drives it from another process."""
+    """Serve the built-in simulator as a ROS 2 robot over DDS: the mission's policy's cameras (three, or one) and
+    /odom at 10 Hz on the mission's ros2 topics, /cmd_vel in (a zero Twist stops). Loopback only unless
+    CYCLONEDDS_URI says otherwise. Then `infer-bt run MISSION --robot ros2` drives it from another process."""
     try:
         from ..ros2.dds import Node
+        from ..ros2.robot import Ros2Topics
         from ..ros2.sim_serve import serve
     except ImportError:
         bad_input("sim-serve: needs the ros2 extra (pip install 'infer-bt[ros2]')")
     mission = mission_arg(mission_path)
+    rig = _policy_rig(mission)
+    topics = Ros2Topics.of(mission.ros2)
+    if rig is not None and len(topics.cameras) != rig.cameras:
+        bad_input(str(mission.error(("ros2", "cameras"), f"{len(topics.cameras)} camera topics for a policy of "
+                                    f"{rig.cameras} cameras")))
     with graceful():
-        result = serve(mission, seed, lockstep=lockstep, node=Node(domain_id), idle_timeout_s=idle_timeout)
+        result = serve(mission, seed, lockstep=lockstep, topics=topics, rig=rig, node=Node(domain_id),
+                       idle_timeout_s=idle_timeout)
     show(f"sim-serve: {result.reason} after {result.ticks} periods ({result.t_s:.1f} s simulated)"
          + (f"; collided with {result.collision}" if result.collision else "; no collision")
          + (f"; help requested: {result.help}" if result.help else ""))
+
+
+def _policy_rig(mission):
+    """The camera rig of the mission's policy (what the simulator serves it), or None when it cannot be read (the
+    run's own checks report that)."""
+    from ..ood.model_folder import policy_folder
+    from ..policy.train import load_checkpoint
+
+    try:
+        return load_checkpoint(policy_folder(mission.policy) / "policy.pt")[0].cfg.rig()
+    except (OSError, ValueError, KeyError, RuntimeError):
+        return None

@@ -69,14 +69,23 @@ LEG_PATH_MARGIN_M = 5.0  # before the leg's start and past its end: a robot back
 
 
 def check_route(mission: MissionSpec, seed: int | None = None) -> None:
-    """The legs fit the mission's route: its route file's (`mission_route`), else the one its world builds with
-    ``seed`` (default: its own). Each waypoint on it, the legs in order and within its length (`leg_ends_m`; only the
-    route is built, not the world). Raises `SpecError` at the leg's or the route file's line."""
+    """The legs fit the mission's route: its route file's (`mission_route`; its goal views readable and on it), else
+    the one its world builds with ``seed`` (default: its own). Each waypoint on it, the legs in order and within its
+    length (`leg_ends_m`; only the route is built, not the world). Raises `SpecError` at the leg's or the route
+    file's line."""
     from ..sim.route import build_route
 
     seed = mission.seed if seed is None else seed
     route = mission_route(mission)
     if route is not None:
+        from .route_file import check_goal_view_poses, goal_views_folder, read_goal_view_table
+
+        path = mission.route_path()
+        folder = goal_views_folder(path) if path is not None else None
+        if folder is not None:  # a route folder's views: readable, and of the route's drive
+            _, s_views, poses = read_goal_view_table(folder)
+            if poses is not None:
+                check_goal_view_poses(route, s_views, poses, folder)
         ends = leg_ends_m(mission, route)
         for i, end in enumerate(ends):
             if end > route.length + 1e-6:
@@ -267,6 +276,10 @@ class MissionRunner:
         if hasattr(self.policy, "goal_check_detects"):  # set on every run: a worker's shared policy serves many missions
             self.policy.goal_check_detects = mission.detection.goal_check == "detect"
         rig = self.policy.model.cfg.rig() if hasattr(self.policy, "model") else None
+        topics = getattr(getattr(robot, "topics", None), "cameras", None)  # a ROS 2 robot's camera topics
+        if rig is not None and topics is not None and len(topics) != rig.cameras:
+            raise mission.error(("ros2", "cameras"), f"{len(topics)} camera topics for a policy of {rig.cameras} "
+                                f"camera{'s' if rig.cameras > 1 else ''}")
         route = route or mission_route(mission)  # a route file: the same code path as on a robot
         planned = None
         if robot is None:

@@ -74,9 +74,10 @@ class RecoverySpec(_Recovery):
 class Ros2Spec(SpecModel):
     """A ROS 2 robot's topics and settings (``robot: ros2``); every field has ROS 2's usual default."""
 
-    cameras: tuple[str, str, str] = Field(
+    cameras: tuple[str, ...] = Field(
         default=("/camera/left/image_raw", "/camera/middle/image_raw", "/camera/right/image_raw"),
-        description="the left, middle and right camera topics (sensor_msgs/msg/Image, or CompressedImage)")
+        description="the camera topics, left to right: three, or one for a one-camera policy (sensor_msgs/msg/Image, "
+                    "or CompressedImage)")
     compressed: bool = Field(default=False, description="the cameras publish sensor_msgs/msg/CompressedImage")
     odom: str = Field(default="/odom", min_length=1, max_length=200, description="nav_msgs/msg/Odometry")
     scan: str | None = Field(default=None, min_length=1, max_length=200,
@@ -92,7 +93,9 @@ class Ros2Spec(SpecModel):
 
     @field_validator("cameras")
     @classmethod
-    def _topics(cls, cams: tuple[str, str, str]) -> tuple[str, str, str]:
+    def _topics(cls, cams: tuple[str, ...]) -> tuple[str, ...]:
+        if len(cams) not in (1, 3):
+            raise ValueError(f"{len(cams)} camera topics: three (left, middle, right) or one")
         if any(not c or len(c) > 200 for c in cams):
             raise ValueError("each camera topic is a name of 1 to 200 characters")
         return cams

@@ -39,14 +39,14 @@ class Ros2Topics:
     """The robot's topics (ROS 2 names; DDS adds ``rt/``).
 
     Attributes:
-        cameras: left, middle and right ``sensor_msgs/msg/Image`` (``rgb8`` or ``bgr8``).
+        cameras: left, middle and right ``sensor_msgs/msg/Image`` (`ros_formats.image_rgb`'s encodings), or one.
         odom: ``nav_msgs/msg/Odometry``: the pose the executive reads, and the observation's time.
         scan: an optional ``sensor_msgs/msg/LaserScan`` for the guard.
         cmd_vel: ``geometry_msgs/msg/Twist`` out. help, status: ``std_msgs/msg/String`` out.
         compressed: the cameras publish ``sensor_msgs/msg/CompressedImage`` (JPEG or PNG) instead.
     """
 
-    cameras: tuple[str, str, str] = ("/camera/left/image_raw", "/camera/middle/image_raw", "/camera/right/image_raw")
+    cameras: tuple[str, ...] = ("/camera/left/image_raw", "/camera/middle/image_raw", "/camera/right/image_raw")
     odom: str = "/odom"
     scan: str | None = None
     cmd_vel: str = "/cmd_vel"
