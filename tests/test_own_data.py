@@ -350,3 +350,21 @@ def test_a_ros2_robot_has_three_cameras_or_one(tmp_path):
     with pytest.raises(SpecError) as e:
         load_mission(tmp_path / "two.yaml")
     assert e.value.line == 4 and "three" in str(e.value)
+
+
+def test_compressed_images_and_millimetre_depth_decode_as_the_robot_sent_them():
+    from rosbags.typesys import Stores, get_typestore
+
+    from infer_bt.ros_formats import depth_m, image_rgb
+
+    T = get_typestore(Stores.ROS2_JAZZY).types
+    rgb = np.random.default_rng(1).integers(0, 256, (24, 32, 3), dtype=np.uint8)
+    ok, png = cv2.imencode(".png", rgb[..., ::-1])
+    msg = T["sensor_msgs/msg/CompressedImage"](header=T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="c"), format="png",
+        data=np.frombuffer(png.tobytes(), np.uint8))
+    assert ok and np.array_equal(image_rgb(msg), rgb)
+    mm = np.array([[0, 500], [1250, 65535]], "<u2")
+    depth = T["sensor_msgs/msg/Image"](header=msg.header, height=2, width=2, encoding="16UC1", is_bigendian=0, step=4,
+                                       data=np.frombuffer(mm.tobytes(), np.uint8))
+    assert np.allclose(depth_m(depth), [[np.inf, 0.5], [1.25, 65.535]])  # 0: no reading
