@@ -138,6 +138,9 @@ PARAMETERS: dict[str, TreeParameter] = {p.name: p for p in (
        "this far, and re-check", gt=0.0, le=180.0),
     _p("look_across_deg", float, 90.0, "deg", "... then turn right this far (across), and re-check; later attempts "
        "as usual", gt=0.0, le=180.0),
+    _p("random_sides", bool, False, "", "blind sides: each detection's left and right are swapped or not by a "
+       "seeded coin, so the side a recovery picks ignores where the heatmap puts the trouble (the matched blind "
+       "tree); false: the heatmap's sides"),
 )}
 
 

@@ -46,6 +46,11 @@ class Perceive(ServiceBehaviour):
     They forget the OOD ticks after ``window`` in-distribution ones — except during a recovery, whose later options
     (a sidestep after a wait) still need to know where the detection was.
 
+    With ``random_sides`` each detection (the first OOD tick after the bins were forgotten) draws a seeded coin
+    (`Services.rng`): heads, left and right are swapped in ``detection_bins`` and the leans are negated until the next
+    detection. The tree then picks its side blind to the heatmap, and decides everything else as it would: what is
+    localised, whether the trouble is ahead, beside or everywhere, what was tried here, where the route bends.
+
     With ``heat_filter`` above 0 the bins and the leans come instead from the heatmap filtered per cell over every
     OOD tick of the detection and the recovery: an exponential filter, ``h ← f·h + (1 − f)·heatmap`` (``f`` is
     ``heat_filter``, the weight of the past), so one tick's stray activation on the other side does not turn the
@@ -60,6 +65,7 @@ class Perceive(ServiceBehaviour):
     Args:
         window: OOD ticks the bin majority is taken over (and the in-distribution ticks that forget them).
         heat_filter: the heatmap filter's weight of the past per OOD tick (0: off, the window's majority).
+        random_sides: swap left and right at random per detection (the matched blind tree).
     """
 
     INPUT_PORTS = {"recovering": PortInformation(bool, description="from InDistribution: keep the detection's bins "
@@ -87,12 +93,15 @@ class Perceive(ServiceBehaviour):
     EVERY_TICK = True  # the tree's eyes: a composite with memory above it would skip it (validate warns)
 
     def __init__(self, name: str, services: Services, window: Annotated[int, tunable("n_consecutive")],
-                 heat_filter: Annotated[float, tunable("heat_filter")] = 0.0, **kwargs):
+                 heat_filter: Annotated[float, tunable("heat_filter")] = 0.0,
+                 random_sides: Annotated[bool, tunable("random_sides")] = False, **kwargs):
         super().__init__(name=name, services=services, **kwargs)
         if window < 1:
             raise ValueError("window must be at least 1")
         self.window = window
         self.heat_filter = heat_filter
+        self.random_sides = random_sides
+        self._swap = False  # this detection's coin (random_sides)
         self._heat: np.ndarray | None = None  # the filtered heatmap (heat_filter > 0)
         self._scores: np.ndarray | None = None  # the filtered bin scores, for a policy without a bin test
         self._bins: deque[np.ndarray] = deque(maxlen=window)
@@ -155,6 +164,8 @@ class Perceive(ServiceBehaviour):
         recovering = bool(self.read("recovering", False))
         if p.ood or (p.goal_unreachable and recovering):
             ood_streak, ok_streak = ood_streak + 1, 0
+            if self.random_sides and not self._bins:  # a new detection: its coin
+                self._swap = bool(svc.rng.random() < 0.5)
             self._bins.append(np.asarray(p.bin_ood, bool))
             self._lean.append(heat_centroid(p.heatmap))
             self._lean_mid.append(self._middle_lean(p.heatmap))
@@ -174,6 +185,8 @@ class Perceive(ServiceBehaviour):
         lean_mid = float(np.mean(self._lean_mid)) if self._lean_mid else 0.0
         if self.heat_filter > 0 and self._heat is not None:
             votes, lean, lean_mid = self._filtered_bins(p), heat_centroid(self._heat), self._middle_lean(self._heat)
+        if self.random_sides and self._swap:  # blind: the coin put the trouble on the other side
+            votes, lean, lean_mid = np.asarray(votes)[::-1], -lean, -lean_mid
         self._set_output("perception", p)
         self._set_output("pose", np.asarray(obs.pose, float))
         self._set_output("ood_streak", ood_streak)

@@ -20,7 +20,7 @@ from ..shipped import TREE_SUFFIXES, resolve, trees
 from ..specfile import MAX_DEPTH, Setting, SpecError, read_text, read_yaml
 from ..tree_parameters import PARAMETERS
 
-TREE_KEYS = ("name", "description", "parameters", "root", "subtrees")
+TREE_KEYS = ("name", "description", "parameters", "root", "subtrees", "based_on")
 MAIN_ID = "__main__"
 
 
@@ -86,19 +86,21 @@ def _yaml_node(src: TreeSource, data: Any, path: tuple, lines: dict, where: str)
     return el
 
 
-def read_yaml_tree(path: Path) -> TreeSource:
+def read_yaml_tree(path: Path, _seen: tuple[Path, ...] = ()) -> TreeSource:
     data, lines = read_yaml(path)
     if not isinstance(data, dict):
         raise SpecError(path, 1, None, "a tree file must be a mapping with a root node")
     for k in data:
         if k not in TREE_KEYS:
             raise SpecError(path, lines.get((k,)), str(k), f"unknown field (fields: {', '.join(TREE_KEYS)})")
-    if "root" not in data:
-        raise SpecError(path, 1, "root", "required field is missing")
     settings = _tree_parameters(path, data.get("parameters"), lines)
     for k in ("name", "description"):
         if k in data and not isinstance(data[k], (str, int, float)):
             raise SpecError(path, lines.get((k,)), k, "must be a single line of text")
+    if "based_on" in data:
+        return _derived_tree(path, data, lines, settings, _seen)
+    if "root" not in data:
+        raise SpecError(path, 1, "root", "required field is missing")
     src = TreeSource(path, MAIN_ID, {}, parameters=settings, name=str(data.get("name", path.stem)),
                      description=str(data.get("description", "")))
     subtrees = data.get("subtrees") or {}
@@ -113,6 +115,30 @@ def read_yaml_tree(path: Path) -> TreeSource:
         bt.append(_yaml_node(src, node, key, lines, bt_id if bt_id != MAIN_ID else "root"))
         src.bt_index[bt_id] = bt
     return src
+
+
+def _derived_tree(path: Path, data: dict, lines: dict, settings: dict[str, Setting],
+                  seen: tuple[Path, ...]) -> TreeSource:
+    """A tree ``based_on`` another (a built-in name, or a YAML path relative to this file): that tree's nodes and
+    parameters, with this file's ``parameters:`` over them, and its own name and description. A variant that
+    differs in a value is then one line, not a copy of the tree."""
+    for k in ("root", "subtrees"):
+        if k in data:
+            raise SpecError(path, lines.get((k,)), k, "a tree based_on another takes that tree's nodes: give only "
+                            "parameters")
+    base_name = data["based_on"]
+    line = lines.get(("based_on",))
+    if not isinstance(base_name, str) or not base_name.strip():
+        raise SpecError(path, line, "based_on", "must name a tree: a built-in one or a path")
+    local = path.parent / base_name
+    base_path = local if local.is_file() else find_tree(base_name)
+    if base_path.suffix.lower() not in (".yaml", ".yml"):
+        raise SpecError(path, line, "based_on", f"{base_name!r} is not a YAML tree")
+    if base_path.resolve() in seen or base_path.resolve() == path.resolve():
+        raise SpecError(path, line, "based_on", f"{base_name!r} is based on this tree in turn: a circle")
+    base = read_yaml_tree(base_path, (*seen, path.resolve()))
+    return TreeSource(base.path, base.main_id, base.bt_index, base.lines, {**base.parameters, **settings},
+                      str(data.get("name", path.stem)), str(data.get("description", base.description)))
 
 
 def _tree_parameters(path: Path, params: Any, lines: dict) -> dict[str, Setting]:

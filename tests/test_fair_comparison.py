@@ -1,0 +1,48 @@
+"""A fair comparison: a blind tree that differs from `infer` only in how it picks the side, trees based on others."""
+
+import pytest
+
+from infer_bt.bt.tree_source import find_tree, read_tree
+from infer_bt.specfile import SpecError
+from infer_bt.testing import TreeHarness
+
+
+def first_action(tree, seed, script="ok*10, ood:R*3, ok*200"):
+    h = TreeHarness(tree, script, seed=seed)
+    h.run(200)
+    return h.macro_actions[0]
+
+
+def test_the_matched_blind_tree_picks_its_side_by_a_seeded_coin_and_nothing_else():
+    informed = {first_action("infer", s) for s in range(12)}
+    blind = [first_action("infer_blind_matched", s) for s in range(12)]
+    assert informed == {"rotate_left"}  # away from the trouble on the right, every time
+    assert set(blind) == {"rotate_left", "rotate_right"}  # either side, whatever the heatmap says
+    assert blind == [first_action("infer_blind_matched", s) for s in range(12)]  # the same seed, the same choice
+    # what is not a side is decided as in infer: trouble everywhere backtracks, in both trees
+    everywhere = "ok*10, ood*3, ok*200"
+    assert {first_action("infer_blind_matched", s, everywhere) for s in range(6)} == {first_action("infer", 0, everywhere)}
+
+
+def test_a_tree_based_on_another_takes_its_nodes_and_sets_its_values(tmp_path):
+    base = read_tree(find_tree("infer"))
+    (tmp_path / "t.yaml").write_text("name: mine\nbased_on: infer\nparameters:\n  - t_max_tries: 5\n")
+    mine = read_tree(tmp_path / "t.yaml")
+    assert mine.name == "mine" and set(mine.bt_index) == set(base.bt_index)
+    assert mine.parameters["t_max_tries"].value == 5 and base.parameters["t_max_tries"].value != 5
+    (tmp_path / "u.yaml").write_text("based_on: t.yaml\nparameters:\n  - k_clear: 7\n")  # a path beside it
+    chained = read_tree(tmp_path / "u.yaml")
+    assert chained.parameters["t_max_tries"].value == 5 and chained.parameters["k_clear"].value == 7
+
+
+@pytest.mark.parametrize("text,field", [
+    ("based_on: infer\nroot: Perceive\n", "root"),
+    ("based_on: nowhere\n", None),
+    ("based_on: c.yaml\n", "based_on"),
+    ("based_on: infer\nparameters:\n  - t_max_tries: 0\n", "parameters.t_max_tries"),
+])
+def test_a_bad_base_is_bad_input_at_its_line(tmp_path, text, field):
+    (tmp_path / "c.yaml").write_text(text)
+    with pytest.raises(SpecError) as e:
+        read_tree(tmp_path / "c.yaml")
+    assert field is None or e.value.field == field
