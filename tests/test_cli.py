@@ -50,11 +50,13 @@ def test_bad_mission_is_one_line_with_file_line_field_and_exit_2(tmp_path, text,
 
 
 def test_shipped_missions_validate():
-    r = cli("validate", *sorted((ROOT / "missions").glob("*.yaml")))
+    shipped = sorted((ROOT / "missions").glob("*.yaml"))
+    r = cli("validate", *shipped)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.count(": ok") == 9
-    r = cli("validate", *sorted((ROOT / "trees").glob("*.yaml")))
-    assert r.returncode == 0 and r.stdout.count(": ok") == 3, r.stderr
+    assert r.stdout.count(": ok") == len(shipped) == 10
+    trees = sorted((ROOT / "trees").glob("*.yaml"))
+    r = cli("validate", *trees)
+    assert r.returncode == 0 and r.stdout.count(": ok") == len(trees) == 4, r.stderr
 
 
 def test_schema_is_json_schema():

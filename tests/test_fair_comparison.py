@@ -46,3 +46,30 @@ def test_a_bad_base_is_bad_input_at_its_line(tmp_path, text, field):
     with pytest.raises(SpecError) as e:
         read_tree(tmp_path / "c.yaml")
     assert field is None or e.value.field == field
+
+
+def test_nf4s_infeasible_goal_is_a_stretch_already_driven_and_the_easy_one_is_beyond_the_wall(tmp_path):
+    import numpy as np
+
+    from infer_bt.mission.schema import load_mission
+    from infer_bt.shipped import missions
+    from infer_bt.sim.failures import infeasible_goal_pose
+    from infer_bt.sim.robot import SimRobot
+
+    hard, easy = (load_mission(missions()[n]) for n in ("nf4_infeasible_goal", "nf4_infeasible_goal_easy"))
+    assert hard.failures[0].goal == "passed" and easy.failures[0].goal == "beyond_wall"
+    world = SimRobot(hard.world, seed=0, render=False).world
+    route = world.route
+    passed = infeasible_goal_pose(world, 8.0, "left", "passed")
+    k, s, lateral = route.project(passed[:2])
+    assert s == pytest.approx(3.0, abs=0.05) and abs(lateral) < 1e-6  # on the route, 5 m back, facing along it
+    assert abs((passed[2] - route.heading[k] + np.pi) % (2 * np.pi) - np.pi) < 1e-6
+    beyond = infeasible_goal_pose(world, 8.0, "left", "beyond_wall")
+    _, s2, lateral2 = route.project(beyond[:2])
+    assert s2 > 8.0 and lateral2 > float(route.half_width[k])  # ahead, outside the tube
+    m = tmp_path / "m.yaml"
+    m.write_text(missions()["nf2_dead_end"].read_text().replace("{type: dead_end, t_s: 8.0}",
+                                                               "{type: dead_end, t_s: 8.0, goal: passed}"))
+    with pytest.raises(SpecError) as e:
+        load_mission(m)
+    assert "goal" in str(e.value) and e.value.line is not None

@@ -213,7 +213,8 @@ def test_eval_runs_by_default_the_scenarios_each_policy_can_run():
     path_follower = sorted(m.name for m in missions if _runs_by_default(m, "default"))
     goal_conditioned = sorted(m.name for m in missions if _runs_by_default(m, "gnm"))
     assert path_follower == ["nf1_sensor_failure", "nf2_dead_end", "nf2_local_minimum", "nf3_dynamic_obstacle"]
-    assert goal_conditioned == ["nf1_sensor_failure", "nf3_dynamic_obstacle", "nf4_infeasible_goal"]
+    assert goal_conditioned == ["nf1_sensor_failure", "nf3_dynamic_obstacle", "nf4_infeasible_goal",
+                                "nf4_infeasible_goal_easy"]
 
 
 def test_goal_views_are_recorded_without_the_missions_failures():

@@ -7,8 +7,9 @@ sensor_failure     the chosen cameras return black frames from then on   no
 dead_end           a barrier across the whole tube: no way on            no
 local_minimum      clutter on the path, open on one side                 yes (back up, turn, go on)
 dynamic_obstacle   a pedestrian steps in 0.5-1.5 m away on one side      yes (move away, go on)
-infeasible_goal    the goal view is one from beyond the tube's wall    no
-                   (for goal-conditioned policies: `SimRobot.goal_view`)
+infeasible_goal    the goal view is of a stretch already passed         no
+                   (``goal: passed``), or from beyond the tube's wall
+                   (``beyond_wall``; for goal-conditioned policies)
 =================  ===============================================  ==============
 """
 
@@ -62,13 +63,20 @@ def place_local_minimum(world: World, s: float, side: str) -> None:
     world.sites.append({"type": "local_minimum", "at_m": float(s), "xy": route.pose_at(s)[:2].tolist(), "side": side})
 
 
-INFEASIBLE_AHEAD_M = 3.0  # the infeasible goal is taken this far ahead along the route ...
+INFEASIBLE_AHEAD_M = 3.0  # beyond_wall: the infeasible goal is taken this far ahead along the route ...
 INFEASIBLE_BEYOND_M = 1.5  # ... and this far beyond the tube's edge on the failure's side, facing along the route
+INFEASIBLE_PASSED_M = 5.0  # passed: this far back along the route, on the centreline, facing along it
 
 
-def infeasible_goal_pose(world: World, s: float, side: str) -> np.ndarray:
-    """A pose beyond the wall (or the hedge) on ``side``, a few metres ahead: its view is a goal no path reaches."""
+def infeasible_goal_pose(world: World, s: float, side: str, goal: str = "beyond_wall") -> np.ndarray:
+    """Where the infeasible goal's view is taken. ``passed``: a stretch of the route the robot has driven, facing
+    along it, `INFEASIBLE_PASSED_M` back (from the route's start at the least): a real place in the same world, which
+    looks like the route because it is the route, and lies behind the leg, not on it. ``beyond_wall``: beyond the
+    wall (or the hedge) on ``side``, a few metres ahead: open ground outside the world, unlike anything on the
+    route."""
     route = world.route
+    if goal == "passed":
+        return route.pose_at(max(s - INFEASIBLE_PASSED_M, 0.0))
     at = min(s + INFEASIBLE_AHEAD_M, route.length)
     sign = 1.0 if side == "left" else -1.0
     return route.pose_at(at, sign * (route.half_width[route.index_at(at)] + INFEASIBLE_BEYOND_M))
@@ -185,7 +193,7 @@ class FailureSchedule:
                 event_side = side
             elif spec.type == "infeasible_goal":
                 self.goal_feasible = False
-                self.infeasible_pose = infeasible_goal_pose(self.world, s, side)
+                self.infeasible_pose = infeasible_goal_pose(self.world, s, side, spec.goal)
                 event_side = side
             new.append(FailureEvent(spec.type, t, event_side, at))
         self.events += new

@@ -92,6 +92,10 @@ class FailureSpec(SpecModel):
                                        "failure's at_m must be from the start: room to see it and stop)")
     cameras: list[int] = Field(default=[0, 1, 2], min_length=1, max_length=3,
                                description="sensor_failure: which cameras go black (0=left)")
+    goal: Literal["passed", "beyond_wall"] = Field(
+        default="passed", description="infeasible_goal: where its goal view is taken: passed (a stretch of the route "
+        "the robot has driven, facing along it: the same world, not on the leg ahead) or beyond_wall (outside the "
+        "world, beyond the wall on the failure's side: the easy variant)")
 
     @model_validator(mode="after")
     def _one_trigger(self) -> "FailureSpec":
@@ -99,4 +103,6 @@ class FailureSpec(SpecModel):
             raise ValueError("give exactly one of at_m or t_s")
         if any(c not in (0, 1, 2) for c in self.cameras):
             raise ValueError("cameras must be among 0 (left), 1 (middle), 2 (right)")
+        if "goal" in self.model_fields_set and self.type != "infeasible_goal":
+            raise ValueError("goal: only an infeasible_goal has a goal view to place")
         return self
