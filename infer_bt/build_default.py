@@ -96,6 +96,47 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     return out
 
 
+PAPER_RECIPE = {
+    # the paper's configuration of the same policy: its VIB weight beta = 1e-6 (the authors deploy it; the default's
+    # 1e-4 is this project's choice), on the default's own data and training
+    "train": RECIPE["train"],
+    "calibration": RECIPE["calibration"],
+    "model": PolicyConfig(beta=1e-6).to_dict(),
+    "training": RECIPE["training"],
+    # the paper's KL (band), the authors' deployed rule, and the appearance detectors, on this policy's encoder
+    "calibrate": CalibrationConfig(detector="vib_kl", detectors=("vib_kl", "vib_kl_authors", "patch",
+                                                                  "mahalanobis")).to_dict(),
+}
+
+
+def build_paper(work: str | Path, out: str | Path, default: str | Path = ASSETS / "default",
+                log: Callable[[str], None] = print) -> Path:
+    """The paper-configuration policy (beta 1e-6, `PAPER_RECIPE`): the default's datasets (collected in ``work``,
+    or found there) → train → calibrate; ``ranges.pt`` (the tree's guard reads the cameras only) is the default
+    model's. Not shipped (the package's models fill the asset budget): this rebuilds it into ``out``."""
+    work, out = Path(work), Path(out)
+    r = PAPER_RECIPE
+    for split in ("train", "calibration"):
+        log(f"collect {split} ({r[split]['episodes']} episodes) → {work / split}")
+        collect(work / split, r[split]["episodes"], r[split]["seed"], split=split, steps=r[split]["steps"])
+    cfg = PolicyConfig.from_dict(r["model"])
+    tcfg = TrainConfig(epochs=r["training"]["epochs"], threads=r["training"]["threads"])
+    log(f"train {cfg.arch} (beta {cfg.beta:g}, {tcfg.epochs} epochs)")
+    model, metrics = train(work / "train", cfg, tcfg, seed=r["training"]["seed"],
+                           on_step=lambda m: log(f"  epoch {m['epoch']}: bc {m['bc']:.4f} kl {m['kl']:.1f}")
+                           if "epoch_done" in m else None)
+    save_checkpoint(work / "paper" / "policy.pt", model, work / "train", tcfg, r["training"]["seed"], metrics)
+    log("calibrate")
+    calibrate(model, work / "calibration", CalibrationConfig.from_dict(r["calibrate"])).write(work / "paper")
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(Path(default) / "ranges.pt", out / "ranges.pt")
+    for f in ("policy.pt", "patch.npz", "band.json"):  # band.json last
+        shutil.copyfile(work / "paper" / f, out / f)
+    write_atomic(out / "RECIPE.json", json.dumps(r, indent=2))
+    log(f"wrote {out}")
+    return out
+
+
 GNM_RECIPE = {
     # the default's kinds of world, each with its goal chain (views every 2 m on the centreline); every corridor
     # turns a corner, since a view paired with a goal round a bend is what the gnm must learn (and its band cover)

@@ -56,7 +56,7 @@ def test_shipped_missions_validate():
     assert r.stdout.count(": ok") == len(shipped) == 10
     trees = sorted((ROOT / "trees").glob("*.yaml"))
     r = cli("validate", *trees)
-    assert r.returncode == 0 and r.stdout.count(": ok") == len(trees) == 4, r.stderr
+    assert r.returncode == 0 and r.stdout.count(": ok") == len(trees) == 5, r.stderr
 
 
 def test_schema_is_json_schema():

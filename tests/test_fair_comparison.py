@@ -73,3 +73,60 @@ def test_nf4s_infeasible_goal_is_a_stretch_already_driven_and_the_easy_one_is_be
     with pytest.raises(SpecError) as e:
         load_mission(m)
     assert "goal" in str(e.value) and e.value.line is not None
+
+
+def test_the_authors_recovery_turns_toward_the_coolest_band_within_its_caps_then_asks_for_help():
+    from infer_bt.recovery.authors import MAX_ROTATE_TICKS, W_RECOVER, AuthorsRecovery
+
+    r = AuthorsRecovery(base=20.0, yaw_deg=0.0)
+    assert r.step(30.0, [0.2, 0.9, 0.8], 0.0) == ("running", (0.0, W_RECOVER))  # the left band is coolest: turn left
+    assert r.step(30.0, [0.9, 0.8, 0.1], 5.0) == ("running", (0.0, -W_RECOVER))
+    assert r.step(30.0, [0.2, 0.9, 0.8], 31.0) == ("running", (0.0, -W_RECOVER))  # past 30°: back toward the start
+    assert r.step(19.0, [0.2, 0.9, 0.8], 10.0)[0] == "done"  # the KL below the base
+    r = AuthorsRecovery(base=20.0, yaw_deg=0.0)
+    outcomes = [r.step(30.0, [0.2, 0.9, 0.8], 0.0)[0] for _ in range(MAX_ROTATE_TICKS + 2)]
+    assert outcomes[:-1] == ["running"] * (MAX_ROTATE_TICKS + 1) and outcomes[-1] == "failed"
+    r = AuthorsRecovery(base=20.0, yaw_deg=0.0)
+    w = [r.step(kl, [0.9, 0.1, 0.9], 0.0)[1][1] for kl in (30.0, 40.0, 45.0)]  # the middle: their PD rule
+    # 0.3 first; then kp·e + kd·(e − e_prev), its sign flipped from the last: −(0.002·10 + 0.002·10), then
+    # 0.002·5 + 0.002·(5 − 10) = 0 (the last was negative: kept as it comes)
+    assert w[0] == W_RECOVER and w[1] == pytest.approx(-0.04) and w[2] == pytest.approx(0.0)
+
+
+def test_the_authors_backtrack_replays_the_cached_commands_negated_after_turning_back():
+    from infer_bt.recovery.authors import BACKTRACK_STEPS, AuthorsRecovery
+
+    cached = [(0.5, 0.1 * k) for k in range(25)]
+    r = AuthorsRecovery(base=20.0, yaw_deg=0.0, cached=cached)
+    assert r.step(30.0, [2.0, 2.0, 2.0], 15.0) == ("running", (0.0, -0.3))  # 15° off: turn back first
+    assert r.step(30.0, [2.0, 2.0, 2.0], 5.0)[1] == pytest.approx((-0.5, -2.4))  # the newest command, negated
+    assert r.step(30.0, [2.0, 2.0, 2.0], 5.0)[1] == pytest.approx((-0.5, -2.3))
+    steps = [r.step(30.0, [2.0, 2.0, 2.0], 5.0)[0] for _ in range(BACKTRACK_STEPS)]
+    assert steps[-1] == "failed" and steps.count("running") == BACKTRACK_STEPS - 2
+
+
+def test_the_authors_bands_and_threshold_are_theirs_scaled_and_their_middle_band_cannot_switch():
+    import numpy as np
+
+    from infer_bt.ood.authors import EDGES, band_thresholds
+    from infer_bt.ood.bins import otsu_masses
+
+    t = band_thresholds()
+    assert t == pytest.approx([1500 / (64 * 28), 1500 / (64 * 18), 1500 / (64 * 39)]) and t[1] > 1  # never over
+    heat = np.zeros((48, 192), np.float32)
+    heat[:, :30] = 1.0  # hot in the leftmost 30 of 192 columns (the left band is 63)
+    m = otsu_masses(heat, EDGES)
+    assert m == pytest.approx([30 / 63, 0.0, 0.0], abs=1e-9) and round(EDGES[0] * 192) == 63
+
+
+def test_the_rise_rule_flags_a_rise_of_ten_over_forty_filtered_ticks():
+    from infer_bt.ood.alarm import KalmanSmoother, RiseRule
+
+    f, rule = KalmanSmoother(0.01, 100.0, 1.0), RiseRule()
+    flags = []
+    for t in range(200):
+        kl = 20.0 + (200.0 if t >= 100 else 0.0)
+        rise, base = rule.update(kl, f.update(kl))
+        flags.append(rise > rule.threshold)
+    assert not any(flags[:100]) and any(flags[100:]) and base == pytest.approx(20.0 if not flags[-1] else base)
+    assert rule.update(20.0, 20.0)[0] == pytest.approx(rule._smoothed[-1] - rule._smoothed[0])

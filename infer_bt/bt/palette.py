@@ -17,6 +17,7 @@ from typing import Any, Literal
 import py_trees
 
 from ..tree_parameters import TreeParameter, declaration
+from .authors_recovery import AuthorsRecovery
 from .base import port_keys
 from .btcpp_nodes import BTCPP_NODES
 from .composites import RandomChoice, RecoveryRetry
@@ -42,6 +43,7 @@ PROJECT_NODES: tuple[type, ...] = (
     Perceive, InDistribution, FollowPolicy, LegReached, BinOOD, SuddenOnset, HeatmapLeans, FrozenView, AttemptsBelow,
     TriedHere, PathClear, RouteTurns, GoalUnreachable,
     RotateLeft, RotateRight, Backtrack, Creep, Wait, Recheck, ResumeNavigation, GetHelp, RecoveryRetry, RandomChoice,
+    AuthorsRecovery,
 )
 # py_trees decorators that make sense in a simulated-time executive (its Timeout and OneShot read wall-clock or enums;
 # its Repeat is replaced by BT.CPP's, `btcpp_nodes.Repeat`, which takes py_trees' num_success too).

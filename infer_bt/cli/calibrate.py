@@ -123,3 +123,36 @@ calibrate.__signature__ = inspect.Signature([  # the paths, then one option per 
                                            "whose frames change as the deployed robot's do (shipped)")),
     *(_option(f) for f in CalibrationConfig.options())])
 app.command()(calibrate)
+
+
+@app.command("add-detector")
+def add_detector(
+    kinds: str = typer.Argument(..., help="comma-separated detector kinds (`infer-bt detectors`), e.g. vib_kl_authors"),
+    model: Path = typer.Option(..., help="a calibrated model folder (policy.pt and band.json)"),
+    data: Path = typer.Option(..., help="the nominal calibration dataset it was calibrated on"),
+) -> None:
+    """Fit more detectors into a calibrated model folder with its own settings and episode split, leaving every
+    other entry of its band.json as it was (the trained baselines: `train-baseline`)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from ..training.calibrate import add_detectors_to_folder, band_choice
+
+    names = [k.strip() for k in kinds.split(",") if k.strip()]
+    dataset(data)
+    if not (model / "band.json").is_file() or not (model / "policy.pt").is_file():
+        bad_input(f"--model: {model} is not a calibrated model folder (policy.pt and band.json)")
+    check_output_folder(model, "--model")
+    with Progress(TextColumn("calibrate {task.fields[stage]}"), BarColumn(), MofNCompleteColumn(), console=console,
+                  transient=True) as bar:
+        task = bar.add_task("calibrate", total=None, stage="")
+        try:
+            done, report, band_json = add_detectors_to_folder(
+                model, data, names, lambda stage, i, n: bar.update(task, completed=i, total=n, stage=stage))
+        except ValueError as e:
+            bad_input(str(e))
+    for name in done:
+        b = band_choice(report, name)
+        rule = report.get(f"{name}_rule_false_alarm_rate")
+        out.print(f"  {name:15s} {b['chosen']} band; held-out false-alarm rate {b['rate']:.3f}"
+                  + (f"; its deployed rule {rule:.3f}" if rule is not None else ""))
+    out.print(f"added {', '.join(done)} to {band_json}")

@@ -221,14 +221,17 @@ def build_default_cmd(
     work: Optional[Path] = typer.Option(None, help="working folder for the datasets and the model (resumable; "
                                         "default: data/MODEL)"),
     out_dir: Optional[Path] = typer.Option(None, "--out", help="where to put policy.pt and band.json (default: package data)"),
-    model: str = typer.Option("default", help="which shipped model: default (the dec path follower, with every "
-                              "detector) or gnm (the goal-conditioned policy)"),
+    model: str = typer.Option("default", help="which model: default (the dec path follower, with every detector), "
+                              "gnm (the goal-conditioned policy), or paper (the default policy at the paper's beta "
+                              "1e-6, not shipped: give --out)"),
 ) -> None:
     """Rebuild a shipped model from seeded data: collect → train → calibrate (default: about 20 minutes on 2 cores;
-    gnm: about 25)."""
-    from ..build_default import build_default, build_gnm
+    gnm: about 25). `--model paper --out runs/paper` builds the paper-configuration policy instead."""
+    from ..build_default import build_default, build_gnm, build_paper
     from ..ood.model_folder import ASSETS
 
-    one_of("--model", model, ("default", "gnm"))
-    build = build_default if model == "default" else build_gnm
+    one_of("--model", model, ("default", "gnm", "paper"))
+    if model == "paper" and out_dir is None:
+        bad_input("--out: the paper-configuration policy is not shipped; give the folder to build it into")
+    build = {"default": build_default, "gnm": build_gnm, "paper": build_paper}[model]
     build(work or Path("data") / model, out_dir or ASSETS / model, log=lambda s: console.print(s, highlight=False))

@@ -37,16 +37,20 @@ def bin_masses(heatmap: np.ndarray) -> np.ndarray:
     return np.array([b.mean() for b in np.array_split(np.asarray(heatmap, float), 3, axis=1)])
 
 
-def otsu_masses(heatmap: np.ndarray) -> np.ndarray:
+def otsu_masses(heatmap: np.ndarray, edges: tuple[float, float] | None = None) -> np.ndarray:
     """The heatmap binarised at its Otsu threshold (as the authors' deployment code does), then the fraction of
-    each bin's pixels that are hot ``[3]``. An empty or constant map has no hot pixels."""
+    each bin's pixels that are hot ``[3]``: the bins are the thirds of the columns, or the bands that ``edges`` (two
+    fractions of the width) cut. An empty or constant map has no hot pixels."""
     h = np.asarray(heatmap, np.float32)
     top = float(h.max()) if h.size else 0.0
     if not np.isfinite(top) or top <= 0 or float(h.min()) == top:
         return np.zeros(3)
     u8 = np.clip(h / top * 255.0, 0, 255).astype(np.uint8)
     _, mask = cv2.threshold(u8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    return bin_masses(mask.astype(np.float32))
+    if edges is None:
+        return bin_masses(mask.astype(np.float32))
+    cuts = [0, *(int(round(e * mask.shape[1])) for e in edges), mask.shape[1]]
+    return np.array([mask[:, a:b].mean() if b > a else 0.0 for a, b in zip(cuts, cuts[1:])], float)
 
 
 def upsample_cells(cells: np.ndarray, image_hw: tuple[int, int], cameras: int = 3) -> np.ndarray:
@@ -71,7 +75,9 @@ class HeatmapBins:
     thresholds: np.ndarray = field(default_factory=lambda: np.full(3, 0.5))
     quantile: float = 0.95
     flat_tol: float = 0.05
-    measure: str = "share"  # "share" (Grad-CAM maps), "otsu" (Otsu-binarised Grad-CAM maps) or "level" (distance maps)
+    # "share" (Grad-CAM maps), "otsu" (Otsu-binarised Grad-CAM maps), "level" (distance maps) or "count" (the
+    # authors' rule: each band's hot pixels against its own count, scored by level, never flat)
+    measure: str = "share"
 
     def classify(self, heatmap: np.ndarray) -> tuple[np.ndarray, np.ndarray, str | None]:
         """(scores [3], ood [3], side): side is ``left``/``right`` only when exactly that side stands out."""
@@ -82,7 +88,7 @@ class HeatmapBins:
         total = m.sum()
         if not np.isfinite(total) or total <= 1e-12:
             return np.zeros(3), np.zeros(3, bool), None
-        if self.measure == "level":
+        if self.measure in ("level", "count"):
             scores = m / self.thresholds
             ood = scores > 1.0
             return scores, ood, side_of(ood)
@@ -95,7 +101,7 @@ class HeatmapBins:
     @staticmethod
     def fit(nominal_masses: np.ndarray, quantile: float = 0.95, flat_tol: float = 0.05,
             measure: str = "share") -> "HeatmapBins":
-        if measure not in ("share", "otsu", "level"):
+        if measure not in ("share", "otsu", "level"):  # "count" bins are fixed by their rule, never fitted
             raise ValueError(f"HeatmapBins: measure must be share, otsu or level, not {measure!r}")
         m = np.asarray(nominal_masses, float)
         if measure == "level":  # floored so a bin that is always cold on nominal frames still has a finite scale

@@ -141,7 +141,7 @@ def _check_entry(e: dict, where: str) -> None:
         raise ValueError(f"{where}bins.thresholds: must be three finite positive numbers")
     _real(bins, "quantile", f"{where}bins", 0.0, 1.0, low_open=True)
     _real(bins, "flat_tol", f"{where}bins", 0.0, 1.0)
-    _one_of(bins, "measure", f"{where}bins", ("share", "otsu", "level"), "share")
+    _one_of(bins, "measure", f"{where}bins", ("share", "otsu", "level", "count"), "share")
     onset = _section(e, "onset", where)
     if onset is not None:
         w = f"{where}onset"
@@ -154,6 +154,13 @@ def _check_entry(e: dict, where: str) -> None:
     if smoother is not None:
         for key in ("q", "r"):
             _real(smoother, key, f"{where}smoother", 0.0, 1e12, low_open=True)
+        if smoother.get("p0") is not None:
+            _real(smoother, "p0", f"{where}smoother", 0.0, 1e12, low_open=True)
+    rise = _section(e, "rise", where)
+    if rise is not None:
+        _whole(rise, "window", f"{where}rise", 2, 10_000)
+        _whole(rise, "base_ticks", f"{where}rise", 1, int(rise["window"]))
+        _real(rise, "threshold", f"{where}rise", -1e12, 1e12)
     change = _section(e, "change", where)
     if change is not None:
         w = f"{where}change"

@@ -124,6 +124,12 @@ class Detector(ABC):
     onset_sources: ClassVar[tuple[str, ...]] = ("score",)  # what its onset channel may read (``patch``: a part)
     reads_kl: ClassVar[bool] = False  # its score is the posterior's KL (not fitted for a module without one)
 
+    def deployed_rule(self):
+        """A fixed alarm in place of the fitted one: (`KalmanSmoother`, `RiseRule`, `HeatmapBins`), or None (the
+        default: the conformal band, onset and change channels and bins are fitted). With one, calibration fits a
+        band on the rule's statistic only for the offline protocol (`ood.authors`)."""
+        return None
+
     @classmethod
     def from_calibration(cls, calib) -> "Detector | None":
         """This kind fitted from the shared calibration pass; None when the calibration lacks what it needs (a

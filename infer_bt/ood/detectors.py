@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from importlib.metadata import entry_points
 
+from . import authors as _authors  # noqa: F401  (registers vib_kl_authors)
 from . import baselines as _baselines  # noqa: F401  (registers flow, rnd, ae, vae_r, vae_kl)
 from . import posterior as _posterior  # noqa: F401  (registers vib_kl, mahalanobis)
 from . import proximity as _proximity  # noqa: F401  (registers proximity; patch via ood.patch)

@@ -92,7 +92,8 @@ def detector_entry(cal: dict, name: str | None, folder: Path | str | None = None
     name = chosen_detector(cal, name)
     if name == default:
         return {"name": default, "detector": cal.get("score"), "band": cal["band"], "bins": cal["bins"],
-                "onset": cal.get("onset"), "smoother": cal.get("smoother"), "change": cal.get("change")}
+                "onset": cal.get("onset"), "smoother": cal.get("smoother"), "change": cal.get("change"),
+                **({"rise": cal["rise"]} if cal.get("rise") else {})}
     if name in cal.get("detectors", {}):
         return {"name": name, "change": cal.get("change"), **cal["detectors"][name]}
     where = f"{folder}: " if folder is not None else ""

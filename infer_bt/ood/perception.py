@@ -45,6 +45,8 @@ class Perception:
             chain is current. goal_since_m, goal_stall_m: how far the robot is from where its chain last moved on,
             and how far that may be (`GoalChain.stall_m`); beyond it the chain is stalled, the goal out of reach
             too, and the tick OOD: metres of driving toward a goal never reached are no misreading of one view.
+        base: with the authors' rise rule (`ood.authors`), the mean of the first raw scores of its window: the level
+            their recovery must get the KL below; None otherwise.
     """
 
     action: tuple[float, float]
@@ -70,6 +72,7 @@ class Perception:
     goal_index: int | None = None
     goal_since_m: float | None = None
     goal_stall_m: float | None = None
+    base: float | None = None
 
     @property
     def goal_far(self) -> bool:

@@ -261,7 +261,7 @@ class OODAwarePolicy:
                           r.lower if math.isfinite(r.lower) else None,
                           c.score if c is not None else None, c.bound if c is not None else None,
                           bool(c is not None and c.held), goal_d, self.goal_bound_m if goal_d is not None else None,
-                          goal_index, since, stall_m)
+                          goal_index, since, stall_m, r.base)
 
     def fork(self) -> "OODAwarePolicy":
         """Another stepper of the same model and detector, with its own state: recurrent state, step count, alarm

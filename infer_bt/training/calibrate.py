@@ -85,6 +85,7 @@ class CalibrationResult:
             "onset": d.alarm.onset.to_dict() if d.alarm.onset else None,
             "change": d.alarm.change.to_dict() if d.alarm.change else None,
             **({"smoother": d.alarm.smoother.to_dict()} if d.alarm.smoother else {}),
+            **({"rise": d.alarm.rise.to_dict()} if d.alarm.rise else {}),
             "detectors": {n: c.entry() for n, c in self.detectors.items() if n != self.default},
             "calibration": self.config.to_dict(),
             "report": _finite(self.report),
@@ -275,6 +276,39 @@ def add_baselines_to_folder(folder: str | Path, data: str | Path, names: list[st
     return list(done), report, add_to_folder(folder, done, report)
 
 
+def add_detectors_to_folder(folder: str | Path, data: str | Path, kinds: list[str],
+                            on_progress: Callable[[str, int, int], None] | None = None) -> tuple[list[str], dict, Path]:
+    """Fit the detector ``kinds`` that need no net of their own (those a calibration pass fits) into a calibrated
+    model ``folder`` on ``data``, with the folder's own calibration settings and episode split, and add their entries
+    to its band.json, leaving every other entry as it was. Returns (the calibrated names, their report, the
+    band.json path)."""
+    from ..policy.train import load_checkpoint
+
+    folder = Path(folder)
+    cal = json.loads((folder / "band.json").read_text())
+    cfg = CalibrationConfig.from_dict(cal.get("calibration") or {})
+    model = load_checkpoint(folder / "policy.pt")[0]
+    known = registry()
+    unknown = [k for k in kinds if k not in known or known[k].trained]
+    if unknown:
+        raise ValueError(f"{unknown[0]}: not a detector calibration fits alone (train-baseline adds the trained ones)")
+    torch.set_num_threads(1)
+    progress = on_progress or _silent
+    eps = list(iter_episodes(data))
+    fit_idx, hold_idx = _split(len(eps), cfg)
+    calib = CalibrationPass(model, eps, fit_idx, cfg, None, {}, progress)
+    calib.run(taps=any(known[k].fit_reads_taps for k in kinds))
+    report: dict = {}
+    done = {}
+    for k in kinds:
+        det = known[k].from_calibration(calib)
+        if det is None:
+            raise ValueError(f"{k}: cannot be fitted from this calibration")
+        done[k] = _calibrate_one(cfg, model, k, det, {k: det.calibration_scores(calib)}, eps, fit_idx, hold_idx,
+                                 report, False, None, None, progress)
+    return list(done), report, add_to_folder(folder, done, report)
+
+
 def add_to_folder(folder: str | Path, calibrated: dict[str, CalibratedDetector], report: dict) -> Path:
     """Add (or replace) these detectors' entries in ``folder``'s band.json, leaving every other entry as it was;
     written atomically. Returns the band.json path."""
@@ -297,6 +331,9 @@ def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Det
                    restarts: list[np.ndarray] | None = None) -> CalibratedDetector:
     """One detector's bands (plain and modulated; the chosen one), onset channel, change channel and bins, from its
     per-episode scores ``series[name]``; its held-out rates go into ``report``. ``restarts``: `_fit_onset`'s."""
+    rule = det.deployed_rule()
+    if rule is not None:
+        return _calibrate_rule(cfg, name, det, rule, series[name], fit_idx, hold_idx, report)
     smoother = None
     raw = series[name]
     ratio = det.calibration_smoothing(cfg)
@@ -335,6 +372,40 @@ def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Det
     bins = _fit_bins(model, det, [eps[i].images for i in fit_idx], cfg.heatmap_every,
                      lambda j, n: progress(f"heatmaps {name}", j, n))
     return CalibratedDetector(name, det, alarm, bins, fitted)
+
+def _calibrate_rule(cfg: CalibrationConfig, name: str, det: Detector, rule, raw: list[np.ndarray], fit_idx,
+                    hold_idx, report: dict) -> CalibratedDetector:
+    """A detector with a fixed deployed rule (`Detector.deployed_rule`): its alarm is the rule (filter, rise,
+    threshold; no onset or change channel) and its bins are the rule's. A band is fitted on the rule's statistic
+    (each window filtered and differenced from a reset, as deployed) for the offline protocol's ROC across α. The
+    report gives the held-out false-alarm rates of the rule (any tick of a window over its threshold) and of that
+    band."""
+    from ..ood.authors import rise_series
+
+    smoother, rise, bins = rule
+    if cfg.T < rise.window:
+        raise ValueError(f"{name}: its rule reads a window of {rise.window} ticks, longer than the calibration's "
+                         f"windows of {cfg.T} (--chunk)")
+
+    def statistic(windows: np.ndarray) -> np.ndarray:
+        return np.array([rise_series(smoother.series(w), rise.window) for w in windows]).reshape(windows.shape)
+
+    fit_w = statistic(chunk([raw[i] for i in fit_idx], cfg.T))
+    hold_w = statistic(chunk([raw[i] for i in hold_idx], cfg.T))
+    key = legacy(name)
+    band = FunctionalBand.fit(fit_w, cfg.alpha, rng=np.random.default_rng(cfg.seed), run=cfg.debounce)
+    if not band.finite:
+        raise ValueError(f"{name}: {band.n_w} calibration windows of {cfg.T} ticks cannot give a finite band at "
+                         f"alpha {cfg.alpha:g}; calibrate on more data, with a shorter --chunk or a larger --alpha")
+    report[f"{key}_plain_false_alarm_rate"] = report[f"{key}_modulated_false_alarm_rate"] = \
+        false_alarm_rate(band, hold_w)
+    report[f"{key}_chosen"] = "plain"
+    report[f"{key}_rule_false_alarm_rate"] = float(np.mean((hold_w > rise.threshold).any(1))) if len(hold_w) else \
+        float("nan")
+    all_s = np.concatenate(raw)
+    report[f"{key}_nominal"] = {"mean": float(all_s.mean()), "p95": float(np.quantile(all_s, 0.95))}
+    return CalibratedDetector(name, det, Alarm(band, None, smoother, None, rise), bins, {"plain": band})
+
 
 def _fit_change(cfg: CalibrationConfig, model: VIBPolicy, eps: list, fit_idx, hold_idx, report: dict,
                 progress: Callable[[str, int, int], None],
