@@ -130,3 +130,25 @@ def test_the_rise_rule_flags_a_rise_of_ten_over_forty_filtered_ticks():
         flags.append(rise > rule.threshold)
     assert not any(flags[:100]) and any(flags[100:]) and base == pytest.approx(20.0 if not flags[-1] else base)
     assert rule.update(20.0, 20.0)[0] == pytest.approx(rule._smoothed[-1] - rule._smoothed[0])
+
+
+def test_any_detector_runs_with_the_folders_change_channel_or_without_its_own():
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    assert OODAwarePolicy.load("default", "vib_kl").alarm.change is None  # the paper's KL, as published
+    with_channel = OODAwarePolicy.load("default", "vib_kl+change")
+    assert with_channel.alarm.change is not None and with_channel.detector_name == "vib_kl+change"
+    assert with_channel.alarm.band.to_dict() == OODAwarePolicy.load("default", "vib_kl").alarm.band.to_dict()
+    assert OODAwarePolicy.load("default", "proximity-change").alarm.change is None
+    assert OODAwarePolicy.load("default", "proximity").alarm.change is not None
+
+
+def test_the_authors_detector_comes_calibrated_with_their_constants():
+    from infer_bt.ood.authors import band_thresholds
+    from infer_bt.ood.policy import OODAwarePolicy
+
+    p = OODAwarePolicy.load("default", "vib_kl_authors")
+    assert p.alarm.rise.to_dict() == {"window": 40, "threshold": 10.0, "base_ticks": 10}
+    assert p.alarm.smoother.to_dict() == {"q": 0.01, "r": 100.0, "p0": 1.0}
+    assert p.alarm.onset is None and p.alarm.change is None and p.bins.measure == "count"
+    assert list(p.bins.thresholds) == pytest.approx(list(band_thresholds()))

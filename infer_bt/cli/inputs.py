@@ -93,6 +93,7 @@ def with_detector(mission, detector: str | None = None):
         ModelFolderError,
         calibrated_names,
         chosen_detector,
+        detector_names,
         policy_folder,
         read_calibration,
     )
@@ -101,13 +102,15 @@ def with_detector(mission, detector: str | None = None):
         cal = read_calibration(policy_folder(mission.policy))
     except (ModelFolderError, OSError):
         return mission  # check_policy reports the policy field
-    names = calibrated_names(cal)
+    names = detector_names(cal)
     name = chosen_detector(cal, detector, mission.detector)
     if name not in names and detector is None:
         return mission  # the mission's own field: check_policy reports it at its line
     if name not in names:
+        plain = calibrated_names(cal)
         bad_input(f"--detector: model {mission.policy!r} has no calibrated detector {detector!r} (calibrated: "
-                   f"{', '.join(names)})")
+                  f"{', '.join(plain)}" + ("; each also with +change or -change" if len(names) > len(plain) else "")
+                  + ")")
     return mission.model_copy(update={"detector": name})
 
 

@@ -77,11 +77,38 @@ def calibrated_names(cal: dict) -> list[str]:
     return [default_name(cal), *(n for n in cal.get("detectors", {}) if n != default_name(cal))]
 
 
+# A calibrated detector's name with one of these suffixes runs it with the folder's change channel attached, or with
+# its own removed: the comparison with and without the channel, for every detector (the channel reads the images,
+# not the score, so one fitted channel serves any detector).
+CHANGE_VARIANTS = {"+change": True, "-change": False}
+
+
+def split_variant(name: str) -> tuple[str, bool | None]:
+    """(the calibrated detector, True: with the folder's change channel / False: without one / None: as calibrated)."""
+    for suffix, on in CHANGE_VARIANTS.items():
+        if name.endswith(suffix) and len(name) > len(suffix):
+            return name[: -len(suffix)], on
+    return name, None
+
+
+def detector_names(cal: dict) -> list[str]:
+    """Every name a run may give: the calibrated detectors, and each with ``+change`` / ``-change`` where the folder
+    has a change channel to attach."""
+    names = calibrated_names(cal)
+    variants = [n + s for n in names for s in CHANGE_VARIANTS] if cal.get("change") else []
+    return [*names, *variants]
+
+
 def chosen_detector(cal: dict, *names: str | None) -> str:
-    """The detector a run uses, by its kind's own name: the first of ``names`` given (an option, then a mission's
-    field), else the folder's default. The one place a detector name is resolved."""
+    """The detector a run uses, by its kind's own name (with its change variant, `split_variant`): the first of
+    ``names`` given (an option, then a mission's field), else the folder's default. The one place a detector name is
+    resolved."""
     name = next((n for n in names if n), None)
-    return canonical_name(name, calibrated_names(cal)) if name else default_name(cal)
+    if not name:
+        return default_name(cal)
+    base, on = split_variant(name)
+    suffix = "" if on is None else "+change" if on else "-change"
+    return canonical_name(base, calibrated_names(cal)) + suffix
 
 
 def detector_entry(cal: dict, name: str | None, folder: Path | str | None = None) -> dict:
@@ -90,6 +117,13 @@ def detector_entry(cal: dict, name: str | None, folder: Path | str | None = None
     that has none of its own. A ValueError names the calibrated ones when ``name`` is not among them."""
     default = default_name(cal)
     name = chosen_detector(cal, name)
+    base, on = split_variant(name)
+    if on is not None:
+        if not cal.get("change"):
+            where = f"{folder}: " if folder is not None else ""
+            raise ValueError(f"{where}{name}: the folder has no change channel to attach or remove")
+        entry = detector_entry(cal, base, folder)
+        return {**entry, "name": name, "change": cal["change"] if on else None}
     if name == default:
         return {"name": default, "detector": cal.get("score"), "band": cal["band"], "bins": cal["bins"],
                 "onset": cal.get("onset"), "smoother": cal.get("smoother"), "change": cal.get("change"),
