@@ -152,3 +152,32 @@ def test_the_authors_detector_comes_calibrated_with_their_constants():
     assert p.alarm.smoother.to_dict() == {"q": 0.01, "r": 100.0, "p0": 1.0}
     assert p.alarm.onset is None and p.alarm.change is None and p.bins.measure == "count"
     assert list(p.bins.thresholds) == pytest.approx(list(band_thresholds()))
+
+
+def test_add_detector_and_the_paper_build_refuse_bad_input_in_one_line(tmp_path, run_cli):
+    code, _, err = run_cli("add-detector", "vib_kl_authors", "--model", tmp_path, "--data", tmp_path)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli("build-default", "--model", "paper")
+    assert code == 2 and "--out" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_authors_tree_without_their_detector_asks_for_help_naming_why():
+    h = TreeHarness("infer_authors", "ok*5, ood*3, ok*50")  # scripted perceptions have no base to recover to
+    h.run(40)
+    assert h.macro_actions == ["authors_recovery"] and h.help_reason is not None
+
+
+def test_the_authors_tree_turns_toward_the_coolest_band_and_resumes_when_the_kl_is_below_the_base():
+    import dataclasses
+
+    from infer_bt.testing import ScriptedPolicy
+
+    class WithBase(ScriptedPolicy):  # the authors' alarm: a base for the recovery (here the band's bound)
+        def step(self, obs):
+            return dataclasses.replace(super().step(obs), base=self.bound)
+
+    h = TreeHarness("infer_authors", WithBase("ok*5, ood:R*8, ok*60"))
+    h.run(60)
+    turns = [w for v, w in h.commands if v == 0.0 and w != 0.0]
+    assert h.macro_actions == ["authors_recovery"] and turns and all(w == pytest.approx(0.3) for w in turns)
+    assert any(e[1] == "recovered" for e in h.events) and h.help_reason is None
