@@ -181,3 +181,12 @@ def test_the_authors_tree_turns_toward_the_coolest_band_and_resumes_when_the_kl_
     turns = [w for v, w in h.commands if v == 0.0 and w != 0.0]
     assert h.macro_actions == ["authors_recovery"] and turns and all(w == pytest.approx(0.3) for w in turns)
     assert any(e[1] == "recovered" for e in h.events) and h.help_reason is None
+
+
+def test_eval_set_takes_the_detection_tunable_too():
+    from infer_bt.cli.inputs import with_settings
+    from infer_bt.mission.schema import load_mission
+    from infer_bt.shipped import missions
+
+    m = with_settings(load_mission(missions()["nf2_local_minimum"]), ["n_consecutive=6", "memory_radius_m=0"])
+    assert m.detection.n_consecutive == 6 and m.recovery.memory_radius_m == 0

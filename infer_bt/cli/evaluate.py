@@ -57,7 +57,8 @@ def eval_cmd(
                                            "the kinds); default: each mission's own"),
     settings: Optional[list[str]] = typer.Option(None, "--set", help="a tree parameter for every run, KEY=VALUE "
                                                  "(repeatable; a mission's recovery: key, as `infer-bt params` lists "
-                                                 "them): e.g. --set memory_radius_m=0 switches the memory off"),
+                                                 "them, or n_consecutive): e.g. --set memory_radius_m=0 switches the "
+                                                 "memory off"),
     preset: Optional[str] = typer.Option(None, help="run every mission under this realism preset (ideal, realistic) in "
                                          "place of its own realism: section"),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),

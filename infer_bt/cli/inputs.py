@@ -127,30 +127,36 @@ def runs_by_default(mission, policy: str) -> bool:
 
 
 def with_settings(mission, settings: list[str]):
-    """The mission with ``KEY=VALUE`` settings over its recovery section (checked as the file's would be: a bad key
-    or value is bad input naming the option)."""
+    """The mission with ``KEY=VALUE`` settings over its recovery section, and over its detection section for the
+    tunables declared there (``n_consecutive``), checked as the file's would be: a bad key or value is bad input
+    naming the option."""
     import pydantic
     import yaml
 
-    from ..mission.schema import RecoverySpec
+    from ..mission.schema import DetectionSpec, RecoverySpec
+    from ..tree_parameters import PARAMETERS
     from ..yaml_core_schema import load_value
 
-    given = mission.recovery.model_dump(exclude_unset=True)
+    given = {"recovery": mission.recovery.model_dump(exclude_unset=True),
+             "detection": mission.detection.model_dump(exclude_unset=True)}
     for item in settings:
         key, sep, value = item.partition("=")
-        if not sep or not key.strip():
+        key = key.strip()
+        if not sep or not key:
             bad_input(f"--set {item}: give KEY=VALUE (e.g. --set memory_radius_m=0)")
+        section = PARAMETERS[key].section if key in PARAMETERS else "recovery"
         try:
-            given[key.strip()] = load_value(value)
+            given[section][key] = load_value(value)
         except (yaml.YAMLError, RecursionError) as e:
             problem = getattr(e, "problem", None) or (str(e).splitlines() or [type(e).__name__])[0]
-            bad_input(f"--set {key.strip()}: {value!r} is not a value ({problem})")
+            bad_input(f"--set {key}: {value!r} is not a value ({problem})")
     try:
-        recovery = RecoverySpec.model_validate(given)
+        recovery = RecoverySpec.model_validate(given["recovery"])
+        detection = DetectionSpec.model_validate(given["detection"])
     except pydantic.ValidationError as e:
         err = e.errors()[0]
         bad_input(f"--set {'.'.join(map(str, err['loc']))}: {err['msg'].replace('Value error, ', '')}")
-    return mission.model_copy(update={"recovery": recovery})
+    return mission.model_copy(update={"recovery": recovery, "detection": detection})
 
 
 def mission_arg(target: str, style: str | None = None):
