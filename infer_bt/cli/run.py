@@ -214,8 +214,9 @@ def sim_serve(
     except ImportError:
         bad_input("sim-serve: needs the ros2 extra (pip install 'infer-bt[ros2]')")
     mission = mission_arg(mission_path)
-    rig = _policy_rig(mission)
     topics = Ros2Topics.of(mission.ros2)
+    # a one-camera robot serves its policy's rig; three cameras the default rig, without loading torch to say so
+    rig = _policy_rig(mission) if len(topics.cameras) != 3 else None
     if rig is not None and len(topics.cameras) != rig.cameras:
         bad_input(str(mission.error(("ros2", "cameras"), f"{len(topics.cameras)} camera topics for a policy of "
                                     f"{rig.cameras} cameras")))
