@@ -25,11 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..policy.model import VIBPolicy, kl_divergence
 from .alarm import KalmanSmoother, RiseRule
-from .bins import HeatmapBins, otsu_masses
-from .detector import Evaluation, Forward, register
-from .gradcam import fused_gradcam
+from .bins import HeatmapBins
+from .detector import register
 from .posterior import VIBKLDetector
 
 IMAGE_COLUMNS, IMAGE_ROWS = 85, 64  # the authors' Grad-CAM image
@@ -72,6 +70,7 @@ class AuthorsKLDetector(VIBKLDetector):
     two_sided = False
     goal_policies = False
     change_channel = False
+    edges = EDGES  # their column bands, scaled to the image width
 
     @classmethod
     def from_calibration(cls, calib) -> "AuthorsKLDetector":
@@ -91,15 +90,6 @@ class AuthorsKLDetector(VIBKLDetector):
         """The filter, the rise rule and the bins, with the authors' constants (calibration fits nothing here)."""
         return (KalmanSmoother(KALMAN_Q, KALMAN_R, KALMAN_P0), RiseRule(RISE_WINDOW, RISE_THRESHOLD, BASE_TICKS),
                 authors_bins())
-
-    def evaluate(self, fwd: Forward, model: VIBPolicy) -> Evaluation:
-        import torch
-
-        with torch.enable_grad():
-            kl = kl_divergence(fwd.mu, fwd.logvar)[0]
-            heatmap = fused_gradcam(kl, fwd.fm, model.cfg.image).numpy()
-        kl_value = float(kl.detach())
-        return Evaluation(kl_value, heatmap, otsu_masses(heatmap, EDGES), None, kl_value)
 
     def to_dict(self, folder=None) -> dict:
         return {"kind": self.kind}

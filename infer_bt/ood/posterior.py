@@ -27,6 +27,7 @@ class _GradCAMDetector(Detector):
     """A posterior score with its Grad-CAM heatmap; subclasses define `score`."""
 
     needs: ClassVar[frozenset[str]] = frozenset({POSTERIOR, GRADIENT})
+    edges: ClassVar[tuple[float, float] | None] = None  # Otsu bins' band edges (None: the thirds; `ood.authors`)
 
     def __init__(self, bins: str = "share"):
         if bins not in BIN_RULES:
@@ -42,7 +43,7 @@ class _GradCAMDetector(Detector):
             kl = kl_divergence(fwd.mu, fwd.logvar)[0]
             score = self.score(fwd.mu, fwd.logvar)[0]
             heatmap = fused_gradcam(score, fwd.fm, model.cfg.image).numpy()
-        masses = otsu_masses(heatmap) if self.bins == "otsu" else bin_masses(heatmap)
+        masses = otsu_masses(heatmap, self.edges) if self.bins == "otsu" else bin_masses(heatmap)
         return Evaluation(float(score.detach()), heatmap, masses, None, float(kl.detach()))
 
     def batch_scores(self, fwd: Forward, model: VIBPolicy) -> np.ndarray:
