@@ -47,10 +47,14 @@ def test_two_processes_in_lockstep_give_the_in_process_run(tmp_path, run_cli, mi
 
 def test_a_server_killed_mid_run_stops_the_executive_naming_the_silent_topic(tmp_path, run_cli):
     from infer_bt.ros2.dds import Node
-    from infer_bt.ros2.messages import String
+    from infer_bt.ros2.messages import Odometry, String
 
     server = serve("nf2_local_minimum", DOMAIN + 2)
     status = Node(DOMAIN + 2).subscription("/infer/status", String, reliable=True, depth=2000)
+    odom = Node(DOMAIN + 2).subscription("/odom", Odometry)
+    started = time.monotonic()  # a real-time run finds a server silent that is still starting up: wait for it
+    while not odom.take(N=1) and server.poll() is None and time.monotonic() - started < 60:
+        time.sleep(0.05)
     killed = []
 
     def kill():  # once the executive has driven 20 ticks (its status says so)
