@@ -190,3 +190,81 @@ def test_eval_set_takes_the_detection_tunable_too():
 
     m = with_settings(load_mission(missions()["nf2_local_minimum"]), ["n_consecutive=6", "memory_radius_m=0"])
     assert m.detection.n_consecutive == 6 and m.recovery.memory_radius_m == 0
+
+
+def _eval_json(split="dev", handled=(), false=(), settings=None, detectors=("a", "b"), seeds=2):
+    """An eval JSON's runs: for each detector, `seeds` failure runs; `handled`/`false`: (detector, seed) pairs."""
+    runs = [{"mission": "m", "tree": "infer", "seed": s, "detector": d,
+             "score": {"type": "dead_end", "handled": (d, s) in handled, "false_detections": int((d, s) in false)}}
+            for d in detectors for s in range(seeds)]
+    return {"split": split, "runs": runs, **({"settings": settings} if settings is not None else {})}
+
+
+def test_tune_detection_picks_by_the_rule_and_refuses_test_runs():
+    from infer_bt.evaluation.detection_tuning import TuningError, choose
+
+    sweep = {3: ("n3", _eval_json(handled={("a", 0), ("a", 1), ("b", 0)}, false={("a", 1)})),
+             4: ("n4", _eval_json(handled={("a", 0), ("b", 0)})),
+             6: ("n6", _eval_json(handled={("b", 0)}))}
+    a, b = choose(sweep)
+    assert a.by_value[3] == (2, 1, 2) and a.score(3) == 1 == a.score(4) and a.chosen == 4  # a tie goes to 4
+    assert b.chosen == 4 and choose(sweep, prefer=3)[1].chosen == 3
+    sweep[6] = ("n6", _eval_json(handled={("b", 0), ("b", 1)}))
+    assert choose(sweep)[1].chosen == 6
+    for bad, why in ((_eval_json(split="test"), "dev seeds only"), (_eval_json(seeds=3), "differ"),
+                     (_eval_json(settings=["n_consecutive=5"]), "not 6")):
+        with pytest.raises(TuningError, match=why):
+            choose({**sweep, 6: ("n6", bad)})
+
+
+def test_a_detector_swapped_in_brings_its_tuned_parameters_and_set_still_wins(tmp_path):
+    import shutil
+
+    from infer_bt.cli.inputs import with_detector, with_settings
+    from infer_bt.mission.schema import load_mission
+    from infer_bt.ood.model_folder import policy_folder, read_calibration
+    from infer_bt.shipped import missions
+    from infer_bt.training.calibrate import record_tree_parameters
+
+    folder = tmp_path / "model"
+    shutil.copytree(policy_folder("default"), folder)
+    record_tree_parameters(folder, {"patch": {"n_consecutive": 7}}, "a test")
+    assert read_calibration(folder)["tree_parameters"]["patch"] == {"n_consecutive": 7}
+    m = load_mission(missions()["nf2_dead_end"]).model_copy(update={"policy": str(folder)})
+    own = m.detection.n_consecutive
+    assert with_detector(m, "patch").detection.n_consecutive == 7
+    assert with_detector(m, "patch-change").detection.n_consecutive == 7  # a variant takes its detector's values
+    assert with_detector(m, "vib_kl").detection.n_consecutive == own  # nothing tuned for it: the mission's
+    assert with_detector(m).detection.n_consecutive == own  # the mission's own detector: the mission's values
+    assert with_settings(with_detector(m, "patch"), ["n_consecutive=5"]).detection.n_consecutive == 5
+
+
+@pytest.mark.parametrize("params,field", [({"patch": {"n_consecutive": 0}}, "tree_parameters.patch.n_consecutive"),
+                                          ({"patch": {"k_clear": 3}}, "tree_parameters.patch")])
+def test_band_json_tree_parameters_are_checked(params, field):
+    from infer_bt.ood.calibration_file import check_calibration
+    from infer_bt.ood.model_folder import policy_folder, read_calibration
+
+    cal = {**read_calibration(policy_folder("default")), "tree_parameters": params}
+    with pytest.raises(ValueError, match=field):
+        check_calibration(cal)
+
+
+def test_tune_detection_cli_writes_the_folder_and_refuses_bad_input_in_one_line(tmp_path, run_cli):
+    import json
+    import shutil
+
+    from infer_bt.ood.model_folder import policy_folder, read_calibration
+
+    for v, h in ((3, {("a", 0)}), (6, {("a", 0), ("a", 1)})):
+        (tmp_path / f"n{v}.json").write_text(json.dumps(_eval_json(handled=h, settings=[f"n_consecutive={v}"])))
+    (tmp_path / "t.json").write_text(json.dumps(_eval_json(split="test")))
+    folder = tmp_path / "model"
+    shutil.copytree(policy_folder("default"), folder)
+    code, out, _ = run_cli("tune-detection", f"3={tmp_path / 'n3.json'}", f"6={tmp_path / 'n6.json'}", "--write", folder)
+    assert code == 0 and read_calibration(folder)["tree_parameters"]["a"] == {"n_consecutive": 6}
+    assert "dev seeds 0-1 of m" in read_calibration(folder)["tree_parameters_tuned_on"]
+    for args in ((f"3={tmp_path / 't.json'}", f"6={tmp_path / 'n6.json'}"), ("x=y",),
+                 (f"3={tmp_path / 'none.json'}", f"6={tmp_path / 'n6.json'}")):
+        code, _, err = run_cli("tune-detection", *args)
+        assert code == 2 and len(err.strip().splitlines()) == 1

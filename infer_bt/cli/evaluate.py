@@ -54,7 +54,8 @@ def eval_cmd(
     batch_invariant: bool = typer.Option(False, "--batch-invariant", help=BATCH_INVARIANT_HELP),
     detector: Optional[str] = typer.Option(None, help="comma-separated detectors to compare, each driving the same "
                                            "trees (those the missions' model calibrated; `infer-bt detectors` lists "
-                                           "the kinds); default: each mission's own"),
+                                           "the kinds), each with the tree parameters its model tuned for it "
+                                           "(`infer-bt tune-detection`); default: each mission's own"),
     settings: Optional[list[str]] = typer.Option(None, "--set", help="a tree parameter for every run, KEY=VALUE "
                                                  "(repeatable; a mission's recovery: key, as `infer-bt params` lists "
                                                  "them, or n_consecutive): e.g. --set memory_radius_m=0 switches the "
@@ -90,8 +91,6 @@ def eval_cmd(
 
         one_of("--preset", preset, tuple(PRESETS))
         specs = [m.model_copy(update={"realism": RealismSpec.model_validate({"preset": preset})}) for m in specs]
-    if settings:
-        specs = [with_settings(m, settings) for m in specs]
     if detector is not None:
         dets = [d.strip() for d in detector.split(",") if d.strip()]
         if not dets:
@@ -99,6 +98,8 @@ def eval_cmd(
         specs = [with_detector(m, d) for m in specs for d in dets]
     else:
         specs = [with_detector(m) for m in specs]
+    if settings:  # after the detectors' own tuned values (with_detector): --set wins
+        specs = [with_settings(m, settings) for m in specs]
     names = [t.strip() for t in trees.split(",") if t.strip()]
     if not names:
         bad_input("--trees: give at least one tree")
@@ -132,7 +133,57 @@ def eval_cmd(
         if r["outcome"] == "error":
             say(f"{r['mission']} · {r['tree']} · seed {r['seed']}: {r['reason']}", "red", "run failed: ")
     if json_out:
+        result = {**result, "settings": list(settings or [])}
         write_or_report(json_out, json.dumps({**result, "preset": preset} if preset else result, indent=1))
+
+
+@app.command("tune-detection")
+def tune_detection(
+    sweeps: list[str] = typer.Argument(..., help="VALUE=FILE per value of n_consecutive: the JSON of `infer-bt eval "
+                                       "--set n_consecutive=VALUE --json FILE` on dev seeds, the same missions, "
+                                       "seeds and detectors in every file"),
+    tree: str = typer.Option("infer", help="the tree whose runs are read"),
+    prefer: int = typer.Option(4, min=1, help="the value a tie goes to (the missions' own)"),
+    write: Optional[Path] = typer.Option(None, help="record the chosen values in this model folder's band.json, where "
+                                         "`eval --detector` and `run --detector` take them"),
+) -> None:
+    """Each detector's own n_consecutive, from a dev-seed sweep of eval runs, by one rule: the most handled runs
+    over the sweep's failure missions less the runs with a false detection; a tie goes to --prefer, then to the
+    larger value. Test-split files are refused: tune on dev, report on test."""
+    from ..evaluation.detection_tuning import TuningError, choose, provenance, write_tree_parameters
+
+    sweep = {}
+    for item in sweeps:
+        value, sep, name = item.partition("=")
+        if not sep or not value.strip().isdigit() or int(value) < 1:
+            bad_input(f"{item}: give VALUE=FILE, VALUE a whole number of ticks (e.g. 4=n4.json)")
+        path = Path(name)
+        try:
+            sweep[int(value)] = (str(path), json.loads(path.read_text()))
+        except (OSError, UnicodeDecodeError) as e:
+            bad_input(f"{path}: cannot read: {getattr(e, 'strerror', None) or e}")
+        except json.JSONDecodeError as e:
+            bad_input(f"{path}: line {e.lineno}: not JSON ({e.msg})")
+    try:
+        choices = choose(sweep, tree, prefer)
+    except TuningError as e:
+        bad_input(str(e))
+    except (KeyError, TypeError) as e:
+        bad_input(f"not an eval JSON (no {e} in its runs): write it with `infer-bt eval --json`")
+    t = Table(title=f"n_consecutive per detector · tree {tree} · handled / false det. / runs, score")
+    t.add_column("detector")
+    for v in sorted(sweep):
+        t.add_column(f"n = {v}", justify="right")
+    t.add_column("chosen", justify="right")
+    for c in choices:
+        t.add_row(c.detector, *(f"{h} / {f} / {n}, {c.score(v)}" for v, (h, f, n) in sorted(c.by_value.items())),
+                  str(c.chosen))
+    out.print(t)
+    if write is not None:
+        if not (write / "band.json").is_file():
+            bad_input(f"--write: {write} is not a calibrated model folder (no band.json)")
+        check_output_folder(write, "--write")
+        out.print(f"wrote {write_tree_parameters(write, choices, provenance(sweep, tree, prefer))}")
 
 
 @app.command("guard-report")

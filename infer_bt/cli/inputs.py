@@ -88,7 +88,9 @@ def one_of(option: str, value: str, allowed) -> str:
 
 def with_detector(mission, detector: str | None = None):
     """The mission with ``detector`` (None: its own, else its model folder's default) in its ``detector`` field, so
-    tables say which detector ran; a name the folder has not calibrated is bad input naming the option."""
+    tables say which detector ran; a name the folder has not calibrated is bad input naming the option. A detector
+    swapped in for the mission's own brings the tree parameters its band.json records as tuned for it (`infer-bt
+    tune-detection`) over the mission's: a mission's values are tuned for its own detector. Apply ``--set`` after."""
     from ..ood.model_folder import (
         ModelFolderError,
         calibrated_names,
@@ -111,7 +113,20 @@ def with_detector(mission, detector: str | None = None):
         bad_input(f"--detector: model {mission.policy!r} has no calibrated detector {detector!r} (calibrated: "
                   f"{', '.join(plain)}" + ("; each also with +change or -change" if len(names) > len(plain) else "")
                   + ")")
+    tuned = _tuned_parameters(cal, name) if name != chosen_detector(cal, mission.detector) else {}
+    if tuned:
+        mission = with_settings(mission, [f"{k}={v}" for k, v in tuned.items()],
+                                where=f"{policy_folder(mission.policy) / 'band.json'}: tree_parameters.{name}")
     return mission.model_copy(update={"detector": name})
+
+
+def _tuned_parameters(cal: dict, name: str) -> dict:
+    """The tree parameters band.json records as tuned for detector ``name`` (`infer-bt tune-detection`), else for
+    the detector it is a change variant of."""
+    from ..ood.model_folder import split_variant
+
+    params = cal.get("tree_parameters") or {}
+    return params.get(name) or params.get(split_variant(name)[0]) or {}
 
 
 def runs_by_default(mission, policy: str) -> bool:
@@ -126,7 +141,7 @@ def runs_by_default(mission, policy: str) -> bool:
     return "infeasible_goal" not in types
 
 
-def with_settings(mission, settings: list[str]):
+def with_settings(mission, settings: list[str], where: str = "--set"):
     """The mission with ``KEY=VALUE`` settings over its recovery section, and over its detection section for the
     tunables declared there (``n_consecutive``), checked as the file's would be: a bad key or value is bad input
     naming the option."""
@@ -143,19 +158,19 @@ def with_settings(mission, settings: list[str]):
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            bad_input(f"--set {item}: give KEY=VALUE (e.g. --set memory_radius_m=0)")
+            bad_input(f"{where} {item}: give KEY=VALUE (e.g. --set memory_radius_m=0)")
         section = PARAMETERS[key].section if key in PARAMETERS else "recovery"
         try:
             given[section][key] = load_value(value)
         except (yaml.YAMLError, RecursionError) as e:
             problem = getattr(e, "problem", None) or (str(e).splitlines() or [type(e).__name__])[0]
-            bad_input(f"--set {key}: {value!r} is not a value ({problem})")
+            bad_input(f"{where} {key}: {value!r} is not a value ({problem})")
     try:
         recovery = RecoverySpec.model_validate(given["recovery"])
         detection = DetectionSpec.model_validate(given["detection"])
     except pydantic.ValidationError as e:
         err = e.errors()[0]
-        bad_input(f"--set {'.'.join(map(str, err['loc']))}: {err['msg'].replace('Value error, ', '')}")
+        bad_input(f"{where} {'.'.join(map(str, err['loc']))}: {err['msg'].replace('Value error, ', '')}")
     return mission.model_copy(update={"recovery": recovery, "detection": detection})
 
 

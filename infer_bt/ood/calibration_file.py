@@ -192,9 +192,18 @@ def check_calibration(cal: dict) -> None:
         if e.get("detector") is not None:
             check_detector_config(e["detector"], f"detectors.{name}.detector")
         _check_entry(e, f"detectors.{name}.")
+    for name, params in (_section(cal, "tree_parameters", "") or {}).items():
+        if not isinstance(params, dict):
+            raise ValueError(f"tree_parameters.{name}: must be a mapping")
+        if "n_consecutive" in params:
+            _whole(params, "n_consecutive", f"tree_parameters.{name}", 1, 50)
+        if set(params) - {"n_consecutive"}:
+            raise ValueError(f"tree_parameters.{name}: only n_consecutive is tuned per detector")
     goal = _section(cal, "goal", "")
     if goal:
         _real(goal, "bound_m", "goal", 0.0, 1000.0)
     for key in ("detector",):
         if key in cal and not isinstance(cal[key], str):
             raise ValueError(f"{key}: must be a detector's name")
+    if "tree_parameters_tuned_on" in cal and not isinstance(cal["tree_parameters_tuned_on"], str):
+        raise ValueError("tree_parameters_tuned_on: must be a sentence")

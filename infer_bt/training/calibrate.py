@@ -325,6 +325,20 @@ def add_to_folder(folder: str | Path, calibrated: dict[str, CalibratedDetector],
     return path
 
 
+def record_tree_parameters(folder: str | Path, params: dict[str, dict], tuned_on: str) -> Path:
+    """Record tree parameters tuned per detector (``tree_parameters``, name → {n_consecutive}) and what they were
+    tuned on (``tree_parameters_tuned_on``) in ``folder``'s band.json, leaving every other entry as it was; written
+    atomically. Returns the band.json path."""
+    path = Path(folder) / "band.json"
+    cal = json.loads(path.read_text())
+    tuned = cal.setdefault("tree_parameters", {})
+    for name, p in params.items():
+        tuned[name] = {**tuned.get(name, {}), **p}
+    cal["tree_parameters_tuned_on"] = tuned_on
+    write_atomic(path, json.dumps(cal, separators=(",", ":")))
+    return path
+
+
 def _calibrate_one(cfg: CalibrationConfig, model: VIBPolicy, name: str, det: Detector, series: dict, eps: list,
                    fit_idx, hold_idx, report: dict, is_default: bool, change: ChangeChannel | None,
                    change_held: np.ndarray | None, progress: Callable[[str, int, int], None],
