@@ -203,18 +203,27 @@ def _eval_json(split="dev", handled=(), false=(), settings=None, detectors=("a",
 def test_tune_detection_picks_by_the_rule_and_refuses_test_runs():
     from infer_bt.evaluation.detection_tuning import TuningError, choose
 
-    sweep = {3: ("n3", _eval_json(handled={("a", 0), ("a", 1), ("b", 0)}, false={("a", 1)})),
-             4: ("n4", _eval_json(handled={("a", 0), ("b", 0)})),
-             6: ("n6", _eval_json(handled={("b", 0)}))}
+    sweep = {3: [("n3", _eval_json(handled={("a", 0), ("a", 1), ("b", 0)}, false={("a", 1)}))],
+             4: [("n4", _eval_json(handled={("a", 0), ("b", 0)}))],
+             6: [("n6", _eval_json(handled={("b", 0)}))]}
     a, b = choose(sweep)
     assert a.by_value[3] == (2, 1, 2) and a.score(3) == 1 == a.score(4) and a.chosen == 4  # a tie goes to 4
     assert b.chosen == 4 and choose(sweep, prefer=3)[1].chosen == 3
-    sweep[6] = ("n6", _eval_json(handled={("b", 0), ("b", 1)}))
+    sweep[6] = [("n6", _eval_json(handled={("b", 0), ("b", 1)}))]
     assert choose(sweep)[1].chosen == 6
+    nominal = _eval_json(false={("b", 0), ("b", 1)})  # nominal runs: handled when completed; b's false alarms count
+    for r in nominal["runs"]:
+        r["score"] = {**r["score"], "type": None, "handled": r["detector"] == "a"}
+    with_nominal = {v: [*f, (f"{f[0][0]}n", nominal if v == 6 else _eval_json())] for v, f in sweep.items()}
+    for v in (3, 4):
+        for r in with_nominal[v][1][1]["runs"]:
+            r["score"] = {**r["score"], "type": None, "handled": True}
+    a, b = choose(with_nominal)
+    assert b.by_value[6] == (2, 2, 4) and b.chosen == 4 and a.by_value[6][2] == 4
     for bad, why in ((_eval_json(split="test"), "dev seeds only"), (_eval_json(seeds=3), "differ"),
                      (_eval_json(settings=["n_consecutive=5"]), "not 6")):
         with pytest.raises(TuningError, match=why):
-            choose({**sweep, 6: ("n6", bad)})
+            choose({**sweep, 6: [("n6", bad)]})
 
 
 def test_a_detector_swapped_in_brings_its_tuned_parameters_and_set_still_wins(tmp_path):

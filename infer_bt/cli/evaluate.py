@@ -139,31 +139,32 @@ def eval_cmd(
 
 @app.command("tune-detection")
 def tune_detection(
-    sweeps: list[str] = typer.Argument(..., help="VALUE=FILE per value of n_consecutive: the JSON of `infer-bt eval "
-                                       "--set n_consecutive=VALUE --json FILE` on dev seeds, the same missions, "
-                                       "seeds and detectors in every file"),
+    sweeps: list[str] = typer.Argument(..., help="VALUE=FILE[,FILE] per value of n_consecutive: the JSON of `infer-bt "
+                                       "eval --set n_consecutive=VALUE --json FILE` on dev seeds (with failures, and "
+                                       "--without-failures for nominal runs), the same runs for every value"),
     tree: str = typer.Option("infer", help="the tree whose runs are read"),
     prefer: int = typer.Option(4, min=1, help="the value a tie goes to (the missions' own)"),
     write: Optional[Path] = typer.Option(None, help="record the chosen values in this model folder's band.json, where "
                                          "`eval --detector` and `run --detector` take them"),
 ) -> None:
-    """Each detector's own n_consecutive, from a dev-seed sweep of eval runs, by one rule: the most handled runs
-    over the sweep's failure missions less the runs with a false detection; a tie goes to --prefer, then to the
-    larger value. Test-split files are refused: tune on dev, report on test."""
+    """Each detector's own n_consecutive, from a dev-seed sweep of eval runs, by one rule: the most handled runs (a
+    nominal run is handled when it completes) less the runs with a false detection; a tie goes to --prefer, then to
+    the larger value. Test-split files are refused: tune on dev, report on test."""
     from ..evaluation.detection_tuning import TuningError, choose, provenance, write_tree_parameters
 
-    sweep = {}
+    sweep: dict[int, list[tuple[str, dict]]] = {}
     for item in sweeps:
-        value, sep, name = item.partition("=")
-        if not sep or not value.strip().isdigit() or int(value) < 1:
-            bad_input(f"{item}: give VALUE=FILE, VALUE a whole number of ticks (e.g. 4=n4.json)")
-        path = Path(name)
-        try:
-            sweep[int(value)] = (str(path), json.loads(path.read_text()))
-        except (OSError, UnicodeDecodeError) as e:
-            bad_input(f"{path}: cannot read: {getattr(e, 'strerror', None) or e}")
-        except json.JSONDecodeError as e:
-            bad_input(f"{path}: line {e.lineno}: not JSON ({e.msg})")
+        value, sep, names = item.partition("=")
+        if not sep or not value.strip().isdigit() or int(value) < 1 or not names.strip(","):
+            bad_input(f"{item}: give VALUE=FILE[,FILE], VALUE a whole number of ticks (e.g. 4=n4.json,n4n.json)")
+        for name in (n for n in names.split(",") if n):
+            path = Path(name)
+            try:
+                sweep.setdefault(int(value), []).append((str(path), json.loads(path.read_text())))
+            except (OSError, UnicodeDecodeError) as e:
+                bad_input(f"{path}: cannot read: {getattr(e, 'strerror', None) or e}")
+            except json.JSONDecodeError as e:
+                bad_input(f"{path}: line {e.lineno}: not JSON ({e.msg})")
     try:
         choices = choose(sweep, tree, prefer)
     except TuningError as e:

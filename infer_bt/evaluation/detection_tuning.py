@@ -4,13 +4,14 @@ A tree's detection debounce is tuned for the detector it ran with. Comparing det
 its own value, picked by the same rule on the same dev runs, and then reporting them all on test seeds:
 
     infer-bt eval MISSIONS --trees infer --detector A,B,… --set n_consecutive=3 --json n3.json
-    … one eval per value …
-    infer-bt tune-detection 3=n3.json 4=n4.json 6=n6.json --write
+    infer-bt eval MISSIONS --trees infer --detector A,B,… --set n_consecutive=3 --without-failures --json n3n.json
+    … the same for each value …
+    infer-bt tune-detection 3=n3.json,n3n.json 4=n4.json,n4n.json 6=n6.json,n6n.json --write MODEL
 
-The rule, fixed before any sweep was read: a detector's score at a value is its handled runs over every failure
-mission of the sweep, less its runs with a false detection; the highest score wins; a tie goes to the missions'
-own value (``prefer``), then to the larger value (fewer false alarms). Test-split files are refused: a value read
-from test runs would make them dev runs.
+The rule: a detector's score at a value is its handled runs (a failure handled; a nominal run, from `eval
+--without-failures`, completed) less its runs with a false detection; the highest score wins; a tie goes to the
+missions' own value (``prefer``), then to the larger value (fewer false alarms). Test-split files are refused: a
+value read from test runs would make them dev runs.
 """
 from __future__ import annotations
 
@@ -46,15 +47,19 @@ def _check_file(value: int, label: str, data: dict) -> None:
             raise TuningError(f"{label}: its runs set n_consecutive={v.strip()}, not {value}")
 
 
-def _run_keys(data: dict, tree: str) -> set[tuple]:
-    return {(r["mission"], r["seed"], r.get("detector")) for r in data["runs"] if r["tree"] == tree}
+def _runs(files: list[tuple[str, dict]], tree: str) -> list[dict]:
+    return [r for _, data in files for r in data["runs"] if r["tree"] == tree and r.get("score")]
 
 
-def choose(sweep: dict[int, tuple[str, dict]], tree: str = "infer", prefer: int = 4) -> list[Choice]:
+def _key(r: dict) -> tuple:
+    return r["mission"], r["seed"], r.get("detector"), r["score"].get("type")
+
+
+def choose(sweep: dict[int, list[tuple[str, dict]]], tree: str = "infer", prefer: int = 4) -> list[Choice]:
     """Each detector's value by the module's rule.
 
     Args:
-        sweep: value → (the file's label, its parsed eval JSON).
+        sweep: value → its files, each (the file's label, its parsed eval JSON).
         tree: the tree whose runs are read.
         prefer: the value a tie goes to (the missions' own).
 
@@ -62,40 +67,41 @@ def choose(sweep: dict[int, tuple[str, dict]], tree: str = "infer", prefer: int 
         One Choice per detector, in the order the first file lists them.
 
     Raises:
-        TuningError: a file is from the test split, sets another value, or its runs (mission, seed, detector)
-            differ from the other files'.
+        TuningError: a file is from the test split, sets another value, or one value's runs (mission, seed,
+            detector, failure) differ from another's.
     """
     if len(sweep) < 2:
         raise TuningError("give at least two VALUE=FILE sweeps to choose between")
-    keys = None
-    for value, (label, data) in sweep.items():
-        _check_file(value, label, data)
-        k = _run_keys(data, tree)
-        if not k:
-            raise TuningError(f"{label}: no runs of tree {tree!r}")
-        if keys is not None and k != keys[1]:
-            raise TuningError(f"{label}: its runs (missions, seeds, detectors) differ from {keys[0]}'s")
-        keys = keys or (label, k)
-    first = next(iter(sweep.values()))[1]
-    order = list(dict.fromkeys(r.get("detector") for r in first["runs"] if r["tree"] == tree))
+    first = None
+    for value, files in sweep.items():
+        for label, data in files:
+            _check_file(value, label, data)
+        keys = sorted(map(_key, _runs(files, tree)), key=repr)
+        if not keys:
+            raise TuningError(f"{files[0][0]}: no runs of tree {tree!r}")
+        if first is not None and keys != first[1]:
+            raise TuningError(f"{', '.join(f[0] for f in files)}: its runs (missions, seeds, detectors) differ from "
+                              f"{first[0]}'s")
+        first = first or (", ".join(f[0] for f in files), keys)
+    order = list(dict.fromkeys(r.get("detector") for r in _runs(next(iter(sweep.values())), tree)))
     choices = {d: Choice(d) for d in order}
-    for value, (_, data) in sorted(sweep.items()):
+    for value, files in sorted(sweep.items()):
+        runs = _runs(files, tree)
         for d in order:
-            runs = [r for r in data["runs"] if r["tree"] == tree and r.get("detector") == d and r.get("score")]
-            failing = [r for r in runs if r["score"].get("type")]
-            handled = sum(bool(r["score"].get("handled")) for r in failing)
-            false = sum(bool(r["score"].get("false_detections")) for r in runs)
-            choices[d].by_value[value] = (handled, false, len(runs))
+            mine = [r for r in runs if r.get("detector") == d]
+            handled = sum(bool(r["score"].get("handled")) for r in mine)
+            false = sum(bool(r["score"].get("false_detections")) for r in mine)
+            choices[d].by_value[value] = (handled, false, len(mine))
     for c in choices.values():
         c.chosen = max(c.by_value, key=lambda v: (c.score(v), v == prefer, v))
     return list(choices.values())
 
 
-def provenance(sweep: dict[int, tuple[str, dict]], tree: str, prefer: int = 4) -> str:
+def provenance(sweep: dict[int, list[tuple[str, dict]]], tree: str, prefer: int = 4) -> str:
     """What the chosen values were tuned on, as band.json records it."""
-    data = next(iter(sweep.values()))[1]
-    missions = sorted({r["mission"] for r in data["runs"] if r["tree"] == tree})
-    seeds = sorted({r["seed"] for r in data["runs"] if r["tree"] == tree})
+    runs = _runs(next(iter(sweep.values())), tree)
+    missions = sorted({r["mission"] + ("" if r["score"].get("type") else " (nominal)") for r in runs})
+    seeds = sorted({r["seed"] for r in runs})
     values = ", ".join(str(v) for v in sorted(sweep))
     return (f"n_consecutive in {values}, tree {tree}, dev seeds {seeds[0]}-{seeds[-1]} of {', '.join(missions)}; "
             f"score = handled - runs with a false detection, ties to {prefer} then the larger (infer-bt tune-detection)")
