@@ -18,10 +18,17 @@ from .output_files import write_atomic
 from .policy.config import PolicyConfig, TrainConfig
 from .policy.train import save_checkpoint, train
 from .training.baselines import BaselineTraining, demonstration_frames, save_baseline, train_baseline
-from .training.calibrate import calibrate
+from .training.calibrate import calibrate, record_tree_parameters
 from .training.calibration_config import CalibrationConfig
 from .training.proximity import proximity_frames, save_proximity, train_proximity
 from .training.ranges import RANGE_CAP, free_space_frames
+
+TUNED_PARAMETERS = {name: {"n_consecutive": n} for name, n in (
+    ("proximity", 4), ("patch", 6), ("mahalanobis", 6), ("vib_kl", 4), ("flow", 4), ("rnd", 6), ("ae", 4),
+    ("vae_r", 4), ("vae_kl", 4))}
+TUNED_ON = ("n_consecutive in 3, 4, 6, tree infer, dev seeds 0-9 of nf1_sensor_failure, nf2_dead_end, "
+            "nf2_local_minimum, nf3_dynamic_obstacle with and without their failures; score = handled - runs with a "
+            "false detection, ties to 4 then the larger (infer-bt tune-detection)")
 
 RECIPE = {
     "train": {"episodes": 150, "seed": 0, "steps": 300},
@@ -36,6 +43,9 @@ RECIPE = {
     # the paper's external baselines (`infer-bt train-baseline all`), on the policy's demonstrations
     "baselines": {"epochs": 8, "every": 3, "seed": 0, "threads": 1},
     "calibrate": CalibrationConfig(detector="proximity").to_dict(),  # the calibrate command's defaults otherwise
+    # each detector's own n_consecutive, for runs that swap it in (`--detector`): `infer-bt tune-detection` on a
+    # dev-seed sweep (docs/results.md, "Each detector's own tree parameters"); written into band.json
+    "tree_parameters": {"values": TUNED_PARAMETERS, "tuned_on": TUNED_ON},
 }
 
 
@@ -87,6 +97,7 @@ def build_default(work: str | Path, out: str | Path = ASSETS / "default", log: C
     result = calibrate(model, work / "calibration", CalibrationConfig.from_dict(RECIPE["calibrate"]), proximity=net,
                        baselines=load_baselines(work / "model"), change_data=work / "rollouts")
     result.write(work / "model")
+    record_tree_parameters(work / "model", RECIPE["tree_parameters"]["values"], RECIPE["tree_parameters"]["tuned_on"])
     out.mkdir(parents=True, exist_ok=True)
     files = ["policy.pt", "proximity.pt", "ranges.pt", "patch.npz", *(file_name(n) for n in NETS), "band.json"]
     for f in files:  # band.json last: it names the others

@@ -277,3 +277,21 @@ def test_tune_detection_cli_writes_the_folder_and_refuses_bad_input_in_one_line(
                  (f"3={tmp_path / 'none.json'}", f"6={tmp_path / 'n6.json'}")):
         code, _, err = run_cli("tune-detection", *args)
         assert code == 2 and len(err.strip().splitlines()) == 1
+
+
+def test_the_shipped_tuned_parameters_are_the_recipes_and_eval_takes_them():
+    import json
+
+    from infer_bt.build_default import RECIPE
+    from infer_bt.cli.inputs import with_detector
+    from infer_bt.mission.schema import load_mission
+    from infer_bt.ood.model_folder import ASSETS, read_calibration
+    from infer_bt.shipped import missions
+
+    cal = read_calibration(ASSETS / "default")
+    assert cal["tree_parameters"] == RECIPE["tree_parameters"]["values"]
+    assert cal["tree_parameters_tuned_on"] == RECIPE["tree_parameters"]["tuned_on"]
+    assert json.loads((ASSETS / "default" / "RECIPE.json").read_text())["tree_parameters"] == RECIPE["tree_parameters"]
+    m = load_mission(missions()["nf2_dead_end"])
+    for name, params in cal["tree_parameters"].items():
+        assert with_detector(m, name).detection.n_consecutive == params["n_consecutive"]

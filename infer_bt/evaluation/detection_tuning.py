@@ -100,10 +100,14 @@ def choose(sweep: dict[int, list[tuple[str, dict]]], tree: str = "infer", prefer
 def provenance(sweep: dict[int, list[tuple[str, dict]]], tree: str, prefer: int = 4) -> str:
     """What the chosen values were tuned on, as band.json records it."""
     runs = _runs(next(iter(sweep.values())), tree)
-    missions = sorted({r["mission"] + ("" if r["score"].get("type") else " (nominal)") for r in runs})
+    missions = sorted({r["mission"] for r in runs})
+    kinds = {bool(r["score"].get("type")) for r in runs}
+    runs_of = {frozenset({True}): "", frozenset({False}): " without their failures",
+               frozenset({True, False}): " with and without their failures"}[frozenset(kinds)]
     seeds = sorted({r["seed"] for r in runs})
     values = ", ".join(str(v) for v in sorted(sweep))
-    return (f"n_consecutive in {values}, tree {tree}, dev seeds {seeds[0]}-{seeds[-1]} of {', '.join(missions)}; "
+    return (f"n_consecutive in {values}, tree {tree}, dev seeds {seeds[0]}-{seeds[-1]} of {', '.join(missions)}"
+            f"{runs_of}; "
             f"score = handled - runs with a false detection, ties to {prefer} then the larger (infer-bt tune-detection)")
 
 
