@@ -101,9 +101,8 @@ def provenance(sweep: dict[int, list[tuple[str, dict]]], tree: str, prefer: int 
     """What the chosen values were tuned on, as band.json records it."""
     runs = _runs(next(iter(sweep.values())), tree)
     missions = sorted({r["mission"] for r in runs})
-    kinds = {bool(r["score"].get("type")) for r in runs}
-    runs_of = {frozenset({True}): "", frozenset({False}): " without their failures",
-               frozenset({True, False}): " with and without their failures"}[frozenset(kinds)]
+    failing, nominal = (any(bool(r["score"].get("type")) == f for r in runs) for f in (True, False))
+    runs_of = " with and without their failures" if failing and nominal else "" if failing else " without their failures"
     seeds = sorted({r["seed"] for r in runs})
     values = ", ".join(str(v) for v in sorted(sweep))
     return (f"n_consecutive in {values}, tree {tree}, dev seeds {seeds[0]}-{seeds[-1]} of {', '.join(missions)}"
